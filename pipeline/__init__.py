@@ -1,0 +1,1 @@
+"""nes-pipeline: design Nonlinear Energy Sinks for automotive drivetrains."""

@@ -1,0 +1,1 @@
+"""The ``nes`` command line."""

@@ -1,0 +1,40 @@
+"""``nes modes``: natural frequencies, damping ratios and dominant DOFs."""
+
+from __future__ import annotations
+
+import json
+
+from pipeline.cli.common import add_study_argument, load_study, study_design
+from pipeline.model.modal import modal_table
+
+
+def register(sub) -> None:
+    p = sub.add_parser("modes", help="natural frequencies and damping of the drivetrain and the locked system")
+    add_study_argument(p)
+    p.add_argument("--design", metavar="DESIGN.toml", help="NES design for the locked system (default: the study's)")
+    p.add_argument("--manoeuvre", metavar="NAME", help="use the drivetrain (gear) of this manoeuvre")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    study = load_study(args.study)
+    drivetrain = study.manoeuvre(args.manoeuvre).drivetrain
+    design = study_design(study, args.design)
+    extra = design.total_inertia(drivetrain.J3)
+    J, K = drivetrain.inertia_matrix(), drivetrain.stiffness_matrix()
+    Jhat = drivetrain.inertia_matrix(extra)
+    modes = modal_table(J, drivetrain.caughey_damping(), K)
+    locked = modal_table(Jhat, drivetrain.caughey_damping(extra), K)
+    if args.json:
+        print(json.dumps({"parameters": drivetrain.parameters(), "design": design.name,
+                          "locked_inertia_percent": design.inertia_percent,
+                          "modes": modes, "locked_modes": locked}, indent=2))
+        return 0
+    print(f"{study.name}: drivetrain and locked system (design {design.name}, "
+          f"NES inertia {design.inertia_percent:.1f} % of J3)")
+    print(f"{'mode':>4}  {'f (Hz)':>9}  {'zeta':>7}  {'dominant DOFs':<20}  {'locked f (Hz)':>13}  {'zeta':>7}  dominant DOFs")
+    for i, (m, l) in enumerate(zip(modes, locked), start=1):
+        print(f"{i:>4}  {m['frequency_hz']:>9.2f}  {m['damping_ratio']:>7.4f}  {', '.join(m['dominant_dofs']):<20}  "
+              f"{l['frequency_hz']:>13.2f}  {l['damping_ratio']:>7.4f}  {', '.join(l['dominant_dofs'])}")
+    return 0

@@ -1,0 +1,60 @@
+"""What every manoeuvre provides: the flywheel motion θ1(t) = φ(t) + oscillation."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class FlywheelMotion:
+    """Flywheel rotation split into mean rotation φ and oscillation θ1 − φ, SI units."""
+
+    time_s: np.ndarray
+    mean_angle_rad: np.ndarray  # φ
+    mean_speed_rad_s: np.ndarray  # φ̇
+    mean_accel_rad_s2: np.ndarray  # φ̈
+    oscillation_rad: np.ndarray  # θ1 − φ
+    oscillation_rate_rad_s: np.ndarray  # θ̇1 − φ̇
+
+
+class Manoeuvre(ABC):
+    """A vehicle manoeuvre: how the flywheel turns (the PyBaMM 'experiment')."""
+
+    name: str
+    duration_s: float
+
+    @abstractmethod
+    def flywheel(self, time_s: np.ndarray) -> FlywheelMotion:
+        """The flywheel motion at the given times (0 ≤ t ≤ duration_s)."""
+
+    def engine_speed_rad_s(self, time_s: np.ndarray) -> np.ndarray:
+        return self.flywheel(np.asarray(time_s, dtype=float)).mean_speed_rad_s
+
+    def order_frequency_hz(self, time_s: np.ndarray, order: float) -> np.ndarray:
+        """Frequency of engine order ``order`` (multiples of crankshaft speed), Hz."""
+        return order * self.engine_speed_rad_s(time_s) / (2.0 * np.pi)
+
+
+def fade_in(time_s: np.ndarray, fade_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Smooth (C∞) ramp from 0 to 1 over ``fade_s`` and its time derivative.
+
+    The oscillation is faded in so that the start does not ring the lightly
+    damped 1-2 Hz modes for the rest of the run-up; the ramp is infinitely
+    smooth so that it costs the integrator no order of accuracy.
+    """
+    t = np.asarray(time_s, dtype=float)
+    if fade_s <= 0:
+        return np.ones_like(t), np.zeros_like(t)
+    s = np.clip(t / fade_s, 0.0, 1.0)
+    with np.errstate(divide="ignore", over="ignore", invalid="ignore"):
+        g0 = np.where(s > 0, np.exp(-1.0 / s), 0.0)
+        g1 = np.where(s < 1, np.exp(-1.0 / (1.0 - s)), 0.0)
+        dg0 = np.where(s > 0, g0 / s**2, 0.0)
+        dg1 = np.where(s < 1, g1 / (1.0 - s) ** 2, 0.0)
+    total = g0 + g1
+    w = g0 / total
+    dw = (dg0 * g1 + g0 * dg1) / total**2 / fade_s
+    return w, dw
