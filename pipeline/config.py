@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Callable
 
 from pipeline.manoeuvres.base import Manoeuvre
+from pipeline.manoeuvres.measured import MeasuredRecord
 from pipeline.manoeuvres.run_up import EngineOrder, RunUp
 from pipeline.model.drivetrain import Drivetrain
 from pipeline.model.nes import NES, Design
@@ -31,8 +32,11 @@ class ConfigError(ValueError):
 
 @dataclass(frozen=True)
 class SolverSettings:
-    dt_s: float = 2.5e-4
+    """[solver]: integration step (s), output rate (Hz), Adams order, NES travel limit (rad)."""
+
+    dt_s: float = 1e-4
     fs_hz: float = 2000.0
+    order: int = 8
     nes_travel_limit_rad: float = 3.141592653589793
 
 
@@ -77,6 +81,8 @@ def read_toml(path: str | Path) -> dict:
         raise ConfigError(f"{path}: is a directory, expected a TOML file") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: malformed TOML: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: malformed TOML: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
 
 
 def _check_keys(table: dict, allowed, where: str, required=()) -> None:
@@ -200,6 +206,15 @@ def _run_up(table: dict, where: str, base: Path) -> Manoeuvre:
                   **{k: _number(table, k, where) for k in RUN_UP_KEYS}, **extra)
 
 
+@manoeuvre_kind("measured")
+def _measured(table: dict, where: str, base: Path) -> Manoeuvre:
+    """A measured flywheel record: ``file`` is a CSV, relative to the study file's folder."""
+    _check_keys(table, ("name", "kind", "drivetrain", "file", "mean_cutoff_hz", "fade_in_s"), where, ("file",))
+    path = _resolve(base, table["file"], where, "file")
+    extra = {k: _number(table, k, where) for k in ("mean_cutoff_hz", "fade_in_s") if k in table}
+    return _build(MeasuredRecord.from_csv, where, path=path, name=str(table["name"]), **extra)
+
+
 def manoeuvre_from_table(table: dict, where: str, base: Path, default_drivetrain: Drivetrain) -> ManoeuvreSpec:
     if not isinstance(table, dict):
         raise ConfigError(f"{where}: must be a table")
@@ -251,7 +266,12 @@ def load_study(path: str | Path) -> Study:
         raise ConfigError(f"{where}: manoeuvre names must be unique, got {names}")
     solver_table = raw.get("solver", {})
     _check_keys(solver_table, tuple(SolverSettings.__dataclass_fields__), f"{where} [solver]")
-    solver = SolverSettings(**{k: _number(solver_table, k, f"{where} [solver]") for k in solver_table})
+    solver_values = {k: _number(solver_table, k, f"{where} [solver]") for k in solver_table}
+    if "order" in solver_values:
+        if not float(solver_values["order"]).is_integer():
+            raise ConfigError(f"{where} [solver]: key 'order' must be a whole number, got {solver_table['order']!r}")
+        solver_values["order"] = int(solver_values["order"])
+    solver = SolverSettings(**solver_values)
     design = load_design(_resolve(base, head["design"], f"{where} [study]", "design")) if "design" in head else None
     return Study(str(head["name"]), path, drivetrain, specs, solver, design, raw)
 

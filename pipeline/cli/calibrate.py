@@ -1,10 +1,183 @@
-"""``nes calibrate``: fit stiffnesses (and optionally inertias) to target natural frequencies."""
+"""``nes calibrate``: fit stiffnesses (and optionally inertias) to target natural frequencies.
+
+--targets takes seven frequencies (``1,2,17,18,60,700,1100``, Table 1 by
+default; matched sorted to the sorted modes) or ``MODE:HZ`` pairs for a
+subset (``3:17,4:18``; modes numbered 1..7 in ascending frequency).
+--bounds takes ``KEY=LOWER:UPPER`` entries in SI units, comma-separated or
+repeated.  The fit fails (exit 1) if any target is missed by more than
+--tolerance percent; --out then writes nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shlex
+import sys
+from pathlib import Path
+
+from pipeline.calibration import DEFAULT_STARTS, STIFFNESS_KEYS, calibrate
+from pipeline.cli.common import add_study_argument, load_study
+from pipeline.config import DRIVETRAIN_REQUIRED, ZETA_KEYS
+from pipeline.parameter_sets import PAPER_TABLE1_FREQUENCIES_HZ
 
 
 def register(sub) -> None:
-    p = sub.add_parser("calibrate", help="fit drivetrain stiffnesses to target natural frequencies")
+    p = sub.add_parser("calibrate", help="fit drivetrain stiffnesses to target natural frequencies",
+                       description="Fit drivetrain stiffnesses (and optionally inertias) so that the natural "
+                                   "frequencies of (J, K) match target frequencies.")
+    add_study_argument(p)
+    p.add_argument("--manoeuvre", metavar="NAME", help="calibrate the drivetrain (gear) of this manoeuvre")
+    p.add_argument("--targets", metavar="HZ,...", default=None,
+                   help="7 target frequencies in Hz (default Table 1: "
+                        + ",".join(f"{f:g}" for f in PAPER_TABLE1_FREQUENCIES_HZ)
+                        + "), or MODE:HZ pairs for a subset, e.g. 3:17,4:18")
+    p.add_argument("--fit", metavar="KEY,...", default=",".join(STIFFNESS_KEYS),
+                   help="parameters to fit among J2..J8, Jl, Jr, k1..k7 (default: k1..k7)")
+    p.add_argument("--bounds", metavar="KEY=LO:HI,...", action="append", default=[],
+                   help="bounds in SI units, overriding current/100..current*100 (stiffness) and "
+                        "current/3..current*3 (inertia); repeatable")
+    p.add_argument("--tolerance", metavar="PERCENT", type=float, default=1.0,
+                   help="largest accepted |error| per mode, percent (default 1)")
+    p.add_argument("--starts", metavar="N", type=int, default=DEFAULT_STARTS,
+                   help=f"optimiser starts: the current values, then random ones (default {DEFAULT_STARTS})")
+    p.add_argument("--seed", metavar="N", type=int, default=0, help="seed of the random starts (default 0)")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.add_argument("--out", metavar="DRIVETRAIN.toml", help="write the calibrated drivetrain to this file")
     p.set_defaults(func=run)
 
 
+# -- parsing ---------------------------------------------------------------
+
+def _float(text: str, what: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise ValueError(f"{what}: {text!r} is not a number") from None
+
+
+def parse_targets(text: str | None):
+    """``--targets``: a list of 7 Hz values, or a ``{mode: Hz}`` dict from MODE:HZ pairs."""
+    if text is None:
+        return PAPER_TABLE1_FREQUENCIES_HZ
+    items = [t.strip() for t in text.split(",")]
+    if not all(items):
+        raise ValueError(f"--targets: empty entry in {text!r}")
+    pairs = [":" in t for t in items]
+    if all(pairs):
+        out = {}
+        for item in items:
+            mode, _, hz = item.partition(":")
+            try:
+                number = int(mode)
+            except ValueError:
+                raise ValueError(f"--targets: mode number {mode!r} in {item!r} is not an integer") from None
+            if number in out:
+                raise ValueError(f"--targets: mode {number} given twice")
+            out[number] = _float(hz, f"--targets: frequency of mode {number}")
+        return out
+    if any(pairs):
+        raise ValueError(f"--targets: give either plain frequencies or MODE:HZ pairs, not both: {text!r}")
+    return [_float(t, "--targets") for t in items]
+
+
+def parse_fit(text: str) -> tuple[str, ...]:
+    keys = tuple(t.strip() for t in text.split(","))
+    if not all(keys):
+        raise ValueError(f"--fit: empty entry in {text!r}")
+    return keys
+
+
+def parse_bounds(entries: list[str]) -> dict[str, tuple[float, float]]:
+    """``--bounds``: KEY=LO:HI entries (comma-separated, option repeatable) as ``{key: (lo, hi)}``."""
+    out = {}
+    for text in entries:
+        for item in (t.strip() for t in text.split(",")):
+            key, eq, rng = item.partition("=")
+            lo, colon, hi = rng.partition(":")
+            key = key.strip()
+            if not (eq and colon and key and lo.strip() and hi.strip()):
+                raise ValueError(f"--bounds: expected KEY=LOWER:UPPER, got {item!r}")
+            if key in out:
+                raise ValueError(f"--bounds: {key} given twice")
+            out[key] = (_float(lo, f"--bounds: lower bound of {key}"), _float(hi, f"--bounds: upper bound of {key}"))
+    return out
+
+
+# -- output ----------------------------------------------------------------
+
+def _toml_string(text: str) -> str:
+    return json.dumps(text, ensure_ascii=False)  # JSON string escapes are valid TOML basic-string escapes
+
+
+def drivetrain_toml(drivetrain, name: str, source: str, header: list[str]) -> str:
+    """A complete drivetrain file (every symbol, zeta1..7, [road_load]) for ``load_drivetrain``."""
+    lines = [f"# {' '.join(h.split())}" for h in header]
+    lines += [f"name = {_toml_string(name)}", f"source = {_toml_string(source)}", ""]
+    lines += [f"{k} = {getattr(drivetrain, k)!r}" for k in DRIVETRAIN_REQUIRED]
+    lines += [f"{k} = {z!r}" for k, z in zip(ZETA_KEYS, drivetrain.zeta)]
+    lines += ["", "[road_load]"]
+    lines += [f"{k} = {v!r}" for k, v in drivetrain.road_load.parameters().items()]
+    return "\n".join(lines) + "\n"
+
+
+def _command_line(args) -> str:
+    argv = ["nes", "calibrate", str(args.study)]
+    for flag, value in (("--manoeuvre", args.manoeuvre), ("--targets", args.targets), ("--fit", args.fit)):
+        if value is not None:
+            argv += [flag, value]
+    for b in args.bounds:
+        argv += ["--bounds", b]
+    argv += ["--tolerance", f"{args.tolerance:g}", "--starts", str(args.starts), "--seed", str(args.seed)]
+    return shlex.join(argv)
+
+
 def run(args) -> int:
-    raise NotImplementedError("nes calibrate is being written")
+    if not (math.isfinite(args.tolerance) and args.tolerance > 0):
+        raise ValueError(f"--tolerance must be a positive percentage, got {args.tolerance:g}")
+    targets = parse_targets(args.targets)
+    fit = parse_fit(args.fit)
+    bounds = parse_bounds(args.bounds)
+    study = load_study(args.study)
+    spec = study.manoeuvre(args.manoeuvre)
+    result = calibrate(spec.drivetrain, targets, fit=fit, bounds=bounds, starts=args.starts, seed=args.seed,
+                       tolerance=args.tolerance / 100.0)
+
+    if args.json:
+        print(json.dumps({"parameters": result.parameters, "initial": result.initial,
+                          "modes": [{"mode": m, "target_hz": t, "frequency_hz": f, "relative_error": e}
+                                    for m, t, f, e in zip(result.modes, result.targets_hz,
+                                                          result.frequency_hz, result.relative_error)],
+                          "success": result.success, "message": result.message}, indent=2))
+    else:
+        print(f"{study.name} (manoeuvre {spec.manoeuvre.name}): fitted {', '.join(fit)} to "
+              f"{len(result.modes)} target frequencies, {result.message}")
+        print(f"{'mode':>4}  {'target (Hz)':>12}  {'achieved (Hz)':>13}  {'error (%)':>9}")
+        for m, t, f, e in zip(result.modes, result.targets_hz, result.frequency_hz, result.relative_error):
+            print(f"{m:>4}  {t:>12.4f}  {f:>13.4f}  {100 * e:>9.4f}")
+        print(f"{'parameter':<9}  {'initial':>12}  {'fitted':>12}  {'change (%)':>10}")
+        for key, value in result.parameters.items():
+            before = result.initial[key]
+            print(f"{key:<9}  {before:>12.6g}  {value:>12.6g}  {100 * (value / before - 1):>10.2f}")
+
+    if not result.success:
+        worst = max(range(len(result.modes)), key=lambda i: abs(result.relative_error[i]))
+        note = f"; {args.out} not written" if args.out else ""
+        print(f"nes calibrate: fit misses mode {result.modes[worst]} ({result.targets_hz[worst]:g} Hz) by "
+              f"{100 * abs(result.relative_error[worst]):.3g} %, more than the {args.tolerance:g} % tolerance{note}",
+              file=sys.stderr)
+        return 1
+
+    if args.out:
+        out = Path(args.out)
+        header = [f"Drivetrain calibrated by `nes calibrate` from {args.study} (manoeuvre {spec.manoeuvre.name}).",
+                  f"Fitted {', '.join(fit)} (other values as in the study) so that the natural frequencies",
+                  "of (J, K) match the targets: "
+                  + ", ".join(f"mode {m} {t:g} Hz -> {f:.4g} Hz" for m, t, f
+                              in zip(result.modes, result.targets_hz, result.frequency_hz)),
+                  f"({result.message}).",
+                  f"Command: {_command_line(args)}"]
+        out.write_text(drivetrain_toml(result.drivetrain, out.stem, f"nes calibrate of {args.study}", header))
+        if not args.json:
+            print(f"wrote {out}")
+    return 0

@@ -7,6 +7,10 @@ from pipeline.model.nes import Design
 from pipeline.solvers import Simulator
 
 
+class UsageError(Exception):
+    """The command line asks for something that cannot be done."""
+
+
 def add_study_argument(parser) -> None:
     parser.add_argument("study", metavar="STUDY.toml", help="study configuration file")
 
@@ -24,9 +28,10 @@ def simulator_for(study: Study, drivetrain, fs_hz: float | None = None) -> Simul
     solver = study.solver
     try:
         return Simulator(drivetrain, dt_s=solver.dt_s, fs_hz=fs_hz or solver.fs_hz,
-                         nes_travel_limit_rad=solver.nes_travel_limit_rad)
+                         nes_travel_limit_rad=solver.nes_travel_limit_rad, order=solver.order)
     except ValueError as exc:
-        raise ConfigError(f"{study.path} [solver]: {exc}") from None
+        where = f"--fs {fs_hz:g} with {study.path} [solver]" if fs_hz else f"{study.path} [solver]"
+        raise ConfigError(f"{where}: {exc}") from None
 
 
-__all__ = ["add_study_argument", "load_study", "simulator_for", "study_design"]
+__all__ = ["UsageError", "add_study_argument", "load_study", "simulator_for", "study_design"]

@@ -6,14 +6,11 @@ import argparse
 import sys
 
 from pipeline.cli import bench, calibrate, modes, simulate
+from pipeline.cli.common import UsageError
 from pipeline.config import ConfigError
 from pipeline.solvers import SimulationError
 
 COMMANDS = (modes, simulate, calibrate, bench)
-
-
-class UsageError(Exception):
-    """The command line asks for something that cannot be done."""
 
 
 def build_parser() -> argparse.ArgumentParser:

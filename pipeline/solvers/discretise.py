@@ -1,78 +1,146 @@
-"""Exact discretisation of the linear part for the exponential integrator.
+"""Modal discretisation of the linear part for the exponential Adams integrator.
 
 The first-order form z = [x, ẋ] of a VibrationSystem reads
-    ż = A z + B w(t, z),  w = [u(t), s(x)]
-with A holding the linear mass, damping and stiffness and w the external
-inputs u and the cubic NES forces s.  The integrator (ETDRK4, Cox & Matthews
-2002) needs e^{hA}, e^{hA/2} and the φ-functions φk(hA)·B; they come from
-one matrix exponential of an augmented matrix (Al-Mohy & Higham 2011), so
-the heavily damped, stiff 700/1100 Hz modes cost nothing in step size.
+
+    ż = A z + B w(t, z),   w = [u(t), s(x)]
+
+with A the linear mass, damping and stiffness, u the external inputs and s
+the cubic NES forces.  A is diagonalised once, A = W Λ W⁻¹, so that each
+modal coordinate obeys η̇k = λk ηk + (W⁻¹B w)k: the heavily damped, stiff
+700/1100 Hz modes are propagated exactly by e^{hλ} and cost nothing in step
+size, and the step only has to resolve the inputs and the NES oscillations.
+Of each complex-conjugate pair only one member is kept (z is real).
+
+Over a step the input term is replaced by its Adams interpolation polynomial
+through the last k values (predictor) or through the new value and the last
+k − 1 (corrector); the integral ∫₀¹ e^{(1−θ)hλ} ℓj(θ) dθ against each
+Lagrange basis polynomial ℓj gives the weights, computed by Gauss-Legendre
+quadrature (exact to rounding for |hλ| of a few units).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
-from scipy.linalg import expm
 
-from pipeline.model.systems import GEARBOX, VibrationSystem
+from pipeline.model.systems import CLUTCH, GEARBOX, VibrationSystem
+
+#: NES dampers below this (N·m·s/rad) are raised to it: an undamped NES makes
+#: A defective (a Jordan block at λ = 0) and not diagonalisable.
+MIN_NES_DAMPING = 1e-9
+
+
+class DiscretisationError(ValueError):
+    """The linear part of a system cannot be diagonalised accurately."""
 
 
 @dataclass(frozen=True)
-class Discretisation:
-    """ETDRK4 coefficient matrices of one system at step ``dt_s``."""
+class ModalDiscretisation:
+    """Exponential Adams coefficients of one system at step ``dt_s``, order ``order``."""
 
-    E: np.ndarray  # e^{hA}
-    Eh: np.ndarray  # e^{hA/2}
-    P1h: np.ndarray  # (h/2) φ1(hA/2) B
-    Q1: np.ndarray  # h (φ1 − 3φ2 + 4φ3) B
-    Q2: np.ndarray  # h (2φ2 − 4φ3) B
-    Q3: np.ndarray  # h (4φ3 − φ2) B
-    A_acc: np.ndarray  # row of A giving ẍ4 (gearbox output shaft)
-    B_acc: np.ndarray  # row of B giving ẍ4
+    propagator: np.ndarray  # (q,) e^{hλ}
+    predictor: np.ndarray  # (order, order, q): [k-1, j] weight of F_{n-j} at order k
+    corrector: np.ndarray  # (order, order, q): [k-1, j] weight of F_{n+1-j} at order k
+    input_modal: np.ndarray  # (q, p) W⁻¹B, rows of the kept modes
+    nes_rows: np.ndarray  # (m, q) x_clutch − x_NES = Re(row · η)
+    accel_row: np.ndarray  # (q,) ẍ4 = Re(row · η) + accel_input · w
+    accel_input: np.ndarray  # (p,)
+    reconstruct: np.ndarray  # (2n, q) z = Re(reconstruct · η)
+    project: np.ndarray  # (q, 2n) η = project · z
 
 
 def first_order(system: VibrationSystem) -> tuple[np.ndarray, np.ndarray]:
     """A (2n×2n) and B (2n×(3+m)) of ż = A z + B w."""
     n = system.n_dof
     inv_m = 1.0 / system.mass
+    damping = system.damping.copy()
+    for j, dof in enumerate(system.nes_dofs):
+        floor = MIN_NES_DAMPING - system.cn[j]
+        if floor > 0:
+            damping[CLUTCH, CLUTCH] += floor
+            damping[dof, dof] += floor
+            damping[CLUTCH, dof] -= floor
+            damping[dof, CLUTCH] -= floor
     A = np.zeros((2 * n, 2 * n))
     A[:n, n:] = np.eye(n)
     A[n:, :n] = -inv_m[:, None] * system.stiffness
-    A[n:, n:] = -inv_m[:, None] * system.damping
+    A[n:, n:] = -inv_m[:, None] * damping
     inputs = np.hstack([system.forcing, system.nonlinear_matrix()])
     B = np.zeros((2 * n, inputs.shape[1]))
     B[n:] = inv_m[:, None] * inputs
     return A, B
 
 
-def phi_functions(L: np.ndarray, B: np.ndarray, order: int = 3) -> list[np.ndarray]:
-    """[e^L, φ1(L)B, ..., φ_order(L)B] from one augmented exponential."""
-    s, p = B.shape
-    size = s + order * p
-    M = np.zeros((size, size))
-    M[:s, :s] = L
-    M[:s, s : s + p] = B
-    for k in range(1, order):
-        M[s + (k - 1) * p : s + k * p, s + k * p : s + (k + 1) * p] = np.eye(p)
-    X = expm(M)
-    return [X[:s, :s]] + [X[:s, s + k * p : s + (k + 1) * p] for k in range(order)]
+GAUSS_POINTS = 24
 
 
-def discretise(system: VibrationSystem, dt_s: float) -> Discretisation:
+@lru_cache(maxsize=None)
+def _lagrange_at_gauss(nodes: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Lagrange basis on ``nodes`` at the Gauss-Legendre points of [0, 1], times the weights."""
+    x, wg = np.polynomial.legendre.leggauss(GAUSS_POINTS)
+    theta, wg = 0.5 * (x + 1.0), 0.5 * wg
+    k = len(nodes)
+    basis = np.ones((k, theta.size))
+    for j in range(k):
+        for m in range(k):
+            if m != j:
+                basis[j] *= (theta - nodes[m]) / (nodes[j] - nodes[m])
+    return basis * wg, theta
+
+
+def adams_weights(z: np.ndarray, nodes) -> np.ndarray:
+    """w[j, q] = ∫₀¹ e^{(1−θ) z_q} ℓj(θ) dθ for the Lagrange basis ℓj on ``nodes``."""
+    basis, theta = _lagrange_at_gauss(tuple(float(v) for v in nodes))
+    return basis @ np.exp(np.outer(1.0 - theta, z))
+
+
+def _modal_basis(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Kept eigenvalues, their right eigenvectors scaled by 1 or 2, and left rows."""
+    lam, W = np.linalg.eig(A)
+    scale = np.max(np.abs(lam))
+    real = np.abs(lam.imag) <= 1e-9 * scale
+    keep = real | (lam.imag > 0)
+    if 2 * np.count_nonzero(keep & ~real) + np.count_nonzero(real) != lam.size:
+        raise DiscretisationError("the linear part has an unpaired complex eigenvalue")
+    cond = np.linalg.cond(W)
+    if not np.isfinite(cond) or cond > 1e10:
+        raise DiscretisationError(f"the linear part is nearly defective (condition number {cond:.1e})")
+    Winv = np.linalg.inv(W)
+    weight = np.where(real[keep], 1.0, 2.0)
+    reconstruct = W[:, keep] * weight
+    project = Winv[keep]
+    lam = lam[keep]
+    lam = np.where(real[keep], lam.real + 0j, lam)
+    return lam, reconstruct, project
+
+
+def discretise(system: VibrationSystem, dt_s: float, order: int) -> ModalDiscretisation:
     A, B = first_order(system)
-    h = dt_s
-    E, phi1, phi2, phi3 = phi_functions(h * A, B)
-    Eh, phi1h = phi_functions(0.5 * h * A, B, order=1)
+    lam, reconstruct, project = _modal_basis(A)
+    z = dt_s * lam
+    if np.max(np.abs(z)) > 20.0:
+        raise DiscretisationError(f"step {dt_s:g} s is too long for the fastest mode (|hλ| = {np.max(np.abs(z)):.1f})")
+    q = lam.size
+    predictor = np.zeros((order, order, q), dtype=complex)
+    corrector = np.zeros((order, order, q), dtype=complex)
+    _, theta = _lagrange_at_gauss((0.0,))
+    kernel = np.exp(np.outer(1.0 - theta, z))
+    for k in range(1, order + 1):
+        steps = tuple(-float(j) for j in range(k))
+        predictor[k - 1, :k] = dt_s * (_lagrange_at_gauss(steps)[0] @ kernel)
+        corrector[k - 1, :k] = dt_s * (_lagrange_at_gauss(tuple(1.0 + v for v in steps))[0] @ kernel)
     n = system.n_dof
-    return Discretisation(
-        E=E,
-        Eh=Eh,
-        P1h=0.5 * h * phi1h,
-        Q1=h * (phi1 - 3 * phi2 + 4 * phi3),
-        Q2=h * (2 * phi2 - 4 * phi3),
-        Q3=h * (4 * phi3 - phi2),
-        A_acc=A[n + GEARBOX].copy(),
-        B_acc=B[n + GEARBOX].copy(),
+    nes_rows = np.array([reconstruct[CLUTCH] - reconstruct[dof] for dof in system.nes_dofs]).reshape(-1, q)
+    return ModalDiscretisation(
+        propagator=np.exp(z),
+        predictor=predictor,
+        corrector=corrector,
+        input_modal=project @ B,
+        nes_rows=nes_rows,
+        accel_row=A[n + GEARBOX] @ reconstruct,
+        accel_input=B[n + GEARBOX].copy(),
+        reconstruct=reconstruct,
+        project=project,
     )

@@ -9,9 +9,9 @@ import numpy as np
 from pipeline.manoeuvres.base import FlywheelMotion, Manoeuvre
 from pipeline.model.drivetrain import Drivetrain
 from pipeline.model.nes import Design
-from pipeline.model.systems import GEARBOX, VibrationSystem, active_system, locked_system
+from pipeline.model.systems import VibrationSystem, active_system, locked_system
 from pipeline.solvers import kernels
-from pipeline.solvers.discretise import discretise
+from pipeline.solvers.discretise import DiscretisationError, ModalDiscretisation, discretise
 
 MODELS = ("locked", "active")
 STATUS_TEXT = {kernels.OK: "ok", kernels.NON_FINITE: "non-finite state", kernels.DIVERGED: "NES travel limit exceeded"}
@@ -28,7 +28,7 @@ class ModelResponse:
     systems: list[VibrationSystem]
     gearbox_input_accel_rad_s2: np.ndarray  # (D, T): absolute θ̈3
     status: np.ndarray  # (D,) kernels status codes
-    stop_time_s: np.ndarray  # (D,) time of the last valid sample
+    stop_time_s: np.ndarray  # (D,) time of the sample where a failed run was stopped
     states: np.ndarray | None = None  # (D, T, 2n): [x, ẋ] about the rigid rotation
 
     @property
@@ -62,15 +62,18 @@ class SimulationResult:
 
 
 class Simulator:
-    """Integrates the drivetrain with ETDRK4 at a fixed step, exact in its linear part.
+    """Integrates the drivetrain at a fixed step, exactly in its linear modal part.
 
-    dt_s: integration step (s); fs_hz: output sampling rate (Hz), a whole
-    fraction of 1/dt_s; nes_travel_limit_rad: a design whose NES-clutch
-    relative angle exceeds it is stopped and flagged as diverged.
+    The scheme (see discretise.py and kernels.py) is an exponential
+    Adams predictor-corrector of order ``order`` in the modal coordinates of
+    each model's linear part.  dt_s: integration step (s); fs_hz: output
+    sampling rate (Hz), a whole fraction of 1/dt_s; nes_travel_limit_rad: a
+    design whose NES-clutch relative angle exceeds it is stopped and flagged
+    as diverged.
     """
 
-    def __init__(self, drivetrain: Drivetrain, dt_s: float = 2.5e-4, fs_hz: float = 2000.0,
-                 nes_travel_limit_rad: float = np.pi):
+    def __init__(self, drivetrain: Drivetrain, dt_s: float = 1e-4, fs_hz: float = 2000.0,
+                 nes_travel_limit_rad: float = np.pi, order: int = 8):
         if not (dt_s > 0 and fs_hz > 0):
             raise ValueError("dt_s and fs_hz must be positive")
         decimation = 1.0 / (fs_hz * dt_s)
@@ -78,11 +81,15 @@ class Simulator:
             raise ValueError(f"1/(fs_hz·dt_s) must be a whole number ≥ 1, got {decimation:g}")
         if not nes_travel_limit_rad > 0:
             raise ValueError("nes_travel_limit_rad must be positive")
+        if not 1 <= int(order) <= 12:
+            raise ValueError(f"order must be a whole number from 1 to 12, got {order!r}")
+        self.order = int(order)
         self.drivetrain = drivetrain
         self.dt_s = float(dt_s)
         self.decimation = int(round(decimation))
         self.fs_hz = float(fs_hz)
         self.nes_travel_limit_rad = float(nes_travel_limit_rad)
+        self._inputs_cache: tuple[Manoeuvre, FlywheelMotion, np.ndarray] | None = None
 
     def inputs(self, flywheel: FlywheelMotion) -> np.ndarray:
         """u(t) = [f1, φ̈, τ] of the model at the flywheel's sample times."""
@@ -98,18 +105,25 @@ class Simulator:
         u = self.inputs(manoeuvre.flywheel(np.array([0.0, eps])))
         return u[0], (u[1] - u[0]) / eps
 
+    def _step_inputs(self, manoeuvre: Manoeuvre, n_out: int) -> tuple[FlywheelMotion, np.ndarray]:
+        """Inputs at every step and the flywheel motion at the output samples (cached per manoeuvre)."""
+        if self._inputs_cache is not None and self._inputs_cache[0] is manoeuvre:
+            return self._inputs_cache[1], self._inputs_cache[2]
+        n_steps = (n_out - 1) * self.decimation
+        at_steps = manoeuvre.flywheel(np.arange(n_steps + 1) * self.dt_s)
+        u = np.ascontiguousarray(self.inputs(at_steps))
+        idx = np.arange(n_out) * self.decimation
+        flywheel = FlywheelMotion(*(getattr(at_steps, f)[idx] for f in FlywheelMotion.__dataclass_fields__))
+        self._inputs_cache = (manoeuvre, flywheel, u)
+        return flywheel, u
+
     def run(self, designs, manoeuvre: Manoeuvre, models=MODELS, keep_states: bool = False) -> SimulationResult:
         """Simulate each design (a Design or a list of them) with each model."""
         designs = [designs] if isinstance(designs, Design) else list(designs)
         if not designs:
             raise SimulationError("no design to simulate")
         n_out = int(np.floor(manoeuvre.duration_s * self.fs_hz + 1e-9)) + 1
-        n_steps = (n_out - 1) * self.decimation
-        t_half = np.arange(2 * n_steps + 1) * (0.5 * self.dt_s)
-        flywheel_half = manoeuvre.flywheel(t_half)
-        u_half = np.ascontiguousarray(self.inputs(flywheel_half))
-        idx = np.arange(n_out) * 2 * self.decimation
-        flywheel = FlywheelMotion(*(getattr(flywheel_half, f)[idx] for f in FlywheelMotion.__dataclass_fields__))
+        flywheel, u = self._step_inputs(manoeuvre, n_out)
         loads0 = self.initial_loads(manoeuvre)
         result = SimulationResult(designs, manoeuvre, flywheel)
         for model in models:
@@ -117,38 +131,48 @@ class Simulator:
                 raise SimulationError(f"unknown model {model!r}: expected one of {', '.join(MODELS)}")
             build = locked_system if model == "locked" else active_system
             systems = [build(self.drivetrain, d) for d in designs]
-            result.responses[model] = self._integrate(systems, u_half, loads0, flywheel, keep_states)
+            result.responses[model] = self._integrate(systems, u, loads0, flywheel, keep_states)
         return result
 
-    def _integrate(self, systems, u_half, loads0, flywheel, keep_states) -> ModelResponse:
+    def _integrate(self, systems, u, loads0, flywheel, keep_states) -> ModelResponse:
         n_nes = {s.kn.size for s in systems}
         if len(n_nes) != 1:
             raise SimulationError("all designs of a batch must have the same number of NESs")
-        cache: dict[tuple, object] = {}
+        cache: dict[tuple, ModalDiscretisation] = {}
         discs = []
         for s in systems:
             key = (s.kind, s.mass.tobytes(), s.damping.tobytes())
             if key not in cache:
-                cache[key] = discretise(s, self.dt_s)
+                try:
+                    cache[key] = discretise(s, self.dt_s, self.order)
+                except DiscretisationError as exc:
+                    raise SimulationError(str(exc)) from None
             discs.append(cache[key])
-        stack = {name: np.ascontiguousarray(np.stack([getattr(d, name) for d in discs]))
-                 for name in ("E", "Eh", "P1h", "Q1", "Q2", "Q3", "A_acc", "B_acc")}
-        D, s2 = len(systems), stack["E"].shape[1]
-        z0 = np.empty((D, s2))
-        for i, s in enumerate(systems):
-            x0, v0 = s.quasi_static(*loads0)
-            z0[i] = np.concatenate([x0, v0])
+        if len({d.propagator.size for d in discs}) != 1:
+            raise SimulationError("the designs of a batch have different modal structures; simulate them apart")
+        def stacked(name, transpose=False):
+            arrays = [getattr(d, name).T if transpose else getattr(d, name) for d in discs]
+            return np.ascontiguousarray(np.stack(arrays))
+
+        def split(name, transpose=False):
+            a = stacked(name, transpose)
+            return np.ascontiguousarray(a.real), np.ascontiguousarray(a.imag)
+
+        D = len(systems)
+        eta0 = np.stack([d.project @ np.concatenate(s.quasi_static(*loads0)) for s, d in zip(systems, discs)])
         kn = np.ascontiguousarray(np.stack([s.kn for s in systems]))
-        nes_dofs = systems[0].nes_dofs.astype(np.int64)
         n_out = flywheel.time_s.size
+        s2 = 2 * systems[0].n_dof
         acc = np.empty((D, n_out))
         states = np.empty((D, n_out, s2) if keep_states else (D, 1, 1))
         status = np.empty(D, dtype=np.int64)
         stop = np.empty(D, dtype=np.int64)
-        kernels.integrate_batch(stack["E"], stack["Eh"], stack["P1h"], stack["Q1"], stack["Q2"], stack["Q3"],
-                                stack["A_acc"], stack["B_acc"], kn, nes_dofs, u_half, z0, self.decimation,
-                                self.nes_travel_limit_rad, acc, states, keep_states, status, stop)
+        kernels.integrate_batch(*split("propagator"), *split("predictor"), *split("corrector"),
+                                *split("input_modal", transpose=True), *split("nes_rows"), kn,
+                                *split("accel_row"), stacked("accel_input"), *split("reconstruct"),
+                                np.ascontiguousarray(eta0.real), np.ascontiguousarray(eta0.imag), u,
+                                self.decimation, self.nes_travel_limit_rad, acc, states, keep_states, status, stop)
         eta1 = systems[0].eta1
         gearbox = eta1 * acc + flywheel.mean_accel_rad_s2  # θ̈3 = η1·ẍ4 + φ̈ (η1·r4 = 1)
-        stop_time = flywheel.time_s[np.clip(stop - 1, 0, n_out - 1)]
+        stop_time = flywheel.time_s[np.clip(stop, 0, n_out - 1)]  # where the failure was seen
         return ModelResponse(systems, gearbox, status, stop_time, states if keep_states else None)

@@ -1,0 +1,108 @@
+"""Speed and accuracy of the simulator against scipy (``nes bench``, benchmarks/).
+
+Every figure is measured in the same run as its baseline, so ratios are
+comparable across machines: the fast integrator against scipy's solve_ivp
+RK45 (rtol 1e-6) on a numpy right-hand side of the same model, its error
+against DOP853 at rtol 1e-10, and a batch of designs on one core against two.
+"""
+
+from __future__ import annotations
+
+import time
+import tracemalloc
+from pathlib import Path
+
+import numba
+import numpy as np
+
+from pipeline.config import load_design, load_study
+from pipeline.model.nes import Design
+from pipeline.model.systems import active_system
+from pipeline.solvers import Simulator
+from pipeline.solvers.reference import reference_gearbox_accel
+
+ROOT = Path(__file__).resolve().parent.parent
+FIRST_GEAR = ROOT / "study_configs" / "first_gear_25_throttle.toml"
+THIRD_GEAR = ROOT / "study_configs" / "third_gear_full_throttle.toml"
+PAPER_DESIGN = ROOT / "study_configs" / "designs" / "paper_table2.toml"
+
+
+def _best_time(fn, repeats: int) -> float:
+    best = np.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
+def random_designs(n: int, seed: int = 0) -> list[Design]:
+    """n two-NES designs spread over a typical search space (Jn1 + Jn2 ≤ 15 %)."""
+    rng = np.random.default_rng(seed)
+    kn = 10 ** rng.uniform(3.5, 6.5, size=(n, 2))
+    share = rng.uniform(0.1, 0.9, size=n)
+    total = rng.uniform(2.0, 15.0, size=n)
+    jn = np.column_stack([share * total, (1 - share) * total])
+    cn = 10 ** rng.uniform(-4, -1, size=(n, 2))
+    return [Design.from_arrays(kn[i], jn[i], cn[i], f"random{i}") for i in range(n)]
+
+
+def _simulator(study):
+    from pipeline.cli.common import simulator_for
+
+    spec = study.manoeuvre()
+    return simulator_for(study, spec.drivetrain), spec
+
+
+def run(repeats: int = 5, reference: bool = True, batch: int = 64, progress=print) -> dict:
+    """Measure; returns the figures (times in ms)."""
+    study = load_study(FIRST_GEAR)
+    design = load_design(PAPER_DESIGN)
+    simulator, spec = _simulator(study)
+    manoeuvre = spec.manoeuvre
+    threads = numba.get_num_threads()
+    out: dict = {"manoeuvre": manoeuvre.name, "duration_s": manoeuvre.duration_s, "dt_s": simulator.dt_s,
+                 "order": simulator.order, "fs_hz": simulator.fs_hz, "threads_available": threads}
+    numba.set_num_threads(1)
+    try:
+        progress("compiling and warming up ...")
+        result = simulator.run(design, manoeuvre, models=("active",))
+        accel = result.accel("active")[0]
+        out["simulate_ms"] = 1e3 * _best_time(lambda: simulator.run(design, manoeuvre, models=("active",)), repeats)
+        cold = lambda: Simulator(spec.drivetrain, simulator.dt_s, simulator.fs_hz, order=simulator.order).run(
+            design, manoeuvre, models=("active",))
+        out["simulate_cold_ms"] = 1e3 * _best_time(cold, repeats)
+        out["simulate_both_models_ms"] = 1e3 * _best_time(lambda: simulator.run(design, manoeuvre), repeats)
+        system = active_system(spec.drivetrain, design)
+        progress("scipy RK45 (rtol 1e-6) on the numpy right-hand side ...")
+        t0 = time.perf_counter()
+        rk45 = reference_gearbox_accel(system, simulator, manoeuvre, result.time_s, method="RK45", rtol=1e-6,
+                                       atol=1e-9, inputs="table")
+        out["scipy_rk45_ms"] = 1e3 * (time.perf_counter() - t0)
+        out["speedup"] = out["scipy_rk45_ms"] / out["simulate_ms"]
+        if reference:
+            progress("scipy DOP853 (rtol 1e-10) reference, about a minute ...")
+            dop = reference_gearbox_accel(system, simulator, manoeuvre, result.time_s, method="DOP853", rtol=1e-10)
+            out["rel_error"] = float(np.linalg.norm(accel - dop) / np.linalg.norm(dop))
+            out["scipy_rk45_rel_error"] = float(np.linalg.norm(rk45 - dop) / np.linalg.norm(dop))
+        designs = random_designs(batch)
+        progress(f"batch of {batch} designs on 1 and {threads} threads ...")
+        simulator.run(designs[:2], manoeuvre, models=("active",))
+        one = _best_time(lambda: simulator.run(designs, manoeuvre, models=("active",)), 2)
+    finally:
+        numba.set_num_threads(threads)
+    two = _best_time(lambda: simulator.run(designs, manoeuvre, models=("active",)), 2)
+    out["batch_designs"] = batch
+    out["batch_1core_ms"] = 1e3 * one
+    out[f"batch_{threads}cores_ms"] = 1e3 * two
+    out["batch_speedup_2cores"] = one / two
+    out["batch_ms_per_design"] = 1e3 * two / batch
+    progress(f"memory of a batch of {batch} on the 34-s manoeuvre ...")
+    third = load_study(THIRD_GEAR)
+    sim3, spec3 = _simulator(third)
+    tracemalloc.start()
+    sim3.run(designs, spec3.manoeuvre)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    out["batch64_34s_peak_mib"] = peak / 2**20
+    return out

@@ -1,0 +1,222 @@
+"""Measured record: the flywheel rotation θ1(t) of a test drive, read from a CSV file.
+
+The paper drives the model with the measured flywheel motion; its sensors
+sampled the flywheel speed at a variable rate, so the record may be sampled
+non-uniformly.  The record is split into a mean rotation φ (what a low-pass
+filter at ``mean_cutoff_hz`` keeps: engine speed, its slow changes) and the
+oscillation θ1 − φ (the engine orders), as the model's inputs require.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy.interpolate import BSpline, make_interp_spline
+from scipy.signal import butter, sosfiltfilt
+
+from pipeline.manoeuvres.base import FlywheelMotion, Manoeuvre, fade_in
+from pipeline.manoeuvres.run_up import RPM
+
+#: Columns a record may give the flywheel motion in, and their factor to SI (rad/s or rad).
+FLYWHEEL_COLUMNS = {"flywheel_speed_rad_s": 1.0, "flywheel_speed_rpm": RPM, "flywheel_angle_rad": 1.0}
+MIN_SAMPLES = 8  # a quintic interpolating spline needs 6; a record needs a few more to be one
+MIN_GRID = 64  # fewest points of the uniform grid φ is filtered on
+SPLINE_DEGREE = 5  # interpolants of θ1 and φ: smooth enough that the 4th-order integrator keeps its order
+FILTER_ORDER = 4  # Butterworth order of the mean filter (run forwards and backwards: 8th-order roll-off)
+DETREND_DEGREE = 3  # of the polynomial fit taken out of θ1 before filtering
+EDGE_DEGREE = 3  # of the local fit of the mean at each record end
+EDGE_WINDOW_PERIODS = 1.5  # span of that fit, in periods of the cutoff frequency
+PAD_PERIODS = 3.0  # length of the continuation past each end, likewise
+TIME_TOLERANCE_S = 1e-6  # how far outside [0, duration_s] the record may still be evaluated
+
+
+@dataclass(frozen=True, eq=False)
+class MeasuredRecord(Manoeuvre):
+    """Flywheel rotation θ1 (rad) sampled at the times ``time_s`` (s), possibly non-uniformly.
+
+    The times are shifted so that the record starts at 0; ``duration_s`` is
+    the span of the record.  How the record is split (done once, cached):
+
+    1. θ1 is interpolated over the raw samples by a quintic spline, which gives
+       θ1 and θ̇1 at any time.
+    2. The spline is resampled on a uniform grid (at the median sample
+       spacing) and a cubic polynomial fit taken out.  The rest is continued
+       past each end by a curvature-corrected odd reflection about a zero of
+       the oscillation near that end (see ``_reflection``), low-passed with
+       a zero-phase Butterworth filter (``sosfiltfilt``) at
+       ``mean_cutoff_hz``, and the polynomial put back: φ on the grid.  The
+       filter's own padding, an odd reflection about the end sample, would
+       add the oscillation's end value as an offset and so put an error of
+       the oscillation's size into φ near the ends; this continuation costs
+       a small fraction of that.
+    3. φ is interpolated over the grid by a quintic spline, which gives φ, φ̇
+       and φ̈ at any time; the oscillation is θ1 − φ and its rate θ̇1 − φ̇.
+    4. The oscillation is faded in over ``fade_in_s`` (as in RunUp) so that a
+       measured start does not ring the lightly damped 1-2 Hz modes.
+
+    The cutoff must lie well above the mean's own content (the 1-2 Hz
+    shuffle of the speed) and well below the lowest engine order: orders
+    near or below it (e.g. half orders at idle) end up partly in φ.  Within
+    about a cutoff period of the record's ends φ is less accurate than in
+    the middle.
+    """
+
+    name: str
+    time_s: np.ndarray = field(repr=False)
+    angle_rad: np.ndarray = field(repr=False)
+    mean_cutoff_hz: float = 5.0
+    fade_in_s: float = 0.2
+    duration_s: float = field(init=False)
+
+    def __post_init__(self):
+        t = np.array(self.time_s, dtype=float)
+        theta = np.array(self.angle_rad, dtype=float)
+        if t.ndim != 1 or theta.shape != t.shape:
+            raise ValueError(f"record time_s and angle_rad must be 1-D arrays of one length, "
+                             f"got shapes {t.shape} and {theta.shape}")
+        if t.size < MIN_SAMPLES:
+            raise ValueError(f"record needs at least {MIN_SAMPLES} samples, got {t.size}")
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(theta))):
+            raise ValueError("record time_s and angle_rad must be finite")
+        if not np.all(np.diff(t) > 0):
+            raise ValueError("record time_s must be strictly increasing")
+        t = t - t[0]
+        for a in (t, theta):
+            a.flags.writeable = False
+        object.__setattr__(self, "time_s", t)
+        object.__setattr__(self, "angle_rad", theta)
+        object.__setattr__(self, "duration_s", float(t[-1]))
+        nyquist_hz = 0.5 / float(np.median(np.diff(t)))
+        if not (np.isfinite(self.mean_cutoff_hz) and 0 < self.mean_cutoff_hz < nyquist_hz):
+            raise ValueError(f"record mean_cutoff_hz must lie in (0, {nyquist_hz:g}) Hz "
+                             f"(half the median sampling rate), got {self.mean_cutoff_hz!r}")
+        if not (np.isfinite(self.fade_in_s) and 0 <= self.fade_in_s < self.duration_s):
+            raise ValueError(f"record fade_in_s must lie in [0, duration_s = {self.duration_s:g}), "
+                             f"got {self.fade_in_s!r}")
+        angle = make_interp_spline(t, theta, k=SPLINE_DEGREE)
+        object.__setattr__(self, "_angle", angle)
+        object.__setattr__(self, "_speed", angle.derivative())
+        object.__setattr__(self, "_mean", self._mean_spline(angle))
+
+    def _mean_spline(self, angle: BSpline) -> BSpline:
+        """Interpolating spline of the mean rotation φ (steps 2-3 of the class docstring)."""
+        n = max(MIN_GRID, int(np.ceil(self.duration_s / float(np.median(np.diff(self.time_s))))) + 1)
+        grid = np.linspace(0.0, self.duration_s, n)
+        h = grid[1]
+        trend = np.polynomial.Polynomial.fit(grid, angle(grid), DETREND_DEGREE)
+
+        def rest(t):
+            return angle(t) - trend(t)
+
+        pad = min(n - 1, int(np.ceil(PAD_PERIODS / (self.mean_cutoff_hz * h))))
+        window = min(n // 2, max(2 * EDGE_DEGREE, int(np.ceil(EDGE_WINDOW_PERIODS / (self.mean_cutoff_hz * h)))))
+        start, start_curvature = _reflection(grid[:window], rest(grid[:window]))
+        end, end_curvature = _reflection(grid[::-1][:window], rest(grid[::-1][:window]))
+        times = np.concatenate([-h * np.arange(pad, 0, -1), grid, grid[-1] + h * np.arange(1, pad + 1)])
+        values = rest(times)
+        for centre, curvature, beyond in ((start, start_curvature, times < start),
+                                          (end, end_curvature, times > end)):
+            mirrored = np.clip(2.0 * centre - times[beyond], 0.0, self.duration_s)
+            values[beyond] = (2.0 * rest(centre) - rest(mirrored)
+                              + curvature * (times[beyond] - centre) ** 2)
+        sos = butter(FILTER_ORDER, self.mean_cutoff_hz, fs=1.0 / h, output="sos")
+        mean = sosfiltfilt(sos, values, padtype=None)[pad:pad + n]
+        return make_interp_spline(grid, trend(grid) + mean, k=SPLINE_DEGREE)
+
+    def flywheel(self, time_s: np.ndarray) -> FlywheelMotion:
+        t = np.asarray(time_s, dtype=float)
+        if t.size and (t.min() < -TIME_TOLERANCE_S or t.max() > self.duration_s + TIME_TOLERANCE_S):
+            raise ValueError(f"record {self.name!r} spans [0, {self.duration_s:g}] s, "
+                             f"asked for [{t.min():g}, {t.max():g}] s")
+        phi = self._mean(t)
+        phi_dot = self._mean(t, 1)
+        phi_ddot = self._mean(t, 2)
+        osc = self._angle(t) - phi
+        osc_dot = self._speed(t) - phi_dot
+        ramp, ramp_dot = fade_in(t, self.fade_in_s)
+        return FlywheelMotion(t, phi, phi_dot, phi_ddot, ramp * osc, ramp_dot * osc + ramp * osc_dot)
+
+    @classmethod
+    def from_csv(cls, path: str | Path, name: str | None = None, mean_cutoff_hz: float = 5.0,
+                 fade_in_s: float = 0.2, time_column: str = "time_s") -> MeasuredRecord:
+        """Read a record: ``time_column`` (s) and one of FLYWHEEL_COLUMNS.
+
+        A speed (rad/s or rpm) is integrated to the angle exactly through its
+        quintic interpolating spline over the (non-uniform) sample times,
+        which is more accurate than the trapezoid rule at the engine-order
+        frequencies.  Other columns are ignored.  Every problem is a
+        one-line ValueError naming the file and the column.
+        """
+        path = Path(path)
+        try:
+            frame = pd.read_csv(path, skipinitialspace=True)
+        except FileNotFoundError:
+            raise ValueError(f"{path}: file not found") from None
+        except IsADirectoryError:
+            raise ValueError(f"{path}: is a directory, expected a CSV file") from None
+        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+            raise ValueError(f"{path}: malformed CSV: {' '.join(str(exc).split())}") from None
+        frame.columns = [str(c).strip() for c in frame.columns]
+        found = ", ".join(frame.columns) or "none"
+        if time_column not in frame.columns:
+            raise ValueError(f"{path}: missing column {time_column!r} (found: {found})")
+        given = [c for c in FLYWHEEL_COLUMNS if c in frame.columns]
+        if len(given) != 1:
+            problem = "no flywheel column" if not given else f"ambiguous flywheel columns {given}"
+            raise ValueError(f"{path}: {problem}: give exactly one of {', '.join(FLYWHEEL_COLUMNS)} "
+                             f"(found: {found})")
+        column = given[0]
+        t, values = (_column(frame, c, path) for c in (time_column, column))
+        if t.size < MIN_SAMPLES:
+            raise ValueError(f"{path}: column {time_column!r} has {t.size} samples, need at least {MIN_SAMPLES}")
+        bad = np.flatnonzero(np.diff(t) <= 0)
+        if bad.size:
+            raise ValueError(f"{path}: column {time_column!r} is not strictly increasing at line {bad[0] + 3} "
+                             f"({t[bad[0]]!r} then {t[bad[0] + 1]!r})")
+        values = values * FLYWHEEL_COLUMNS[column]
+        if column == "flywheel_angle_rad":
+            angle = values
+        else:
+            speed = make_interp_spline(t, values, k=SPLINE_DEGREE)
+            angle = speed.antiderivative()(t)
+        try:
+            return cls(name if name is not None else path.stem, t, angle, mean_cutoff_hz, fade_in_s)
+        except ValueError as exc:
+            raise ValueError(f"{path}: {exc}") from None
+
+
+def _column(frame: pd.DataFrame, column: str, path: Path) -> np.ndarray:
+    """A column as finite floats, or a ValueError naming the first bad line (header = line 1)."""
+    values = pd.to_numeric(frame[column], errors="coerce").to_numpy(dtype=float)
+    bad = np.flatnonzero(~np.isfinite(values))
+    if bad.size:
+        raw = frame[column].iloc[bad[0]]
+        raise ValueError(f"{path}: column {column!r} has a non-finite or non-numeric value {raw!r} "
+                         f"at line {bad[0] + 2}")
+    return values
+
+
+def _reflection(time_s: np.ndarray, rest: np.ndarray) -> tuple[float, float]:
+    """Near a record end: the time t* to reflect the record about, and the curvature there.
+
+    ``time_s`` run inwards from the end; ``rest`` is r = θ1 − trend there.
+    Past t*, r is continued by 2·r(t*) − r(2t* − t) + q̈(t*)·(t − t*)², q
+    the slow part of r: this keeps q's value, slope, curvature and third
+    derivative, and, t* being a zero of the oscillation r − q, continues the
+    oscillation without an offset or a kink.  q is a cubic least-squares fit
+    over the window with weights sin⁴ vanishing smoothly at both window ends,
+    so that the oscillation leaks almost nothing into it.  t* falls back to
+    the end itself if the oscillation has no zero in the window's first half.
+    """
+    s = time_s - time_s[0]
+    root_weight = np.sin(np.pi * np.arange(s.size) / s.size) ** 2
+    mean = np.polynomial.Polynomial(np.polynomial.polynomial.polyfit(s, rest, EDGE_DEGREE, w=root_weight))
+    osc = (rest - mean(s))[: s.size // 2]
+    crossing = np.flatnonzero(osc[:-1] * osc[1:] <= 0)
+    i = crossing[0] if crossing.size else 0
+    share = osc[i] / (osc[i] - osc[i + 1]) if crossing.size and osc[i] != osc[i + 1] else 0.0
+    centre = s[i] + share * (s[i + 1] - s[i])
+    return float(time_s[0] + centre), float(mean.deriv(2)(centre))
