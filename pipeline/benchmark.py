@@ -105,4 +105,52 @@ def run(repeats: int = 5, reference: bool = True, batch: int = 64, progress=prin
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     out["batch64_34s_peak_mib"] = peak / 2**20
+    out.update(scoring_figures(repeats, batch, progress, simulator, spec, design, designs))
+    return out
+
+
+def scoring_figures(repeats: int = 5, batch: int = 64, progress=print, simulator=None, spec=None,
+                    design=None, designs=None) -> dict:
+    """Cost of scoring (pipeline.scoring) against the simulation it scores, on the 8-s manoeuvre.
+
+    One design: simulating both models on one core against scoring them
+    (both methods; "cold" builds the estimator's per-manoeuvre operator
+    first, "warm" reuses it as an Evaluator does between trials).  A batch:
+    simulating ``batch`` designs on all cores against scoring them in one
+    call.  scoring_fraction is the worst ratio of scoring to simulation time
+    (target ≤ 0.1).  Times in ms.
+    """
+    from pipeline.scoring import ScoringSettings, estimator_for, score_simulation
+
+    if simulator is None:
+        study = load_study(FIRST_GEAR)
+        simulator, spec = _simulator(study)
+    design = design or load_design(PAPER_DESIGN)
+    designs = designs or random_designs(batch)
+    manoeuvre = spec.manoeuvre
+    threads = numba.get_num_threads()
+    progress(f"scoring against simulation, one design and a batch of {len(designs)} ...")
+    numba.set_num_threads(1)
+    try:
+        one = simulator.run(design, manoeuvre)
+        sim_one = _best_time(lambda: simulator.run(design, manoeuvre), repeats)
+    finally:
+        numba.set_num_threads(threads)
+    t0 = time.perf_counter()
+    many = simulator.run(designs, manoeuvre)
+    sim_batch = time.perf_counter() - t0
+    out: dict = {"scoring_simulate_one_ms": 1e3 * sim_one, f"scoring_simulate_batch_{threads}cores_ms": 1e3 * sim_batch}
+    worst = 0.0
+    for method in ("eq18_welch", "order_tracking"):
+        settings = ScoringSettings(method=method)
+        cold = _best_time(lambda: score_simulation(one, settings, estimator_for(settings)), repeats)
+        estimator = estimator_for(settings)
+        score_simulation(one, settings, estimator)
+        warm = _best_time(lambda: score_simulation(one, settings, estimator), repeats)
+        in_batch = _best_time(lambda: score_simulation(many, settings, estimator), repeats)
+        out[f"scoring_{method}_one_cold_ms"] = 1e3 * cold
+        out[f"scoring_{method}_one_warm_ms"] = 1e3 * warm
+        out[f"scoring_{method}_batch_ms"] = 1e3 * in_batch
+        worst = max(worst, cold / sim_one, in_batch / sim_batch)
+    out["scoring_fraction"] = worst
     return out

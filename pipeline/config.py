@@ -6,6 +6,7 @@ file and the key, so the CLI can print it without a traceback.
 
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,10 +35,63 @@ class ConfigError(ValueError):
 class SolverSettings:
     """[solver]: integration step (s), output rate (Hz), Adams order, NES travel limit (rad)."""
 
-    dt_s: float = 1e-4
+    dt_s: float = 1.0 / 6000.0
     fs_hz: float = 2000.0
-    order: int = 8
+    order: int = 12
     nes_travel_limit_rad: float = 3.141592653589793
+
+
+SCORING_METHODS = ("eq18_welch", "order_tracking")
+
+
+@dataclass(frozen=True)
+class ScoringSettings:
+    """[scoring]: how a design is scored (pipeline.scoring; paper Eq. 18, Fig. 5).
+
+    method: "eq18_welch" (the paper's A = sqrt(P·f) from Welch PSDs) or
+    "order_tracking" (the true order amplitude, rad/s²); order: the engine
+    order scored (1.5 EO for a 3-cylinder 4-stroke); window_s: Eq. 18's
+    analysis window along the run-up (s), overlap: fraction by which
+    consecutive windows overlap, segment_s: Welch sub-segment within a window
+    (s, Hann, 50 % overlap); revolutions: order tracking's Hann window in
+    crankshaft revolutions, resolution_hz: its frequency grid (Hz); band_hz:
+    (lo, hi) band of AEAR (Hz; default the manoeuvre's whole order-frequency
+    range); margin: fractional reduction the active amplitude must reach to
+    count as effective; inertia_limit_percent: limit on the total NES inertia
+    (% of J3, the paper's 15 %).
+    """
+
+    method: str = "eq18_welch"
+    order: float = 1.5
+    window_s: float = 0.25
+    overlap: float = 0.5
+    segment_s: float = 0.125
+    revolutions: float = 8.0
+    resolution_hz: float = 1.0
+    band_hz: tuple[float, float] | None = None
+    margin: float = 0.1
+    inertia_limit_percent: float = 15.0
+
+    def __post_init__(self):
+        if self.method not in SCORING_METHODS:
+            raise ValueError(f"key 'method' must be one of {', '.join(map(repr, SCORING_METHODS))}, "
+                             f"got {self.method!r}")
+        for key in ("order", "window_s", "segment_s", "revolutions", "resolution_hz", "inertia_limit_percent"):
+            value = getattr(self, key)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"key {key!r} must be positive, got {value!r}")
+        for key in ("overlap", "margin"):
+            value = getattr(self, key)
+            if not (math.isfinite(value) and 0 <= value < 1):
+                raise ValueError(f"key {key!r} must lie in [0, 1), got {value!r}")
+        if self.segment_s > self.window_s:
+            raise ValueError(f"key 'segment_s' ({self.segment_s:g} s) must not exceed "
+                             f"'window_s' ({self.window_s:g} s)")
+        if self.band_hz is not None:
+            band = tuple(self.band_hz)
+            if not (len(band) == 2 and all(math.isfinite(b) for b in band) and 0 <= band[0] < band[1]):
+                raise ValueError(f"key 'band_hz' must be [lo, hi] with 0 <= lo < hi (Hz), got {list(band)!r}")
+            object.__setattr__(self, "band_hz", (float(band[0]), float(band[1])))
 
 
 @dataclass(frozen=True)
@@ -57,6 +111,7 @@ class Study:
     solver: SolverSettings
     design: Design | None
     raw: dict = field(repr=False)  # the parsed TOML, for the later stages' sections
+    scoring: ScoringSettings = ScoringSettings()
 
     def manoeuvre(self, name: str | None = None) -> ManoeuvreSpec:
         if name is None:
@@ -238,7 +293,27 @@ def manoeuvre_from_table(table: dict, where: str, base: Path, default_drivetrain
 # -- studies ---------------------------------------------------------------
 
 #: Top-level sections a study may hold; later stages register theirs.
-STUDY_SECTIONS: set[str] = {"study", "drivetrain", "manoeuvre", "solver"}
+STUDY_SECTIONS: set[str] = {"study", "drivetrain", "manoeuvre", "solver", "scoring"}
+
+
+def scoring_from_table(table, where: str) -> ScoringSettings:
+    """A [scoring] table (every key optional, see ScoringSettings), validated strictly."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where}: must be a table")
+    _check_keys(table, tuple(ScoringSettings.__dataclass_fields__), where)
+    values = {}
+    for key, value in table.items():
+        if key == "method":
+            if not isinstance(value, str):
+                raise ConfigError(f"{where}: key 'method' must be a string, got {value!r}")
+            values[key] = value
+        elif key == "band_hz":
+            if not isinstance(value, list) or len(value) != 2:
+                raise ConfigError(f"{where}: key 'band_hz' must be [lo, hi] in Hz, got {value!r}")
+            values[key] = tuple(_number({key: v}, key, where) for v in value)
+        else:
+            values[key] = _number(table, key, where)
+    return _build(ScoringSettings, where, **values)
 
 
 def load_study(path: str | Path) -> Study:
@@ -273,5 +348,6 @@ def load_study(path: str | Path) -> Study:
         solver_values["order"] = int(solver_values["order"])
     solver = SolverSettings(**solver_values)
     design = load_design(_resolve(base, head["design"], f"{where} [study]", "design")) if "design" in head else None
-    return Study(str(head["name"]), path, drivetrain, specs, solver, design, raw)
+    scoring = scoring_from_table(raw.get("scoring", {}), f"{where} [scoring]")
+    return Study(str(head["name"]), path, drivetrain, specs, solver, design, raw, scoring)
 

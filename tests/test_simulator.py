@@ -69,7 +69,7 @@ def test_matches_scipy_reference(drivetrain, design, run_up, model):
 
 #: Halvings whose finer difference is below this are left out of the order
 #: estimate: the start-up and round-off floor of the differences is ~1e-10.
-ORDER_FLOOR = 1e-7
+ORDER_FLOOR = 1e-9
 
 
 @pytest.mark.parametrize("model", MODELS)
@@ -80,13 +80,16 @@ def test_self_convergence_order(drivetrain, design, run_up, model):
     step must resolve the engine order), dt = 1e-3 / 2^k, k = 0..5, the
     differences d_k = ‖a(dt_k) − a(dt_k+1)‖ / ‖a‖ shrink at the scheme's order;
     the order is read at the finest halving still well above the floor.
-    Measured: ETDRK4 (first integrator) 3.97; exponential Adams (order 8) 7.1.
+    Measured: ETDRK4 (first integrator) 3.97; exponential Adams order 8: 7.1,
+    order 12 (the default): 11.0.
+    Each run's output is at every step; all are compared on the 1 kHz samples.
     """
     fast = dataclasses.replace(run_up, start_rpm=4000.0, end_rpm=6000.0)
     steps = [1e-3 / 2**k for k in range(6)]
-    runs = [Simulator(drivetrain, h, 1000.0).run(design, fast, models=(model,)) for h in steps]
+    # Output at every step (the locked model is stepped at the output interval), compared at 1 kHz.
+    runs = [Simulator(drivetrain, h, 1.0 / h).run(design, fast, models=(model,)) for h in steps]
     assert all(r.responses[model].ok[0] for r in runs)
-    a = [r.accel(model)[0] for r in runs]
+    a = [r.accel(model)[0][:: 2**k] for k, r in enumerate(runs)]
     scale = np.linalg.norm(a[-1])
     d = np.array([np.linalg.norm(a[k] - a[k + 1]) / scale for k in range(len(a) - 1)])
     assert np.all(np.diff(d) < 0), d
@@ -114,12 +117,13 @@ def test_active_converges_to_locked_as_kn_grows(drivetrain, design, run_up):
       gearbox angle      2.4e-3, 3.6e-4, 8.1e-5, 1.9e-5
       max |Δ| per ×100 in kn shrinks ×5.1, 5.3, 5.0 (NES1), ×5.4, 5.0, 4.9 (NES2)
     (kn × 1e8 exceeds the explicit treatment's stability at this dt and is
-    flagged; the chaotic rattle makes the full-band figures vary by ~10 %
+    flagged, and so does kn × 1e6 at the default order 12; the chaotic rattle makes the full-band figures vary by ~10 %
     with dt.)
     """
     factors = (1.0, 1e2, 1e4, 1e6)
     designs = [scaled(design, f) for f in factors]
-    result = Simulator(drivetrain, DT, FS).run(designs, run_up, keep_states=True)
+    # kn × 1e6 (1e12 N·m/rad³) needs the larger stability region of order 8 at this dt.
+    result = Simulator(drivetrain, DT, FS, order=8).run(designs, run_up, keep_states=True)
     active, locked = result.responses["active"], result.responses["locked"]
     assert active.ok.all() and locked.ok.all(), [active.reason(i) for i in range(len(designs))]
 

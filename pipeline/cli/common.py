@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import sys
+import threading
+from pathlib import Path
+
 from pipeline.config import ConfigError, Study, load_design, load_study
 from pipeline.model.nes import Design
 from pipeline.solvers import Simulator
@@ -34,4 +38,46 @@ def simulator_for(study: Study, drivetrain, fs_hz: float | None = None) -> Simul
         raise ConfigError(f"{where}: {exc}") from None
 
 
-__all__ = ["UsageError", "add_study_argument", "load_study", "simulator_for", "study_design"]
+class DelayedProgress:
+    """Progress messages on stderr, each shown only if its step lasts longer than ``delay_s``.
+
+    Call it with a step's message when the step starts; the next call (or
+    leaving the ``with`` block) ends the step.
+    """
+
+    def __init__(self, delay_s: float = 1.0, stream=None):
+        self.delay_s = delay_s
+        self.stream = stream
+        self._timer: threading.Timer | None = None
+
+    def __call__(self, message: str) -> None:
+        self.done()
+        self._timer = threading.Timer(self.delay_s, self._show, (message,))
+        self._timer.daemon = True
+        self._timer.start()
+
+    def _show(self, message: str) -> None:
+        print(message, file=self.stream or sys.stderr, flush=True)
+
+    def done(self) -> None:
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.done()
+
+
+def check_output_folder(option: str, path: str | None) -> None:
+    """A file to be written must have an existing folder (checked before any work is done)."""
+    if path is not None:
+        folder = Path(path).resolve().parent
+        if not folder.is_dir():
+            raise UsageError(f"{option} {path}: folder {folder} does not exist")
+
+
+__all__ = ["DelayedProgress", "UsageError", "add_study_argument", "check_output_folder", "load_study",
+           "simulator_for", "study_design"]

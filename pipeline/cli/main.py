@@ -5,12 +5,12 @@ from __future__ import annotations
 import argparse
 import sys
 
-from pipeline.cli import bench, calibrate, modes, simulate
+from pipeline.cli import bench, calibrate, evaluate, modes, simulate
 from pipeline.cli.common import UsageError
 from pipeline.config import ConfigError
 from pipeline.solvers import SimulationError
 
-COMMANDS = (modes, simulate, calibrate, bench)
+COMMANDS = (modes, simulate, calibrate, evaluate, bench)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -2,12 +2,10 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pandas as pd
 
-from pipeline.cli.common import UsageError, add_study_argument, load_study, simulator_for, study_design
+from pipeline.cli.common import add_study_argument, check_output_folder, load_study, simulator_for, study_design
 from pipeline.solvers import SimulationError
 
 
@@ -42,9 +40,7 @@ def time_series(result, design_index: int = 0) -> pd.DataFrame:
 
 
 def run(args) -> int:
-    out_dir = Path(args.out).resolve().parent
-    if not out_dir.is_dir():
-        raise UsageError(f"--out {args.out}: folder {out_dir} does not exist")
+    check_output_folder("--out", args.out)
     study = load_study(args.study)
     spec = study.manoeuvre(args.manoeuvre)
     design = study_design(study, args.design)

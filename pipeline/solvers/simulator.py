@@ -14,6 +14,7 @@ from pipeline.solvers import kernels
 from pipeline.solvers.discretise import DiscretisationError, ModalDiscretisation, discretise
 
 MODELS = ("locked", "active")
+DEFAULT_DT_S = 1.0 / 6000.0
 STATUS_TEXT = {kernels.OK: "ok", kernels.NON_FINITE: "non-finite state", kernels.DIVERGED: "NES travel limit exceeded"}
 
 
@@ -66,14 +67,15 @@ class Simulator:
 
     The scheme (see discretise.py and kernels.py) is an exponential
     Adams predictor-corrector of order ``order`` in the modal coordinates of
-    each model's linear part.  dt_s: integration step (s); fs_hz: output
-    sampling rate (Hz), a whole fraction of 1/dt_s; nes_travel_limit_rad: a
+    each model's linear part.  dt_s: integration step of the active model
+    (s); the locked model, linear, is stepped at the output interval 1/fs_hz,
+    which must be a whole multiple of dt_s; nes_travel_limit_rad: a
     design whose NES-clutch relative angle exceeds it is stopped and flagged
     as diverged.
     """
 
-    def __init__(self, drivetrain: Drivetrain, dt_s: float = 1e-4, fs_hz: float = 2000.0,
-                 nes_travel_limit_rad: float = np.pi, order: int = 8):
+    def __init__(self, drivetrain: Drivetrain, dt_s: float = DEFAULT_DT_S, fs_hz: float = 2000.0,
+                 nes_travel_limit_rad: float = np.pi, order: int = 12):
         if not (dt_s > 0 and fs_hz > 0):
             raise ValueError("dt_s and fs_hz must be positive")
         decimation = 1.0 / (fs_hz * dt_s)
@@ -81,8 +83,8 @@ class Simulator:
             raise ValueError(f"1/(fs_hz·dt_s) must be a whole number ≥ 1, got {decimation:g}")
         if not nes_travel_limit_rad > 0:
             raise ValueError("nes_travel_limit_rad must be positive")
-        if not 1 <= int(order) <= 12:
-            raise ValueError(f"order must be a whole number from 1 to 12, got {order!r}")
+        if not (float(order).is_integer() and 1 <= order <= 16):
+            raise ValueError(f"order must be a whole number from 1 to 16, got {order!r}")
         self.order = int(order)
         self.drivetrain = drivetrain
         self.dt_s = float(dt_s)
@@ -131,10 +133,15 @@ class Simulator:
                 raise SimulationError(f"unknown model {model!r}: expected one of {', '.join(MODELS)}")
             build = locked_system if model == "locked" else active_system
             systems = [build(self.drivetrain, d) for d in designs]
-            result.responses[model] = self._integrate(systems, u, loads0, flywheel, keep_states)
+            if model == "locked":  # linear: stepped exactly at the output interval
+                step_u, step_s, decimation = np.ascontiguousarray(u[:: self.decimation]), 1.0 / self.fs_hz, 1
+            else:
+                step_u, step_s, decimation = u, self.dt_s, self.decimation
+            result.responses[model] = self._integrate(systems, step_u, step_s, decimation, loads0, flywheel,
+                                                      keep_states)
         return result
 
-    def _integrate(self, systems, u, loads0, flywheel, keep_states) -> ModelResponse:
+    def _integrate(self, systems, u, step_s, decimation, loads0, flywheel, keep_states) -> ModelResponse:
         n_nes = {s.kn.size for s in systems}
         if len(n_nes) != 1:
             raise SimulationError("all designs of a batch must have the same number of NESs")
@@ -144,7 +151,7 @@ class Simulator:
             key = (s.kind, s.mass.tobytes(), s.damping.tobytes())
             if key not in cache:
                 try:
-                    cache[key] = discretise(s, self.dt_s, self.order)
+                    cache[key] = discretise(s, step_s, self.order)
                 except DiscretisationError as exc:
                     raise SimulationError(str(exc)) from None
             discs.append(cache[key])
@@ -171,7 +178,7 @@ class Simulator:
                                 *split("input_modal", transpose=True), *split("nes_rows"), kn,
                                 *split("accel_row"), stacked("accel_input"), *split("reconstruct"),
                                 np.ascontiguousarray(eta0.real), np.ascontiguousarray(eta0.imag), u,
-                                self.decimation, self.nes_travel_limit_rad, acc, states, keep_states, status, stop)
+                                decimation, self.nes_travel_limit_rad, acc, states, keep_states, status, stop)
         eta1 = systems[0].eta1
         gearbox = eta1 * acc + flywheel.mean_accel_rad_s2  # θ̈3 = η1·ẍ4 + φ̈ (η1·r4 = 1)
         stop_time = flywheel.time_s[np.clip(stop, 0, n_out - 1)]  # where the failure was seen

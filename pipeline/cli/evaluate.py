@@ -1,0 +1,109 @@
+"""``nes evaluate``: score a design on a study's manoeuvres (order amplitude, AEAR, effective bands).
+
+Per manoeuvre: AEAR (Fig. 5) over the band, the bands where the active
+order amplitude is below the locked one by more than the margin, and the
+peak amplitudes; the design's total NES inertia against the study's limit.
+--each adds every NES alone (Fig. 6a, 6b) beside all of them (Fig. 7).
+Exit status 1 if a simulation failed (the reason is reported), 2 on bad input.
+"""
+
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+
+from pipeline.cli.common import (DelayedProgress, add_study_argument, check_output_folder, load_study,
+                                 study_design)
+from pipeline.scoring import AEAR_UNITS, DesignScore, Evaluator, amplitude_units
+
+
+def register(sub) -> None:
+    p = sub.add_parser("evaluate", help="score a design: order amplitude locked vs active, AEAR, effective bands",
+                       description="Simulate a design on the study's manoeuvres, locked and active, and score "
+                                   "it with the study's [scoring] settings (paper Eq. 18, Fig. 5).")
+    add_study_argument(p)
+    p.add_argument("--design", metavar="DESIGN.toml", help="NES design (default: the study's)")
+    p.add_argument("--manoeuvre", metavar="NAME", action="append",
+                   help="score only this manoeuvre (repeatable; default: all of the study's)")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p.add_argument("--plot", metavar="FILE.png", help="write the locked and active spectra, AEAR shaded")
+    p.add_argument("--curves", metavar="FILE.csv", help="write the locked and active curves")
+    p.add_argument("--each", action="store_true", help="also each NES alone (Fig. 6a, 6b) beside all together")
+    p.set_defaults(func=run)
+
+
+def _variant_label(score: DesignScore, whole: DesignScore) -> str:
+    if score is whole:
+        return "all" if len(whole.design.nes) > 1 else "NES1"
+    return score.design.name.rsplit("[", 1)[-1].rstrip("]")
+
+
+def _panel_title(label: str, n_nes: int, manoeuvre: str) -> str:
+    text = {"all": "both NESs" if n_nes == 2 else "all NESs"}.get(label, f"{label} alone")
+    return f"{manoeuvre}: {text}"
+
+
+def _bands_text(bands) -> str:
+    return ", ".join(f"{lo:.1f}-{hi:.1f}" for lo, hi in bands) or "none"
+
+
+def run(args) -> int:
+    check_output_folder("--plot", args.plot)
+    check_output_folder("--curves", args.curves)
+    study = load_study(args.study)
+    design = study_design(study, args.design)
+    settings = study.scoring
+    evaluator = Evaluator(study, manoeuvres=args.manoeuvre)
+    variants = [design.only(i) for i in range(len(design.nes))] if args.each and len(design.nes) > 1 else []
+    with DelayedProgress() as progress:
+        scores = evaluator.evaluate([*variants, design], progress)
+    whole, each = scores[-1], scores[:-1]
+    ordered = [*each, whole]  # the paper's order: NES1, NES2, both (Fig. 6a, 6b, 7)
+    units = amplitude_units(settings)
+
+    if args.json:
+        out = {"study": study.name, "design": design.name, "method": settings.method, "order": settings.order,
+               "amplitude_units": units, "aear_units": AEAR_UNITS, "margin": settings.margin,
+               **whole.to_dict()}
+        if args.each:
+            out["each"] = [{"nes": _variant_label(s, whole), **s.to_dict()} for s in ordered]
+        print(json.dumps(out, indent=2))
+    else:
+        verdict = "ok" if whole.inertia_ok else "EXCEEDS the limit"
+        print(f"{study.name}, design {design.name}: NES inertia {whole.inertia_percent:.3g} % of J3 "
+              f"(limit {settings.inertia_limit_percent:g} %: {verdict})")
+        print(f"order {settings.order:g} amplitude by {settings.method}, in {units}; AEAR in {AEAR_UNITS}; "
+              f"effective where active < {1 - settings.margin:.3g} x locked")
+        head = (f"{'manoeuvre':<26} {'NESs':<5} {'AEAR':>10} {'band (Hz)':>13} {'peak locked @ Hz':>17} "
+                f"{'peak active @ Hz':>17}  effective bands (Hz)")
+        print(head)
+        for i, spec in enumerate(evaluator.specs):
+            for s in ordered:
+                m = s.manoeuvres[i]
+                label = _variant_label(s, whole)
+                if not m.ok:
+                    print(f"{spec.manoeuvre.name:<26} {label:<5} simulation failed: {m.reason}")
+                    continue
+                band = f"{m.band_hz[0]:.1f}-{m.band_hz[1]:.1f}"
+                print(f"{spec.manoeuvre.name:<26} {label:<5} {m.aear:>10.4g} {band:>13} "
+                      f"{m.peak_locked:>8.4g} @ {m.peak_locked_hz:>5.1f} {m.peak_active:>8.4g} @ "
+                      f"{m.peak_active_hz:>5.1f}  {_bands_text(m.effective_bands_hz)}")
+
+    if args.curves:
+        frames = [pd.DataFrame({"design": s.design.name, "nes": _variant_label(s, whole), "manoeuvre": m.manoeuvre,
+                                "frequency_hz": m.frequency_hz, "amplitude_locked_rad_s2": m.locked,
+                                "amplitude_active_rad_s2": m.active})
+                  for s in ordered for m in s.manoeuvres if m.ok]
+        columns = ["design", "nes", "manoeuvre", "frequency_hz", "amplitude_locked_rad_s2", "amplitude_active_rad_s2"]
+        (pd.concat(frames) if frames else pd.DataFrame(columns=columns)).to_csv(args.curves, index=False,
+                                                                                 float_format="%.6g")
+    if args.plot:
+        from pipeline.scoring.plots import plot_scores  # matplotlib only when a plot is asked for
+
+        panels = [[(_panel_title(_variant_label(s, whole), len(design.nes), spec.manoeuvre.name), s.manoeuvres[i])
+                   for s in ordered] for i, spec in enumerate(evaluator.specs)]
+        plot_scores(panels, args.plot, f"order {settings.order:g} amplitude, {units}",
+                    f"order {settings.order:g} frequency (Hz)",
+                    title=f"{study.name}, design {design.name} ({settings.method})")
+    return 0 if all(s.ok for s in scores) else 1

@@ -1,0 +1,173 @@
+"""Evaluate NES designs for a study: simulate every manoeuvre, locked and active, and score them.
+
+This is the objective of every optimiser trial.  ``Evaluator(study)`` keeps a
+simulator per manoeuvre and the estimator (and so its per-manoeuvre operator)
+between calls; ``Evaluator.evaluate(designs)`` simulates a whole batch at once
+(designs grouped by their number of NESs, which a simulator batch must
+share) and scores each manoeuvre's batch in one call.  A design whose
+simulation fails (NES travel limit, non-finite state) gets a flagged score
+with the reason, never an exception.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from pipeline.cli.common import simulator_for
+from pipeline.config import ScoringSettings, Study
+from pipeline.model.nes import Design
+from pipeline.scoring.aear import aear, band_curves, effective_bands
+from pipeline.scoring.order_amplitude import Eq18Welch, OrderAmplitude, OrderTracking
+from pipeline.solvers.simulator import MODELS, SimulationResult
+
+AEAR_UNITS = "rad/s²·Hz"
+
+
+def estimator_for(settings: ScoringSettings) -> OrderAmplitude:
+    """The order-amplitude estimator a [scoring] table asks for."""
+    if settings.method == "eq18_welch":
+        return Eq18Welch(settings.order, settings.window_s, settings.overlap, settings.segment_s)
+    return OrderTracking(settings.order, settings.revolutions, settings.resolution_hz)
+
+
+def amplitude_units(settings: ScoringSettings) -> str:
+    return "rad/s² (Eq. 18: sqrt(P·f))" if settings.method == "eq18_welch" else "rad/s²"
+
+
+@dataclass
+class ManoeuvreScore:
+    """One design on one manoeuvre: AEAR (Fig. 5), effective bands, peaks, and the curves.
+
+    aear in rad/s²·Hz over band_hz (Hz); effective_bands_hz where the active
+    amplitude is below (1 − margin) of the locked one; peaks are the curves'
+    maxima inside the band and where they occur (Hz).  A failed simulation
+    has ok False, the reason, NaN figures and no curves.
+    """
+
+    manoeuvre: str
+    ok: bool = True
+    reason: str = ""
+    aear: float = math.nan
+    band_hz: tuple[float, float] | None = None
+    effective_bands_hz: list[tuple[float, float]] = field(default_factory=list)
+    peak_locked: float = math.nan
+    peak_locked_hz: float = math.nan
+    peak_active: float = math.nan
+    peak_active_hz: float = math.nan
+    frequency_hz: np.ndarray | None = field(default=None, repr=False)
+    locked: np.ndarray | None = field(default=None, repr=False)
+    active: np.ndarray | None = field(default=None, repr=False)
+
+    def to_dict(self) -> dict:
+        """JSON-ready (NaN as None), without the curves."""
+        def number(x):
+            return None if x is None or not math.isfinite(x) else float(x)
+
+        return {"name": self.manoeuvre, "ok": self.ok, "reason": self.reason or None, "aear": number(self.aear),
+                "band_hz": list(self.band_hz) if self.band_hz else None,
+                "effective_bands_hz": [list(b) for b in self.effective_bands_hz],
+                "peak_locked": number(self.peak_locked), "peak_locked_hz": number(self.peak_locked_hz),
+                "peak_active": number(self.peak_active), "peak_active_hz": number(self.peak_active_hz)}
+
+
+@dataclass
+class DesignScore:
+    """A design's scores on the study's manoeuvres and its inertia against the study's limit."""
+
+    design: Design
+    inertia_percent: float  # total NES inertia, % of J3
+    inertia_limit_percent: float
+    manoeuvres: list[ManoeuvreScore]
+
+    @property
+    def inertia_ok(self) -> bool:
+        return self.inertia_percent <= self.inertia_limit_percent
+
+    @property
+    def ok(self) -> bool:
+        """Every manoeuvre simulated without failure."""
+        return all(m.ok for m in self.manoeuvres)
+
+    @property
+    def aear(self) -> dict[str, float]:
+        return {m.manoeuvre: m.aear for m in self.manoeuvres}
+
+    def to_dict(self) -> dict:
+        return {"design": self.design.name, "inertia_percent": self.inertia_percent,
+                "inertia_limit_percent": self.inertia_limit_percent, "inertia_ok": self.inertia_ok,
+                "manoeuvres": [m.to_dict() for m in self.manoeuvres]}
+
+
+def score_simulation(result: SimulationResult, settings: ScoringSettings,
+                     estimator: OrderAmplitude | None = None) -> list[ManoeuvreScore]:
+    """Score every design of a simulated batch (both models) in one call; one ManoeuvreScore each."""
+    estimator = estimator or estimator_for(settings)
+    missing = [m for m in MODELS if m not in result.responses]
+    if missing:
+        raise ValueError(f"scoring needs both models simulated, missing {', '.join(missing)}")
+    failed = ["; ".join(f"{m} model: {result.responses[m].reason(d)}" for m in MODELS
+                        if not result.responses[m].ok[d]) for d in range(len(result.designs))]
+    good = np.array([not reason for reason in failed])
+    curves = {}
+    for model in MODELS:
+        accel = np.where(good[:, None], result.accel(model), 0.0)  # failed rows: no NaN into the batch
+        frequency, curves[model] = estimator.curves(accel, result.flywheel)
+    f, locked, active = band_curves(frequency, curves["locked"], curves["active"], settings.band_hz)
+    areas = aear(f, locked, active)
+    bands = effective_bands(f, locked, active, settings.margin)
+    scores = []
+    for d, reason in enumerate(failed):
+        name = result.manoeuvre.name
+        if reason:
+            scores.append(ManoeuvreScore(name, ok=False, reason=reason))
+            continue
+        il, ia = int(np.argmax(locked[d])), int(np.argmax(active[d]))
+        scores.append(ManoeuvreScore(name, aear=float(areas[d]), band_hz=(float(f[0]), float(f[-1])),
+                                     effective_bands_hz=bands[d], peak_locked=float(locked[d, il]),
+                                     peak_locked_hz=float(f[il]), peak_active=float(active[d, ia]),
+                                     peak_active_hz=float(f[ia]), frequency_hz=f, locked=locked[d],
+                                     active=active[d]))
+    return scores
+
+
+class Evaluator:
+    """Scores designs on a study's manoeuvres (all, or those named) with its [scoring] settings."""
+
+    def __init__(self, study: Study, settings: ScoringSettings | None = None,
+                 manoeuvres: Sequence[str] | None = None):
+        self.study = study
+        self.settings = settings or study.scoring
+        self.estimator = estimator_for(self.settings)
+        self.specs = [study.manoeuvre(n) for n in manoeuvres] if manoeuvres else list(study.manoeuvres)
+        self.simulators = [simulator_for(study, spec.drivetrain) for spec in self.specs]
+
+    def evaluate(self, designs: Design | Sequence[Design],
+                 progress: Callable[[str], None] | None = None) -> list[DesignScore]:
+        """One DesignScore per design, in order; manoeuvres in the study's order."""
+        designs = [designs] if isinstance(designs, Design) else list(designs)
+        groups: dict[int, list[int]] = {}
+        for i, design in enumerate(designs):
+            groups.setdefault(len(design.nes), []).append(i)
+        per_design: list[list[ManoeuvreScore]] = [[] for _ in designs]
+        for spec, simulator in zip(self.specs, self.simulators):
+            for indices in groups.values():
+                batch = [designs[i] for i in indices]
+                if progress:
+                    progress(f"simulating {spec.manoeuvre.name} ({spec.manoeuvre.duration_s:g} s) for "
+                             f"{len(batch)} design{'s' * (len(batch) > 1)}, locked and active ...")
+                result = simulator.run(batch, spec.manoeuvre)
+                for i, score in zip(indices, score_simulation(result, self.settings, self.estimator)):
+                    per_design[i].append(score)
+        limit = self.settings.inertia_limit_percent
+        return [DesignScore(d, d.inertia_percent, limit, scores) for d, scores in zip(designs, per_design)]
+
+
+def evaluate(study: Study, designs: Design | Sequence[Design], settings: ScoringSettings | None = None,
+             manoeuvres: Sequence[str] | None = None, progress: Callable[[str], None] | None = None
+             ) -> list[DesignScore]:
+    """Evaluate designs on a study in one call (see Evaluator)."""
+    return Evaluator(study, settings, manoeuvres).evaluate(designs, progress)
