@@ -118,7 +118,9 @@ def scoring_figures(repeats: int = 5, batch: int = 64, progress=print, simulator
     first, "warm" reuses it as an Evaluator does between trials).  A batch:
     simulating ``batch`` designs on all cores against scoring them in one
     call.  scoring_fraction is the worst ratio of scoring to simulation time
-    (target ≤ 0.1).  Times in ms.
+    in a trial (warm, one design or a batch; target ≤ 0.1), and
+    scoring_fraction_cold the same for one design with the one-off build of
+    the operator, paid once per manoeuvre.  Times in ms.
     """
     from pipeline.scoring import ScoringSettings, estimator_for, score_simulation
 
@@ -140,7 +142,7 @@ def scoring_figures(repeats: int = 5, batch: int = 64, progress=print, simulator
     many = simulator.run(designs, manoeuvre)
     sim_batch = time.perf_counter() - t0
     out: dict = {"scoring_simulate_one_ms": 1e3 * sim_one, f"scoring_simulate_batch_{threads}cores_ms": 1e3 * sim_batch}
-    worst = 0.0
+    worst = cold_worst = 0.0
     for method in ("eq18_welch", "order_tracking"):
         settings = ScoringSettings(method=method)
         cold = _best_time(lambda: score_simulation(one, settings, estimator_for(settings)), repeats)
@@ -151,6 +153,8 @@ def scoring_figures(repeats: int = 5, batch: int = 64, progress=print, simulator
         out[f"scoring_{method}_one_cold_ms"] = 1e3 * cold
         out[f"scoring_{method}_one_warm_ms"] = 1e3 * warm
         out[f"scoring_{method}_batch_ms"] = 1e3 * in_batch
-        worst = max(worst, cold / sim_one, in_batch / sim_batch)
+        worst = max(worst, warm / sim_one, in_batch / sim_batch)
+        cold_worst = max(cold_worst, cold / sim_one)
     out["scoring_fraction"] = worst
+    out["scoring_fraction_cold"] = cold_worst
     return out

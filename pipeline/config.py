@@ -293,7 +293,8 @@ def manoeuvre_from_table(table: dict, where: str, base: Path, default_drivetrain
 # -- studies ---------------------------------------------------------------
 
 #: Top-level sections a study may hold; later stages register theirs.
-STUDY_SECTIONS: set[str] = {"study", "drivetrain", "manoeuvre", "solver", "scoring"}
+STUDY_SECTIONS: set[str] = {"study", "drivetrain", "manoeuvre", "solver", "scoring",
+                             "search", "budget"}  # pipeline.optimisation.settings
 
 
 def scoring_from_table(table, where: str) -> ScoringSettings:

@@ -1,4 +1,4 @@
-"""``nes modes`` / ``nes simulate``: a bad configuration is one line on stderr and exit code 2.
+"""``nes modes`` / ``nes simulate`` / ``nes evaluate``: a bad configuration is one line on stderr and exit code 2.
 
 The bad studies are written to tmp_path from the shipped drivetrain's values
 (an inline [drivetrain] table), then broken one key at a time.
@@ -135,7 +135,7 @@ def invocation(command: str, args: list[str], tmp_path: Path) -> list[str]:
     return argv
 
 
-@pytest.mark.parametrize("command", ["modes", "simulate"])
+@pytest.mark.parametrize("command", ["modes", "simulate", "evaluate"])
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_bad_config_is_one_line_and_exit_2(tmp_path, capsys, command, case):
     args, expected = CASES[case](tmp_path)

@@ -29,7 +29,7 @@ def band_curves(frequency_hz, locked, active, band_hz=None) -> tuple[np.ndarray,
         return f, locked, active
     lo, hi = max(float(band_hz[0]), f[0]), min(float(band_hz[1]), f[-1])
     if not lo < hi:
-        raise ValueError(f"band {band_hz[0]:g}-{band_hz[1]:g} Hz lies outside the curves' "
+        raise ValueError(f"band_hz {band_hz[0]:g}-{band_hz[1]:g} Hz lies outside the curves' "
                          f"{f[0]:.4g}-{f[-1]:.4g} Hz")
     inner = (f > lo) & (f < hi)
     grid = np.concatenate([[lo], f[inner], [hi]])

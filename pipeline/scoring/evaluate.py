@@ -18,7 +18,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from pipeline.cli.common import simulator_for
-from pipeline.config import ScoringSettings, Study
+from pipeline.config import ConfigError, ScoringSettings, Study
 from pipeline.model.nes import Design
 from pipeline.scoring.aear import aear, band_curves, effective_bands
 from pipeline.scoring.order_amplitude import Eq18Welch, OrderAmplitude, OrderTracking
@@ -29,13 +29,14 @@ AEAR_UNITS = "rad/s²·Hz"
 
 def estimator_for(settings: ScoringSettings) -> OrderAmplitude:
     """The order-amplitude estimator a [scoring] table asks for."""
-    if settings.method == "eq18_welch":
+    if settings.method == Eq18Welch.method:
         return Eq18Welch(settings.order, settings.window_s, settings.overlap, settings.segment_s)
     return OrderTracking(settings.order, settings.revolutions, settings.resolution_hz)
 
 
 def amplitude_units(settings: ScoringSettings) -> str:
-    return "rad/s² (Eq. 18: sqrt(P·f))" if settings.method == "eq18_welch" else "rad/s²"
+    """Units of the order amplitude the settings' method returns."""
+    return Eq18Welch.units if settings.method == Eq18Welch.method else OrderTracking.units
 
 
 @dataclass
@@ -160,7 +161,12 @@ class Evaluator:
                     progress(f"simulating {spec.manoeuvre.name} ({spec.manoeuvre.duration_s:g} s) for "
                              f"{len(batch)} design{'s' * (len(batch) > 1)}, locked and active ...")
                 result = simulator.run(batch, spec.manoeuvre)
-                for i, score in zip(indices, score_simulation(result, self.settings, self.estimator)):
+                try:
+                    scores = score_simulation(result, self.settings, self.estimator)
+                except ValueError as exc:  # the [scoring] settings do not fit this manoeuvre
+                    raise ConfigError(f"{self.study.path} [scoring], manoeuvre {spec.manoeuvre.name!r}: "
+                                      f"{exc}") from None
+                for i, score in zip(indices, scores):
                     per_design[i].append(score)
         limit = self.settings.inertia_limit_percent
         return [DesignScore(d, d.inertia_percent, limit, scores) for d, scores in zip(designs, per_design)]

@@ -34,7 +34,7 @@ from scipy.signal import get_window
 
 from pipeline.manoeuvres.base import FlywheelMotion
 
-MIN_SEGMENT_SAMPLES = 8  # shortest Welch sub-segment (samples) that still resolves a tone
+MIN_SEGMENT_SAMPLES = 8  # fewest samples of a Welch sub-segment or a tracking window
 CACHE_SIZE = 4  # operators kept per estimator (one per manoeuvre's motion)
 
 
@@ -58,9 +58,9 @@ class _Operator:
 class OrderAmplitude(ABC):
     """Amplitude of engine order ``order`` against its frequency, for a batch of signals."""
 
-    #: [scoring] method name and a description of the amplitude's meaning
+    #: the [scoring] method name, and the units of the amplitude it returns
     method: str
-    quantity: str
+    units: str
 
     def __init__(self, order: float = 1.5):
         if not (np.isfinite(order) and order > 0):
@@ -119,8 +119,8 @@ class Eq18Welch(OrderAmplitude):
     detrended by its mean, |DFT|² averaged, one-sided density scaling
     2/(fs·Σw²)) evaluated at exactly f_i — the DFT is taken at f_i rather
     than read off the nearest bin, as Matlab's ``pwelch(x, w, nov, f, fs)``
-    does for a vector of frequencies f.  Frequencies ≥ the Nyquist rate are
-    refused.
+    does for a vector of frequencies f.  Frequencies ≥ the Nyquist frequency
+    are refused.
 
     What it measures: for a tone of amplitude a near f_i (a slow sweep),
     P_i = a²/(2·ENBW) with the window's equivalent noise bandwidth
@@ -137,7 +137,7 @@ class Eq18Welch(OrderAmplitude):
     """
 
     method = "eq18_welch"
-    quantity = "Eq. 18 amplitude sqrt(P·f)"
+    units = "rad/s² (Eq. 18: sqrt(P·f))"
 
     def __init__(self, order: float = 1.5, window_s: float = 0.25, overlap: float = 0.5,
                  segment_s: float = 0.125):
@@ -180,7 +180,7 @@ class Eq18Welch(OrderAmplitude):
         freq = self.order * np.interp(centre_s, t, motion.mean_speed_rad_s) / (2.0 * np.pi)
         if not (np.all(freq > 0) and np.all(freq < fs_hz / 2)):
             raise ValueError(f"order {self.order:g} spans {freq.min():g}..{freq.max():g} Hz: "
-                             f"it must lie in (0, {fs_hz / 2:g}) Hz (the Nyquist rate)")
+                             f"it must lie in (0, {fs_hz / 2:g}) Hz (the Nyquist frequency)")
         w = self.hann(fs_hz)
         n = np.arange(segment)
         kernel = w * np.exp(-2j * np.pi * freq[:, None] * n / fs_hz)  # (W, S)
@@ -188,8 +188,8 @@ class Eq18Welch(OrderAmplitude):
         first = (starts[:, None] + sub_step * np.arange(per_window)).ravel()  # (W·K,)
         cols = (first[:, None] + n).ravel()
         data = np.repeat(kernel, per_window, axis=0).ravel()
-        rows = np.repeat(np.arange(first.size), segment)
-        matrix = sparse.csr_matrix((data, (rows, cols)), shape=(first.size, t.size))
+        indptr = np.arange(first.size + 1) * segment  # each row: S consecutive samples
+        matrix = sparse.csr_matrix((data, cols, indptr), shape=(first.size, t.size))
         return _Operator(freq, matrix, None, per_window, scale=2.0 / (fs_hz * np.sum(w**2)))
 
     def psd(self, accel, motion: FlywheelMotion) -> tuple[np.ndarray, np.ndarray]:
@@ -223,14 +223,14 @@ class OrderTracking(OrderAmplitude):
     sidelobes below 3 % elsewhere.  With the default 8 revolutions every other
     half order (m − o a multiple of 0.5), the image at −o (2·o apart) and any
     slow content are rejected; a constant-amplitude chirp a·cos(o·φ + ψ) is
-    returned as a to within the sampling error (~1e-5).  Grid points whose
+    returned as a to within the sampling error (~1e-6).  Grid points whose
     window would leave the record are dropped, which trims the band by half
     a window at each end.  The order frequency must rise strictly through
     the record (a run-up).
     """
 
     method = "order_tracking"
-    quantity = "order amplitude"
+    units = "rad/s²"
 
     def __init__(self, order: float = 1.5, revolutions: float = 8.0, resolution_hz: float = 1.0):
         super().__init__(order)
@@ -245,7 +245,8 @@ class OrderTracking(OrderAmplitude):
             raise ValueError("order tracking needs a run-up: the order frequency must rise strictly "
                              "through the record")
         if f[-1] >= fs_hz / 2:
-            raise ValueError(f"order {self.order:g} reaches {f[-1]:g} Hz, beyond the Nyquist rate {fs_hz / 2:g} Hz")
+            raise ValueError(f"order {self.order:g} reaches {f[-1]:g} Hz, beyond the Nyquist frequency "
+                             f"{fs_hz / 2:g} Hz")
         half = np.pi * self.revolutions
         inside = (phi - phi[0] >= half) & (phi[-1] - phi >= half)
         if not inside.any():
@@ -260,12 +261,16 @@ class OrderTracking(OrderAmplitude):
         first = np.searchsorted(phi, centre - half, side="right")
         stop = np.searchsorted(phi, centre + half, side="left")
         counts = stop - first
+        if counts.min() < MIN_SEGMENT_SAMPLES:
+            raise ValueError(f"a tracking window of {self.revolutions:g} revolutions holds only {counts.min()} "
+                             f"samples at {fs_hz:g} Hz; need at least {MIN_SEGMENT_SAMPLES}")
+        indptr = np.concatenate([[0], np.cumsum(counts)])
         rows = np.repeat(np.arange(grid.size), counts)
-        cols = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts) + np.repeat(first, counts)
+        cols = np.arange(indptr[-1]) - indptr[rows] + first[rows]
         weight = np.cos(np.pi * (phi[cols] - centre[rows]) / (2.0 * half)) ** 2 * speed[cols]
-        weight /= np.bincount(rows, weight, minlength=grid.size)[rows]
-        data = weight * np.exp(-1j * self.order * phi[cols])
-        matrix = sparse.csr_matrix((data, (rows, cols)), shape=(grid.size, t.size))
+        weight /= np.add.reduceat(weight, indptr[:-1])[rows]
+        data = weight * np.exp(-1j * self.order * phi)[cols]  # one exponential per sample
+        matrix = sparse.csr_matrix((data, cols, indptr), shape=(grid.size, t.size))
         return _Operator(grid, matrix, matrix @ motion.mean_accel_rad_s2, 1)
 
     def _amplitude(self, op: _Operator, coeffs: np.ndarray) -> np.ndarray:

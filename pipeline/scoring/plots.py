@@ -16,10 +16,14 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
 import numpy as np  # noqa: E402
+from matplotlib.lines import Line2D  # noqa: E402
+from matplotlib.patches import Patch  # noqa: E402
 
 from pipeline.scoring.evaluate import AEAR_UNITS, ManoeuvreScore  # noqa: E402
 
 PANEL_SIZE_IN = (4.6, 3.1)
+AEAR_COLOUR, ABOVE_COLOUR, ABOVE_EDGE = "#9ecae1", "#fdd0c2", "#ef3b2c"
+ACTIVE_COLOUR, BAND_COLOUR = "0.45", "#08519c"
 
 
 def plot_scores(panels: Sequence[Sequence[tuple[str, ManoeuvreScore]]], path: str | Path,
@@ -31,7 +35,7 @@ def plot_scores(panels: Sequence[Sequence[tuple[str, ManoeuvreScore]]], path: st
     the steep low-frequency end of the curves runs off the top.
     """
     rows, cols = len(panels), max(len(r) for r in panels)
-    fig, axes = plt.subplots(rows, cols, figsize=(PANEL_SIZE_IN[0] * cols, PANEL_SIZE_IN[1] * rows),
+    fig, axes = plt.subplots(rows, cols, figsize=(PANEL_SIZE_IN[0] * cols, PANEL_SIZE_IN[1] * rows + 0.35),
                              squeeze=False, constrained_layout=True)
     for r, row in enumerate(panels):
         for c in range(cols):
@@ -41,6 +45,13 @@ def plot_scores(panels: Sequence[Sequence[tuple[str, ManoeuvreScore]]], path: st
                 continue
             name, score = row[c]
             _panel(ax, name, score, amplitude_label if c == 0 else None, frequency_label)
+    handles = [Patch(color=AEAR_COLOUR, label="AEAR: active below locked"),
+               Patch(facecolor=ABOVE_COLOUR, edgecolor=ABOVE_EDGE, hatch="///", label="active above locked"),
+               Line2D([], [], color="black", lw=1.2, label="locked"),
+               Line2D([], [], color=ACTIVE_COLOUR, ls="--", lw=1.2, label="active"),
+               Line2D([], [], color=BAND_COLOUR, lw=3, label="effective bands")]
+    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles) if cols > 1 else 3, fontsize=7,
+               frameon=False)
     if title:
         fig.suptitle(title, fontsize=10)
     path = Path(path)
@@ -50,7 +61,7 @@ def plot_scores(panels: Sequence[Sequence[tuple[str, ManoeuvreScore]]], path: st
 
 
 def _panel(ax, name: str, score: ManoeuvreScore, ylabel: str | None, xlabel: str) -> None:
-    ax.set_title(name, fontsize=9)
+    ax.set_title(name if not score.ok else f"{name}\nAEAR = {score.aear:.4g} {AEAR_UNITS}", fontsize=9)
     ax.set_xlabel(xlabel, fontsize=8)
     if ylabel:
         ax.set_ylabel(ylabel, fontsize=8)
@@ -61,18 +72,15 @@ def _panel(ax, name: str, score: ManoeuvreScore, ylabel: str | None, xlabel: str
         return
     f, locked, active = score.frequency_hz, score.locked, score.active
     below = active < locked
-    ax.fill_between(f, active, locked, where=below, interpolate=True, color="#9ecae1", alpha=0.8, lw=0,
-                    label=f"AEAR = {score.aear:.4g} {AEAR_UNITS}")
-    ax.fill_between(f, active, locked, where=~below, interpolate=True, facecolor="#fcbba1", alpha=0.6,
-                    hatch="///", edgecolor="#ef3b2c", lw=0, label="active above locked")
-    ax.plot(f, locked, "-", color="black", lw=1.2, label="locked")
-    ax.plot(f, active, "--", color="0.45", lw=1.2, label="active")
+    ax.fill_between(f, active, locked, where=below, interpolate=True, color=AEAR_COLOUR, lw=0)
+    ax.fill_between(f, active, locked, where=~below, interpolate=True, facecolor=ABOVE_COLOUR, hatch="///",
+                    edgecolor=ABOVE_EDGE, lw=0)
+    ax.plot(f, locked, "-", color="black", lw=1.2)
+    ax.plot(f, active, "--", color=ACTIVE_COLOUR, lw=1.2)
     view = f >= f[0] + 0.25 * (f[-1] - f[0])
     top = 1.15 * float(np.nanmax(np.concatenate([locked[view], active[view]])))
     ax.set_xlim(f[0], f[-1])
     ax.set_ylim(0, top)
     for lo, hi in score.effective_bands_hz:
-        ax.plot([lo, hi], [0.02 * top] * 2, color="#08519c", lw=3, solid_capstyle="butt")
-    ax.plot([], [], color="#08519c", lw=3, label="effective bands")
+        ax.plot([lo, hi], [0.02 * top] * 2, color=BAND_COLOUR, lw=3, solid_capstyle="butt")
     ax.grid(True, lw=0.3, alpha=0.6)
-    ax.legend(fontsize=6.5, loc="best", framealpha=0.85)
