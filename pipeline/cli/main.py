@@ -6,11 +6,16 @@ import argparse
 import sys
 
 from pipeline.cli import bench, calibrate, evaluate, modes, simulate
+from pipeline.cli import query, study
+from pipeline.cli import analyze
 from pipeline.cli.common import UsageError
 from pipeline.config import ConfigError
 from pipeline.solvers import SimulationError
+from storage import StorageError  # ConfigChangedError, UnknownStudyError are StorageErrors
 
 COMMANDS = (modes, simulate, calibrate, evaluate, bench)
+COMMANDS += (study, query)
+COMMANDS += (analyze,)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -26,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ConfigError, SimulationError, UsageError, ValueError, OSError) as exc:
+    except (ConfigError, SimulationError, UsageError, StorageError, ValueError, OSError) as exc:
         print(f"nes {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

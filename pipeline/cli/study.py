@@ -1,0 +1,167 @@
+"""``nes study launch|status``, ``nes studies``, ``nes worker``: persisted, resumable optimisation studies.
+
+Only the Explore stage is implemented; the surrogate, genetic search,
+verification and export stages come later (status says so).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from datetime import datetime, timezone
+
+from pipeline.cli.common import add_study_argument
+from pipeline.optimisation import NOT_IMPLEMENTED, ExploreCounts, OptimisationStudy, count_trials
+from pipeline.optimisation.service import manoeuvre_names, open_existing
+from pipeline.scoring import AEAR_UNITS
+from storage import ENV_VAR, StudyRepository, optuna_storage, redact, resolve_url
+
+
+def _add_storage(p) -> None:
+    p.add_argument("--storage", metavar="URL",
+                   help=f"SQLAlchemy URL (default: ${ENV_VAR}, else sqlite:///nes-studies.db)")
+
+
+def register(sub) -> None:
+    p = sub.add_parser("study", help="launch a persisted, resumable optimisation study, or show its status",
+                       description="Persisted optimisation studies (Optuna storage + the project's tables).")
+    ssub = p.add_subparsers(dest="study_command", required=True, metavar="ACTION")
+    launch = ssub.add_parser("launch", help="run (or resume) a study's stages",
+                             description="Run the study's stages; killed and launched again, it continues "
+                                         "where it stopped.  Implemented: explore.  " + NOT_IMPLEMENTED + ".")
+    add_study_argument(launch)
+    _add_storage(launch)
+    launch.add_argument("--name", help="study name in the storage (default: [study] name)")
+    launch.add_argument("--n-trials", type=int, metavar="N", help="exploration budget (overrides [budget] n_trials)")
+    launch.set_defaults(func=run_launch)
+    status = ssub.add_parser("status", help="a study's stage, trials, best AEAR, rate and ETA")
+    status.add_argument("name", metavar="NAME")
+    _add_storage(status)
+    status.set_defaults(func=run_status)
+
+    p = sub.add_parser("studies", help="list the studies in a storage")
+    _add_storage(p)
+    p.set_defaults(func=run_studies)
+
+    p = sub.add_parser("worker", help="an extra worker for a study's simulation stages",
+                       description="Join a launched study and evaluate trials until the stage's budget is met.")
+    p.add_argument("name", metavar="NAME")
+    _add_storage(p)
+    p.set_defaults(func=run_worker)
+
+
+class _Progress:
+    """A tqdm bar on stderr (hidden when stderr is not a terminal) of the study's counted trials."""
+
+    def __init__(self, total: int, label: str):
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, desc=label, unit="trial", file=sys.stderr, disable=None, dynamic_ncols=True)
+
+    def __call__(self, counts: ExploreCounts) -> None:
+        self.bar.n = min(counts.done, self.bar.total)
+        self.bar.set_postfix(failed=counts.failed, running=counts.running, refresh=False)
+        self.bar.refresh()
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def _params_text(params: dict) -> str:
+    return ", ".join(f"{k}={v:.4g}" for k, v in params.items())
+
+
+def _explore(study: OptimisationStudy, wait_for_others: bool) -> int:
+    progress = _Progress(study.budget.n_trials, f"explore {study.name}")
+    try:
+        result = study.explore(progress=progress, wait_for_others=wait_for_others)
+    finally:
+        progress.close()
+    c = result.counts
+    rate = result.evaluated_here / result.elapsed_s if result.elapsed_s > 0 else math.nan
+    print(f"study {study.name} ({redact(study.url)}): explore {'done' if c.done >= study.budget.n_trials else 'open'}"
+          f": {c.done}/{study.budget.n_trials} trials ({c.complete} complete, {c.failed} failed), "
+          f"{result.evaluated_here} evaluated by this worker in {result.elapsed_s:.1f} s ({rate:.1f} trials/s)")
+    for trial in result.best[:3]:
+        aear = trial.user_attrs.get("aear", {})
+        print(f"best explored: trial {trial.number}: " + ", ".join(f"AEAR {m} = {v:.6g} {AEAR_UNITS}"
+                                                                  for m, v in aear.items()))
+        print(f"  {_params_text(trial.params)} (Jn total {trial.user_attrs.get('inertia_percent', math.nan):.3g} %)")
+    return 0
+
+
+def run_launch(args) -> int:
+    study = OptimisationStudy.launch(args.study, args.storage, args.name, args.n_trials)
+    code = _explore(study, wait_for_others=True)
+    print(NOT_IMPLEMENTED + " (the study stops after exploration for now)")
+    return code
+
+
+def run_worker(args) -> int:
+    study = OptimisationStudy.attach(args.name, args.storage)
+    return _explore(study, wait_for_others=False)
+
+
+def _duration(seconds: float) -> str:
+    if not math.isfinite(seconds):
+        return "unknown"
+    seconds = int(round(seconds))
+    h, rest = divmod(seconds, 3600)
+    m, s = divmod(rest, 60)
+    return f"{h} h {m:02d} min" if h else (f"{m} min {s:02d} s" if m else f"{s} s")
+
+
+def run_status(args) -> int:
+    repository, info, study = open_existing(args.name, args.storage)
+    trials = study.get_trials(deepcopy=False)
+    counts = count_trials(trials)
+    stage = repository.stage(args.name, "explore")
+    budget = (stage.payload.get("n_trials") if stage else None) or 0
+    print(f"study {info.name} ({redact(repository.url)})")
+    print(f"  config: {info.config_path} (sha256 {info.config_hash[:12]}), created {info.created_utc:%Y-%m-%d %H:%M} UTC")
+    print(f"  stage: explore {stage.state if stage else 'not started'}; {NOT_IMPLEMENTED}")
+    print(f"  trials: {counts.done}/{budget} done ({counts.complete} complete, {counts.failed} failed), "
+          f"{counts.running} running, {counts.waiting} queued for retry, {counts.retried} lost to dead workers "
+          f"(retried), {counts.pruned} pruned over budget")
+    finished = sorted((t for t in trials if t.datetime_complete is not None and t.state.name in ("COMPLETE", "FAIL")),
+                      key=lambda t: t.datetime_complete)
+    recent = finished[-256:]
+    rate = math.nan
+    if recent:  # trials finished per second since the first of them started
+        span = (recent[-1].datetime_complete - min(t.datetime_start for t in recent)).total_seconds()
+        rate = len(recent) / span if span > 0 else math.nan
+    remaining = max(budget - counts.done, 0)
+    active = counts.running > 0 and remaining > 0
+    eta = remaining / rate if active and rate > 0 else (0.0 if remaining == 0 else math.nan)
+    print(f"  rate: {rate:.1f} trials/s (last {len(recent)} finished); ETA: "
+          f"{_duration(eta) if remaining else 'done'}{'' if active or not remaining else ' (no worker running)'}")
+    complete = [t for t in trials if t.state.name == "COMPLETE"]
+    if complete:
+        for t in study.best_trials[:3]:
+            aear = t.user_attrs.get("aear", {})
+            print(f"  best explored: trial {t.number}: " + ", ".join(f"{m} {v:.6g}" for m, v in aear.items())
+                  + f" {AEAR_UNITS}; {_params_text(t.params)}")
+    print("  best verified AEAR: none (the verify stage is not yet implemented)")
+    return 0
+
+
+def run_studies(args) -> int:
+    url = resolve_url(args.storage)
+    repository = StudyRepository(url)
+    infos = repository.studies()
+    if not infos:
+        print(f"no studies in {redact(url)}")
+        return 0
+    import optuna
+
+    summaries = {s.study_name: s for s in optuna.get_all_study_summaries(optuna_storage(url), include_best_trial=False)}
+    print(f"studies in {redact(url)}:")
+    for info in infos:
+        summary = summaries.get(info.name)
+        n = summary.n_trials if summary else 0
+        print(f"  {info.name}: {info.status}, {n} trials, created {info.created_utc:%Y-%m-%d %H:%M} UTC, "
+              f"from {info.config_path}")
+    return 0
+
+
+__all__ = ["register"]

@@ -1,0 +1,135 @@
+"""The trials of a study as a DataFrame, and a safe filter expression over its columns.
+
+``TrialFilter("aear > 1000 and Jn1_percent < 8")`` parses with Python's
+``ast`` and accepts only column names, numbers, strings, True/False/None,
+comparisons (== != < <= > >=, chained), ``and``/``or``/``not`` and unary
+minus; it is evaluated on the DataFrame, never pasted into SQL or eval().
+"""
+
+from __future__ import annotations
+
+import ast
+import math
+import operator
+import re
+
+import numpy as np
+import optuna
+import pandas as pd
+
+_COMPARE = {ast.Eq: operator.eq, ast.NotEq: operator.ne, ast.Lt: operator.lt, ast.LtE: operator.le,
+            ast.Gt: operator.gt, ast.GtE: operator.ge}
+
+
+class FilterError(ValueError):
+    """A --where expression that is not a safe filter over the table's columns."""
+
+
+def column_name(text: str) -> str:
+    """A manoeuvre name as part of a column name (an identifier)."""
+    return re.sub(r"\W", "_", text)
+
+
+def trials_frame(study: optuna.Study, manoeuvres) -> pd.DataFrame:
+    """One row per trial: number, state, parameters, AEAR (per manoeuvre), constraint, inertia, stage, worker."""
+    manoeuvres = list(manoeuvres)
+    aear_columns = ["aear"] if len(manoeuvres) == 1 else [f"aear_{column_name(m)}" for m in manoeuvres]
+    rows = []
+    param_names: list[str] = []
+    for t in study.get_trials(deepcopy=False):
+        for name in t.params:
+            if name not in param_names:
+                param_names.append(name)
+        aear = t.user_attrs.get("aear") or {}
+        constraint = next((v for k, v in t.system_attrs.items() if k.startswith("constraints")), None)
+        if isinstance(constraint, (list, tuple)):
+            constraint = constraint[0] if constraint else None
+        row = {"number": t.number, "state": t.state.name, **t.params,
+               **{c: (aear.get(m) if aear.get(m) is not None else math.nan) for c, m in zip(aear_columns, manoeuvres)},
+               "inertia_percent": t.user_attrs.get("inertia_percent", math.nan),
+               "constraint": constraint if constraint is not None else math.nan,
+               "stage": t.user_attrs.get("stage", ""), "worker": t.user_attrs.get("worker", ""),
+               "failure": t.user_attrs.get("failure", ""),
+               "duration_s": t.duration.total_seconds() if t.duration is not None else math.nan}
+        rows.append(row)
+    columns = ["number", "state", *param_names, *aear_columns, "inertia_percent", "constraint", "stage", "worker",
+               "failure", "duration_s"]
+    return pd.DataFrame(rows, columns=columns)
+
+
+class TrialFilter:
+    """A parsed --where expression; ``mask(frame)`` is the rows it keeps."""
+
+    def __init__(self, expression: str):
+        self.expression = expression
+        try:
+            self.tree = ast.parse(expression.strip(), mode="eval")
+        except SyntaxError as exc:
+            raise FilterError(f"--where {expression!r}: not an expression ({exc.msg})") from None
+        self._check(self.tree.body)
+
+    def _check(self, node) -> None:
+        if isinstance(node, ast.BoolOp):
+            for value in node.values:
+                self._check(value)
+        elif isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.Not, ast.USub)):
+            self._check(node.operand)
+        elif isinstance(node, ast.Compare):
+            for op in node.ops:
+                if type(op) not in _COMPARE:
+                    raise FilterError(f"--where {self.expression!r}: operator {type(op).__name__} not allowed "
+                                      f"(use == != < <= > >=, and, or, not)")
+            for operand in (node.left, *node.comparators):
+                self._check(operand)
+        elif isinstance(node, ast.Name):
+            pass
+        elif isinstance(node, ast.Constant) and (node.value is None or isinstance(node.value, (int, float, str))):
+            pass
+        else:
+            raise FilterError(f"--where {self.expression!r}: {ast.unparse(node)!r} is not allowed "
+                              f"(only column names, numbers, strings, comparisons, and/or/not)")
+
+    def mask(self, frame: pd.DataFrame) -> pd.Series:
+        value = self._eval(self.tree.body, frame)
+        if not isinstance(value, pd.Series):
+            value = pd.Series(bool(value), index=frame.index)
+        return value.fillna(False).astype(bool)
+
+    def _eval(self, node, frame):
+        if isinstance(node, ast.BoolOp):
+            values = [self._as_mask(self._eval(v, frame), frame) for v in node.values]
+            combine = np.logical_and if isinstance(node.op, ast.And) else np.logical_or
+            result = values[0]
+            for v in values[1:]:
+                result = combine(result, v)
+            return result
+        if isinstance(node, ast.UnaryOp):
+            operand = self._eval(node.operand, frame)
+            return ~self._as_mask(operand, frame) if isinstance(node.op, ast.Not) else -operand
+        if isinstance(node, ast.Compare):
+            left = self._eval(node.left, frame)
+            result = None
+            for op, comparator in zip(node.ops, node.comparators):
+                right = self._eval(comparator, frame)
+                try:
+                    part = self._as_mask(_COMPARE[type(op)](left, right), frame)
+                except TypeError as exc:
+                    raise FilterError(f"--where {self.expression!r}: cannot compare: {exc}") from None
+                result = part if result is None else result & part
+                left = right
+            return result
+        if isinstance(node, ast.Name):
+            if node.id not in frame.columns:
+                raise FilterError(f"--where {self.expression!r}: unknown column {node.id!r} "
+                                  f"(columns: {', '.join(frame.columns)})")
+            return frame[node.id]
+        return node.value
+
+    @staticmethod
+    def _as_mask(value, frame) -> pd.Series:
+        if isinstance(value, pd.Series):
+            return value.fillna(False).astype(bool)
+        return pd.Series(bool(value), index=frame.index)
+
+
+__all__ = ["FilterError", "TrialFilter", "column_name", "trials_frame"]

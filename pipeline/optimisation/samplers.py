@@ -1,0 +1,93 @@
+"""Samplers of the exploration stage, safe for any number of workers sharing a study.
+
+``IndexedSampler`` gives trial number n the n-th point of a fixed sequence
+(scrambled Sobol for "qmc", a counter-based random stream for "random"),
+seeded by the study's [budget] seed.  Trial numbers are unique in a study
+(Optuna's RDBStorage assigns them under a lock), so two workers can never get
+the same point, and a relaunch continues the sequence.  (Optuna's own
+QMCSampler keeps its position in a study attribute that it reads and
+rewrites without a transaction, so concurrent workers can draw the same
+point, and it samples the first trial at random; hence this sampler.)
+
+Each parameter takes its own coordinate of the point, mapped onto the
+distribution the trial asks for (log or linear), so the dynamic Jn bounds of
+DesignSpace are respected.  A trial retried after its worker died keeps its
+parameters (Optuna's fixed parameters bypass the sampler).
+
+"tpe" is Optuna's TPESampler with a constant liar (pending trials count as
+bad), seeded per worker so that workers do not propose the same points.
+"""
+
+from __future__ import annotations
+
+import math
+import zlib
+from functools import lru_cache
+
+import numpy as np
+import optuna
+from optuna.distributions import BaseDistribution, FloatDistribution
+from optuna.samplers import BaseSampler, RandomSampler, TPESampler
+from scipy.stats import qmc
+
+BLOCK = 256  # Sobol points generated at a time (a power of 2 keeps scipy's balance)
+
+
+class IndexedSampler(BaseSampler):
+    """Trial n gets point n of a seeded sequence over the named parameters (one coordinate each)."""
+
+    def __init__(self, names, kind: str = "qmc", seed: int = 0):
+        if kind not in ("qmc", "random"):
+            raise ValueError(f"IndexedSampler kind must be 'qmc' or 'random', got {kind!r}")
+        self.names = tuple(names)
+        self.kind = kind
+        self.seed = int(seed)
+        self._fallback = RandomSampler(seed=seed)
+
+    def point(self, number: int) -> np.ndarray:
+        """The unit-cube point of trial ``number`` (one coordinate per name, in [0, 1))."""
+        if self.kind == "random":
+            return np.random.default_rng([self.seed, int(number)]).random(len(self.names))
+        block, offset = divmod(int(number), BLOCK)
+        return _sobol_block(len(self.names), self.seed, block)[offset]
+
+    def infer_relative_search_space(self, study, trial) -> dict[str, BaseDistribution]:
+        return {}
+
+    def sample_relative(self, study, trial, search_space) -> dict:
+        return {}
+
+    def sample_independent(self, study, trial, param_name: str, param_distribution: BaseDistribution):
+        if param_name not in self.names or not isinstance(param_distribution, FloatDistribution):
+            return self._fallback.sample_independent(study, trial, param_name, param_distribution)
+        u = float(self.point(trial.number)[self.names.index(param_name)])
+        low, high = param_distribution.low, param_distribution.high
+        if param_distribution.log:
+            value = math.exp(math.log(low) + u * (math.log(high) - math.log(low)))
+        else:
+            value = low + u * (high - low)
+        return min(max(value, low), high)
+
+
+@lru_cache(maxsize=64)
+def _sobol_block(dimension: int, seed: int, block: int) -> np.ndarray:
+    engine = qmc.Sobol(dimension, scramble=True, seed=seed)
+    if block:
+        engine.fast_forward(block * BLOCK)
+    points = engine.random(BLOCK)
+    points.setflags(write=False)
+    return points
+
+
+def make_sampler(kind: str, names, seed: int, worker: str = "") -> BaseSampler:
+    """The exploration sampler a [budget] sampler names; ``worker`` decorrelates TPE's workers."""
+    if kind in ("qmc", "random"):
+        return IndexedSampler(names, kind, seed)
+    if kind == "tpe":
+        worker_seed = zlib.crc32(f"{seed}:{worker}".encode())
+        # independent TPE: the Jn bounds vary from trial to trial (see DesignSpace)
+        return TPESampler(seed=worker_seed, constant_liar=True, multivariate=False, n_startup_trials=20)
+    raise ValueError(f"unknown sampler {kind!r} (expected 'qmc', 'random' or 'tpe')")
+
+
+__all__ = ["IndexedSampler", "make_sampler"]

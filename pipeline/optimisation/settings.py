@@ -1,0 +1,138 @@
+"""[search] and [budget]: the exploration's design space and budget, validated strictly.
+
+[search] gives, per NES i (the paper's symbols), ``kn{i} = [lo, hi]``
+(N·m/rad³, sampled on a log scale), ``Jn{i}_percent = [lo, hi]`` (% of J3,
+linear) and ``cn{i} = [lo, hi]`` (N·m·s/rad, log).  The total inertia limit is
+[scoring] inertia_limit_percent (the paper's 15 %).
+
+[budget] (may change between launches of a study: it is not part of the
+study's fingerprint): ``n_trials`` (exploration simulations), ``batch_size``
+(designs per simulator call), ``sampler`` ("qmc", "random" or "tpe") and
+``seed``.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass
+
+from pipeline.config import ConfigError, Study, _check_keys, _number
+
+SAMPLERS = ("qmc", "random", "tpe")
+_KEY = re.compile(r"^(kn|Jn|cn)(\d+)(_percent)?$")
+#: parameter symbol -> (unit, log scale)
+SYMBOLS = {"kn": ("N·m/rad³", True), "Jn": ("% of J3", False), "cn": ("N·m·s/rad", True)}
+
+
+@dataclass(frozen=True)
+class ParameterRange:
+    """One searched parameter: Optuna name (kn1, Jn1_percent, cn1, ...), bounds, log scale, unit."""
+
+    name: str
+    low: float
+    high: float
+    log: bool
+    unit: str
+
+
+@dataclass(frozen=True)
+class SearchSpace:
+    """The exploration's design space: n NESs, three parameters each, and the total-inertia limit (% of J3)."""
+
+    n_nes: int
+    parameters: tuple[ParameterRange, ...]
+    inertia_limit_percent: float
+
+    def parameter(self, name: str) -> ParameterRange:
+        for p in self.parameters:
+            if p.name == name:
+                return p
+        raise KeyError(name)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(p.name for p in self.parameters)
+
+
+@dataclass(frozen=True)
+class Budget:
+    n_trials: int = 4096
+    batch_size: int = 64
+    sampler: str = "qmc"
+    seed: int = 0
+
+
+def parameter_name(symbol: str, i: int) -> str:
+    """Optuna parameter name of NES i's symbol: kn1, Jn1_percent, cn1."""
+    return f"Jn{i}_percent" if symbol == "Jn" else f"{symbol}{i}"
+
+
+def search_space_from_study(study: Study) -> SearchSpace:
+    where = f"{study.path} [search]"
+    table = study.raw.get("search")
+    if table is None:
+        raise ConfigError(f"{study.path}: missing [search] table (the exploration's design space: kn1 = [lo, hi], "
+                          f"Jn1_percent, cn1, ... per NES)")
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where}: must be a table")
+    indices: set[int] = set()
+    for key in table:
+        match = _KEY.match(key)
+        if not match or (match[1] == "Jn") != bool(match[3]) or int(match[2]) < 1:
+            raise ConfigError(f"{where}: unknown key {key!r} (expected kn<i>, Jn<i>_percent, cn<i>)")
+        indices.add(int(match[2]))
+    if not indices:
+        raise ConfigError(f"{where}: no parameter given (expected kn1, Jn1_percent, cn1, ...)")
+    n_nes = max(indices)
+    required = [parameter_name(s, i) for i in range(1, n_nes + 1) for s in SYMBOLS]
+    _check_keys(table, required, where, required)
+    limit = study.scoring.inertia_limit_percent
+    parameters = []
+    for name in required:
+        symbol = _KEY.match(name)[1]
+        unit, log = SYMBOLS[symbol]
+        bounds = table[name]
+        if not isinstance(bounds, list) or len(bounds) != 2:
+            raise ConfigError(f"{where}: key {name!r} must be [lo, hi] in {unit}, got {bounds!r}")
+        low, high = (_number({name: b}, name, where) for b in bounds)
+        if not (math.isfinite(low) and math.isfinite(high) and 0 < low < high):
+            raise ConfigError(f"{where}: key {name!r} must be [lo, hi] with 0 < lo < hi ({unit}), got {bounds!r}")
+        parameters.append(ParameterRange(name, low, high, log, unit))
+    space = SearchSpace(n_nes, tuple(parameters), limit)
+    lows = sum(space.parameter(parameter_name("Jn", i)).low for i in range(1, n_nes + 1))
+    if lows >= limit:
+        raise ConfigError(f"{where}: the lower bounds of Jn<i>_percent sum to {lows:g} %, not below the "
+                          f"inertia limit ({limit:g} % of J3, [scoring] inertia_limit_percent)")
+    return space
+
+
+def budget_from_study(study: Study, n_trials: int | None = None) -> Budget:
+    """[budget] (every key optional); ``n_trials`` overrides the table's (``--n-trials``)."""
+    where = f"{study.path} [budget]"
+    table = study.raw.get("budget", {})
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where}: must be a table")
+    _check_keys(table, tuple(Budget.__dataclass_fields__), where)
+    values: dict = {}
+    for key in ("n_trials", "batch_size", "seed"):
+        if key in table:
+            value = _number(table, key, where)
+            if not value.is_integer() or value < (0 if key == "seed" else 1):
+                kind = "a non-negative" if key == "seed" else "a positive"
+                raise ConfigError(f"{where}: key {key!r} must be {kind} whole number, got {table[key]!r}")
+            values[key] = int(value)
+    if "sampler" in table:
+        if table["sampler"] not in SAMPLERS:
+            raise ConfigError(f"{where}: key 'sampler' must be one of {', '.join(map(repr, SAMPLERS))}, "
+                              f"got {table['sampler']!r}")
+        values["sampler"] = table["sampler"]
+    if n_trials is not None:
+        if n_trials < 1:
+            raise ConfigError(f"--n-trials must be a positive whole number, got {n_trials}")
+        values["n_trials"] = int(n_trials)
+    return Budget(**values)
+
+
+__all__ = ["Budget", "ParameterRange", "SAMPLERS", "SearchSpace", "budget_from_study", "parameter_name",
+           "search_space_from_study"]

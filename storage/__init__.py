@@ -1,0 +1,17 @@
+"""Persistence of NES studies: storage URLs, Optuna's RDBStorage, the project's own tables.
+
+- ``resolve_url``, ``parse_url``, ``redact``, ``create_engine``: storage URLs
+  (argument > $NES_STORAGE > ``sqlite:///nes-studies.db``).
+- ``optuna_storage``: Optuna's RDBStorage with heartbeats and retry of trials
+  left RUNNING by dead workers.
+- ``StudyRepository``: studies, their config fingerprint, stage progress.
+"""
+
+from storage.optuna_storage import optuna_storage
+from storage.repository import ConfigChangedError, StageInfo, StudyInfo, StudyRepository, UnknownStudyError
+from storage.tables import SCHEMA_VERSION, STAGES
+from storage.urls import DEFAULT_URL, ENV_VAR, StorageError, create_engine, parse_url, redact, resolve_url
+
+__all__ = ["ConfigChangedError", "DEFAULT_URL", "ENV_VAR", "SCHEMA_VERSION", "STAGES", "StageInfo", "StorageError",
+           "StudyInfo", "StudyRepository", "UnknownStudyError", "create_engine", "optuna_storage", "parse_url",
+           "redact", "resolve_url"]

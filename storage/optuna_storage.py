@@ -1,0 +1,48 @@
+"""Optuna's RDBStorage for a storage URL, with heartbeats so killed workers' trials are retried.
+
+A trial left RUNNING by a process that died (SIGKILL included) stops
+beating; after ``grace_period_s`` it is failed and a copy with the same
+parameters is queued (``RetryHeartbeatStaleTrialCallback``), so the design is
+evaluated by the next worker that asks.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import optuna
+from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
+from sqlalchemy.exc import SQLAlchemyError
+
+from storage.urls import (StorageError, add_sqlite_pragmas, create_engine, describe, engine_kwargs, parse_url, redact,
+                          schema_lock)
+
+HEARTBEAT_INTERVAL_S = 5
+GRACE_PERIOD_S = 20
+MAX_RETRY = 2  # a design whose evaluation kills its worker again and again is given up after this
+
+
+def optuna_storage(url: str, heartbeat_interval_s: int = HEARTBEAT_INTERVAL_S,
+                   grace_period_s: int = GRACE_PERIOD_S, max_retry: int | None = MAX_RETRY) -> RDBStorage:
+    """RDBStorage for ``url`` (validated and reachable, else StorageError), heartbeats enabled."""
+    parsed = parse_url(url)
+    engine = create_engine(parsed)  # reachability, and SQLite's WAL journal mode (persistent) set before Optuna
+    kwargs = engine_kwargs(parsed)
+    try:
+        with warnings.catch_warnings(), schema_lock(engine):  # Optuna creates its tables: one process at a time
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            storage = RDBStorage(parsed.render_as_string(hide_password=False), engine_kwargs=kwargs,
+                                 heartbeat_interval=int(heartbeat_interval_s), grace_period=int(grace_period_s),
+                                 heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry))
+    except (SQLAlchemyError, optuna.exceptions.StorageInternalError) as exc:
+        raise StorageError(f"cannot open Optuna storage at {redact(parsed)}: {describe(exc, parsed)}") from None
+    except RuntimeError as exc:  # Optuna's schema-version check
+        raise StorageError(f"Optuna storage at {redact(parsed)}: {' '.join(str(exc).split())}") from None
+    finally:
+        engine.dispose()
+    add_sqlite_pragmas(storage.engine)
+    storage.engine.dispose()  # connections made from now on get the pragmas
+    return storage
+
+
+__all__ = ["GRACE_PERIOD_S", "HEARTBEAT_INTERVAL_S", "MAX_RETRY", "optuna_storage"]

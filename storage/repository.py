@@ -1,0 +1,226 @@
+"""StudyRepository: the one place that reads and writes the project's ``nes_`` tables."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from datetime import datetime, timezone
+
+from sqlalchemy import select
+from sqlalchemy.exc import IntegrityError, SQLAlchemyError
+from sqlalchemy.orm import Session, sessionmaker
+
+from storage.tables import (SCHEMA_VERSION, STAGE_STATES, STAGES, Base, SchemaVersion, StageProgress, StudyRecord,
+                            utc_now)
+from storage.urls import StorageError, create_engine, create_tables, describe, redact
+
+
+class ConfigChangedError(StorageError):
+    """A study of that name exists in the storage with a different configuration."""
+
+
+class UnknownStudyError(StorageError):
+    """No study of that name in the storage."""
+
+
+@dataclass(frozen=True)
+class StudyInfo:
+    """A stored study, detached from the database."""
+
+    name: str
+    config_path: str
+    config_text: str
+    config_hash: str
+    created_utc: datetime
+    updated_utc: datetime
+    stage: str
+    status: str
+
+
+@dataclass(frozen=True)
+class StageInfo:
+    stage: str
+    iteration: int
+    state: str
+    payload: dict
+    started_utc: datetime
+    updated_utc: datetime
+    finished_utc: datetime | None
+
+
+def _utc(value: datetime | None) -> datetime | None:
+    """SQLite returns naive datetimes: they were stored as UTC."""
+    if value is not None and value.tzinfo is None:
+        return value.replace(tzinfo=timezone.utc)
+    return value
+
+
+def _study_info(row: StudyRecord) -> StudyInfo:
+    return StudyInfo(row.name, row.config_path, row.config_text, row.config_hash, _utc(row.created_utc),
+                     _utc(row.updated_utc), row.stage, row.status)
+
+
+def _stage_info(row: StageProgress) -> StageInfo:
+    return StageInfo(row.stage, row.iteration, row.state, dict(row.payload or {}), _utc(row.started_utc),
+                     _utc(row.updated_utc), _utc(row.finished_utc))
+
+
+class StudyRepository:
+    """The project's tables in the storage at ``url``: studies, their config and stage progress.
+
+    Opening creates missing tables, records the schema version in a new
+    database and refuses a database written by a newer schema.
+    """
+
+    def __init__(self, url: str):
+        self.url = url
+        self.engine = create_engine(url)
+        self._sessions = sessionmaker(self.engine, expire_on_commit=False)
+        with self._errors("open"):
+            create_tables(Base.metadata, self.engine)
+            self._check_schema()
+
+    # -- plumbing ----------------------------------------------------------
+
+    def _errors(self, what: str):
+        repository = self
+
+        class _Guard:
+            def __enter__(self):
+                return self
+
+            def __exit__(self, exc_type, exc, tb):
+                if exc is not None and isinstance(exc, SQLAlchemyError) and not isinstance(exc, IntegrityError):
+                    raise StorageError(f"database at {redact(repository.engine.url)}: cannot {what}: "
+                                       f"{describe(exc, repository.engine.url)}") from None
+                return False
+
+        return _Guard()
+
+    def _session(self) -> Session:
+        return self._sessions()
+
+    def _check_schema(self) -> None:
+        with self._session() as session, session.begin():
+            row = session.get(SchemaVersion, 1)
+            if row is None:
+                try:
+                    with session.begin_nested():
+                        session.add(SchemaVersion(id=1, version=SCHEMA_VERSION))
+                except IntegrityError:  # another process recorded it first
+                    row = session.get(SchemaVersion, 1)
+            if row is not None and row.version > SCHEMA_VERSION:
+                raise StorageError(f"database at {redact(self.engine.url)} has nes schema version {row.version}, "
+                                   f"newer than this nes-pipeline's ({SCHEMA_VERSION}): upgrade nes-pipeline")
+            if row is not None and row.version < SCHEMA_VERSION:
+                raise StorageError(f"database at {redact(self.engine.url)} has nes schema version {row.version}, "
+                                   f"older than this nes-pipeline's ({SCHEMA_VERSION}) and no migration exists")
+
+    def schema_version(self) -> int:
+        with self._errors("read the schema version"), self._session() as session:
+            return session.get(SchemaVersion, 1).version
+
+    def close(self) -> None:
+        self.engine.dispose()
+
+    def _row(self, session: Session, name: str) -> StudyRecord:
+        row = session.scalar(select(StudyRecord).where(StudyRecord.name == name))
+        if row is None:
+            known = session.scalars(select(StudyRecord.name).order_by(StudyRecord.name)).all()
+            hint = f" (studies there: {', '.join(known)})" if known else " (it holds no study)"
+            raise UnknownStudyError(f"no study named {name!r} in {redact(self.engine.url)}{hint}")
+        return row
+
+    # -- studies -----------------------------------------------------------
+
+    def create_or_check(self, name: str, config_text: str, config_hash: str, config_path: str = "") -> StudyInfo:
+        """Record a new study, or check that the stored one has the same config fingerprint.
+
+        A different fingerprint raises ConfigChangedError: the stored trials
+        belong to the old configuration, which is never silently mixed.
+        """
+        with self._errors("record the study"):
+            for _attempt in range(2):
+                with self._session() as session, session.begin():
+                    row = session.scalar(select(StudyRecord).where(StudyRecord.name == name))
+                    if row is None:
+                        row = StudyRecord(name=name, config_text=config_text, config_hash=config_hash,
+                                          config_path=config_path, stage=STAGES[0], status="created")
+                        try:
+                            with session.begin_nested():
+                                session.add(row)
+                        except IntegrityError:  # created concurrently by another worker: check it
+                            continue
+                        return _study_info(row)
+                    if row.config_hash != config_hash:
+                        raise ConfigChangedError(
+                            f"study {name!r} in {redact(self.engine.url)} was created with a different "
+                            f"configuration (from {row.config_path or 'another file'}, "
+                            f"{_utc(row.created_utc):%Y-%m-%d %H:%M} UTC); its trials belong to that "
+                            f"configuration: launch the changed one with another --name")
+                    return _study_info(row)
+        raise StorageError(f"could not record study {name!r} in {redact(self.engine.url)}")
+
+    def study(self, name: str) -> StudyInfo:
+        with self._errors("read the study"), self._session() as session:
+            return _study_info(self._row(session, name))
+
+    def studies(self) -> list[StudyInfo]:
+        with self._errors("list the studies"), self._session() as session:
+            return [_study_info(r) for r in session.scalars(select(StudyRecord).order_by(StudyRecord.name))]
+
+    # -- stages ------------------------------------------------------------
+
+    def set_stage(self, name: str, stage: str, state: str, payload: dict | None = None,
+                  iteration: int = 0) -> StageInfo:
+        """Record a stage's progress (state "running", "done" or "failed"; payload merged in)."""
+        if stage not in STAGES:
+            raise ValueError(f"unknown stage {stage!r} (expected one of {', '.join(STAGES)})")
+        if state not in STAGE_STATES:
+            raise ValueError(f"unknown stage state {state!r} (expected one of {', '.join(STAGE_STATES)})")
+        with self._errors("record the stage"):
+            for _attempt in range(2):
+                with self._session() as session, session.begin():
+                    study = self._row(session, name)
+                    row = session.scalar(select(StageProgress).where(
+                        StageProgress.study_id == study.id, StageProgress.stage == stage,
+                        StageProgress.iteration == iteration))
+                    if row is None:
+                        row = StageProgress(study_id=study.id, stage=stage, iteration=iteration, state=state,
+                                            payload=dict(payload or {}))
+                        try:
+                            with session.begin_nested():
+                                session.add(row)
+                        except IntegrityError:
+                            continue
+                    else:
+                        row.state = state
+                        row.payload = {**(row.payload or {}), **(payload or {})}
+                        row.updated_utc = utc_now()
+                    row.finished_utc = utc_now() if state == "done" else None
+                    study.stage = stage
+                    study.status = f"{stage} {state}"
+                    study.updated_utc = utc_now()
+                    session.flush()
+                    return _stage_info(row)
+        raise StorageError(f"could not record stage {stage!r} of study {name!r}")
+
+    def stage(self, name: str, stage: str | None = None, iteration: int | None = None) -> StageInfo | None:
+        """A stage's progress (default: the study's current stage, latest iteration), None if not started."""
+        with self._errors("read the stage"), self._session() as session:
+            study = self._row(session, name)
+            query = select(StageProgress).where(StageProgress.study_id == study.id,
+                                                StageProgress.stage == (stage or study.stage))
+            if iteration is not None:
+                query = query.where(StageProgress.iteration == iteration)
+            row = session.scalar(query.order_by(StageProgress.iteration.desc()))
+            return None if row is None else _stage_info(row)
+
+    def stages(self, name: str) -> list[StageInfo]:
+        with self._errors("read the stages"), self._session() as session:
+            study = self._row(session, name)
+            rows = session.scalars(select(StageProgress).where(StageProgress.study_id == study.id)
+                                   .order_by(StageProgress.iteration, StageProgress.id))
+            return [_stage_info(r) for r in rows]
+
+
+__all__ = ["ConfigChangedError", "StageInfo", "StudyInfo", "StudyRepository", "UnknownStudyError"]

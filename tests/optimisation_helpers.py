@@ -1,0 +1,128 @@
+"""Helpers of the optimisation tests: a study file with a small budget, an analytic fake evaluator, PostgreSQL."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+import uuid
+from pathlib import Path
+
+from pipeline.scoring import DesignScore, ManoeuvreScore
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+CONFIGS = REPO_ROOT / "study_configs"
+PG_ADMIN_URL = "postgresql://postgres@127.0.0.1:5432/postgres"
+
+
+def study_file(folder: Path, n_trials: int = 48, batch_size: int = 8, sampler: str = "qmc",
+               extra: str = "", name: str = "fake_study") -> Path:
+    """The shipped 1st-gear study with absolute file paths and the given [budget]."""
+    text = (CONFIGS / "first_gear_25_throttle.toml").read_text()
+    text = text.replace('file = "drivetrains/', f'file = "{CONFIGS}/drivetrains/')
+    text = text.replace('design = "designs/', f'design = "{CONFIGS}/designs/')
+    text = text.replace('name = "first_gear_25_throttle"\ndescription', f'name = "{name}"\ndescription', 1)
+    head, _, _ = text.partition("[budget]")
+    text = head + (f"[budget]\nn_trials = {n_trials}\nbatch_size = {batch_size}\nsampler = \"{sampler}\"\n"
+                   f"seed = 0\n") + extra
+    path = folder / f"{name}.toml"
+    path.write_text(text)
+    return path
+
+
+class FakeEvaluator:
+    """Analytic AEAR (peak at kn1 = 1e4, kn2 = 1e6, larger Jn better); cn1 < 3e-4 "fails its simulation".
+
+    sleep_s per batch makes it slow enough to be killed mid-batch; log (a file) gets one JSON line per
+    evaluated design, written when evaluate() returns.
+    """
+
+    def __init__(self, manoeuvre: str = "first_gear_25_throttle", sleep_s: float = 0.0, log: str | None = None,
+                 raise_on_batch: int | None = None):
+        self.manoeuvre, self.sleep_s, self.log, self.raise_on_batch = manoeuvre, sleep_s, log, raise_on_batch
+        self.batches = 0
+
+    def evaluate(self, designs):
+        self.batches += 1
+        if self.raise_on_batch == self.batches:
+            raise RuntimeError("synthetic evaluator crash")
+        if self.sleep_s:
+            time.sleep(self.sleep_s)
+        scores = []
+        for d in designs:
+            kn1, kn2 = d.nes[0].kn, d.nes[1].kn
+            if d.nes[0].cn < 3e-4:
+                m = ManoeuvreScore(self.manoeuvre, ok=False, reason="active model: NES travel limit at 1.2 s")
+            else:
+                aear = 1000.0 - 100 * (math.log10(kn1) - 4) ** 2 - 100 * (math.log10(kn2) - 6) ** 2 \
+                    + 10 * d.inertia_percent
+                m = ManoeuvreScore(self.manoeuvre, aear=aear)
+            scores.append(DesignScore(d, d.inertia_percent, 15.0, [m]))
+        if self.log:
+            with open(self.log, "a") as fh:
+                for d in designs:
+                    fh.write(json.dumps({"pid": os.getpid(), "design": design_key(d)}) + "\n")
+        return scores
+
+
+def design_key(design) -> list:
+    return [round(v, 9) for n in design.nes for v in (n.kn, n.Jn_percent, n.cn)]
+
+
+def params_key(params: dict) -> list:
+    return [round(params[k], 9) for k in ("kn1", "Jn1_percent", "cn1", "kn2", "Jn2_percent", "cn2")]
+
+
+# A worker process: launch (or join) the study and explore with the fake evaluator.
+WORKER_SCRIPT = """
+import sys
+sys.path.insert(0, {tests!r})
+from optimisation_helpers import FakeEvaluator
+from pipeline.optimisation import OptimisationStudy
+study = OptimisationStudy.launch({config!r}, {url!r}, name={name!r}, heartbeat_interval_s=1, grace_period_s=2)
+study.explore(FakeEvaluator(sleep_s={sleep_s!r}, log={log!r}))
+"""
+
+
+def worker_script(config, url, name, sleep_s, log) -> str:
+    return WORKER_SCRIPT.format(tests=str(Path(__file__).parent), config=str(config), url=url, name=name,
+                                sleep_s=sleep_s, log=str(log))
+
+
+def pg_database():
+    """Create a throwaway PostgreSQL database; returns (url, drop) or raises the connection error."""
+    import psycopg2
+
+    name = f"nes_test_{uuid.uuid4().hex[:10]}"
+    admin = psycopg2.connect(host="127.0.0.1", port=5432, user="postgres", dbname="postgres", connect_timeout=3)
+    admin.autocommit = True
+    with admin.cursor() as cur:
+        cur.execute(f'CREATE DATABASE "{name}"')
+
+    def drop():
+        with admin.cursor() as cur:
+            cur.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+        admin.close()
+
+    return f"postgresql://postgres@127.0.0.1:5432/{name}", drop
+
+
+import pytest  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def pg_url():
+    """A throwaway database on the local PostgreSQL (dropped after the session).
+
+    Unreachable server: skipped locally, a failure when CI=true.
+    """
+    try:
+        url, drop = pg_database()
+    except Exception as exc:  # psycopg2.OperationalError and friends
+        message = f"PostgreSQL on 127.0.0.1:5432 unreachable: {' '.join(str(exc).split())}"
+        if os.environ.get("CI", "").lower() == "true":
+            pytest.fail(message)
+        pytest.skip(message)
+    yield url
+    drop()

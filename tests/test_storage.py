@@ -1,0 +1,122 @@
+"""storage/: URLs, SQLite pragmas, the project's tables (SQLite and PostgreSQL), one-line errors."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import pytest
+import sqlalchemy
+from optimisation_helpers import pg_url  # noqa: F401  (fixture)
+
+from storage import (DEFAULT_URL, ConfigChangedError, StorageError, StudyRepository, UnknownStudyError,
+                     create_engine, optuna_storage, parse_url, redact, resolve_url)
+from storage.tables import SCHEMA_VERSION, SchemaVersion
+
+
+def test_url_resolution_order(monkeypatch):
+    monkeypatch.delenv("NES_STORAGE", raising=False)
+    assert resolve_url(None) == DEFAULT_URL == "sqlite:///nes-studies.db"
+    monkeypatch.setenv("NES_STORAGE", "sqlite:///from-env.db")
+    assert resolve_url(None) == "sqlite:///from-env.db"
+    assert resolve_url("sqlite:///argument.db") == "sqlite:///argument.db"
+
+
+def test_redact_hides_passwords():
+    assert redact("postgresql://user:s3cret@db.example:5432/nes") == "postgresql://user:***@db.example:5432/nes"
+    assert "s3cret" not in redact(parse_url("postgresql://user:s3cret@db.example/nes"))
+    assert redact("sqlite:///x.db") == "sqlite:///x.db"
+    assert "s3cret" not in redact("not a url://user:s3cret@host")
+
+
+@pytest.mark.parametrize("url, words", [
+    ("mysql://u@h/db", "unsupported storage URL"),
+    ("::::", "malformed storage URL"),
+    ("sqlite://", "in-memory"),
+    ("sqlite:////no/such/folder/x.db", "does not exist"),
+    ("postgresql://u:pw@host", "names no database"),
+])
+def test_bad_urls_are_one_line_errors(url, words):
+    with pytest.raises(StorageError) as info:
+        parse_url(url)
+    text = str(info.value)
+    assert words in text and "\n" not in text and "pw@" not in text
+
+
+def test_unreachable_server_fails_fast_without_password():
+    start = time.monotonic()
+    with pytest.raises(StorageError) as info:
+        create_engine("postgresql://postgres:topsecret@127.0.0.1:1/x")
+    assert time.monotonic() - start < 5
+    text = str(info.value)
+    assert text.startswith("cannot reach database at postgresql") and "postgres:***@127.0.0.1:1/x" in text
+    assert "topsecret" not in text and "\n" not in text
+
+
+def test_cli_bad_storage_is_one_line(tmp_path):
+    for args in (["studies", "--storage", "postgresql://postgres:pw@127.0.0.1:1/x"],
+                 ["study", "status", "nothing", "--storage", f"sqlite:///{tmp_path}/s.db"],
+                 ["query", "nothing", "--storage", "oracle://u@h/db"]):
+        proc = subprocess.run([sys.executable, "-m", "pipeline.cli.main", *args], capture_output=True, text=True,
+                              timeout=60)
+        assert proc.returncode == 2, proc.stderr
+        lines = proc.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("nes ") and "error:" in lines[0], proc.stderr
+        assert "Traceback" not in proc.stderr and ":pw@" not in proc.stderr
+
+
+def test_sqlite_pragmas_on_project_and_optuna_engines(tmp_path):
+    url = f"sqlite:///{tmp_path}/p.db"
+    for engine in (create_engine(url), optuna_storage(url).engine):
+        with engine.connect() as c:
+            assert c.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
+            assert c.exec_driver_sql("PRAGMA busy_timeout").scalar() >= 10000
+            assert c.exec_driver_sql("PRAGMA synchronous").scalar() == 1  # NORMAL
+        engine.dispose()
+
+
+def _repository_roundtrip(url):
+    repo = StudyRepository(url)
+    assert repo.schema_version() == SCHEMA_VERSION
+    info = repo.create_or_check("s1", "text", "hash-a", "/path/s1.toml")
+    assert info.stage == "explore" and info.status == "created"
+    assert repo.create_or_check("s1", "other text", "hash-a").config_text == "text"  # same fingerprint: kept
+    with pytest.raises(ConfigChangedError) as changed:
+        repo.create_or_check("s1", "text", "hash-b")
+    text = str(changed.value)
+    assert "'s1'" in text and "different configuration" in text and "--name" in text and "\n" not in text
+    assert repo.stage("s1") is None
+    repo.set_stage("s1", "explore", "running", {"n_trials": 10})
+    done = repo.set_stage("s1", "explore", "done", {"complete": 10})
+    assert done.payload == {"n_trials": 10, "complete": 10} and done.finished_utc is not None
+    assert repo.study("s1").status == "explore done"
+    repo.create_or_check("s0", "t", "h")
+    assert [s.name for s in repo.studies()] == ["s0", "s1"]
+    with pytest.raises(UnknownStudyError, match="no study named 'nope'.*s0, s1"):
+        repo.study("nope")
+    with pytest.raises(ValueError):
+        repo.set_stage("s1", "explore", "finished")
+    repo.close()
+
+
+def test_repository_sqlite(tmp_path):
+    _repository_roundtrip(f"sqlite:///{tmp_path}/r.db")
+
+
+def test_repository_postgresql(pg_url):  # noqa: F811
+    _repository_roundtrip(pg_url)
+    # Optuna's own tables live beside ours and its tools can read them
+    storage = optuna_storage(pg_url)
+    assert storage.get_all_studies() == []
+
+
+def test_newer_schema_is_refused(tmp_path):
+    url = f"sqlite:///{tmp_path}/v.db"
+    StudyRepository(url).close()
+    engine = sqlalchemy.create_engine(url)
+    with engine.begin() as c:
+        c.execute(sqlalchemy.update(SchemaVersion).values(version=SCHEMA_VERSION + 1))
+    engine.dispose()
+    with pytest.raises(StorageError, match="newer than this nes-pipeline"):
+        StudyRepository(url)
