@@ -294,7 +294,7 @@ def manoeuvre_from_table(table: dict, where: str, base: Path, default_drivetrain
 
 #: Top-level sections a study may hold; later stages register theirs.
 STUDY_SECTIONS: set[str] = {"study", "drivetrain", "manoeuvre", "solver", "scoring",
-                             "search", "budget"}  # pipeline.optimisation.settings
+                             "search", "budget", "stages"}  # pipeline.optimisation.settings
 
 
 def scoring_from_table(table, where: str) -> ScoringSettings:

@@ -8,6 +8,7 @@ evaluated by the next worker that asks.
 
 from __future__ import annotations
 
+import time
 import warnings
 
 import optuna
@@ -19,6 +20,7 @@ from storage.urls import (StorageError, add_sqlite_pragmas, create_engine, descr
 
 HEARTBEAT_INTERVAL_S = 5
 GRACE_PERIOD_S = 20
+CREATE_ATTEMPTS = 5  # opening a new SQLite file concurrently (see optuna_storage)
 MAX_RETRY = 2  # a design whose evaluation kills its worker again and again is given up after this
 
 
@@ -29,11 +31,22 @@ def optuna_storage(url: str, heartbeat_interval_s: int = HEARTBEAT_INTERVAL_S,
     engine = create_engine(parsed)  # reachability, and SQLite's WAL journal mode (persistent) set before Optuna
     kwargs = engine_kwargs(parsed)
     try:
-        with warnings.catch_warnings(), schema_lock(engine):  # Optuna creates its tables: one process at a time
-            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-            storage = RDBStorage(parsed.render_as_string(hide_password=False), engine_kwargs=kwargs,
-                                 heartbeat_interval=int(heartbeat_interval_s), grace_period=int(grace_period_s),
-                                 heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry))
+        for attempt in range(CREATE_ATTEMPTS):
+            try:
+                with warnings.catch_warnings(), schema_lock(engine):  # Optuna creates its tables: one at a time
+                    warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+                    storage = RDBStorage(parsed.render_as_string(hide_password=False), engine_kwargs=kwargs,
+                                         heartbeat_interval=int(heartbeat_interval_s),
+                                         grace_period=int(grace_period_s),
+                                         heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry))
+                break
+            except (SQLAlchemyError, optuna.exceptions.StorageInternalError):
+                # SQLite has no advisory lock: workers opening a new file at once race to create the
+                # tables and record the schema version ("table ... already exists", "UNIQUE constraint
+                # failed: alembic_version"); the loser retries and opens what the winner made
+                if engine.dialect.name != "sqlite" or attempt == CREATE_ATTEMPTS - 1:
+                    raise
+                time.sleep(0.2 * (attempt + 1))
     except (SQLAlchemyError, optuna.exceptions.StorageInternalError) as exc:
         raise StorageError(f"cannot open Optuna storage at {redact(parsed)}: {describe(exc, parsed)}") from None
     except RuntimeError as exc:  # Optuna's schema-version check

@@ -9,8 +9,8 @@ from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
-from storage.tables import (SCHEMA_VERSION, STAGE_STATES, STAGES, Base, SchemaVersion, StageProgress, StudyRecord,
-                            utc_now)
+from storage.tables import (SCHEMA_VERSION, STAGE_STATES, STAGES, Base, ExportRecord, SchemaVersion, StageProgress,
+                            StudyRecord, SurrogateRecord, utc_now)
 from storage.urls import StorageError, create_engine, create_tables, describe, redact
 
 
@@ -34,6 +34,25 @@ class StudyInfo:
     updated_utc: datetime
     stage: str
     status: str
+
+
+@dataclass(frozen=True)
+class SurrogateInfo:
+    iteration: int
+    target: str
+    n_train: int
+    cv_r2: float | None
+    cv_rmse: float | None
+    settings: dict
+    model: bytes
+    created_utc: datetime
+
+
+@dataclass(frozen=True)
+class ExportInfo:
+    format: str
+    content: str
+    created_utc: datetime
 
 
 @dataclass(frozen=True)
@@ -222,5 +241,42 @@ class StudyRepository:
                                    .order_by(StageProgress.iteration, StageProgress.id))
             return [_stage_info(r) for r in rows]
 
+    # -- surrogates and exports ---------------------------------------------
 
-__all__ = ["ConfigChangedError", "StageInfo", "StudyInfo", "StudyRepository", "UnknownStudyError"]
+    def save_surrogate(self, name: str, iteration: int, target: str, n_train: int, cv_r2: float | None,
+                       cv_rmse: float | None, settings: dict, model: bytes) -> None:
+        """Store a fitted surrogate (pickled bytes) with its cross-validated quality."""
+        with self._errors("store the surrogate"), self._session() as session, session.begin():
+            study = self._row(session, name)
+            session.add(SurrogateRecord(study_id=study.id, iteration=iteration, target=target, n_train=n_train,
+                                        cv_r2=cv_r2, cv_rmse=cv_rmse, settings=dict(settings), model=model))
+
+    def surrogate(self, name: str, iteration: int | None = None) -> SurrogateInfo | None:
+        """The latest stored surrogate (of an iteration, if given), None if there is none."""
+        with self._errors("read the surrogate"), self._session() as session:
+            study = self._row(session, name)
+            query = select(SurrogateRecord).where(SurrogateRecord.study_id == study.id)
+            if iteration is not None:
+                query = query.where(SurrogateRecord.iteration == iteration)
+            row = session.scalar(query.order_by(SurrogateRecord.iteration.desc(), SurrogateRecord.id.desc()))
+            if row is None:
+                return None
+            return SurrogateInfo(row.iteration, row.target, row.n_train, row.cv_r2, row.cv_rmse,
+                                 dict(row.settings or {}), bytes(row.model), _utc(row.created_utc))
+
+    def save_export(self, name: str, format: str, content: str) -> None:
+        with self._errors("store the export"), self._session() as session, session.begin():
+            study = self._row(session, name)
+            session.add(ExportRecord(study_id=study.id, format=format, content=content))
+
+    def export(self, name: str, format: str) -> ExportInfo | None:
+        """The latest stored export in that format, None if there is none."""
+        with self._errors("read the export"), self._session() as session:
+            study = self._row(session, name)
+            row = session.scalar(select(ExportRecord).where(ExportRecord.study_id == study.id,
+                                                            ExportRecord.format == format)
+                                 .order_by(ExportRecord.id.desc()))
+            return None if row is None else ExportInfo(row.format, row.content, _utc(row.created_utc))
+
+
+__all__ = ["ConfigChangedError", "ExportInfo", "StageInfo", "SurrogateInfo", "StudyInfo", "StudyRepository", "UnknownStudyError"]

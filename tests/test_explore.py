@@ -225,9 +225,10 @@ def test_launch_real_study_end_to_end(tmp_path):
     url = f"sqlite:///{tmp_path}/real.db"
     nes = os.path.join(os.path.dirname(sys.executable), "nes")
     proc = subprocess.run([nes, "study", "launch", f"{REPO}/study_configs/first_gear_25_throttle.toml",
-                           "--storage", url, "--n-trials", "64"], capture_output=True, text=True, timeout=120)
+                           "--storage", url, "--n-trials", "64", "--explore-only"], capture_output=True, text=True,
+                          timeout=120)
     assert proc.returncode == 0, proc.stderr
-    assert "explore done: 64/64 trials" in proc.stdout and "not yet implemented" in proc.stdout
+    assert "explore done: 64/64 trials" in proc.stdout
     trials = _trials(url, "first_gear_25_throttle")
     complete = _check_explored(trials, 64)
     assert sum(t.state == TrialState.COMPLETE for t in complete) > 32
@@ -238,7 +239,7 @@ def test_launch_real_study_end_to_end(tmp_path):
     assert [s["name"] for s in json.loads(listed.stdout)] == ["first_gear_25_throttle"]
     status = subprocess.run([nes, "study", "status", "first_gear_25_throttle", "--storage", url],
                             capture_output=True, text=True, timeout=60)
-    assert status.returncode == 0 and "64/64 done" in status.stdout and "not yet implemented" in status.stdout
+    assert status.returncode == 0 and "64/64 done" in status.stdout and "best verified AEAR: none yet" in status.stdout
     query = subprocess.run([nes, "query", "first_gear_25_throttle", "--storage", url, "--top", "3",
                             "--format", "csv", "--where", "state == 'COMPLETE'"], capture_output=True, text=True,
                            timeout=60)

@@ -8,6 +8,8 @@ import sys
 from pipeline.cli import bench, calibrate, evaluate, modes, simulate
 from pipeline.cli import query, study
 from pipeline.cli import analyze
+from pipeline.cli import export
+from pipeline.cli import sweep
 from pipeline.cli.common import UsageError
 from pipeline.config import ConfigError
 from pipeline.solvers import SimulationError
@@ -16,6 +18,8 @@ from storage import StorageError  # ConfigChangedError, UnknownStudyError are St
 COMMANDS = (modes, simulate, calibrate, evaluate, bench)
 COMMANDS += (study, query)
 COMMANDS += (analyze,)
+COMMANDS += (export,)
+COMMANDS += (sweep,)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,7 +1,9 @@
 """``nes study launch|status``, ``nes studies``, ``nes worker``: persisted, resumable optimisation studies.
 
-Only the Explore stage is implemented; the surrogate, genetic search,
-verification and export stages come later (status says so).
+``launch`` runs every stage (explore → surrogate → genetic → verify, iterated
+→ export) with progress bars on stderr and prints the optimal NES table
+(Table 2 form, Markdown); ``status`` shows the stage and iteration, the
+trials, the surrogate's quality and the best verified AEAR.
 """
 
 from __future__ import annotations
@@ -11,8 +13,10 @@ import sys
 from datetime import datetime, timezone
 
 from pipeline.cli.common import add_study_argument
-from pipeline.optimisation import NOT_IMPLEMENTED, ExploreCounts, OptimisationStudy, count_trials
-from pipeline.optimisation.service import manoeuvre_names, open_existing
+from pipeline.optimisation import ExploreCounts, ExploreError, OptimisationStudy, count_trials
+from pipeline.optimisation.export import to_markdown
+from pipeline.optimisation.service import Reporter, manoeuvre_names, open_existing
+from pipeline.optimisation.verify import VerifyError
 from pipeline.scoring import AEAR_UNITS
 from storage import ENV_VAR, StudyRepository, optuna_storage, redact, resolve_url
 
@@ -28,11 +32,13 @@ def register(sub) -> None:
     ssub = p.add_subparsers(dest="study_command", required=True, metavar="ACTION")
     launch = ssub.add_parser("launch", help="run (or resume) a study's stages",
                              description="Run the study's stages; killed and launched again, it continues "
-                                         "where it stopped.  Implemented: explore.  " + NOT_IMPLEMENTED + ".")
+                                         "where it stopped, and prints the optimal NES table (Table 2 form).")
     add_study_argument(launch)
     _add_storage(launch)
     launch.add_argument("--name", help="study name in the storage (default: [study] name)")
     launch.add_argument("--n-trials", type=int, metavar="N", help="exploration budget (overrides [budget] n_trials)")
+    launch.add_argument("--explore-only", action="store_true",
+                        help="stop after the Explore stage (a later launch continues with the other stages)")
     launch.set_defaults(func=run_launch)
     status = ssub.add_parser("status", help="a study's stage, trials, best AEAR, rate and ETA")
     status.add_argument("name", metavar="NAME")
@@ -67,6 +73,46 @@ class _Progress:
         self.bar.close()
 
 
+class _StageBars(Reporter):
+    """tqdm bars on stderr, one per stage and iteration (hidden when stderr is not a terminal)."""
+
+    def __init__(self, name: str):
+        self.name = name
+        self.bar = None
+        self.key = None
+
+    def _bar(self, key, total: int, label: str, unit: str):
+        if self.key != key:
+            self.close()
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, desc=label, unit=unit, file=sys.stderr, disable=None, dynamic_ncols=True)
+            self.key = key
+        self.bar.total = total
+        return self.bar
+
+    def explore(self, counts: ExploreCounts, total: int) -> None:
+        bar = self._bar(("explore", total), total, f"explore {self.name}", "trial")
+        bar.n = min(counts.done, total)
+        bar.set_postfix(failed=counts.failed, running=counts.running, refresh=False)
+        bar.refresh()
+
+    def step(self, stage: str, iteration: int, done: int, total: int) -> None:
+        unit = {"surrogate": "fit", "genetic": "gen", "verify": "sim"}.get(stage, "step")
+        bar = self._bar((stage, iteration), total, f"{stage} #{iteration}", unit)
+        bar.n = min(done, total)
+        bar.refresh()
+
+    def note(self, text: str) -> None:
+        self.close()
+        print(text, file=sys.stderr, flush=True)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+        self.bar, self.key = None, None
+
+
 def _params_text(params: dict) -> str:
     return ", ".join(f"{k}={v:.4g}" for k, v in params.items())
 
@@ -91,10 +137,26 @@ def _explore(study: OptimisationStudy, wait_for_others: bool) -> int:
 
 
 def run_launch(args) -> int:
+    import time
+
+    start = time.monotonic()
     study = OptimisationStudy.launch(args.study, args.storage, args.name, args.n_trials)
-    code = _explore(study, wait_for_others=True)
-    print(NOT_IMPLEMENTED + " (the study stops after exploration for now)")
-    return code
+    if args.explore_only:
+        return _explore(study, wait_for_others=True)
+    bars = _StageBars(study.name)
+    try:
+        table = study.run(reporter=bars)
+    except (ExploreError, VerifyError) as exc:  # the evaluator keeps failing: what is stored stays stored
+        bars.close()
+        print(f"nes study: error: {' '.join(str(exc).split())} (stored results are kept; launch again to resume)",
+              file=sys.stderr)
+        return 1
+    finally:
+        bars.close()
+    print(f"study {study.name} ({redact(study.url)}): all stages done ({time.monotonic() - start:.1f} s in this "
+          f"launch); `nes export {study.name}` writes this table as md, csv or json\n")
+    print(to_markdown(table), end="")
+    return 0
 
 
 def run_worker(args) -> int:
@@ -119,12 +181,16 @@ def run_status(args) -> int:
     budget = (stage.payload.get("n_trials") if stage else None) or 0
     print(f"study {info.name} ({redact(repository.url)})")
     print(f"  config: {info.config_path} (sha256 {info.config_hash[:12]}), created {info.created_utc:%Y-%m-%d %H:%M} UTC")
-    print(f"  stage: explore {stage.state if stage else 'not started'}; {NOT_IMPLEMENTED}")
-    print(f"  trials: {counts.done}/{budget} done ({counts.complete} complete, {counts.failed} failed), "
-          f"{counts.running} running, {counts.waiting} queued for retry, {counts.retried} lost to dead workers "
-          f"(retried), {counts.pruned} pruned over budget")
-    finished = sorted((t for t in trials if t.datetime_complete is not None and t.state.name in ("COMPLETE", "FAIL")),
-                      key=lambda t: t.datetime_complete)
+    current = repository.stage(args.name)
+    where = (f"{current.stage} {current.state}" + (f" (iteration {current.iteration})"
+                                                    if current.stage not in ("explore", "export") else "")
+             if current else "not started")
+    print(f"  stage: {where}; explore {stage.state if stage else 'not started'}")
+    print(f"  trials: {counts.done}/{budget} done ({counts.complete} complete, {counts.failed} failed; the "
+          f"exploration's budget, verified candidates included), {counts.running} running, {counts.waiting} queued for retry, {counts.retried} lost "
+          f"to dead workers (retried), {counts.pruned} pruned over budget")
+    finished = sorted((t for t in trials if t.datetime_complete is not None and t.state.name in ("COMPLETE", "FAIL")
+                       and t.user_attrs.get("stage") == "explore"), key=lambda t: t.datetime_complete)
     recent = finished[-256:]
     rate = math.nan
     if recent:  # trials finished per second since the first of them started
@@ -133,15 +199,30 @@ def run_status(args) -> int:
     remaining = max(budget - counts.done, 0)
     active = counts.running > 0 and remaining > 0
     eta = remaining / rate if active and rate > 0 else (0.0 if remaining == 0 else math.nan)
-    print(f"  rate: {rate:.1f} trials/s (last {len(recent)} finished); ETA: "
+    print(f"  exploration rate: {rate:.1f} trials/s (last {len(recent)} finished); ETA: "
           f"{_duration(eta) if remaining else 'done'}{'' if active or not remaining else ' (no worker running)'}")
-    complete = [t for t in trials if t.state.name == "COMPLETE"]
-    if complete:
-        for t in study.best_trials[:3]:
-            aear = t.user_attrs.get("aear", {})
-            print(f"  best explored: trial {t.number}: " + ", ".join(f"{m} {v:.6g}" for m, v in aear.items())
-                  + f" {AEAR_UNITS}; {_params_text(t.params)}")
-    print("  best verified AEAR: none (the verify stage is not yet implemented)")
+    names = manoeuvre_names(info)
+    explored = [t for t in trials if t.state.name == "COMPLETE" and t.user_attrs.get("stage") == "explore"]
+    verified = [t for t in trials if t.state.name == "COMPLETE" and t.user_attrs.get("stage") == "verify"]
+
+    def best_line(label, group):
+        best = max(group, key=lambda t: min(t.user_attrs["aear"][m] for m in names))
+        aear = ", ".join(f"{m} {best.user_attrs['aear'][m]:.6g}" for m in names)
+        return f"  best {label} AEAR: trial {best.number}: {aear} {AEAR_UNITS}; {_params_text(best.params)}"
+
+    if explored:
+        print(best_line("explored", explored))
+    surrogate = repository.surrogate(args.name)
+    if surrogate is not None:
+        print(f"  surrogate (iteration {surrogate.iteration}): cross-validated R² {surrogate.cv_r2:.3f}, RMSE "
+              f"{surrogate.cv_rmse:.4g} {AEAR_UNITS}, {surrogate.n_train} training trials")
+    else:
+        print("  surrogate: not trained yet")
+    if verified:
+        n_verify = len([t for t in trials if t.user_attrs.get("stage") == "verify"])
+        print(best_line("verified", verified) + f" ({n_verify} candidates verified)")
+    else:
+        print("  best verified AEAR: none yet")
     return 0
 
 

@@ -15,6 +15,12 @@ concurrent workers are pruned before any simulation (user attribute
 ``note``).  User attributes of every trial: ``worker`` (host:pid),
 ``stage`` ("explore"), ``aear`` ({manoeuvre: rad/s²·Hz}),
 ``inertia_percent``, and ``failure`` (reason) when it failed.
+
+Storage cost: with the indexed samplers ("qmc", "random") and an RDBStorage,
+a batch's trials are created (parameters, constraint, heartbeat, ``worker``,
+``stage``; never beyond the budget) in one transaction and finished in
+another (``storage.trial_batches``); retries of dead workers' trials and TPE
+go through Optuna's ask/suggest, and are finished in bulk as well.
 """
 
 from __future__ import annotations
@@ -27,14 +33,16 @@ import threading
 import time
 import warnings
 from dataclasses import dataclass, field
-from datetime import datetime, timedelta
+from datetime import datetime, timedelta, timezone
 from typing import Callable, Sequence
 
 import optuna
 from optuna.trial import TrialState
 
+from pipeline.optimisation.samplers import IndexedSampler, PointTrial
 from pipeline.optimisation.settings import Budget, SearchSpace
 from pipeline.optimisation.space import CONSTRAINT_KEY, DesignSpace
+from storage.trial_batches import NewTrial, Outcome, TrialBatches
 
 STAGE = "explore"
 MAX_CONSECUTIVE_ERRORS = 3  # evaluator exceptions in a row before the worker gives up
@@ -91,21 +99,29 @@ class ExploreResult:
     best: list[optuna.trial.FrozenTrial] = field(default_factory=list)
 
 
+@dataclass
+class _Pending:
+    """A trial of the batch being evaluated: its storage id, number and parameters."""
+
+    trial_id: int
+    number: int
+    params: dict
+
+
 class _Heartbeat:
     """Records the heartbeat of a batch's trials every interval while it is evaluated."""
 
-    def __init__(self, storage, trial_ids: list[int], interval_s: float):
-        self.storage, self.trial_ids, self.interval_s = storage, trial_ids, interval_s
+    def __init__(self, beat: Callable[[list[int]], None], trial_ids: list[int], interval_s: float):
+        self.beat, self.trial_ids, self.interval_s = beat, trial_ids, interval_s
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._beat, daemon=True)
 
     def _beat(self) -> None:
         while not self._stop.wait(self.interval_s):
-            for trial_id in self.trial_ids:
-                try:
-                    self.storage.record_heartbeat(trial_id)
-                except Exception:  # a missed beat is harmless; the next one retries
-                    pass
+            try:
+                self.beat(self.trial_ids)
+            except Exception:  # a missed beat is harmless; the next one retries
+                pass
 
     def __enter__(self):
         self._thread.start()
@@ -120,7 +136,8 @@ class Explorer:
     """Runs the Explore stage of one study on one worker (any number may share the study)."""
 
     def __init__(self, study: optuna.Study, space: SearchSpace, budget: Budget, evaluator,
-                 manoeuvres: Sequence[str], worker: str | None = None):
+                 manoeuvres: Sequence[str], worker: str | None = None, batched: bool = True):
+        """batched=False: Optuna's per-call path for every trial (the baseline of benchmarks/bench_explore.py)."""
         self.study = study
         self.design_space = DesignSpace(space)
         self.budget = budget
@@ -130,6 +147,11 @@ class Explorer:
         self._storage = study._storage
         self._heartbeat_s = self._storage.get_heartbeat_interval() if hasattr(self._storage,
                                                                               "get_heartbeat_interval") else None
+        backend = getattr(self._storage, "_backend", self._storage)
+        self._batches = (TrialBatches(self._storage, study._study_id) if batched and hasattr(backend, "engine")
+                         else None)
+        sampler = study.sampler
+        self._indexed = sampler if isinstance(sampler, IndexedSampler) else None
 
     # -- bookkeeping -------------------------------------------------------
 
@@ -137,7 +159,14 @@ class Explorer:
         return self.study.get_trials(deepcopy=False)
 
     def counts(self) -> ExploreCounts:
-        return count_trials(self.trials())
+        if self._batches is None:
+            return count_trials(self.trials())
+        per_state, failure = self._batches.counts()  # two aggregate queries instead of reading the trials
+        fail = per_state.get(TrialState.FAIL, 0)
+        return ExploreCounts(complete=per_state.get(TrialState.COMPLETE, 0), failed=failure,
+                             running=per_state.get(TrialState.RUNNING, 0),
+                             waiting=per_state.get(TrialState.WAITING, 0), retried=fail - failure,
+                             pruned=per_state.get(TrialState.PRUNED, 0))
 
     def fail_dead_workers(self) -> None:
         """Fail trials whose worker stopped beating (they are queued again by the retry callback)."""
@@ -157,17 +186,21 @@ class Explorer:
         from sqlalchemy import select
 
         grace = storage.grace_period or 2 * storage.heartbeat_interval
-        cutoff = datetime.now() - timedelta(seconds=grace)
-        with storage.engine.connect() as connection:
-            beating = set(connection.scalars(select(models.TrialHeartbeatModel.trial_id)))
         callback = storage.get_heartbeat_stale_trial_callback()
-        for t in self.study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
-            if t._trial_id in beating or t.datetime_start is None or t.datetime_start > cutoff:
-                continue
+        if self._batches is not None:  # one query, without reading the running trials
+            cutoff_utc = datetime.now(timezone.utc).replace(tzinfo=None) - timedelta(seconds=grace)
+            orphans = self._batches.orphans(cutoff_utc)
+        else:
+            cutoff = datetime.now() - timedelta(seconds=grace)
+            with storage.engine.connect() as connection:
+                beating = set(connection.scalars(select(models.TrialHeartbeatModel.trial_id)))
+            orphans = [t._trial_id for t in self.study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
+                       if t._trial_id not in beating and t.datetime_start is not None and t.datetime_start <= cutoff]
+        for trial_id in orphans:
             try:
-                if self._storage.set_trial_state_values(t._trial_id, state=TrialState.FAIL):
+                if self._storage.set_trial_state_values(trial_id, state=TrialState.FAIL):
                     if callback is not None:
-                        callback(self.study, self._storage.get_trial(t._trial_id))
+                        callback(self.study, self._storage.get_trial(trial_id))
             except optuna.exceptions.UpdateFinishedTrialError:
                 pass
 
@@ -198,9 +231,16 @@ class Explorer:
                     break
                 time.sleep(poll_s)
                 continue
-            trials = self._ask(min(self.budget.batch_size, slots), queued=counts.waiting > 0)
-            if not trials:
-                continue
+            n = min(self.budget.batch_size, slots)
+            if self._batches is not None and self._indexed is not None and counts.waiting == 0:
+                trials = self._create(n)  # one transaction; never beyond the budget
+                if not trials:
+                    continue
+            else:
+                asked = self._ask(n, queued=counts.waiting > 0)
+                if not asked:
+                    continue
+                trials = self._suggest(asked)
             try:
                 self._evaluate(trials)
                 errors = 0
@@ -209,8 +249,14 @@ class Explorer:
                 if errors >= MAX_CONSECUTIVE_ERRORS:
                     raise
             evaluated += len(trials)
-        best = self.study.best_trials if counts.complete else []
-        return ExploreResult(counts, evaluated, time.monotonic() - start, best)
+        return ExploreResult(counts, evaluated, time.monotonic() - start, self._best() if counts.complete else [])
+
+    def _best(self) -> list[optuna.trial.FrozenTrial]:
+        """The best trials (the Pareto front with several manoeuvres), best first, without deep copies."""
+        if len(self.study.directions) > 1:
+            return self.study.best_trials
+        complete = self.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+        return sorted(complete, key=lambda t: t.value, reverse=True)[:1]
 
     def _new_trial(self, queued: bool) -> optuna.trial.Trial:
         """study.ask(), which first pops queued retries; without any, a new trial directly (ask() would
@@ -240,6 +286,40 @@ class Explorer:
             trial.set_user_attr("stage", STAGE)
         return keep
 
+    def _create(self, n: int) -> list[_Pending]:
+        """A batch of new trials in one transaction: parameters (point n of the indexed sampler, through
+        DesignSpace: what trial.suggest would give), constraint, worker, stage, heartbeat."""
+        specs: dict[int, tuple[dict, NewTrial]] = {}
+
+        def make(number: int) -> NewTrial:
+            point = PointTrial(self._indexed, number)
+            params = self.design_space.suggest(point)
+            spec = NewTrial(params, point.distributions, {"worker": self.worker, "stage": STAGE},
+                            {f"constraints:{CONSTRAINT_KEY}": self.design_space.constraint(params)})
+            specs[number] = (params, spec)
+            return spec
+
+        created = self._batches.create(make, n, self.budget.n_trials)
+        return [_Pending(t.trial_id, t.number, specs[t.number][0]) for t in created]
+
+    def _suggest(self, trials: list[optuna.trial.Trial]) -> list[_Pending]:
+        """Optuna's path (TPE, queued retries): suggest on each trial, record its constraint."""
+        pending = []
+        for trial in trials:
+            params = self.design_space.suggest(trial)
+            with warnings.catch_warnings():  # a retried trial has its constraint already (Optuna warns)
+                warnings.simplefilter("ignore")
+                trial.set_constraint(CONSTRAINT_KEY, self.design_space.constraint(params))
+            pending.append(_Pending(trial._trial_id, trial.number, params))
+        return pending
+
+    def _beat(self, trial_ids: list[int]) -> None:
+        if self._batches is not None:
+            self._batches.beat(trial_ids)
+        else:
+            for trial_id in trial_ids:
+                self._storage.record_heartbeat(trial_id)
+
     def _within_budget(self, asked: list[optuna.trial.Trial]) -> list[optuna.trial.Trial]:
         """The asked trials that hold one of the budget's slots (retries first, then by number)."""
         mine = {t.number for t in asked}
@@ -250,15 +330,10 @@ class Explorer:
         holding = {t.number for t in live[:self.budget.n_trials]}
         return [t for t in asked if t.number in holding]
 
-    def _evaluate(self, trials: list[optuna.trial.Trial]) -> None:
-        params = [self.design_space.suggest(t) for t in trials]
-        designs = [self.design_space.design(p, name=f"trial {t.number}") for p, t in zip(params, trials)]
-        with warnings.catch_warnings():  # a retried trial has its constraint already (Optuna warns)
-            warnings.simplefilter("ignore")
-            for trial, p in zip(trials, params):
-                trial.set_constraint(CONSTRAINT_KEY, self.design_space.constraint(p))
+    def _evaluate(self, trials: list[_Pending]) -> None:
+        designs = [self.design_space.design(t.params, name=f"trial {t.number}") for t in trials]
         try:
-            beat = (_Heartbeat(self._storage, [t._trial_id for t in trials], self._heartbeat_s)
+            beat = (_Heartbeat(self._beat, [t.trial_id for t in trials], self._heartbeat_s)
                     if self._heartbeat_s else nullcontext())
             with beat:
                 scores = list(self.evaluator.evaluate(designs))
@@ -266,29 +341,34 @@ class Explorer:
                 raise RuntimeError(f"the evaluator returned {len(scores)} scores for {len(designs)} designs")
         except Exception as exc:  # the evaluator blew up: fail the batch with the reason, carry on
             reason = f"evaluator raised {type(exc).__name__}: {' '.join(str(exc).split())}"
-            for trial in trials:
-                self._fail(trial, reason)
+            self._finish([Outcome(t.trial_id, TrialState.FAIL, None, {"failure": reason}) for t in trials])
             raise ExploreError(reason) from exc
-        for trial, score in zip(trials, scores):
-            self._tell(trial, score)
+        self._finish([self._outcome(t, score) for t, score in zip(trials, scores)])
 
-    def _tell(self, trial: optuna.trial.Trial, score) -> None:
-        trial.set_user_attr("inertia_percent", float(score.inertia_percent))
+    def _outcome(self, trial: _Pending, score) -> Outcome:
         aear = {name: float(score.aear.get(name, math.nan)) for name in self.manoeuvres}
-        trial.set_user_attr("aear", {k: (v if math.isfinite(v) else None) for k, v in aear.items()})
+        attrs = {"inertia_percent": float(score.inertia_percent),
+                 "aear": {k: (v if math.isfinite(v) else None) for k, v in aear.items()}}
+        values = [aear[name] for name in self.manoeuvres]
         if not score.ok:
             reasons = "; ".join(f"{m.manoeuvre}: {m.reason}" for m in score.manoeuvres if not m.ok)
-            self._fail(trial, reasons or "simulation failed")
-            return
-        values = [aear[name] for name in self.manoeuvres]
+            return Outcome(trial.trial_id, TrialState.FAIL, None, {**attrs, "failure": reasons or "simulation failed"})
         if not all(math.isfinite(v) for v in values):
-            self._fail(trial, f"non-finite AEAR {aear}")
-            return
-        self.study.tell(trial, values if len(values) > 1 else values[0])
+            return Outcome(trial.trial_id, TrialState.FAIL, None, {**attrs, "failure": f"non-finite AEAR {aear}"})
+        return Outcome(trial.trial_id, TrialState.COMPLETE, values, attrs)
 
-    def _fail(self, trial: optuna.trial.Trial, reason: str) -> None:
-        trial.set_user_attr("failure", reason)
-        self.study.tell(trial, state=TrialState.FAIL)
+    def _finish(self, outcomes: list[Outcome]) -> None:
+        """Values, attributes and states of the batch: one transaction, or Optuna's calls without one."""
+        if self._batches is not None:
+            self._batches.finish(outcomes)  # trials failed meanwhile as stale are left to their retry
+            return
+        for o in outcomes:
+            try:
+                for key, value in o.user_attrs.items():
+                    self._storage.set_trial_user_attr(o.trial_id, key, value)
+                self._storage.set_trial_state_values(o.trial_id, o.state, o.values)
+            except optuna.exceptions.UpdateFinishedTrialError:
+                pass
 
 
 __all__ = ["ExploreCounts", "ExploreError", "ExploreResult", "Explorer", "STAGE", "count_trials", "worker_id"]

@@ -60,13 +60,35 @@ class IndexedSampler(BaseSampler):
     def sample_independent(self, study, trial, param_name: str, param_distribution: BaseDistribution):
         if param_name not in self.names or not isinstance(param_distribution, FloatDistribution):
             return self._fallback.sample_independent(study, trial, param_name, param_distribution)
-        u = float(self.point(trial.number)[self.names.index(param_name)])
-        low, high = param_distribution.low, param_distribution.high
-        if param_distribution.log:
+        return self.value(trial.number, param_name, param_distribution.low, param_distribution.high,
+                          param_distribution.log)
+
+    def value(self, number: int, name: str, low: float, high: float, log: bool) -> float:
+        """Parameter ``name`` of point ``number`` mapped onto [low, high] (log or linear)."""
+        u = float(self.point(number)[self.names.index(name)])
+        if log:
             value = math.exp(math.log(low) + u * (math.log(high) - math.log(low)))
         else:
             value = low + u * (high - low)
         return min(max(value, low), high)
+
+
+class PointTrial:
+    """Stands in for an Optuna trial: ``suggest_float`` answers from point ``number`` of an IndexedSampler.
+
+    ``DesignSpace(space).suggest(PointTrial(sampler, n))`` gives exactly the
+    parameters that exploration trial n gets from that sampler, without a
+    storage (``nes sweep`` and the Explore stage's batched trials use it);
+    ``distributions`` records what was asked, as Optuna would store it.
+    """
+
+    def __init__(self, sampler: IndexedSampler, number: int):
+        self.sampler, self.number = sampler, int(number)
+        self.distributions: dict[str, FloatDistribution] = {}
+
+    def suggest_float(self, name: str, low: float, high: float, *, log: bool = False) -> float:
+        self.distributions[name] = FloatDistribution(low, high, log=log)
+        return self.sampler.value(self.number, name, low, high, log)
 
 
 @lru_cache(maxsize=64)
@@ -90,4 +112,4 @@ def make_sampler(kind: str, names, seed: int, worker: str = "") -> BaseSampler:
     raise ValueError(f"unknown sampler {kind!r} (expected 'qmc', 'random' or 'tpe')")
 
 
-__all__ = ["IndexedSampler", "make_sampler"]
+__all__ = ["IndexedSampler", "PointTrial", "make_sampler"]

@@ -1,9 +1,17 @@
-"""A persisted study: its config checked against the storage, the Optuna study of its Explore stage.
+"""A persisted study: its config checked against the storage, its Optuna study, and its stages.
 
 ``OptimisationStudy.launch(config_path, url, name)`` records a new study (or
 checks that the stored one has the same config fingerprint) and opens the
 Optuna study named after it; ``OptimisationStudy.attach(name, url)`` opens an
 existing one for an extra worker, from the stored config file.
+
+``OptimisationStudy.run()`` runs every stage, resuming where a previous
+launch stopped: explore → (surrogate → genetic → verify) × iterations →
+export.  Each stage's progress is recorded (``StudyRepository.set_stage``)
+with its iteration; a stage recorded "done" is never run again, an
+interrupted surrogate or genetic stage is rerun from scratch (cheap; the
+surrogate is seeded, the GA seeded by iteration), an interrupted verify
+skips the candidates already simulated.
 """
 
 from __future__ import annotations
@@ -20,13 +28,30 @@ import optuna
 from pipeline.config import ConfigError, Study, load_study
 from pipeline.optimisation.explore import STAGE, Explorer, ExploreResult, worker_id
 from pipeline.optimisation.samplers import make_sampler
-from pipeline.optimisation.settings import Budget, budget_from_study, search_space_from_study
+from pipeline.optimisation import export as export_stage
+from pipeline.optimisation.genetic import Candidate, GeneticSearch, compromise
+from pipeline.optimisation.settings import (Budget, budget_from_study, search_space_from_study,
+                                            stages_from_study)
+from pipeline.optimisation.surrogate import AEARSurrogate, cross_validate
+from pipeline.optimisation.verify import Verifier, params_key, prediction_error, simulated
 from storage import StorageError, StudyRepository, optuna_storage, redact, resolve_url
 from storage.optuna_storage import GRACE_PERIOD_S, HEARTBEAT_INTERVAL_S
 
-#: Stages after exploration; not implemented yet (see README "Optimisation studies").
+#: Stages after exploration (see README "Optimisation studies").
 LATER_STAGES = ("surrogate", "genetic", "verify", "export")
-NOT_IMPLEMENTED = "surrogate/GA/verify/export stages: not yet implemented"
+
+
+class Reporter:
+    """What a stage run tells its caller: per-stage progress and notes (the CLI draws tqdm bars)."""
+
+    def explore(self, counts, total: int) -> None:
+        pass
+
+    def step(self, stage: str, iteration: int, done: int, total: int) -> None:
+        pass
+
+    def note(self, text: str) -> None:
+        pass
 
 
 def _canonical(value):
@@ -47,7 +72,7 @@ def _canonical(value):
 
 def config_fingerprint(study: Study) -> str:
     """SHA-256 of what the study's results depend on: drivetrains and manoeuvres as resolved (the files
-    they name included), [solver], [scoring], [search].  Not [study] (name, description, default design)
+    they name included), [solver], [scoring], [search], [stages].  Not [study] (name, description, default design)
     nor [budget], which may change between launches (e.g. to extend a study)."""
     content = {
         "manoeuvres": [{"manoeuvre": _canonical(s.manoeuvre), "drivetrain": _canonical(s.drivetrain)}
@@ -55,6 +80,8 @@ def config_fingerprint(study: Study) -> str:
         "solver": _canonical(study.solver), "scoring": _canonical(study.scoring),
         "search": _canonical(study.raw.get("search")),
     }
+    if "stages" in study.raw:  # (absent: the fingerprint of a study from before [stages] existed)
+        content["stages"] = _canonical(study.raw.get("stages"))
     return hashlib.sha256(json.dumps(content, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -66,6 +93,8 @@ class OptimisationStudy:
         self.config, self.name, self.url = config, name, url
         self.repository, self.optuna_study, self.budget, self.worker = repository, optuna_study, budget, worker
         self.space = search_space_from_study(config)
+        self.stages = stages_from_study(config)
+        self.manoeuvres = [s.manoeuvre.name for s in config.manoeuvres]
 
     @classmethod
     def launch(cls, config_path, url: str | None = None, name: str | None = None, n_trials: int | None = None,
@@ -73,6 +102,7 @@ class OptimisationStudy:
                ) -> "OptimisationStudy":
         config = load_study(config_path)
         search_space_from_study(config)  # strict parsing before anything is stored
+        stages_from_study(config)
         budget = budget_from_study(config, n_trials)
         name = name or config.name
         url = resolve_url(url)
@@ -142,6 +172,220 @@ class OptimisationStudy:
         return result
 
 
+    # -- the stages after exploration ------------------------------------------
+
+    def run(self, evaluator=None, reporter: Reporter | None = None, explore_only: bool = False) -> dict | None:
+        """Run (or resume) every stage; returns the exported optimum table (see export.py), or None after
+        the exploration with ``explore_only``."""
+        reporter = reporter or Reporter()
+        done = self.repository.stage(self.name, export_stage.STAGE)
+        if done is not None and done.state == "done":
+            stored = self.repository.export(self.name, "json")
+            if stored is not None:
+                return export_stage.from_json(stored.content)
+        if evaluator is None:
+            from pipeline.scoring import Evaluator
+            evaluator = Evaluator(self.config)
+        self._explore_to_target(evaluator, reporter)
+        if explore_only:
+            return None
+        iteration = 0
+        while iteration < self.stages.max_iterations:
+            verified = self.repository.stage(self.name, "verify", iteration)
+            if verified is not None and verified.state == "done":
+                if verified.payload.get("stop"):
+                    break
+                iteration += 1
+                continue
+            model, quality = self._surrogate(iteration, evaluator, reporter)
+            candidates = self._genetic(iteration, model, reporter)
+            outcome = self._verify(iteration, candidates, evaluator, reporter)
+            if outcome["stop"]:
+                break
+            iteration += 1
+        return self.export()
+
+    def _explore_to_target(self, evaluator, reporter: Reporter) -> None:
+        """The Explore stage up to its recorded target (an extension may have raised it), if not met."""
+        stage = self.repository.stage(self.name, STAGE)
+        target = max(self.budget.n_trials, int((stage.payload.get("n_trials") if stage else 0) or 0))
+        if stage is not None and stage.state == "done" and target == stage.payload.get("n_trials"):
+            return
+        self.budget = dataclasses.replace(self.budget, n_trials=target)
+        self.explore(evaluator, progress=lambda counts: reporter.explore(counts, target))
+
+    def _training_data(self):
+        trials = [t for t in self.optuna_study.get_trials(deepcopy=False)
+                  if t.state.name == "COMPLETE" and all(n in t.params for n in self.space.names)]
+        X = np.array([params_key(t.params, self.space.names) for t in trials], dtype=float)
+        Y = np.array([[t.user_attrs["aear"][m] for m in self.manoeuvres] for t in trials], dtype=float)
+        ok = np.all(np.isfinite(Y), axis=1)
+        return X[ok], Y[ok], [t for t, k in zip(trials, ok) if k]
+
+    def _estimator(self) -> AEARSurrogate:
+        return AEARSurrogate([p.log for p in self.space.parameters], self.stages.hidden_layers,
+                             random_state=self.stages.seed)
+
+    def _surrogate(self, iteration: int, evaluator, reporter: Reporter):
+        """Fit (or load) the iteration's surrogate; below the bar, explore more (up to max_extensions)."""
+        stage = self.repository.stage(self.name, "surrogate", iteration)
+        stored = self.repository.surrogate(self.name, iteration)
+        if stage is not None and stage.state == "done" and stored is not None:
+            return AEARSurrogate.from_bytes(stored.model), stage.payload
+        s = self.stages
+        while True:
+            X, Y, _trials = self._training_data()
+            if len(X) < max(s.cv_folds, 2) * 2:
+                raise ValueError(f"study {self.name!r}: only {len(X)} completed trials to train the surrogate "
+                                 f"on; raise [budget] n_trials")
+            self.repository.set_stage(self.name, "surrogate", "running", {"n_train": len(X)}, iteration)
+            y = Y[:, 0] if Y.shape[1] == 1 else Y
+            cv = cross_validate(self._estimator(), X, y, s.cv_folds, s.seed,
+                                progress=lambda k, n: reporter.step("surrogate", iteration, k, n + 1))
+            model = self._estimator().fit(X, y)
+            reporter.step("surrogate", iteration, cv.folds + 1, cv.folds + 1)
+            settings = {"hidden_layers": list(s.hidden_layers), "cv_folds": cv.folds, "inputs": list(self.space.names),
+                        "outputs": self.manoeuvres, "log10_inputs": [p.name for p in self.space.parameters if p.log]}
+            self.repository.save_surrogate(self.name, iteration, ",".join(self.manoeuvres), len(X), cv.r2, cv.rmse,
+                                           settings, model.to_bytes())
+            accepted = cv.r2 >= s.surrogate_min_r2
+            extensions = sum(int(st.payload.get("extensions", 0)) for st in self.repository.stages(self.name)
+                             if st.stage == "surrogate")
+            payload = {"n_train": len(X), "cv_r2": cv.r2, "cv_rmse": cv.rmse, "min_r2": s.surrogate_min_r2,
+                       "accepted": accepted}
+            if not accepted and extensions < s.max_extensions:
+                counts = self.explorer(evaluator).counts()
+                target = counts.done + s.extra_exploration_trials
+                mine = int((stage.payload.get("extensions", 0) if stage else 0) or 0) + 1
+                stage = self.repository.set_stage(self.name, "surrogate", "running",
+                                                  {**payload, "extensions": mine, "extend_to": target}, iteration)
+                reporter.note(f"surrogate iteration {iteration}: cross-validated R² {cv.r2:.3f} below "
+                              f"{s.surrogate_min_r2:g}: exploring {s.extra_exploration_trials} more trials "
+                              f"(extension {extensions + 1} of {s.max_extensions})")
+                self.budget = dataclasses.replace(self.budget, n_trials=target)
+                self.explore(evaluator, progress=lambda c: reporter.explore(c, target))
+                continue
+            if not accepted:
+                reporter.note(f"surrogate iteration {iteration}: cross-validated R² {cv.r2:.3f} still below "
+                              f"{s.surrogate_min_r2:g} after {extensions} extension(s) of the exploration: "
+                              f"its candidates are simulated all the same, the export reports it")
+            stage = self.repository.set_stage(self.name, "surrogate", "done", payload, iteration)
+            return model, stage.payload
+
+    def _reference(self) -> np.ndarray:
+        """Best simulated AEAR per manoeuvre (the compromise's normalisation)."""
+        _X, Y, _t = self._training_data()
+        return Y.max(axis=0) if len(Y) else np.ones(len(self.manoeuvres))
+
+    def _genetic(self, iteration: int, model: AEARSurrogate, reporter: Reporter) -> list[Candidate]:
+        stage = self.repository.stage(self.name, "genetic", iteration)
+        if stage is not None and stage.state == "done":
+            return [Candidate(c["params"], c["predicted"], c["score"]) for c in stage.payload["candidates"]]
+        s = self.stages
+        self.repository.set_stage(self.name, "genetic", "running",
+                                  {"population_size": s.population_size, "generations": s.generations}, iteration)
+        X, Y, trials = self._training_data()
+        reference = self._reference()
+        order = np.argsort(-compromise(Y, reference))
+        seeds = [trials[i].params for i in order[:max(s.population_size // 4, 1)]]
+        exclude = [params_key(t.params, self.space.names) for t in self.optuna_study.get_trials(deepcopy=False)
+                   if simulated(t) and t.params]
+
+        def predict(X):
+            return model.predict(X).reshape(len(X), -1)
+
+        search = GeneticSearch(self.space, predict, len(self.manoeuvres), s, f"{self.name}:genetic:{iteration}",
+                               reference)
+        result = search.run(seeds, exclude, progress=lambda k, n: reporter.step("genetic", iteration, k, n),
+                            seed=s.seed + iteration)
+        payload = {"n_evaluated": result.n_evaluated, "n_feasible": result.n_feasible,
+                   "front_size": result.front_size,
+                   "candidates": [{"params": c.params, "predicted": c.predicted, "score": c.score}
+                                  for c in result.candidates]}
+        self.repository.set_stage(self.name, "genetic", "done", payload, iteration)
+        return result.candidates
+
+    def _best(self, trials) -> float:
+        complete = [t for t in trials if t.state.name == "COMPLETE"]
+        if not complete:
+            return -np.inf
+        Y = np.array([[t.user_attrs["aear"][m] for m in self.manoeuvres] for t in complete], dtype=float)
+        return float(np.max(compromise(Y, self._reference())))
+
+    def _verify(self, iteration: int, candidates: list[Candidate], evaluator, reporter: Reporter) -> dict:
+        trials = self.optuna_study.get_trials(deepcopy=False)
+        before = self._best([t for t in trials if not (t.user_attrs.get("stage") == "verify"
+                                                        and t.user_attrs.get("iteration") == iteration)])
+        self.repository.set_stage(self.name, "verify", "running",
+                                  {"best_before": before, "n_candidates": len(candidates)}, iteration)
+        verifier = Verifier(self.optuna_study, self.space, evaluator, self.manoeuvres, self.worker)
+        result = verifier.run(candidates, iteration, lambda k, n: reporter.step("verify", iteration, k, n),
+                              batch_size=self.budget.batch_size)
+        after = self._best(self.optuna_study.get_trials(deepcopy=False))
+        improvement = (after - before) / abs(before) if before not in (0.0, -np.inf) else np.inf
+        last = iteration + 1 >= self.stages.max_iterations
+        stop = bool(improvement < self.stages.min_improvement or last)
+        reason = ("max_iterations reached" if last and improvement >= self.stages.min_improvement else
+                  f"improvement {improvement:.3g} below min_improvement {self.stages.min_improvement:g}" if stop
+                  else "")
+        verified = [t for t in result.trials if t.state.name == "COMPLETE"]
+        payload = {"best_before": before, "best_after": after,
+                   "improvement": improvement if np.isfinite(improvement) else None,
+                   "verified": len(result.trials), "failed": len(result.trials) - len(verified),
+                   "skipped": result.skipped, "error": prediction_error(result.trials, self.manoeuvres),
+                   "best_verified": self._best(result.trials) if verified else None, "stop": stop, "reason": reason}
+        self.repository.set_stage(self.name, "verify", "done", payload, iteration)
+        reporter.note(f"iteration {iteration}: {len(result.trials)} candidates verified "
+                      f"({payload['failed']} failed); best {before:.6g} -> {after:.6g}"
+                      + (f"; stopping: {reason}" if stop else ""))
+        return payload
+
+    def optimum_table(self) -> dict:
+        """The optimum (best simulated design by the study's score) as the Table 2 dict (see export.py)."""
+        trials = self.optuna_study.get_trials(deepcopy=False)
+        X, Y, complete = self._training_data()
+        if not complete:
+            raise ValueError(f"study {self.name!r} has no completed trial to export")
+        reference = Y.max(axis=0)
+        best = complete[int(np.argmax(compromise(Y, reference)))]
+        params = best.params
+        n = range(1, self.space.n_nes + 1)
+        explored = [t for t in complete if t.user_attrs.get("stage") == "explore"]
+        surrogate = self.repository.surrogate(self.name)
+        verify = [t for t in trials if t.user_attrs.get("stage") == "verify"]
+        return {
+            "study": self.name, "manoeuvres": list(self.manoeuvres),
+            "nes": [{"kn": params[f"kn{i}"], "Jn_percent": params[f"Jn{i}_percent"], "cn": params[f"cn{i}"]}
+                    for i in n],
+            "aear": {m: best.user_attrs["aear"][m] for m in self.manoeuvres},
+            "aear_units": "rad/s²·Hz",
+            "inertia_percent": best.user_attrs.get("inertia_percent",
+                                                   sum(params[f"Jn{i}_percent"] for i in n)),
+            "inertia_limit_percent": self.space.inertia_limit_percent,
+            "source": {"trial": best.number, "stage": best.user_attrs.get("stage", "explore"),
+                       "iteration": best.user_attrs.get("iteration")},
+            "predicted_aear": best.user_attrs.get("predicted_aear"),
+            "best_explored_aear": {m: max(t.user_attrs["aear"][m] for t in explored) for m in self.manoeuvres}
+            if explored else {},
+            "surrogate": None if surrogate is None else {
+                "cv_r2": surrogate.cv_r2, "cv_rmse": surrogate.cv_rmse, "n_train": surrogate.n_train,
+                "iteration": surrogate.iteration, "min_r2": self.stages.surrogate_min_r2,
+                "accepted": bool(surrogate.cv_r2 is not None and surrogate.cv_r2 >= self.stages.surrogate_min_r2),
+                "hidden_layers": list(self.stages.hidden_layers)},
+            "verify_error": prediction_error(verify, self.manoeuvres),
+            "compromise": export_stage.COMPROMISE if len(self.manoeuvres) > 1 else None,
+        }
+
+    def export(self) -> dict:
+        """Build the optimum table, store it in every format (nes_export) and record the export stage."""
+        self.repository.set_stage(self.name, export_stage.STAGE, "running")
+        table = self.optimum_table()
+        for fmt, render in export_stage.RENDER.items():
+            self.repository.save_export(self.name, fmt, render(table))
+        self.repository.set_stage(self.name, export_stage.STAGE, "done", {"trial": table["source"]["trial"]})
+        return table
+
+
 
 
 
@@ -165,4 +409,4 @@ def manoeuvre_names(info) -> list[str]:
 
     raw = tomllib.loads(info.config_text)
     return [str(m.get("name")) for m in raw.get("manoeuvre", [])]
-__all__ = ["LATER_STAGES", "NOT_IMPLEMENTED", "OptimisationStudy", "config_fingerprint", "manoeuvre_names", "open_existing"]
+__all__ = ["LATER_STAGES", "OptimisationStudy", "Reporter", "config_fingerprint", "manoeuvre_names", "open_existing"]

@@ -9,6 +9,9 @@ linear) and ``cn{i} = [lo, hi]`` (N·m·s/rad, log).  The total inertia limit is
 study's fingerprint): ``n_trials`` (exploration simulations), ``batch_size``
 (designs per simulator call), ``sampler`` ("qmc", "random" or "tpe") and
 ``seed``.
+
+[stages] (part of the fingerprint, like [search]): the surrogate → genetic
+search → verify loop after exploration, every key optional (``Stages``).
 """
 
 from __future__ import annotations
@@ -61,6 +64,57 @@ class Budget:
     batch_size: int = 64
     sampler: str = "qmc"
     seed: int = 0
+
+
+@dataclass(frozen=True)
+class Stages:
+    """[stages]: surrogate (MLP), genetic search (NSGA-II on it), verification, and the loop's stopping rule."""
+
+    hidden_layers: tuple[int, ...] = (64, 64)   # MLP hidden layer sizes
+    cv_folds: int = 5                           # K-fold cross-validation of the surrogate
+    surrogate_min_r2: float = 0.8               # quality bar on the cross-validated R²
+    extra_exploration_trials: int = 256         # explored more when the surrogate is below the bar
+    max_extensions: int = 2                     # ... at most this many times per study, then reported
+    population_size: int = 64                   # NSGA-II population
+    generations: int = 40                       # NSGA-II generations per iteration
+    n_candidates: int = 16                      # GA candidates simulated per iteration (verify)
+    max_iterations: int = 4                     # surrogate → GA → verify iterations at most
+    min_improvement: float = 0.005              # stop when the verified best improves less (relative)
+    seed: int = 0
+
+
+_STAGE_INTS = {"cv_folds": 2, "extra_exploration_trials": 1, "max_extensions": 0, "population_size": 4,
+               "generations": 1, "n_candidates": 1, "max_iterations": 1, "seed": 0}
+
+
+def stages_from_study(study: Study) -> Stages:
+    """[stages] (every key optional), validated strictly."""
+    where = f"{study.path} [stages]"
+    table = study.raw.get("stages", {})
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where}: must be a table")
+    _check_keys(table, tuple(Stages.__dataclass_fields__), where)
+    values: dict = {}
+    for key, minimum in _STAGE_INTS.items():
+        if key in table:
+            value = _number(table, key, where)
+            if not value.is_integer() or value < minimum:
+                raise ConfigError(f"{where}: key {key!r} must be a whole number >= {minimum}, got {table[key]!r}")
+            values[key] = int(value)
+    for key, (low, high) in {"surrogate_min_r2": (-math.inf, 1.0), "min_improvement": (0.0, math.inf)}.items():
+        if key in table:
+            value = _number(table, key, where)
+            if not (low <= value <= high):
+                raise ConfigError(f"{where}: key {key!r} must be in [{low:g}, {high:g}], got {table[key]!r}")
+            values[key] = value
+    if "hidden_layers" in table:
+        layers = table["hidden_layers"]
+        if (not isinstance(layers, list) or not layers
+                or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in layers)):
+            raise ConfigError(f"{where}: key 'hidden_layers' must be a non-empty list of positive whole numbers "
+                              f"(neurons per hidden layer), got {layers!r}")
+        values["hidden_layers"] = tuple(layers)
+    return Stages(**values)
 
 
 def parameter_name(symbol: str, i: int) -> str:
@@ -134,5 +188,5 @@ def budget_from_study(study: Study, n_trials: int | None = None) -> Budget:
     return Budget(**values)
 
 
-__all__ = ["Budget", "ParameterRange", "SAMPLERS", "SearchSpace", "budget_from_study", "parameter_name",
+__all__ = ["Budget", "ParameterRange", "SAMPLERS", "SearchSpace", "Stages", "stages_from_study", "budget_from_study", "parameter_name",
            "search_space_from_study"]

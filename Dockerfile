@@ -1,0 +1,50 @@
+# nes-pipeline: the `nes` command (simulate, score, optimise) in a slim Python 3.11 image.
+#
+#   docker build -t nes-pipeline .                        # the `nes` image (last stage)
+#   docker build -t nes-dashboard --target dashboard .    # + optuna-dashboard, same Optuna version
+#   docker run --rm nes-pipeline modes /app/study_configs/first_gear_25_throttle.toml
+#
+# Build-time downloads: the base image and pip packages from PyPI only (every dependency ships wheels:
+# numba/llvmlite, psycopg2-binary, scipy, ...; no compiler, no apt packages needed).
+
+FROM python:3.11-slim AS base
+
+# NUMBA_CACHE_DIR: numba's compiled kernels (cache=True); the installed package is read-only for the user
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    NUMBA_CACHE_DIR=/home/nes/.cache/numba \
+    MPLCONFIGDIR=/home/nes/.cache/matplotlib \
+    MPLBACKEND=Agg
+
+# the cache folders exist (owned by nes) so that a named volume mounted on them is writable
+RUN groupadd --gid 1000 nes \
+    && useradd --uid 1000 --gid nes --create-home --shell /usr/sbin/nologin nes \
+    && mkdir -p /home/nes/.cache/numba /home/nes/.cache/matplotlib \
+    && chown -R nes:nes /home/nes/.cache
+
+WORKDIR /app
+# the package and its dependencies (wheels from PyPI)
+COPY pyproject.toml README.md ./
+COPY pipeline ./pipeline
+COPY storage ./storage
+RUN pip install . && rm -rf build *.egg-info
+# the shipped studies, at the same absolute path in every container: `nes worker NAME` reopens a study
+# from the path it was launched from (/app/study_configs/...)
+COPY study_configs ./study_configs
+
+
+FROM base AS dashboard
+# optuna-dashboard on the Optuna version the workers write with (no schema mismatch)
+RUN pip install "optuna-dashboard>=0.15"
+USER nes
+EXPOSE 8080
+ENTRYPOINT ["optuna-dashboard", "--host", "0.0.0.0", "--port", "8080"]
+
+
+FROM base AS nes
+USER nes
+WORKDIR /home/nes
+ENTRYPOINT ["nes"]
+CMD ["--help"]

@@ -1,0 +1,110 @@
+"""The Export stage: a study's optimal NES table in the form of the paper's Table 2.
+
+``optimum_table(...)`` builds the table as a dict (the JSON form):
+
+    {"study", "manoeuvres": [...], "nes": [{"kn", "Jn_percent", "cn"}, ...],
+     "aear": {manoeuvre: rad/s²·Hz}, "aear_units", "inertia_percent", "inertia_limit_percent",
+     "source": {"trial", "stage", "iteration"}, "predicted_aear": {...} | null,
+     "best_explored_aear": {...}, "surrogate": {"cv_r2", "cv_rmse", "n_train", "iteration", "min_r2",
+     "accepted"} | null, "verify_error": {"n", "rmse", "bias"}, "compromise": str | null}
+
+kn in N·m/rad³, Jn in % of the gearbox input-shaft inertia J3, cn in
+N·m·s/rad.  ``to_markdown``, ``to_csv`` (one row per NES, the study-level
+figures repeated on each row) and ``to_json`` render it; ``from_csv`` and
+``from_json`` read the last two back.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+
+STAGE = "export"
+FORMATS = ("md", "csv", "json")
+COMPROMISE = ("several manoeuvres: the exported design maximises min over manoeuvres of AEAR_m / best_m "
+              "(best_m the best simulated AEAR of manoeuvre m) among the simulated designs")
+_CSV_NES = ("nes", "kn_N_m_per_rad3", "Jn_percent_of_J3", "cn_N_m_s_per_rad")
+
+
+def _fmt(value, spec=".4g") -> str:
+    return "—" if value is None or (isinstance(value, float) and not math.isfinite(value)) else format(value, spec)
+
+
+def to_json(table: dict) -> str:
+    return json.dumps(table, indent=1, allow_nan=False) + "\n"
+
+
+def from_json(text: str) -> dict:
+    return json.loads(text)
+
+
+def to_markdown(table: dict) -> str:
+    units = table.get("aear_units", "rad/s²·Hz")
+    lines = [f"Optimal NES of study {table['study']} (Table 2 form), on {', '.join(table['manoeuvres'])}", "",
+             "| NES | kn (N·m/rad³) | Jn (% of J3) | cn (N·m·s/rad) |", "| --- | --- | --- | --- |"]
+    for i, nes in enumerate(table["nes"], start=1):
+        lines.append(f"| {i} | {nes['kn']:.4g} | {nes['Jn_percent']:.3f} | {nes['cn']:.4g} |")
+    lines.append("")
+    for m, v in table["aear"].items():
+        explored = table.get("best_explored_aear", {}).get(m)
+        predicted = (table.get("predicted_aear") or {}).get(m)
+        extra = f"; surrogate predicted {_fmt(predicted, '.6g')}" if predicted is not None else ""
+        lines.append(f"- AEAR {m}: {_fmt(v, '.6g')} {units} (best explored {_fmt(explored, '.6g')}{extra})")
+    lines.append(f"- total NES inertia: {table['inertia_percent']:.3f} % of J3 "
+                 f"(limit {table['inertia_limit_percent']:g} %)")
+    src = table["source"]
+    lines.append(f"- design: trial {src['trial']}, {src['stage']}"
+                 + (f" iteration {src['iteration']}" if src.get("iteration") is not None else "")
+                 + " (every trial is a full simulation)")
+    s = table.get("surrogate")
+    if s:
+        verdict = "accepted" if s["accepted"] else f"BELOW the quality bar R² ≥ {s['min_r2']:g}"
+        lines.append(f"- surrogate (MLP, iteration {s['iteration']}): cross-validated R² {_fmt(s['cv_r2'], '.3f')}, "
+                     f"RMSE {_fmt(s['cv_rmse'], '.4g')} {units} on {s['n_train']} trials, {verdict}")
+    e = table.get("verify_error") or {}
+    if e.get("n"):
+        lines.append(f"- surrogate vs simulation on {e['n']} verified candidates: RMSE {_fmt(e['rmse'], '.4g')}, "
+                     f"mean (predicted − simulated) {_fmt(e['bias'], '.4g')} {units}")
+    if table.get("compromise"):
+        lines.append(f"- compromise: {table['compromise']}")
+    return "\n".join(lines) + "\n"
+
+
+def to_csv(table: dict) -> str:
+    aear_columns = [f"aear_{m}" for m in table["manoeuvres"]]
+    s = table.get("surrogate") or {}
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow([*_CSV_NES, *aear_columns, "inertia_percent", "inertia_limit_percent", "study", "trial",
+                     "stage", "surrogate_cv_r2", "surrogate_cv_rmse"])
+    for i, nes in enumerate(table["nes"], start=1):
+        writer.writerow([i, repr(nes["kn"]), repr(nes["Jn_percent"]), repr(nes["cn"]),
+                         *[repr(table["aear"][m]) for m in table["manoeuvres"]], repr(table["inertia_percent"]),
+                         repr(table["inertia_limit_percent"]), table["study"], table["source"]["trial"],
+                         table["source"]["stage"], "" if s.get("cv_r2") is None else repr(s["cv_r2"]),
+                         "" if s.get("cv_rmse") is None else repr(s["cv_rmse"])])
+    return out.getvalue()
+
+
+def from_csv(text: str) -> dict:
+    """The NES table, AEAR per manoeuvre and inertia of a CSV export."""
+    rows = list(csv.DictReader(io.StringIO(text)))
+    if not rows:
+        raise ValueError("CSV export holds no NES row")
+    first = rows[0]
+    manoeuvres = [c[len("aear_"):] for c in first if c.startswith("aear_")]
+    return {"study": first["study"], "manoeuvres": manoeuvres,
+            "nes": [{"kn": float(r["kn_N_m_per_rad3"]), "Jn_percent": float(r["Jn_percent_of_J3"]),
+                     "cn": float(r["cn_N_m_s_per_rad"])} for r in rows],
+            "aear": {m: float(first[f"aear_{m}"]) for m in manoeuvres},
+            "inertia_percent": float(first["inertia_percent"]),
+            "inertia_limit_percent": float(first["inertia_limit_percent"]),
+            "source": {"trial": int(first["trial"]), "stage": first["stage"]},
+            "surrogate_cv_r2": float(first["surrogate_cv_r2"]) if first["surrogate_cv_r2"] else None}
+
+
+RENDER = {"md": to_markdown, "csv": to_csv, "json": to_json}
+
+__all__ = ["COMPROMISE", "FORMATS", "RENDER", "STAGE", "from_csv", "from_json", "to_csv", "to_json", "to_markdown"]

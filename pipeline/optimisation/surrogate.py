@@ -1,0 +1,113 @@
+"""The Surrogate stage: an MLP of the AEAR over the design parameters (the paper's neural network).
+
+``AEARSurrogate`` is a plain scikit-learn-style estimator (``fit``/``predict``/
+``score``): inputs in the SearchSpace's parameter order, log10 of the
+log-scaled ones (kn, cn), Jn linear, then a StandardScaler; the targets (one
+column per manoeuvre) standardised too; an ``MLPRegressor`` (early stopping,
+fixed random_state) in between.  Several manoeuvres make one multi-output
+network.  ``cross_validate`` gives the K-fold out-of-fold R² (averaged over
+the outputs) and RMSE (rad/s²·Hz, over all outputs) that the study stores
+with the model and checks against [stages] surrogate_min_r2.
+"""
+
+from __future__ import annotations
+
+import pickle
+import warnings
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+from sklearn.base import BaseEstimator, RegressorMixin, clone
+from sklearn.compose import TransformedTargetRegressor
+from sklearn.exceptions import ConvergenceWarning
+from sklearn.metrics import r2_score
+from sklearn.model_selection import KFold
+from sklearn.neural_network import MLPRegressor
+from sklearn.pipeline import make_pipeline
+from sklearn.preprocessing import FunctionTransformer, StandardScaler
+
+STAGE = "surrogate"
+
+
+def _log_columns(X, log_mask):
+    X = np.array(X, dtype=float, copy=True)
+    X[:, log_mask] = np.log10(X[:, log_mask])
+    return X
+
+
+class AEARSurrogate(RegressorMixin, BaseEstimator):
+    """MLP regression of the AEAR (one output per manoeuvre) on the NES parameters.
+
+    log_mask: per input column, True where the parameter is searched on a
+    log scale (its log10 is the network's input).
+    """
+
+    def __init__(self, log_mask: Sequence[bool] = (), hidden_layers: Sequence[int] = (64, 64),
+                 max_iter: int = 1000, random_state: int = 0):
+        self.log_mask = log_mask
+        self.hidden_layers = hidden_layers
+        self.max_iter = max_iter
+        self.random_state = random_state
+
+    def _network(self):
+        mask = np.asarray(self.log_mask, dtype=bool)
+        inputs = FunctionTransformer(_log_columns, kw_args={"log_mask": mask})
+        mlp = MLPRegressor(hidden_layer_sizes=tuple(self.hidden_layers), early_stopping=True,
+                           validation_fraction=0.1, n_iter_no_change=20, max_iter=self.max_iter,
+                           learning_rate_init=3e-3, random_state=self.random_state)
+        return TransformedTargetRegressor(make_pipeline(inputs, StandardScaler(), mlp), transformer=StandardScaler())
+
+    def fit(self, X, y):
+        X = np.asarray(X, dtype=float)
+        y = np.asarray(y, dtype=float)
+        self.n_outputs_ = 1 if y.ndim == 1 else y.shape[1]
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            self.model_ = self._network().fit(X, y.reshape(len(y), -1) if y.ndim > 1 else y)
+        return self
+
+    def predict(self, X) -> np.ndarray:
+        """(n,) for one output, (n, outputs) for several."""
+        prediction = np.asarray(self.model_.predict(np.asarray(X, dtype=float)), dtype=float)
+        return prediction.reshape(len(prediction), -1) if self.n_outputs_ > 1 else prediction.reshape(-1)
+
+    def to_bytes(self) -> bytes:
+        return pickle.dumps(self, protocol=pickle.HIGHEST_PROTOCOL)
+
+    @staticmethod
+    def from_bytes(data: bytes) -> "AEARSurrogate":
+        model = pickle.loads(data)
+        if not isinstance(model, AEARSurrogate):
+            raise TypeError(f"stored surrogate is a {type(model).__name__}, not an AEARSurrogate")
+        return model
+
+
+@dataclass(frozen=True)
+class CrossValidation:
+    r2: float       # out-of-fold R², averaged over the outputs
+    rmse: float     # out-of-fold RMSE over all outputs (units of y)
+    folds: int
+    n_train: int
+
+
+def cross_validate(estimator: AEARSurrogate, X, y, folds: int = 5, seed: int = 0,
+                   progress: Callable[[int, int], None] | None = None) -> CrossValidation:
+    """K-fold (shuffled, seeded) out-of-fold predictions of clones of ``estimator``: R² and RMSE."""
+    X = np.asarray(X, dtype=float)
+    y = np.asarray(y, dtype=float)
+    folds = int(min(folds, len(X)))
+    if folds < 2:
+        raise ValueError(f"cross-validation needs at least 2 training points, got {len(X)}")
+    predicted = np.empty_like(y)
+    for k, (train, test) in enumerate(KFold(folds, shuffle=True, random_state=seed).split(X)):
+        predicted[test] = clone(estimator).fit(X[train], y[train]).predict(X[test])
+        if progress:
+            progress(k + 1, folds)
+    y2, p2 = y.reshape(len(y), -1), predicted.reshape(len(y), -1)
+    r2 = float(r2_score(y2, p2, multioutput="uniform_average"))
+    rmse = float(np.sqrt(np.mean((y2 - p2) ** 2)))
+    return CrossValidation(r2, rmse, folds, len(X))
+
+
+__all__ = ["AEARSurrogate", "CrossValidation", "STAGE", "cross_validate"]

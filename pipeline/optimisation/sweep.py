@@ -1,0 +1,185 @@
+"""A space-filling sweep of a study's [search] space, straight to CSV (``nes sweep``): the paper's DoE.
+
+Row i is point i of the scrambled Sobol sequence of ``IndexedSampler`` (seed
+[budget] seed unless given), mapped onto the space by ``DesignSpace`` — so it
+is exactly the design that exploration trial i gets, and the total-inertia
+limit holds by construction.  Designs go through ONE evaluator
+(``pipeline.scoring.Evaluator``, or anything with its ``evaluate``) a batch at
+a time; each batch's rows are appended and flushed to disk before the next
+batch is simulated, so an interrupted sweep keeps every finished row, and
+``resume=True`` continues the file after checking that its rows are the
+sweep's own (same columns, indices 0..k-1, parameters equal to the points).
+
+Columns: ``index``, the parameters (kn1, Jn1_percent, cn1, ...: N·m/rad³,
+% of J3, N·m·s/rad), ``inertia_percent``, ``aear`` (rad/s²·Hz; one
+``aear_<manoeuvre>`` column each when there are several), ``ok``, ``reason``.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+from pipeline.optimisation.query import column_name
+from pipeline.optimisation.samplers import IndexedSampler, PointTrial
+from pipeline.optimisation.settings import SearchSpace
+from pipeline.optimisation.space import DesignSpace
+
+
+class SweepError(ValueError):
+    """The output file cannot be written or continued (one line)."""
+
+
+def aear_columns(manoeuvres: Sequence[str]) -> list[str]:
+    """``aear`` for one manoeuvre, else ``aear_<name>`` each (the columns of ``nes query``)."""
+    return ["aear"] if len(manoeuvres) == 1 else [f"aear_{column_name(m)}" for m in manoeuvres]
+
+
+def sweep_columns(space: SearchSpace, manoeuvres: Sequence[str]) -> list[str]:
+    return ["index", *space.names, "inertia_percent", *aear_columns(manoeuvres), "ok", "reason"]
+
+
+def sweep_params(space: SearchSpace, seed: int, start: int, stop: int) -> list[dict[str, float]]:
+    """The parameters of sweep rows start..stop-1 (= exploration trials of those numbers, qmc sampler)."""
+    sampler = IndexedSampler(space.names, "qmc", seed)
+    design_space = DesignSpace(space)
+    return [design_space.suggest(PointTrial(sampler, i)) for i in range(start, stop)]
+
+
+def _number(text: str) -> float:
+    return float(text) if text else math.nan
+
+
+def _cell(value: float) -> str:
+    return repr(float(value)) if math.isfinite(value) else ""
+
+
+@dataclass
+class SweepResult:
+    path: Path
+    n: int                       # rows in the file
+    evaluated_here: int          # rows this run added
+    elapsed_s: float
+    failed: int                  # rows with ok False (whole file)
+    best: dict | None = None     # the best ok row (first AEAR column), as written
+    columns: list[str] = field(default_factory=list)
+
+    @property
+    def rate(self) -> float:
+        return self.evaluated_here / self.elapsed_s if self.elapsed_s > 0 else math.nan
+
+
+class Sweep:
+    """N designs of a study's space through one evaluator, appended to a CSV a batch at a time."""
+
+    def __init__(self, space: SearchSpace, evaluator, manoeuvres: Sequence[str], seed: int = 0,
+                 batch_size: int = 64):
+        if batch_size < 1:
+            raise SweepError(f"batch size must be positive, got {batch_size}")
+        self.space, self.evaluator, self.manoeuvres = space, evaluator, tuple(manoeuvres)
+        self.seed, self.batch_size = int(seed), int(batch_size)
+        self.design_space = DesignSpace(space)
+        self.columns = sweep_columns(space, self.manoeuvres)
+        self._aear = aear_columns(self.manoeuvres)
+
+    # -- the file ----------------------------------------------------------
+
+    def _existing(self, path: Path) -> list[dict] | None:
+        """The rows of a file to continue, checked to be this sweep's (None: empty, no header yet); a torn
+        last line is cut off."""
+        data = path.read_bytes()
+        if data and not data.endswith(b"\n"):  # killed while writing a row: drop the partial row
+            keep = data.rfind(b"\n") + 1
+            with open(path, "r+b") as fh:
+                fh.truncate(keep)
+            data = data[:keep]
+        if not data:
+            return None
+        reader = csv.DictReader(data.decode("utf-8").splitlines())
+        if reader.fieldnames != self.columns:
+            raise SweepError(f"{path}: its columns ({', '.join(reader.fieldnames or [])}) are not this sweep's "
+                             f"({', '.join(self.columns)}): give another --out")
+        rows = list(reader)
+        expected = sweep_params(self.space, self.seed, 0, len(rows))
+        for i, (row, params) in enumerate(zip(rows, expected)):
+            if row["index"] != str(i) or any(not math.isclose(_number(row[k]), v, rel_tol=1e-12)
+                                             for k, v in params.items()):
+                raise SweepError(f"{path}: row {i + 1} is not design {i} of this study's sweep with seed "
+                                 f"{self.seed} (another study, seed or edited file): give another --out")
+        return rows
+
+    def _rows(self, start: int, params: list[dict], scores) -> list[dict]:
+        rows = []
+        for i, (p, score) in enumerate(zip(params, scores), start):
+            aear = [float(score.aear.get(m, math.nan)) for m in self.manoeuvres]
+            reasons = [f"{m.manoeuvre}: {m.reason}" for m in score.manoeuvres if not m.ok]
+            if not reasons and not all(math.isfinite(a) for a in aear):
+                reasons = ["non-finite AEAR"]
+            row = {"index": str(i), **{k: _cell(v) for k, v in p.items()},
+                   "inertia_percent": _cell(score.inertia_percent),
+                   **{c: _cell(a) for c, a in zip(self._aear, aear)},
+                   "ok": "false" if reasons else "true", "reason": "; ".join(" ".join(r.split()) for r in reasons)}
+            rows.append(row)
+        return rows
+
+    # -- the run -----------------------------------------------------------
+
+    def run(self, n: int, out, resume: bool = False, progress: Callable[[int, int], None] | None = None
+            ) -> SweepResult:
+        """Evaluate designs until ``out`` holds rows 0..n-1; progress(done, n) after every batch."""
+        if n < 1:
+            raise SweepError(f"--n must be a positive whole number, got {n}")
+        path = Path(out)
+        if not path.resolve().parent.is_dir():
+            raise SweepError(f"--out {out}: folder {path.resolve().parent} does not exist")
+        existing: list[dict] | None = None
+        if path.exists():
+            if not resume:
+                raise SweepError(f"{path} exists: pass --resume to continue it, or give another --out")
+            existing = self._existing(path)
+        header = existing is not None
+        existing = existing or []
+        start = time.monotonic()
+        best, failed = None, 0
+
+        def note(row):
+            nonlocal best, failed
+            if row["ok"] != "true":
+                failed += 1
+            elif best is None or _number(row[self._aear[0]]) > _number(best[self._aear[0]]):
+                best = row
+
+        for row in existing:
+            note(row)
+        done = len(existing)
+        if progress:
+            progress(min(done, n), n)
+        with open(path, "a", newline="", encoding="utf-8") as fh:
+            writer = csv.DictWriter(fh, self.columns, lineterminator="\n")
+            if not header:
+                writer.writeheader()
+            while done < n:
+                stop = min(done + self.batch_size, n)
+                params = sweep_params(self.space, self.seed, done, stop)
+                designs = [self.design_space.design(p, name=f"sweep {i}") for i, p in enumerate(params, done)]
+                scores = list(self.evaluator.evaluate(designs))
+                if len(scores) != len(designs):
+                    raise SweepError(f"the evaluator returned {len(scores)} scores for {len(designs)} designs")
+                rows = self._rows(done, params, scores)
+                writer.writerows(rows)
+                fh.flush()
+                os.fsync(fh.fileno())
+                for row in rows:
+                    note(row)
+                done = stop
+                if progress:
+                    progress(done, n)
+        return SweepResult(path, done, done - len(existing), time.monotonic() - start, failed, best, self.columns)
+
+
+__all__ = ["Sweep", "SweepError", "SweepResult", "aear_columns", "sweep_columns", "sweep_params"]

@@ -1,0 +1,150 @@
+"""The Verify stage: the genetic search's candidates simulated for real, recorded as trials of the study.
+
+``Verifier(optuna_study, space, evaluator, manoeuvres).run(candidates, iteration)``
+skips every candidate whose parameters some trial of the study was already
+simulated with (explored or verified; a failed simulation counts), scores
+the rest with ONE ``evaluator.evaluate`` call and adds each as a finished
+trial (``study.add_trial``: a trial appears only once its simulation is
+done, so a worker killed mid-batch leaves nothing half-recorded and its
+candidates are simulated on the relaunch).  User attributes: ``stage``
+("verify"), ``iteration``, ``worker``, ``aear``, ``inertia_percent``,
+``predicted_aear`` (the surrogate's, per manoeuvre) and ``failure`` when the
+simulation failed; the inertia constraint as on explored trials.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+import optuna
+from optuna.distributions import FloatDistribution
+from optuna.trial import TrialState
+
+from pipeline.optimisation.genetic import Candidate
+from pipeline.optimisation.settings import SearchSpace
+from pipeline.optimisation.space import CONSTRAINT_KEY, DesignSpace
+
+STAGE = "verify"
+
+
+class VerifyError(RuntimeError):
+    """The evaluator raised on the candidates (nothing recorded; a relaunch tries again)."""
+
+
+def simulated(trial: optuna.trial.FrozenTrial) -> bool:
+    """The trial holds a finished simulation (complete, or failed by its simulation)."""
+    return trial.state == TrialState.COMPLETE or (trial.state == TrialState.FAIL and "failure" in trial.user_attrs)
+
+
+def params_key(params: dict, names: Sequence[str]) -> tuple:
+    return tuple(float(params[n]) for n in names)
+
+
+class _Params:
+    """Stands in for an Optuna trial in DesignSpace.suggest: returns the given values, clipped to the
+    bounds asked (a candidate on the constraint boundary may exceed Jn's dynamic bound by a rounding
+    error), and records the distributions."""
+
+    def __init__(self, values: dict):
+        self.values, self.params, self.distributions = values, {}, {}
+
+    def suggest_float(self, name, low, high, log=False):
+        value = min(max(float(self.values[name]), low), high)
+        self.params[name] = value
+        self.distributions[name] = FloatDistribution(low, high, log=log)
+        return value
+
+
+@dataclass
+class VerifyResult:
+    trials: list[optuna.trial.FrozenTrial] = field(default_factory=list)   # this iteration's verify trials
+    evaluated_here: int = 0
+    skipped: int = 0                                                       # already simulated
+
+
+class Verifier:
+    def __init__(self, study: optuna.Study, space: SearchSpace, evaluator, manoeuvres: Sequence[str],
+                 worker: str = ""):
+        self.study, self.space, self.evaluator = study, space, evaluator
+        self.design_space = DesignSpace(space)
+        self.manoeuvres = tuple(manoeuvres)
+        self.worker = worker
+
+    def prepare(self, candidate: Candidate) -> _Params:
+        fixed = _Params(candidate.params)
+        self.design_space.suggest(fixed)
+        return fixed
+
+    def run(self, candidates: Sequence[Candidate], iteration: int,
+            progress: Callable[[int, int], None] | None = None, batch_size: int = 64) -> VerifyResult:
+        names = self.space.names
+        done = {params_key(t.params, names) for t in self.study.get_trials(deepcopy=False) if simulated(t)}
+        todo, seen, skipped = [], set(), 0
+        for c in candidates:
+            fixed = self.prepare(c)
+            key = params_key(fixed.params, names)
+            if key in done or key in seen:
+                skipped += 1
+                continue
+            seen.add(key)
+            todo.append((c, fixed))
+        if progress:
+            progress(0, len(todo))
+        for start in range(0, len(todo), batch_size):
+            batch = todo[start:start + batch_size]
+            designs = [self.design_space.design(f.params, name=f"verify {iteration}.{start + k}")
+                       for k, (_c, f) in enumerate(batch)]
+            try:
+                scores = list(self.evaluator.evaluate(designs))
+            except Exception as exc:
+                raise VerifyError(f"verify: evaluator raised {type(exc).__name__}: {' '.join(str(exc).split())}") \
+                    from exc
+            if len(scores) != len(designs):
+                raise VerifyError(f"verify: the evaluator returned {len(scores)} scores for {len(designs)} designs")
+            for (c, fixed), score in zip(batch, scores):
+                self.study.add_trial(self._frozen(c, fixed, score, iteration))
+            if progress:
+                progress(min(start + batch_size, len(todo)), len(todo))
+        mine = [t for t in self.study.get_trials(deepcopy=False)
+                if t.user_attrs.get("stage") == STAGE and t.user_attrs.get("iteration") == iteration]
+        return VerifyResult(mine, len(todo), skipped)
+
+    def _frozen(self, candidate: Candidate, fixed: _Params, score, iteration: int) -> optuna.trial.FrozenTrial:
+        aear = {name: float(score.aear.get(name, math.nan)) for name in self.manoeuvres}
+        user_attrs = {"stage": STAGE, "iteration": int(iteration), "worker": self.worker,
+                      "inertia_percent": float(score.inertia_percent),
+                      "aear": {k: (v if math.isfinite(v) else None) for k, v in aear.items()},
+                      "predicted_aear": dict(zip(self.manoeuvres, map(float, candidate.predicted)))}
+        values = [aear[name] for name in self.manoeuvres]
+        state, failure = TrialState.COMPLETE, None
+        if not score.ok:
+            failure = "; ".join(f"{m.manoeuvre}: {m.reason}" for m in score.manoeuvres if not m.ok) \
+                or "simulation failed"
+        elif not all(math.isfinite(v) for v in values):
+            failure = f"non-finite AEAR {aear}"
+        if failure is not None:
+            state, user_attrs["failure"] = TrialState.FAIL, failure
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return optuna.trial.create_trial(
+                state=state, params=fixed.params, distributions=fixed.distributions, user_attrs=user_attrs,
+                constraints={CONSTRAINT_KEY: self.design_space.constraint(fixed.params)},
+                **({} if failure else ({"values": values} if len(values) > 1 else {"value": values[0]})))
+
+
+def prediction_error(trials: Sequence[optuna.trial.FrozenTrial], manoeuvres: Sequence[str]) -> dict:
+    """Surrogate prediction against simulation on verified trials: n, RMSE, mean (predicted − simulated)."""
+    errors = [t.user_attrs["predicted_aear"][m] - t.user_attrs["aear"][m]
+              for t in trials if t.state == TrialState.COMPLETE and "predicted_aear" in t.user_attrs
+              for m in manoeuvres]
+    if not errors:
+        return {"n": 0, "rmse": None, "bias": None}
+    e = np.asarray(errors, dtype=float)
+    return {"n": len(e) // max(len(manoeuvres), 1), "rmse": float(np.sqrt(np.mean(e ** 2))), "bias": float(e.mean())}
+
+
+__all__ = ["STAGE", "VerifyError", "VerifyResult", "Verifier", "params_key", "prediction_error", "simulated"]

@@ -1,0 +1,191 @@
+"""A batch of Optuna trials created and finished in ONE transaction each (the Explore stage's storage path).
+
+Optuna's own calls write a trial attribute, parameter or state per
+transaction and re-read the trial around most of them: ~14 transactions
+and ~4 trial reads per trial of the exploration (≈ 17 ms per trial on
+SQLite).  ``TrialBatches`` writes the same rows of Optuna's schema (so
+Optuna, its CLI, optuna-dashboard and ``nes query`` read them unchanged)
+a batch at a time:
+
+- ``create``: under the study's lock, count the trials that hold a slot of
+  the budget and create at most the free slots' worth of RUNNING trials,
+  numbered as Optuna numbers them, each with its heartbeat, parameters,
+  constraint and user attributes — trials are never created beyond the
+  budget, so concurrent workers need no pruning;
+- ``finish``: values, user attributes and state of a batch of trials
+  (trials no longer RUNNING — failed as stale by another worker — are
+  left alone and reported);
+- ``beat``: the heartbeats of a batch in one statement.
+
+Every transaction starts with a write on the study's row, which takes the
+write lock at once (SQLite: no deferred-transaction upgrade, which WAL
+cannot wait for; PostgreSQL: a row lock, as Optuna's trial creation), so
+the count and the numbering are consistent among any number of workers.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from typing import Mapping, Sequence
+
+from optuna.distributions import BaseDistribution, distribution_to_json
+from optuna.storages._rdb import models  # Optuna's schema
+from optuna.trial import TrialState
+from sqlalchemy import and_, delete, exists, func, insert, or_, select, update
+
+_T = models.TrialModel.__table__
+_PARAMS = models.TrialParamModel.__table__
+_VALUES = models.TrialValueModel.__table__
+_USER = models.TrialUserAttributeModel.__table__
+_SYSTEM = models.TrialSystemAttributeModel.__table__
+_BEATS = models.TrialHeartbeatModel.__table__
+_STUDIES = models.StudyModel.__table__
+
+
+@dataclass
+class NewTrial:
+    """What a created trial gets: parameters (external values) with their distributions, attributes."""
+
+    params: Mapping[str, float]
+    distributions: Mapping[str, BaseDistribution]
+    user_attrs: Mapping[str, object] = field(default_factory=dict)
+    system_attrs: Mapping[str, object] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class CreatedTrial:
+    trial_id: int
+    number: int
+
+
+@dataclass
+class Outcome:
+    """A finished trial: COMPLETE with values, or FAIL; user attributes set with it."""
+
+    trial_id: int
+    state: TrialState
+    values: Sequence[float] | None = None
+    user_attrs: Mapping[str, object] = field(default_factory=dict)
+
+
+def _utc_now() -> datetime:
+    return datetime.now(timezone.utc).replace(tzinfo=None)  # Optuna stores naive UTC
+
+
+class TrialBatches:
+    """Batched writes to the Optuna trials of one study in an RDBStorage (or Optuna's cached wrapper of one)."""
+
+    def __init__(self, storage, study_id: int):
+        self.backend = getattr(storage, "_backend", storage)
+        self.engine = self.backend.engine
+        self.study_id = int(study_id)
+
+    def _lock(self, connection) -> None:
+        connection.execute(update(_STUDIES).where(_STUDIES.c.study_id == self.study_id)
+                           .values(study_name=_STUDIES.c.study_name))
+
+    def holding(self, connection) -> int:
+        """Trials holding a slot of the budget: running, queued, complete, or failed by their simulation."""
+        failure = exists().where(_USER.c.trial_id == _T.c.trial_id, _USER.c.key == "failure")
+        return connection.scalar(select(func.count()).select_from(_T).where(
+            _T.c.study_id == self.study_id,
+            or_(_T.c.state.in_([TrialState.RUNNING, TrialState.WAITING, TrialState.COMPLETE]),
+                and_(_T.c.state == TrialState.FAIL, failure))))
+
+    def counts(self) -> tuple[dict[TrialState, int], int]:
+        """The study's trials per state, and how many FAIL ones carry a ``failure`` (one query each)."""
+        with self.engine.connect() as c:
+            per_state = {TrialState[s] if isinstance(s, str) else s: n for s, n in c.execute(
+                select(_T.c.state, func.count()).where(_T.c.study_id == self.study_id).group_by(_T.c.state))}
+            failure = c.scalar(select(func.count()).select_from(_T).where(
+                _T.c.study_id == self.study_id, _T.c.state == TrialState.FAIL,
+                exists().where(_USER.c.trial_id == _T.c.trial_id, _USER.c.key == "failure")))
+        return per_state, int(failure or 0)
+
+    def orphans(self, started_before: datetime) -> list[int]:
+        """RUNNING trials that never got a heartbeat and started before the (naive UTC) time."""
+        with self.engine.connect() as c:
+            return list(c.scalars(select(_T.c.trial_id).where(
+                _T.c.study_id == self.study_id, _T.c.state == TrialState.RUNNING,
+                _T.c.datetime_start < started_before,
+                ~exists().where(_BEATS.c.trial_id == _T.c.trial_id))))
+
+    def create(self, make: "callable", n: int, budget: int) -> list[CreatedTrial]:
+        """Create up to ``n`` RUNNING trials, no more than the budget's free slots; ``make(number)`` gives
+        each trial's NewTrial (its parameters may depend on its number)."""
+        with self.engine.begin() as c:
+            self._lock(c)
+            n = min(n, budget - self.holding(c))
+            if n <= 0:
+                return []
+            base = c.scalar(select(func.count()).select_from(_T).where(_T.c.study_id == self.study_id))
+            now = _utc_now()
+            c.execute(insert(_T), [{"study_id": self.study_id, "number": base + k, "state": TrialState.RUNNING,
+                                    "datetime_start": now} for k in range(n)])
+            # numbers base.. are this transaction's: the study's lock is held since its first statement
+            created = [CreatedTrial(int(i), int(number)) for i, number in c.execute(
+                select(_T.c.trial_id, _T.c.number).where(_T.c.study_id == self.study_id, _T.c.number >= base)
+                .order_by(_T.c.number))]
+            specs = [make(t.number) for t in created]
+            params, user, system = [], [], []
+            for t, spec in zip(created, specs):
+                for name, value in spec.params.items():
+                    distribution = spec.distributions[name]
+                    params.append({"trial_id": t.trial_id, "param_name": name,
+                                   "param_value": distribution.to_internal_repr(value),
+                                   "distribution_json": distribution_to_json(distribution)})
+                user += [{"trial_id": t.trial_id, "key": k, "value_json": json.dumps(v)}
+                         for k, v in spec.user_attrs.items()]
+                system += [{"trial_id": t.trial_id, "key": k, "value_json": json.dumps(v)}
+                           for k, v in spec.system_attrs.items()]
+            c.execute(insert(_BEATS), [{"trial_id": t.trial_id} for t in created])  # beat: the database's now
+            for table, rows in ((_PARAMS, params), (_USER, user), (_SYSTEM, system)):
+                if rows:
+                    c.execute(insert(table), rows)
+            return created
+
+    def finish(self, outcomes: Sequence[Outcome]) -> list[int]:
+        """Finish the trials that are still RUNNING (all in one transaction); returns the ids finished."""
+        if not outcomes:
+            return []
+        ids = [o.trial_id for o in outcomes]
+        with self.engine.begin() as c:
+            self._lock(c)
+            running = set(c.scalars(select(_T.c.trial_id).where(_T.c.trial_id.in_(ids),
+                                                                _T.c.state == TrialState.RUNNING)))
+            todo = [o for o in outcomes if o.trial_id in running]
+            if not todo:
+                return []
+            keys = sorted({k for o in todo for k in o.user_attrs})
+            done_ids = [o.trial_id for o in todo]
+            if keys:
+                c.execute(delete(_USER).where(_USER.c.trial_id.in_(done_ids), _USER.c.key.in_(keys)))
+                c.execute(insert(_USER), [{"trial_id": o.trial_id, "key": k, "value_json": json.dumps(v)}
+                                          for o in todo for k, v in o.user_attrs.items()])
+            values = []
+            for o in todo:
+                for objective, v in enumerate(o.values or ()):
+                    stored, kind = models.TrialValueModel.value_to_stored_repr(float(v))
+                    values.append({"trial_id": o.trial_id, "objective": objective, "value": stored,
+                                   "value_type": kind})
+            if values:
+                c.execute(delete(_VALUES).where(_VALUES.c.trial_id.in_(done_ids)))
+                c.execute(insert(_VALUES), values)
+            now = _utc_now()
+            for state in {o.state for o in todo}:
+                c.execute(update(_T).where(_T.c.trial_id.in_([o.trial_id for o in todo if o.state == state]),
+                                           _T.c.state == TrialState.RUNNING)
+                          .values(state=state, datetime_complete=now))
+            return done_ids
+
+    def beat(self, trial_ids: Sequence[int]) -> None:
+        """Record the heartbeat of running trials (their rows exist: ``create`` or Optuna made them)."""
+        if trial_ids:
+            with self.engine.begin() as c:
+                c.execute(update(_BEATS).where(_BEATS.c.trial_id.in_(list(trial_ids)))
+                          .values(heartbeat=func.now()))  # as Optuna: the database's clock
+
+
+__all__ = ["CreatedTrial", "NewTrial", "Outcome", "TrialBatches"]

@@ -1,0 +1,375 @@
+"""The stages after exploration: surrogate, genetic search, verify, export, the loop, kill-and-resume, the CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import optuna
+import pytest
+from optimisation_helpers import FakeEvaluator, design_key, params_key, study_file
+from optuna.trial import TrialState
+
+from pipeline.cli.main import main
+from pipeline.config import ConfigError, load_study
+from pipeline.optimisation import (AEARSurrogate, GeneticSearch, OptimisationStudy, Reporter, Stages,
+                                   config_fingerprint, cross_validate, search_space_from_study, stages_from_study)
+from pipeline.optimisation.export import from_csv, from_json, to_csv, to_json, to_markdown
+from pipeline.optimisation.genetic import Candidate, non_dominated
+from pipeline.optimisation.verify import Verifier
+from storage import StudyRepository
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+MANOEUVRE = "first_gear_25_throttle"
+FAST_STAGES = """[stages]
+hidden_layers = [32, 32]
+cv_folds = 3
+surrogate_min_r2 = 0.5
+extra_exploration_trials = 32
+max_extensions = 1
+population_size = 16
+generations = 10
+n_candidates = 4
+max_iterations = 2
+min_improvement = 0.0
+"""
+
+
+def _space(tmp_path):
+    return search_space_from_study(load_study(study_file(tmp_path)))
+
+
+def _random_points(space, n, seed=0):
+    rng = np.random.default_rng(seed)
+    columns = []
+    for p in space.parameters:
+        u = rng.random(n)
+        columns.append(10 ** (np.log10(p.low) + u * np.log10(p.high / p.low)) if p.log else p.low + u * (p.high - p.low))
+    X = np.column_stack(columns)
+    jn = [space.names.index("Jn1_percent"), space.names.index("Jn2_percent")]
+    keep = X[:, jn].sum(axis=1) <= space.inertia_limit_percent
+    return X[keep]
+
+
+def _analytic(space, peaks=(4.0, 6.0)):
+    """The fake evaluator's AEAR (peak at log10 kn1, kn2 = peaks, growing with the total inertia), cn1 too."""
+    names = space.names
+
+    def f(X):
+        p = {n: X[:, i] for i, n in enumerate(names)}
+        return (1000 - 100 * (np.log10(p["kn1"]) - peaks[0]) ** 2 - 100 * (np.log10(p["kn2"]) - peaks[1]) ** 2
+                + 10 * (p["Jn1_percent"] + p["Jn2_percent"]) - 20 * (np.log10(p["cn1"]) + 1) ** 2)
+    return f
+
+
+def test_stages_section(tmp_path):
+    study = load_study(study_file(tmp_path, extra=FAST_STAGES))
+    stages = stages_from_study(study)
+    assert stages.hidden_layers == (32, 32) and stages.population_size == 16 and stages.min_improvement == 0.0
+    assert stages_from_study(load_study(study_file(tmp_path, name="plain"))) == Stages()
+    shipped = stages_from_study(load_study(f"{REPO}/study_configs/first_gear_25_throttle.toml"))
+    assert shipped.surrogate_min_r2 == 0.8 and shipped.max_iterations >= 1
+    for bad, words in (("[stages]\nfoo = 1\n", "unknown key 'foo'"),
+                       ("[stages]\nhidden_layers = [64, 0]\n", "'hidden_layers' must be"),
+                       ("[stages]\npopulation_size = 2.5\n", "'population_size' must be a whole number"),
+                       ("[stages]\nsurrogate_min_r2 = 1.5\n", "'surrogate_min_r2' must be in")):
+        with pytest.raises(ConfigError, match=words):
+            stages_from_study(load_study(study_file(tmp_path, name="bad", extra=bad)))
+    # [stages] is part of the fingerprint, like [search]
+    other = load_study(study_file(tmp_path, name="other", extra=FAST_STAGES.replace("cv_folds = 3", "cv_folds = 4")))
+    assert config_fingerprint(other) != config_fingerprint(study)
+
+
+def test_surrogate_quality_smooth_and_noise(tmp_path):
+    space = _space(tmp_path)
+    X = _random_points(space, 500)
+    f = _analytic(space)
+    model = AEARSurrogate([p.log for p in space.parameters], (32, 32))
+    smooth = cross_validate(model, X, f(X), folds=3)
+    assert smooth.r2 > 0.95 and smooth.n_train == len(X)
+    noise = cross_validate(model, X, np.random.default_rng(1).normal(size=len(X)), folds=3)
+    assert noise.r2 < 0.2  # the quality bar catches a surrogate that learnt nothing
+    fitted = AEARSurrogate([p.log for p in space.parameters], (32, 32)).fit(X, f(X))
+    assert fitted.score(X, f(X)) > 0.95
+    copy = AEARSurrogate.from_bytes(fitted.to_bytes())
+    assert np.array_equal(copy.predict(X[:10]), fitted.predict(X[:10]))
+    two = AEARSurrogate([p.log for p in space.parameters], (32, 32)).fit(X, np.column_stack([f(X), -f(X)]))
+    assert two.predict(X[:5]).shape == (5, 2)
+
+
+def test_genetic_finds_the_constrained_optimum(tmp_path):
+    space = _space(tmp_path)
+    f = _analytic(space)
+    settings = Stages(population_size=48, generations=40, n_candidates=8)
+    result = GeneticSearch(space, lambda X: f(X)[:, None], 1, settings).run(seed=3)
+    assert result.n_feasible < result.n_evaluated  # infeasible children were proposed, and discarded
+    assert len(result.candidates) == 8
+    for c in result.candidates:  # every candidate is feasible
+        assert c.params["Jn1_percent"] + c.params["Jn2_percent"] <= 15.0
+    best = result.candidates[0].params
+    # the optimum: kn1 = 1e4, kn2 = 1e6, cn1 = 0.1, on the boundary Jn1 + Jn2 = 15 (objective 1150)
+    assert abs(np.log10(best["kn1"]) - 4) < 0.15 and abs(np.log10(best["kn2"]) - 6) < 0.15
+    assert abs(np.log10(best["cn1"]) + 1) < 0.3
+    assert best["Jn1_percent"] + best["Jn2_percent"] > 14.7
+    assert result.candidates[0].predicted[0] > 1145
+    keys = [tuple(c.params.values()) for c in result.candidates]
+    assert len(set(keys)) == len(keys)
+    # excluded (already simulated) points are never candidates again
+    again = GeneticSearch(space, lambda X: f(X)[:, None], 1, settings).run(seed=3, exclude=keys)
+    assert not set(keys) & {tuple(c.params.values()) for c in again.candidates}
+    # two conflicting objectives: a Pareto front, candidates feasible and mutually non-dominated
+    g = _analytic(space, peaks=(5.0, 6.0))
+    multi = GeneticSearch(space, lambda X: np.column_stack([f(X), g(X)]), 2,
+                          Stages(population_size=32, generations=15, n_candidates=6)).run(seed=1)
+    assert multi.front_size > 1
+    values = np.array([c.predicted for c in multi.candidates])
+    assert non_dominated(values).all()
+    assert all(c.params["Jn1_percent"] + c.params["Jn2_percent"] <= 15.0 for c in multi.candidates)
+
+
+class _CountingEvaluator(FakeEvaluator):
+    def __init__(self):
+        super().__init__()
+        self.designs = []
+
+    def evaluate(self, designs):
+        self.designs += [tuple(design_key(d)) for d in designs]
+        return super().evaluate(designs)
+
+
+def test_verify_never_resimulates(tmp_path):
+    url = f"sqlite:///{tmp_path}/v.db"
+    study = OptimisationStudy.launch(study_file(tmp_path, n_trials=16, batch_size=8), url)
+    study.explore(FakeEvaluator())
+    explored = [t for t in study.optuna_study.get_trials() if t.state == TrialState.COMPLETE]
+    new = dict(explored[0].params, kn1=explored[0].params["kn1"] * 1.5)
+    candidates = [Candidate(dict(explored[0].params), [1.0], 1.0), Candidate(new, [1234.5], 1.0),
+                  Candidate(dict(new), [1234.5], 1.0)]
+    fake = _CountingEvaluator()
+    verifier = Verifier(study.optuna_study, study.space, fake, [MANOEUVRE], "me")
+    result = verifier.run(candidates, iteration=0)
+    assert result.evaluated_here == 1 and result.skipped == 2 and len(fake.designs) == 1
+    again = verifier.run(candidates, iteration=0)
+    assert again.evaluated_here == 0 and len(fake.designs) == 1
+    (trial,) = again.trials
+    assert trial.user_attrs["stage"] == "verify" and trial.user_attrs["predicted_aear"] == {MANOEUVRE: 1234.5}
+    assert trial.value == pytest.approx(trial.user_attrs["aear"][MANOEUVRE])
+    assert trial.system_attrs["constraints:inertia"] == pytest.approx(new["Jn1_percent"] + new["Jn2_percent"] - 15)
+    assert params_key(trial.params) == params_key(new)
+
+
+def test_full_launch_export_and_round_trips(tmp_path, capsys):
+    url = f"sqlite:///{tmp_path}/f.db"
+    config = study_file(tmp_path, n_trials=96, batch_size=32, extra=FAST_STAGES)
+    study = OptimisationStudy.launch(config, url)
+    fake = _CountingEvaluator()
+    table = study.run(fake)
+    repo = StudyRepository(url)
+    recorded = {(s.stage, s.iteration): s.state for s in repo.stages("fake_study")}
+    assert recorded[("explore", 0)] == recorded[("export", 0)] == "done"
+    assert all(recorded[(stage, 0)] == "done" for stage in ("surrogate", "genetic", "verify"))
+    trials = study.optuna_study.get_trials()
+    simulated = [tuple(params_key(t.params)) for t in trials
+                 if t.state == TrialState.COMPLETE or "failure" in t.user_attrs]
+    assert len(simulated) == len(set(simulated)) == len(fake.designs) == len(set(fake.designs))
+    verified = [t for t in trials if t.user_attrs.get("stage") == "verify"]
+    assert verified and all("predicted_aear" in t.user_attrs for t in verified)
+    # the answer is the best simulated design, feasible
+    complete = [t for t in trials if t.state == TrialState.COMPLETE]
+    assert table["aear"][MANOEUVRE] == max(t.value for t in complete)
+    assert table["inertia_percent"] <= 15.0 and len(table["nes"]) == 2
+    surrogate = repo.surrogate("fake_study")
+    assert table["surrogate"]["cv_r2"] == surrogate.cv_r2 and surrogate.n_train >= 64
+    # round trips: JSON exactly, CSV the table's numbers exactly, Markdown shows them
+    stored = {fmt: repo.export("fake_study", fmt).content for fmt in ("md", "csv", "json")}
+    assert from_json(stored["json"]) == table == from_json(to_json(table))
+    back = from_csv(stored["csv"])
+    assert back["nes"] == table["nes"] and back["aear"] == table["aear"]
+    assert back["inertia_percent"] == table["inertia_percent"] and back["source"]["trial"] == table["source"]["trial"]
+    assert from_csv(to_csv(table))["nes"] == table["nes"]
+    md = stored["md"]
+    assert md == to_markdown(table) and "| NES | kn (N·m/rad³) | Jn (% of J3) | cn (N·m·s/rad) |" in md
+    assert f"{table['nes'][0]['kn']:.4g}" in md and f"{table['aear'][MANOEUVRE]:.6g}" in md
+    for fmt in ("md", "csv", "json"):
+        out = tmp_path / f"t.{fmt}"
+        assert main(["export", "fake_study", "--storage", url, "--format", fmt, "--out", str(out)]) == 0
+        assert out.read_text() == stored[fmt]
+    capsys.readouterr()
+    assert main(["study", "status", "fake_study", "--storage", url]) == 0
+    status = capsys.readouterr().out
+    assert "stage: export done" in status and "best verified AEAR: trial" in status and "R²" in status
+    # launched again: nothing simulated, the same table
+    again = OptimisationStudy.launch(config, url)
+    fake2 = _CountingEvaluator()
+    assert again.run(fake2) == table and not fake2.designs
+
+
+def test_surrogate_below_the_bar_extends_exploration(tmp_path):
+    url = f"sqlite:///{tmp_path}/b.db"
+    config = study_file(tmp_path, n_trials=48, batch_size=16,
+                        extra=FAST_STAGES.replace("surrogate_min_r2 = 0.5", "surrogate_min_r2 = 0.9999")
+                        .replace("max_iterations = 2", "max_iterations = 1"))
+    study = OptimisationStudy.launch(config, url)
+    notes = []
+
+    class Collect(Reporter):
+        def note(self, text):
+            notes.append(text)
+
+    table = study.run(FakeEvaluator(), Collect())
+    explored = [t for t in study.optuna_study.get_trials() if t.user_attrs.get("stage") == "explore"]
+    assert len(explored) == 48 + 32  # one extension of extra_exploration_trials
+    assert any("below 0.9999: exploring 32 more" in n for n in notes)
+    assert any("still below" in n for n in notes)
+    assert table["surrogate"]["accepted"] is False and "BELOW the quality bar" in to_markdown(table)
+
+
+class _TwoManoeuvres:
+    """Two manoeuvres whose AEARs peak at different kn1 (1e4 and 1e5): a Pareto front between them."""
+
+    def evaluate(self, designs):
+        from pipeline.scoring import DesignScore, ManoeuvreScore
+
+        scores = []
+        for d in designs:
+            kn1, kn2 = np.log10(d.nes[0].kn), np.log10(d.nes[1].kn)
+            common = 1000 - 100 * (kn2 - 6) ** 2 + 10 * d.inertia_percent
+            scores.append(DesignScore(d, d.inertia_percent, 15.0, [
+                ManoeuvreScore(MANOEUVRE, aear=common - 100 * (kn1 - 4) ** 2),
+                ManoeuvreScore("second", aear=common - 100 * (kn1 - 5) ** 2)]))
+        return scores
+
+
+def test_two_manoeuvres_pareto_and_compromise(tmp_path):
+    config = study_file(tmp_path, n_trials=128, batch_size=64, extra=FAST_STAGES, name="multi")
+    text = config.read_text()
+    block = text[text.index("[[manoeuvre]]"):text.index("[solver]")]
+    config.write_text(text.replace("[solver]", block.replace(f'name = "{MANOEUVRE}"', 'name = "second"', 1)
+                                   + "[solver]", 1))
+    study = OptimisationStudy.launch(config, f"sqlite:///{tmp_path}/m.db")
+    table = study.run(_TwoManoeuvres())
+    assert len(study.optuna_study.directions) == 2 and table["manoeuvres"] == [MANOEUVRE, "second"]
+    complete = [t for t in study.optuna_study.get_trials() if t.state == TrialState.COMPLETE]
+    aear = np.array([t.values for t in complete])
+    best = aear.max(axis=0)
+    chosen = complete[int(np.argmax(np.min(aear / best, axis=1)))]
+    assert table["source"]["trial"] == chosen.number and table["compromise"]
+    assert 4.0 < np.log10(table["nes"][0]["kn"]) < 5.0  # between the two manoeuvres' optima
+    assert from_csv(to_csv(table))["aear"] == table["aear"]
+
+
+STAGE_SCRIPT = """
+import sys, time
+sys.path.insert(0, {tests!r})
+from optimisation_helpers import FakeEvaluator
+from pipeline.optimisation import OptimisationStudy, surrogate, genetic, verify
+if {slow!r} == "surrogate":
+    fit = surrogate.AEARSurrogate.fit
+    def slow_fit(self, X, y):
+        time.sleep(0.4)
+        return fit(self, X, y)
+    surrogate.AEARSurrogate.fit = slow_fit
+elif {slow!r} == "genetic":
+    init = genetic.GeneticSearch.__init__
+    def slow_init(self, space, predict, *a, **k):
+        def slow_predict(X):
+            time.sleep(0.1)
+            return predict(X)
+        init(self, space, slow_predict, *a, **k)
+    genetic.GeneticSearch.__init__ = slow_init
+elif {slow!r} == "verify":
+    frozen = verify.Verifier._frozen
+    def slow_frozen(self, *a, **k):
+        time.sleep(0.4)
+        return frozen(self, *a, **k)
+    verify.Verifier._frozen = slow_frozen
+study = OptimisationStudy.launch({config!r}, {url!r}, heartbeat_interval_s=1, grace_period_s=2)
+study.run(FakeEvaluator(log={log!r}))
+"""
+
+
+def _wait_for(predicate, timeout_s):
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+@pytest.mark.parametrize("stage", ["surrogate", "genetic", "verify"])
+def test_sigkill_mid_stage_and_resume(tmp_path, stage):
+    url = f"sqlite:///{tmp_path}/k.db"
+    config = study_file(tmp_path, n_trials=96, batch_size=32, extra=FAST_STAGES)
+    log = tmp_path / "evaluated.jsonl"
+
+    def script(slow):
+        path = tmp_path / f"run_{slow}.py"
+        path.write_text(STAGE_SCRIPT.format(tests=str(Path(__file__).parent), slow=slow, config=str(config),
+                                            url=url, log=str(log)))
+        return path
+
+    proc = subprocess.Popen([sys.executable, str(script(stage))], cwd=REPO)
+
+    def running():
+        try:
+            info = StudyRepository(url).stage("fake_study", stage, 0)
+        except Exception:
+            return False
+        return info is not None and info.state == "running"
+
+    def one_verified():
+        try:
+            trials = optuna.load_study(study_name="fake_study", storage=url).get_trials(deepcopy=False)
+        except KeyError:
+            return False
+        return any(t.user_attrs.get("stage") == "verify" for t in trials)
+
+    try:
+        assert _wait_for(running, 60), f"the {stage} stage never started"
+        if stage == "verify":
+            assert _wait_for(one_verified, 30)
+        else:
+            time.sleep(0.3)  # inside the stage
+        assert proc.poll() is None
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    repo = StudyRepository(url)
+    assert repo.stage("fake_study", stage, 0).state == "running"  # killed mid-stage
+    assert repo.export("fake_study", "json") is None
+    def recorded():
+        trials = optuna.load_study(study_name="fake_study", storage=url).get_trials()
+        return trials, [tuple(params_key(t.params)) for t in trials
+                        if t.state == TrialState.COMPLETE or "failure" in t.user_attrs]
+
+    _trials, done_before = recorded()
+    first = len(log.read_text().splitlines())
+    if stage == "verify":  # killed while recording the batch: some verified trials stored, not all
+        verified = [t for t in _trials if t.user_attrs.get("stage") == "verify"]
+        assert 0 < len(verified) < 4
+    subprocess.run([sys.executable, str(script("none"))], cwd=REPO, check=True, timeout=60)
+    again = [tuple(json.loads(line)["design"]) for line in log.read_text().splitlines()[first:]]
+    assert again and not set(done_before) & set(again)  # no recorded simulation repeated; verification done
+    assert repo.stage("fake_study", "export", 0).state == "done"
+    trials, simulated = recorded()
+    assert len(simulated) == len(set(simulated)) == len(done_before) + len(again)
+    assert not [t for t in trials if t.state == TrialState.RUNNING]
+    assert sum(t.user_attrs.get("stage") == "explore" for t in trials) == 96
+
+
+def test_unknown_study_is_one_line(tmp_path, capsys):
+    url = f"sqlite:///{tmp_path}/u.db"
+    OptimisationStudy.launch(study_file(tmp_path), url)
+    for argv in (["export", "nosuch", "--storage", url], ["study", "status", "nosuch", "--storage", url],
+                 ["export", "fake_study", "--storage", url, "--format", "json"]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "Traceback" not in err[0]
+        assert ("no study named 'nosuch'" in err[0]) or ("has no export yet" in err[0])
