@@ -13,7 +13,7 @@ from pipeline.analysis import (analyze, clutch_input_power, cumulative_energy, d
                                locked_modes, modal_coordinates, modal_energy, nes_energy,
                                normalized_effective_damping, physical_coordinates, window_mean)
 from pipeline.cli.main import main
-from pipeline.config import ScoringSettings
+from pipeline.config import ScoringSettings, load_study
 from pipeline.manoeuvres import EngineOrder, RunUp
 from pipeline.model import Design, active_system, locked_system
 from pipeline.solvers import Simulator
@@ -160,3 +160,33 @@ def test_nes_analyze_bad_window_is_one_line(tmp_path, capsys):
     assert main(["analyze", str(STUDY_TOML), "--out", str(tmp_path / "r"), "--window", "5,2"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--window" in err[0]
+
+
+def test_nes_analyze_a_stored_study_at_its_exported_optimum(tmp_path, capsys):
+    """`nes analyze NAME --storage URL` simulates the design the study exported, on the study's config."""
+    from optimisation_helpers import FakeEvaluator, study_file
+    from test_stages import FAST_STAGES
+
+    from pipeline.optimisation import OptimisationStudy
+    from pipeline.optimisation.export import from_json
+    from storage import StudyRepository
+
+    url = f"sqlite:///{tmp_path}/s.db"
+    config = study_file(tmp_path, n_trials=64, batch_size=32, extra=FAST_STAGES)
+    OptimisationStudy.launch(config, url).run(FakeEvaluator())
+    exported = from_json(StudyRepository(url).export("fake_study", "json").content)
+    out = tmp_path / "report"
+    assert main(["analyze", "fake_study", "--storage", url, "--out", str(out), "--window", "1,6"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["study"] == "fake_study"
+    J3 = load_study(config).drivetrain.J3
+    for got, want in zip(summary["nes"], exported["nes"]):
+        assert got["kn_n_m_rad3"] == pytest.approx(want["kn"], rel=1e-12)
+        assert got["cn_n_m_s_rad"] == pytest.approx(want["cn"], rel=1e-12)
+        assert got["inertia_kg_m2"] == pytest.approx(want["Jn_percent"] / 100 * J3, rel=1e-12)
+    capsys.readouterr()
+    # a design file goes with STUDY.toml only; an unknown name is one line
+    assert main(["analyze", "fake_study", "--storage", url, "--design", "x.toml", "--out", str(out)]) == 2
+    assert main(["analyze", "nope", "--storage", url, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 2 and all(line.startswith("nes analyze: error:") for line in err)

@@ -1,5 +1,8 @@
 """``nes analyze``: energy analysis of a design (paper section 4) to report.html, figures and summary.json.
 
+``nes analyze STUDY.toml [--design D.toml]`` analyses a design file;
+``nes analyze NAME [--storage URL]`` the exported optimum of a stored study.
+
 Simulates the design on one manoeuvre of the study, locked and active, keeps
 every state, and writes into --out: report.html (self-contained), the PNG
 figures (Fig. 8/10, 11-16, 17/18 and a spectrogram in the style of Fig. 2)
@@ -12,7 +15,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from pipeline.analysis import analyze
-from pipeline.cli.common import DelayedProgress, UsageError, add_study_argument, load_study, simulator_for, study_design
+from pipeline.cli.common import DelayedProgress, UsageError, load_study, simulator_for, study_design
 from pipeline.solvers import SimulationError
 
 
@@ -22,8 +25,11 @@ def register(sub) -> None:
                        description="Modal energy redistribution (Eq. 20-22), normalised effective damping "
                                    "(Eq. 23) and NES dissipation (Eq. 24) of a design, locked and active, on one "
                                    "manoeuvre of the study.")
-    add_study_argument(p)
-    p.add_argument("--design", metavar="DESIGN.toml", help="NES design (default: the study's)")
+    p.add_argument("study", metavar="STUDY.toml|NAME",
+                   help="study configuration file, or the name of a stored study whose exported optimum to analyse")
+    p.add_argument("--storage", metavar="URL", help="with NAME: SQLAlchemy URL of the study storage "
+                                                    "(default: $NES_STORAGE, else sqlite:///nes-studies.db)")
+    p.add_argument("--design", metavar="DESIGN.toml", help="with STUDY.toml: NES design (default: the study's)")
     p.add_argument("--manoeuvre", metavar="NAME", help="manoeuvre of the study (default: the first)")
     p.add_argument("--window", metavar="T0,T1", help="window of the averages, s (default: the design's effective "
                                                      "bands mapped to time)")
@@ -50,6 +56,20 @@ def _times(option: str, text: str | None, count: int | None = None) -> list[floa
     return values
 
 
+def _study_and_design(args):
+    """STUDY.toml with --design (or its default design), or a stored study NAME with its exported optimum."""
+    if args.study.endswith(".toml"):
+        if args.storage:
+            raise UsageError("--storage goes with a stored study NAME, not with STUDY.toml")
+        study = load_study(args.study)
+        return study, study_design(study, args.design)
+    if args.design:
+        raise UsageError("--design goes with STUDY.toml; a stored study NAME is analysed at its exported optimum")
+    from pipeline.optimisation.service import exported_optimum  # optuna only here
+
+    return exported_optimum(args.study, args.storage)
+
+
 def run(args) -> int:
     out = Path(args.out)
     if not out.resolve().parent.is_dir():
@@ -58,9 +78,8 @@ def run(args) -> int:
         raise UsageError(f"--out {args.out}: exists and is not a folder")
     window = _times("--window", args.window, 2)
     zoom = _times("--zoom", args.zoom)
-    study = load_study(args.study)
+    study, design = _study_and_design(args)
     spec = study.manoeuvre(args.manoeuvre)
-    design = study_design(study, args.design)
     simulator = simulator_for(study, spec.drivetrain, args.fs)
     with DelayedProgress() as progress:
         progress(f"simulating {spec.manoeuvre.name} ({spec.manoeuvre.duration_s:g} s), locked and active ...")

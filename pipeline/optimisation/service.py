@@ -26,6 +26,7 @@ import numpy as np
 import optuna
 
 from pipeline.config import ConfigError, Study, load_study
+from pipeline.model.nes import Design
 from pipeline.optimisation.explore import STAGE, Explorer, ExploreResult, worker_id
 from pipeline.optimisation.samplers import make_sampler
 from pipeline.optimisation import export as export_stage
@@ -117,15 +118,7 @@ class OptimisationStudy:
         """An existing study, for an extra worker: its config file must be where the launch read it, unchanged."""
         url = resolve_url(url)
         repository = StudyRepository(url)
-        info = repository.study(name)
-        path = Path(info.config_path)
-        if not path.is_file():
-            raise ConfigError(f"study {name!r} was launched from {path}, which this machine does not have "
-                              f"(a worker needs the same study_configs)")
-        config = load_study(path)
-        if config_fingerprint(config) != info.config_hash:
-            raise StorageError(f"study {name!r}: {path} (or a file it names) has changed since the study was "
-                               f"launched; a worker must use the launch's configuration")
+        config = launch_config(repository.study(name))
         stage = repository.stage(name, STAGE)
         budget = budget_from_study(config, (stage.payload.get("n_trials") if stage else None))
         return cls._open(config, name, url, repository, budget, heartbeat_interval_s, grace_period_s, create=False)
@@ -389,6 +382,35 @@ class OptimisationStudy:
 
 
 
+def launch_config(info) -> Study:
+    """The configuration a stored study was launched with: its file, where and as it was then."""
+    path = Path(info.config_path)
+    if not path.is_file():
+        raise ConfigError(f"study {info.name!r} was launched from {path}, which this machine does not have "
+                          f"(the same study_configs are needed)")
+    config = load_study(path)
+    if config_fingerprint(config) != info.config_hash:
+        raise StorageError(f"study {info.name!r}: {path} (or a file it names) has changed since the study was "
+                           f"launched; use the launch's configuration")
+    return config
+
+
+def exported_optimum(name: str, url: str | None = None) -> tuple[Study, Design]:
+    """A finished study's launch configuration and its exported optimal design (the Table 2 it printed)."""
+    url = resolve_url(url)
+    repository = StudyRepository(url)
+    info = repository.study(name)
+    stored = repository.export(name, "json")
+    if stored is None:
+        raise StorageError(f"study {name!r} in {redact(url)} has no export yet (stage: {info.status}); "
+                           f"run `nes study launch` to finish its stages")
+    table = export_stage.from_json(stored.content)
+    nes = table["nes"]
+    design = Design.from_arrays([n["kn"] for n in nes], [n["Jn_percent"] for n in nes], [n["cn"] for n in nes],
+                                name=f"{name} optimum")
+    return launch_config(info), design
+
+
 def open_existing(name: str, url: str | None = None):
     """(repository, study info, Optuna study) of a stored study, read-only use (status, query)."""
     url = resolve_url(url)
@@ -409,4 +431,5 @@ def manoeuvre_names(info) -> list[str]:
 
     raw = tomllib.loads(info.config_text)
     return [str(m.get("name")) for m in raw.get("manoeuvre", [])]
-__all__ = ["LATER_STAGES", "OptimisationStudy", "Reporter", "config_fingerprint", "manoeuvre_names", "open_existing"]
+__all__ = ["LATER_STAGES", "OptimisationStudy", "Reporter", "config_fingerprint", "exported_optimum",
+           "launch_config", "manoeuvre_names", "open_existing"]
