@@ -36,7 +36,7 @@ COPY study_configs ./study_configs
 
 
 FROM base AS dashboard
-# optuna-dashboard on the Optuna version the workers write with (no schema mismatch)
+# optuna-dashboard beside the Optuna the workers write with (one schema version)
 RUN pip install "optuna-dashboard>=0.15"
 USER nes
 EXPOSE 8080

@@ -6,17 +6,20 @@
    millisecond is storage and bookkeeping), batches of 64, on SQLite and on a
    throwaway PostgreSQL database (127.0.0.1:5432, user postgres; dropped
    after), with the batched trial writes (``storage.trial_batches``) and with
-   Optuna's per-call path they replace (``Explorer(batched=False)``).
-2. The evaluator alone (no storage) as the ceiling of one worker, then end to end on the 1st-gear study (real simulator, 8-s manoeuvre): one worker
-   process (numba's threads on every core), then two sharing the study
-   (``--trials`` each) — oversubscribed (each on every core) and with the cores
-   shared out (``NUMBA_NUM_THREADS`` = cores / 2 each) — on SQLite, and two on
-   PostgreSQL.  The rate is counted trials over the span from
-   the first trial's start to the last one's end, read from the storage (as
-   ``nes study status`` does): it includes every storage write but not the
-   processes' start-up (imports, loading the compiled kernels), given apart.
+   Optuna's per-call path they replace (``Explorer(batched=False)``); then one
+   and two worker processes with the instant evaluator on one study (4 ×
+   ``--fake-trials`` in all): do two serialise on the database's locks?
+2. The evaluator alone (no storage), the ceiling of one worker; then end to end
+   on the 1st-gear study (real simulator, 8-s manoeuvre): one worker process
+   (numba's threads on every core), two sharing the study (``--trials`` each)
+   oversubscribed (each on every core) and with the cores shared out
+   (``NUMBA_NUM_THREADS`` = cores / 2 each) on SQLite, and two on PostgreSQL.
+   The rate of worker processes is counted trials over the span from the first
+   trial's start to the last one's end, read from the storage (as ``nes study
+   status`` does): it includes every storage write but not the processes'
+   start-up (imports, loading the compiled kernels), given apart.
 
-Heavy part: about (1 + 2 + 2) × ``--trials`` simulations; keep it short on a
+Heavy part: about (1 + 1 + 2 + 2 + 2) × ``--trials`` simulations; keep it short on a
 shared machine.
 """
 
@@ -132,17 +135,23 @@ def evaluator_alone(n: int, batch: int = 64) -> float:
 WORKER = """
 import json, sys, time
 t0 = time.time()
+sys.path.insert(0, sys.argv[4])
 from pipeline.optimisation import OptimisationStudy
 study = OptimisationStudy.launch(sys.argv[1], sys.argv[2])
-result = study.explore()
+if sys.argv[3] == "instant":
+    from bench_explore import InstantEvaluator
+    result = study.explore(InstantEvaluator(study.config.manoeuvres[0].manoeuvre.name))
+else:
+    result = study.explore()
 print(json.dumps({"evaluated": result.evaluated_here, "explore_s": result.elapsed_s, "started": t0,
                   "ended": time.time()}))
 """
 
 
-def end_to_end(url: str, folder: Path, workers: int, trials_each: int, tag: str, threads: int | None = None) -> dict:
+def end_to_end(url: str, folder: Path, workers: int, trials_each: int, tag: str, threads: int | None = None,
+               instant: bool = False) -> dict:
     """Trials/s of ``workers`` processes exploring one study of workers × trials_each trials (each process with
-    ``threads`` numba threads; default: numba's, all cores)."""
+    ``threads`` numba threads; default: numba's, all cores); ``instant``: with the instant evaluator."""
     import optuna
 
     from storage import parse_url
@@ -151,7 +160,9 @@ def end_to_end(url: str, folder: Path, workers: int, trials_each: int, tag: str,
     config = study_copy(folder, name, workers * trials_each)
     t0 = time.time()
     env = {**os.environ, **({"NUMBA_NUM_THREADS": str(threads)} if threads else {})}
-    procs = [subprocess.Popen([sys.executable, "-c", WORKER, str(config), url], cwd=ROOT, stdout=subprocess.PIPE,
+    kind = "instant" if instant else "real"
+    procs = [subprocess.Popen([sys.executable, "-c", WORKER, str(config), url, kind, str(Path(__file__).parent)],
+                              cwd=ROOT, stdout=subprocess.PIPE,
                               text=True, env=env) for _ in range(workers)]
     outputs = [json.loads(p.communicate(timeout=1800)[0].strip().splitlines()[-1]) for p in procs]
     wall = time.time() - t0
@@ -193,6 +204,15 @@ def main(argv=None) -> int:
                       file=sys.stderr)
             out[f"storage_speedup_{backend}"] = (out[f"storage_ms_per_trial_{backend}_optuna_calls"]
                                                  / out[f"storage_ms_per_trial_{backend}_batched"])
+            # two processes on the same study: do they serialise on the database's locks?
+            # (rates from the trials' timestamps, as below: without the processes' start-up and final read)
+            for workers in (1, 2):
+                url2 = url if backend == "postgresql" else f"sqlite:///{folder}/instant{workers}.db"
+                r = end_to_end(url2, folder, workers, 4 * args.fake_trials // workers, f"instant_{backend}",
+                               instant=True)
+                out[f"instant_{workers}_workers_{backend}_trials_per_s"] = r["trials_per_s"]
+                print(f"instant evaluator, {backend}, {workers} worker process(es): {r['trials_per_s']:.0f} "
+                      f"trials/s together (split {r['per_worker']})", file=sys.stderr)
         if not args.no_end_to_end:
             out["evaluator_alone_designs_per_s"] = evaluator_alone(args.trials)
             print(f"evaluator alone (no storage), one process: {out['evaluator_alone_designs_per_s']:.1f} designs/s",
@@ -228,6 +248,11 @@ def _table(out: dict) -> str:
                          f"{out[f'storage_ms_per_trial_{backend}_optuna_calls']:.2f} → "
                          f"{out[f'storage_ms_per_trial_{backend}_batched']:.2f} ms "
                          f"({out[f'storage_speedup_{backend}']:.0f}×) |")
+    for backend in ("sqlite", "postgresql"):
+        if f"instant_2_workers_{backend}_trials_per_s" in out:
+            lines.append(f"| instant evaluator, {backend}: 1 worker → 2 worker processes together | "
+                         f"{out[f'instant_1_workers_{backend}_trials_per_s']:.0f} → "
+                         f"{out[f'instant_2_workers_{backend}_trials_per_s']:.0f} trials/s |")
     if "evaluator_alone_designs_per_s" in out:
         lines.append(f"| evaluator alone (no storage), one process | {out['evaluator_alone_designs_per_s']:.1f} designs/s |")
     for key, r in out.items():

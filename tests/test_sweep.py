@@ -110,6 +110,13 @@ def test_interrupt_then_resume_continues_exactly(tmp_path):
     with pytest.raises(SweepError, match="row 1 is not design 0 .* seed 1"):
         Sweep(space, FakeEvaluator(), [MANOEUVRE], seed=1).run(70, part, resume=True)
     assert len(_rows(part)) == 60  # and not touched
+    # nor is a file that is not a sweep's, with or without a last newline
+    for text in ("some notes", "a,b\n1,2\n3,"):
+        other = tmp_path / "other.csv"
+        other.write_text(text)
+        with pytest.raises(SweepError, match="not a sweep's|not this sweep's"):
+            Sweep(space, FakeEvaluator(), [MANOEUVRE]).run(8, other, resume=True)
+        assert other.read_text() == text
 
 
 def test_two_manoeuvres_get_one_column_each(tmp_path):

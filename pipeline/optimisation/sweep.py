@@ -92,14 +92,20 @@ class Sweep:
     def _existing(self, path: Path) -> list[dict] | None:
         """The rows of a file to continue, checked to be this sweep's (None: empty, no header yet); a torn
         last line is cut off."""
-        data = path.read_bytes()
-        if data and not data.endswith(b"\n"):  # killed while writing a row: drop the partial row
-            keep = data.rfind(b"\n") + 1
+        whole = path.read_bytes()
+        data = whole[:whole.rfind(b"\n") + 1]  # without a row torn by a kill while it was written
+        if data:
+            rows = self._check(path, data)
+        elif ",".join(self.columns).startswith(whole.decode("utf-8", "replace")):
+            rows = None  # empty, or a header torn by a kill
+        else:
+            raise SweepError(f"{path} is not a sweep's CSV (no header line): give another --out")
+        if len(data) < len(whole):  # checked to be this sweep's (or empty): drop the torn row
             with open(path, "r+b") as fh:
-                fh.truncate(keep)
-            data = data[:keep]
-        if not data:
-            return None
+                fh.truncate(len(data))
+        return rows
+
+    def _check(self, path: Path, data: bytes) -> list[dict]:
         reader = csv.DictReader(data.decode("utf-8").splitlines())
         if reader.fieldnames != self.columns:
             raise SweepError(f"{path}: its columns ({', '.join(reader.fieldnames or [])}) are not this sweep's "
