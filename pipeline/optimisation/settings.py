@@ -87,13 +87,19 @@ _STAGE_INTS = {"cv_folds": 2, "extra_exploration_trials": 1, "max_extensions": 0
                "generations": 1, "n_candidates": 1, "max_iterations": 1, "seed": 0}
 
 
-def stages_from_study(study: Study) -> Stages:
-    """[stages] (every key optional), validated strictly."""
-    where = f"{study.path} [stages]"
-    table = study.raw.get("stages", {})
+def _section(study: Study, name: str, settings) -> tuple[dict, str]:
+    """The optional ``[name]`` table of a study (empty if absent), its keys checked against ``settings``' fields."""
+    where = f"{study.path} [{name}]"
+    table = study.raw.get(name, {})
     if not isinstance(table, dict):
         raise ConfigError(f"{where}: must be a table")
-    _check_keys(table, tuple(Stages.__dataclass_fields__), where)
+    _check_keys(table, tuple(settings.__dataclass_fields__), where)
+    return table, where
+
+
+def stages_from_study(study: Study) -> Stages:
+    """[stages] (every key optional), validated strictly."""
+    table, where = _section(study, "stages", Stages)
     values: dict = {}
     for key, minimum in _STAGE_INTS.items():
         if key in table:
@@ -163,11 +169,7 @@ def search_space_from_study(study: Study) -> SearchSpace:
 
 def budget_from_study(study: Study, n_trials: int | None = None) -> Budget:
     """[budget] (every key optional); ``n_trials`` overrides the table's (``--n-trials``)."""
-    where = f"{study.path} [budget]"
-    table = study.raw.get("budget", {})
-    if not isinstance(table, dict):
-        raise ConfigError(f"{where}: must be a table")
-    _check_keys(table, tuple(Budget.__dataclass_fields__), where)
+    table, where = _section(study, "budget", Budget)
     values: dict = {}
     for key in ("n_trials", "batch_size", "seed"):
         if key in table:
