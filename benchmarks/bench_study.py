@@ -79,7 +79,7 @@ def main(argv=None) -> int:
         sweep_csv = tmp / "sweep.csv"
         _, sweep_s = nes("sweep", str(STUDY), "--n", str(args.sweep_n), "--seed", "1", "--out", str(sweep_csv))
         with sweep_csv.open() as fh:
-            sweep_best = max(float(r["aear"]) for r in csv.DictReader(fh) if r["ok"] == "True" and r["aear"])
+            sweep_best = max(float(r["aear"]) for r in csv.DictReader(fh) if r["ok"] == "true" and r["aear"])
         print(f"plain TPE with {n_sims} simulations ...", file=sys.stderr, flush=True)
         _, tpe_s = nes("study", "launch", str(tpe_config(tmp)), "--storage", url, "--name", "tpe",
                        "--n-trials", str(n_sims), "--explore-only")
