@@ -126,3 +126,13 @@ def pg_url():
         pytest.skip(message)
     yield url
     drop()
+
+
+def wait_for(predicate, timeout_s: float, poll_s: float = 0.05) -> bool:
+    """Poll ``predicate`` until it holds (True) or ``timeout_s`` passes (False)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return True
+        time.sleep(poll_s)
+    return False

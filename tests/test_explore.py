@@ -11,7 +11,7 @@ import time
 
 import optuna
 import pytest
-from optimisation_helpers import (FakeEvaluator, params_key, pg_url, study_file,  # noqa: F401  (fixture)
+from optimisation_helpers import (FakeEvaluator, params_key, pg_url, study_file, wait_for,  # noqa: F401  (fixture)
                                   worker_script)
 from optuna.trial import TrialState
 
@@ -146,15 +146,6 @@ def test_changed_config_is_refused(tmp_path, capsys):
     OptimisationStudy.launch(config, url)
 
 
-def _wait_for(predicate, timeout_s):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.1)
-    return False
-
-
 def test_kill_and_resume(tmp_path):
     url = f"sqlite:///{tmp_path}/k.db"
     config = study_file(tmp_path, n_trials=64, batch_size=8)
@@ -169,7 +160,7 @@ def test_kill_and_resume(tmp_path):
         except KeyError:
             return []
 
-    assert _wait_for(lambda: len(complete()) >= 16, 60), "the worker made no progress"
+    assert wait_for(lambda: len(complete()) >= 16, 60), "the worker made no progress"
     time.sleep(0.15)  # mid-batch
     proc.send_signal(signal.SIGKILL)
     proc.wait()

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import optuna
 import pytest
-from optimisation_helpers import FakeEvaluator, design_key, params_key, study_file
+from optimisation_helpers import FakeEvaluator, design_key, params_key, study_file, wait_for
 from optuna.trial import TrialState
 
 from pipeline.cli.main import main
@@ -294,15 +294,6 @@ study.run(FakeEvaluator(log={log!r}))
 """
 
 
-def _wait_for(predicate, timeout_s):
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        if predicate():
-            return True
-        time.sleep(0.05)
-    return False
-
-
 @pytest.mark.parametrize("stage", ["surrogate", "genetic", "verify"])
 def test_sigkill_mid_stage_and_resume(tmp_path, stage):
     url = f"sqlite:///{tmp_path}/k.db"
@@ -332,9 +323,9 @@ def test_sigkill_mid_stage_and_resume(tmp_path, stage):
         return any(t.user_attrs.get("stage") == "verify" for t in trials)
 
     try:
-        assert _wait_for(running, 60), f"the {stage} stage never started"
+        assert wait_for(running, 60), f"the {stage} stage never started"
         if stage == "verify":
-            assert _wait_for(one_verified, 30)
+            assert wait_for(one_verified, 30)
         else:
             time.sleep(0.3)  # inside the stage
         assert proc.poll() is None
