@@ -15,7 +15,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from pipeline.analysis import analyze
-from pipeline.cli.common import DelayedProgress, UsageError, load_study, simulator_for, study_design
+from pipeline.cli.common import (DelayedProgress, UsageError, check_output_folder, load_study, simulator_for,
+                                 study_design)
 from pipeline.solvers import SimulationError
 
 
@@ -71,9 +72,8 @@ def _study_and_design(args):
 
 
 def run(args) -> int:
+    check_output_folder("--out", args.out)
     out = Path(args.out)
-    if not out.resolve().parent.is_dir():
-        raise UsageError(f"--out {args.out}: folder {out.resolve().parent} does not exist")
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {args.out}: exists and is not a folder")
     window = _times("--window", args.window, 2)

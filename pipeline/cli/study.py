@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import math
 import sys
-from datetime import datetime, timezone
 
 from pipeline.cli.common import add_study_argument
 from pipeline.optimisation import ExploreCounts, ExploreError, OptimisationStudy, count_trials

@@ -322,7 +322,6 @@ class Explorer:
 
     def _within_budget(self, asked: list[optuna.trial.Trial]) -> list[optuna.trial.Trial]:
         """The asked trials that hold one of the budget's slots (retries first, then by number)."""
-        mine = {t.number for t in asked}
         live = [t for t in self.trials()
                 if t.state in (TrialState.RUNNING, TrialState.WAITING, TrialState.COMPLETE)
                 or (t.state == TrialState.FAIL and "failure" in t.user_attrs)]

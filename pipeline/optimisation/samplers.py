@@ -25,7 +25,6 @@ import zlib
 from functools import lru_cache
 
 import numpy as np
-import optuna
 from optuna.distributions import BaseDistribution, FloatDistribution
 from optuna.samplers import BaseSampler, RandomSampler, TPESampler
 from scipy.stats import qmc
