@@ -1,7 +1,7 @@
 """``nes study launch|status``, ``nes studies``, ``nes worker``: persisted, resumable optimisation studies.
 
-``launch`` runs every stage (explore → surrogate → genetic → verify, iterated
-→ export) with progress bars on stderr and prints the optimal NES table
+``launch`` runs every stage (explore → surrogate → genetic → verify → refine,
+iterated → export) with progress bars on stderr and prints the optimal NES table
 (Table 2 form, Markdown); ``status`` shows the stage and iteration, the
 trials, the surrogate's quality and the best verified AEAR.
 """
@@ -184,7 +184,8 @@ def run_status(args) -> int:
     where = (f"{current.stage} {current.state}" + (f" (iteration {current.iteration})"
                                                     if current.stage not in ("explore", "export") else "")
              if current else "not started")
-    print(f"  stage: {where}; explore {stage.state if stage else 'not started'}")
+    explore = "" if current and current.stage == "explore" else f"; explore {stage.state if stage else 'not started'}"
+    print(f"  stage: {where}{explore}")
     print(f"  trials: {counts.done}/{budget} done ({counts.complete} complete, {counts.failed} failed; the "
           f"exploration's budget, verified candidates included), {counts.running} running, {counts.waiting} queued for retry, {counts.retried} lost "
           f"to dead workers (retried), {counts.pruned} pruned over budget")
@@ -202,7 +203,7 @@ def run_status(args) -> int:
           f"{_duration(eta) if remaining else 'done'}{'' if active or not remaining else ' (no worker running)'}")
     names = manoeuvre_names(info)
     explored = [t for t in trials if t.state.name == "COMPLETE" and t.user_attrs.get("stage") == "explore"]
-    verified = [t for t in trials if t.state.name == "COMPLETE" and t.user_attrs.get("stage") == "verify"]
+    verified = [t for t in trials if t.state.name == "COMPLETE" and t.user_attrs.get("stage") in ("verify", "refine")]
 
     def best_line(label, group):
         best = max(group, key=lambda t: min(t.user_attrs["aear"][m] for m in names))
@@ -219,7 +220,9 @@ def run_status(args) -> int:
         print("  surrogate: not trained yet")
     if verified:
         n_verify = len([t for t in trials if t.user_attrs.get("stage") == "verify"])
-        print(best_line("verified", verified) + f" ({n_verify} candidates verified)")
+        n_refine = len([t for t in trials if t.user_attrs.get("stage") == "refine"])
+        print(best_line("verified", verified) + f" ({n_verify} candidates verified, {n_refine} trust-region "
+                                                f"designs simulated)")
     else:
         print("  best verified AEAR: none yet")
     return 0
