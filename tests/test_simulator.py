@@ -74,14 +74,16 @@ ORDER_FLOOR = 1e-9
 
 @pytest.mark.parametrize("model", MODELS)
 def test_self_convergence_order(drivetrain, design, run_up, model):
-    """Halving dt divides the error by at least 2^3.5 (a 4th-order scheme gives ~16).
+    """Halving dt divides the error by at least 2^11: the default scheme (12-point predictor,
+    13-point corrector) converges at order 12 or more, which a mistake in its weights would break.
 
     On a 4000 -> 6000 rpm run-up (100-150 Hz firing frequency, where the
     step must resolve the engine order), dt = 1e-3 / 2^k, k = 0..5, the
     differences d_k = ‖a(dt_k) − a(dt_k+1)‖ / ‖a‖ shrink at the scheme's order;
     the order is read at the finest halving still well above the floor.
-    Measured: ETDRK4 (first integrator) 3.97; exponential Adams order 8: 7.1,
-    order 12 (the default): 11.0.
+    Measured: ETDRK4 (first integrator) 3.97; exponential Adams with an order-k
+    corrector (k points): k = 8: 7.1, k = 12: 11.0; with the (k+1)-point corrector
+    formed from the prediction (the present one): order 8: 8.9, order 12 (the default): 12.0.
     Each run's output is at every step; all are compared on the 1 kHz samples.
     """
     fast = dataclasses.replace(run_up, start_rpm=4000.0, end_rpm=6000.0)
@@ -97,7 +99,7 @@ def test_self_convergence_order(drivetrain, design, run_up, model):
     assert resolved, d
     k = max(resolved)
     order = np.log2(d[k - 1] / d[k])
-    assert order > 3.5, (order, d)
+    assert order > 11.0, (order, d)
 
 
 # -- kn → ∞ ----------------------------------------------------------------------

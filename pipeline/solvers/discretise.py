@@ -12,10 +12,19 @@ size, and the step only has to resolve the inputs and the NES oscillations.
 Of each complex-conjugate pair only one member is kept (z is real).
 
 Over a step the input term is replaced by its Adams interpolation polynomial
-through the last k values (predictor) or through the new value and the last
-k − 1 (corrector); the integral ∫₀¹ e^{(1−θ)hλ} ℓj(θ) dθ against each
-Lagrange basis polynomial ℓj gives the weights, computed by Gauss-Legendre
-quadrature (exact to rounding for |hλ| of a few units).
+through the last k values (predictor); the integral ∫₀¹ e^{(1−θ)hλ} ℓj(θ) dθ
+against each Lagrange basis polynomial ℓj gives the weights, computed by
+Gauss-Legendre quadrature (exact to rounding for |hλ| of a few units).
+
+The corrector interpolates through the new value and the same k old ones
+(k + 1 points, one order more).  The two polynomials differ by
+(F_{n+1} − P(t_{n+1})) · ω(θ), ω(θ) = Π_{j<k} (θ + j)/k!, so
+
+    η^C = η^P + γ ⊙ (F_{n+1} − Σj αj F_{n−j}),   γ = h ∫₀¹ e^{(1−θ)hλ} ω(θ) dθ,
+
+with αj = ℓj(1) the extrapolation weights, the same for every mode: the
+difference is formed on the few inputs w = [u, s] and mapped to the modes
+once, and the corrector needs no second sum over the modal history.
 """
 
 from __future__ import annotations
@@ -41,8 +50,9 @@ class ModalDiscretisation:
     """Exponential Adams coefficients of one system at step ``dt_s``, order ``order``."""
 
     propagator: np.ndarray  # (q,) e^{hλ}
-    predictor: np.ndarray  # (order, order, q): [k-1, j] weight of F_{n-j} at order k
-    corrector: np.ndarray  # (order, order, q): [k-1, j] weight of F_{n+1-j} at order k
+    predictor: np.ndarray  # (order, order, q): [k-1, j] weight of F_{n-j} with k points
+    corrector: np.ndarray  # (order, q): [k-1] γ, the weight of the new input's surprise with k + 1 points
+    extrapolation: np.ndarray  # (order, order): [k-1, j] weight of w_{n-j} in P(t_{n+1}) with k points
     input_modal: np.ndarray  # (q, p) W⁻¹B, rows of the kept modes
     nes_rows: np.ndarray  # (m, q) x_clutch − x_NES = Re(row · η)
     accel_row: np.ndarray  # (q,) ẍ4 = Re(row · η) + accel_input · w
@@ -76,11 +86,27 @@ def first_order(system: VibrationSystem) -> tuple[np.ndarray, np.ndarray]:
 GAUSS_POINTS = 24
 
 
+def _gauss() -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Legendre points and weights on [0, 1]."""
+    x, wg = np.polynomial.legendre.leggauss(GAUSS_POINTS)
+    return 0.5 * (x + 1.0), 0.5 * wg
+
+
+def extrapolation_weights(k: int) -> np.ndarray:
+    """αj = ℓj(1) for the Lagrange basis on the nodes 0, −1, …, −(k−1): P(1) = Σj αj F(−j)."""
+    nodes = -np.arange(k, dtype=float)
+    alpha = np.ones(k)
+    for j in range(k):
+        for m in range(k):
+            if m != j:
+                alpha[j] *= (1.0 - nodes[m]) / (nodes[j] - nodes[m])
+    return alpha
+
+
 @lru_cache(maxsize=None)
 def _lagrange_at_gauss(nodes: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
     """Lagrange basis on ``nodes`` at the Gauss-Legendre points of [0, 1], times the weights."""
-    x, wg = np.polynomial.legendre.leggauss(GAUSS_POINTS)
-    theta, wg = 0.5 * (x + 1.0), 0.5 * wg
+    theta, wg = _gauss()
     k = len(nodes)
     basis = np.ones((k, theta.size))
     for j in range(k):
@@ -140,19 +166,23 @@ def discretise(system: VibrationSystem, dt_s: float, order: int) -> ModalDiscret
         raise DiscretisationError(f"step {dt_s:g} s is too long for the fastest mode (|hλ| = {np.max(np.abs(z)):.1f})")
     q = lam.size
     predictor = np.zeros((order, order, q), dtype=complex)
-    corrector = np.zeros((order, order, q), dtype=complex)
-    _, theta = _lagrange_at_gauss((0.0,))
+    corrector = np.zeros((order, q), dtype=complex)
+    extrapolation = np.zeros((order, order))
+    theta, wg = _gauss()
     kernel = np.exp(np.outer(1.0 - theta, z))
+    omega = np.ones_like(theta)
     for k in range(1, order + 1):
-        steps = tuple(-float(j) for j in range(k))
-        predictor[k - 1, :k] = dt_s * (_lagrange_at_gauss(steps)[0] @ kernel)
-        corrector[k - 1, :k] = dt_s * (_lagrange_at_gauss(tuple(1.0 + v for v in steps))[0] @ kernel)
+        predictor[k - 1, :k] = dt_s * (_lagrange_at_gauss(tuple(-float(j) for j in range(k)))[0] @ kernel)
+        omega *= (theta + k - 1) / k  # Π_{j<k} (θ + j)/k!
+        corrector[k - 1] = dt_s * ((wg * omega) @ kernel)
+        extrapolation[k - 1, :k] = extrapolation_weights(k)
     n = system.n_dof
     nes_rows = np.array([reconstruct[CLUTCH] - reconstruct[dof] for dof in system.nes_dofs]).reshape(-1, q)
     return ModalDiscretisation(
         propagator=np.exp(z),
         predictor=predictor,
         corrector=corrector,
+        extrapolation=extrapolation,
         input_modal=project @ B,
         nes_rows=nes_rows,
         accel_row=A[n + GEARBOX] @ reconstruct,

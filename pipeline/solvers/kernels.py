@@ -1,8 +1,9 @@
 """Compiled exponential Adams (PECE) time stepping of a batch of systems (numba).
 
-Per step: predict with the order-k exponential Adams-Bashforth formula,
-evaluate the NES forces there, correct with the order-k exponential
-Adams-Moulton formula, evaluate again (PECE).  The order grows from 1 to k
+Per step: predict with the k-point exponential Adams-Bashforth formula,
+evaluate the NES forces there, correct with the (k+1)-point exponential
+Adams-Moulton formula (from the prediction and the inputs' surprise, see
+discretise.py), evaluate again (PECE).  The order grows from 1 to k
 over the first steps, which start from the quasi-static windup.
 
 Complex modal quantities are stored as separate real and imaginary arrays
@@ -71,8 +72,8 @@ def _add_history(w_re, w_im, o, h_re, h_im, first, newest, out_re, out_im):
 
 
 @njit(cache=True, fastmath=FASTMATH)
-def _integrate_one(prop_re, prop_im, pred_re, pred_im, corr_re, corr_im, in_re, in_im, rows_re, rows_im, kn,
-                   acc_re, acc_im, acc_input, rec_re, rec_im, eta_re0, eta_im0, u, decimation, limit,
+def _integrate_one(prop_re, prop_im, pred_re, pred_im, gam_re, gam_im, extra, in_re, in_im, rows_re, rows_im, kn,
+                   acc_re, acc_im, acc_input, rec_re, rec_im, eta_re0, eta_im0, u, du, decimation, limit,
                    acc_out, states_out, keep_states):
     q = eta_re0.size
     K = pred_re.shape[0]
@@ -81,23 +82,24 @@ def _integrate_one(prop_re, prop_im, pred_re, pred_im, corr_re, corr_im, in_re, 
     m = kn.size
     e_re = eta_re0.copy()
     e_im = eta_im0.copy()
-    b_re = np.empty(q)
-    b_im = np.empty(q)
     p_re = np.empty(q)
     p_im = np.empty(q)
     fu_re = np.zeros(q)
     fu_im = np.zeros(q)
-    f_re = np.empty(q)
-    f_im = np.empty(q)
+    d_re = np.empty(q)
+    d_im = np.empty(q)
+    surprise = np.empty(nu + m)
     rows = K + HISTORY_ROWS
     h_re = np.zeros((rows, q))  # modal input F: row `top` at step n, row top − j at step n − j
     h_im = np.zeros((rows, q))
+    sh = np.zeros((m, rows))  # NES forces s, columns as the rows of h
     s = np.zeros(m)
     s_pred = np.zeros(m)
     top = K - 1
     worst = _nes_forces(e_re, e_im, rows_re, rows_im, kn, s)
     _add_inputs(in_re, in_im, 0, u[0], h_re[top], h_im[top])
     _add_inputs(in_re, in_im, nu, s, h_re[top], h_im[top])
+    sh[:, top] = s
     n_steps = (n_out - 1) * decimation
     next_out = 0
     for n in range(n_steps + 1):
@@ -121,61 +123,58 @@ def _integrate_one(prop_re, prop_im, pred_re, pred_im, corr_re, corr_im, in_re, 
                 return DIVERGED, k_out
         if n == n_steps:
             break
-        o = min(n + 1, K) - 1  # order − 1
+        o = min(n + 1, K) - 1  # points of the predictor − 1
         for i in range(q):
-            b_re[i] = prop_re[i] * e_re[i] - prop_im[i] * e_im[i]
-            b_im[i] = prop_re[i] * e_im[i] + prop_im[i] * e_re[i]
-            p_re[i] = b_re[i]
-            p_im[i] = b_im[i]
+            p_re[i] = prop_re[i] * e_re[i] - prop_im[i] * e_im[i]
+            p_im[i] = prop_re[i] * e_im[i] + prop_im[i] * e_re[i]
         _add_history(pred_re, pred_im, o, h_re, h_im, 0, top, p_re, p_im)
         _nes_forces(p_re, p_im, rows_re, rows_im, kn, s_pred)
-        for i in range(q):
-            fu_re[i] = 0.0
-            fu_im[i] = 0.0
+        # corrector: η^C = η^P + γ ⊙ W⁻¹B (w_{n+1} − Σj αj w_{n−j}), inputs w = [u, s]; u's part is du[n]
         for k in range(nu):
-            v = u[n + 1, k]
-            for i in range(q):
-                fu_re[i] += in_re[k, i] * v
-                fu_im[i] += in_im[k, i] * v
+            surprise[k] = du[n, k]
+        for k in range(m):
+            v = s_pred[k]
+            for j in range(o + 1):
+                v -= extra[o, j] * sh[k, top - j]
+            surprise[nu + k] = v
         for i in range(q):
-            f_re[i] = fu_re[i]
-            f_im[i] = fu_im[i]
-        for j in range(m):
-            v = s_pred[j]
-            for i in range(q):
-                f_re[i] += in_re[nu + j, i] * v
-                f_im[i] += in_im[nu + j, i] * v
+            d_re[i] = 0.0
+            d_im[i] = 0.0
+        _add_inputs(in_re, in_im, 0, surprise, d_re, d_im)
         for i in range(q):
-            a, b, x, y = corr_re[o, 0, i], corr_im[o, 0, i], f_re[i], f_im[i]
-            e_re[i] = b_re[i] + a * x - b * y
-            e_im[i] = b_im[i] + a * y + b * x
-        _add_history(corr_re, corr_im, o, h_re, h_im, 1, top + 1, e_re, e_im)
+            a, b, x, y = gam_re[o, i], gam_im[o, i], d_re[i], d_im[i]
+            e_re[i] = p_re[i] + a * x - b * y
+            e_im[i] = p_im[i] + a * y + b * x
         worst = _nes_forces(e_re, e_im, rows_re, rows_im, kn, s)
         if top + 1 == rows:  # keep the newest K − 1 rows, at the start
             h_re[: K - 1] = h_re[top - K + 2: top + 1]
             h_im[: K - 1] = h_im[top - K + 2: top + 1]
+            sh[:, : K - 1] = sh[:, top - K + 2: top + 1]
             top = K - 2
         top += 1
         for i in range(q):
+            fu_re[i] = 0.0
+            fu_im[i] = 0.0
+        _add_inputs(in_re, in_im, 0, u[n + 1], fu_re, fu_im)
+        _add_inputs(in_re, in_im, nu, s, fu_re, fu_im)
+        for i in range(q):
             h_re[top, i] = fu_re[i]
             h_im[top, i] = fu_im[i]
-        for j in range(m):
-            v = s[j]
-            for i in range(q):
-                h_re[top, i] += in_re[nu + j, i] * v
-                h_im[top, i] += in_im[nu + j, i] * v
+        for k in range(m):
+            sh[k, top] = s[k]
     return OK, n_out
 
 
 @njit(parallel=True, cache=True)
-def integrate_batch(prop_re, prop_im, pred_re, pred_im, corr_re, corr_im, in_re, in_im, rows_re, rows_im, kn,
-                    acc_re, acc_im, acc_input, rec_re, rec_im, eta_re0, eta_im0, u, decimation, limit,
+def integrate_batch(prop_re, prop_im, pred_re, pred_im, gam_re, gam_im, extra, in_re, in_im, rows_re, rows_im, kn,
+                    acc_re, acc_im, acc_input, rec_re, rec_im, eta_re0, eta_im0, u, du, decimation, limit,
                     acc_out, states_out, keep_states, status, stop_index):
-    """Integrate D systems over the same inputs u (one row per step); one design per thread."""
+    """Integrate D systems over the same inputs u (one row per step; du: their surprises, see
+    simulator.input_surprise); one design per thread."""
     for d in prange(prop_re.shape[0]):
-        st, k = _integrate_one(prop_re[d], prop_im[d], pred_re[d], pred_im[d], corr_re[d], corr_im[d],
+        st, k = _integrate_one(prop_re[d], prop_im[d], pred_re[d], pred_im[d], gam_re[d], gam_im[d], extra[d],
                                in_re[d], in_im[d], rows_re[d], rows_im[d], kn[d], acc_re[d], acc_im[d],
-                               acc_input[d], rec_re[d], rec_im[d], eta_re0[d], eta_im0[d], u, decimation, limit,
+                               acc_input[d], rec_re[d], rec_im[d], eta_re0[d], eta_im0[d], u, du, decimation, limit,
                                acc_out[d], states_out[d], keep_states)
         status[d] = st
         stop_index[d] = k

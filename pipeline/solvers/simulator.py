@@ -11,7 +11,7 @@ from pipeline.model.drivetrain import Drivetrain
 from pipeline.model.nes import Design
 from pipeline.model.systems import VibrationSystem, active_system, locked_system
 from pipeline.solvers import kernels
-from pipeline.solvers.discretise import DiscretisationError, ModalDiscretisation, discretise
+from pipeline.solvers.discretise import DiscretisationError, ModalDiscretisation, discretise, extrapolation_weights
 
 MODELS = ("locked", "active")
 DEFAULT_DT_S = 1.0 / 6000.0
@@ -62,12 +62,25 @@ class SimulationResult:
         return self.responses[model].gearbox_input_accel_rad_s2
 
 
+def input_surprise(u: np.ndarray, order: int) -> np.ndarray:
+    """du[n] = u[n+1] − Σj αj u[n−j]: each new input less its extrapolation from the last
+    min(n + 1, order) values (the corrector's input term, see discretise.py), for every step n."""
+    du = u[1:].copy()
+    for n in range(min(order - 1, len(du))):  # the first steps, while the order grows
+        du[n] -= extrapolation_weights(n + 1) @ u[n::-1]
+    alpha = extrapolation_weights(order)
+    for j, a in enumerate(alpha):
+        du[order - 1:] -= a * u[order - 1 - j: len(u) - 1 - j]
+    return du
+
+
 class Simulator:
     """Integrates the drivetrain at a fixed step, exactly in its linear modal part.
 
     The scheme (see discretise.py and kernels.py) is an exponential
-    Adams predictor-corrector of order ``order`` in the modal coordinates of
-    each model's linear part.  dt_s: integration step of the active model
+    Adams predictor-corrector in the modal coordinates of each model's linear
+    part: ``order`` points in the predictor, one more in the corrector, so
+    that it converges at order ``order`` + 1 (12.0 measured for the default 12).  dt_s: integration step of the active model
     (s); the locked model, linear, is stepped at the output interval 1/fs_hz,
     which must be a whole multiple of dt_s; nes_travel_limit_rad: a
     design whose NES-clutch relative angle exceeds it is stopped and flagged
@@ -107,8 +120,9 @@ class Simulator:
         u = self.inputs(manoeuvre.flywheel(np.array([0.0, eps])))
         return u[0], (u[1] - u[0]) / eps
 
-    def _step_inputs(self, manoeuvre: Manoeuvre, n_out: int) -> tuple[FlywheelMotion, np.ndarray]:
-        """Inputs at every step and the flywheel motion at the output samples (cached per manoeuvre)."""
+    def _step_inputs(self, manoeuvre: Manoeuvre, n_out: int) -> tuple[FlywheelMotion, dict]:
+        """The flywheel motion at the output samples and, per model, the inputs at its steps, their
+        surprises (input_surprise) and its step (s); cached per manoeuvre."""
         if self._inputs_cache is not None and self._inputs_cache[0] is manoeuvre:
             return self._inputs_cache[1], self._inputs_cache[2]
         n_steps = (n_out - 1) * self.decimation
@@ -116,8 +130,11 @@ class Simulator:
         u = np.ascontiguousarray(self.inputs(at_steps))
         idx = np.arange(n_out) * self.decimation
         flywheel = FlywheelMotion(*(getattr(at_steps, f)[idx] for f in FlywheelMotion.__dataclass_fields__))
-        self._inputs_cache = (manoeuvre, flywheel, u)
-        return flywheel, u
+        locked = np.ascontiguousarray(u[:: self.decimation])  # linear: stepped exactly at the output interval
+        grids = {"active": (u, input_surprise(u, self.order), self.dt_s, self.decimation),
+                 "locked": (locked, input_surprise(locked, self.order), 1.0 / self.fs_hz, 1)}
+        self._inputs_cache = (manoeuvre, flywheel, grids)
+        return flywheel, grids
 
     def run(self, designs, manoeuvre: Manoeuvre, models=MODELS, keep_states: bool = False) -> SimulationResult:
         """Simulate each design (a Design or a list of them) with each model."""
@@ -125,7 +142,7 @@ class Simulator:
         if not designs:
             raise SimulationError("no design to simulate")
         n_out = int(np.floor(manoeuvre.duration_s * self.fs_hz + 1e-9)) + 1
-        flywheel, u = self._step_inputs(manoeuvre, n_out)
+        flywheel, grids = self._step_inputs(manoeuvre, n_out)
         loads0 = self.initial_loads(manoeuvre)
         result = SimulationResult(designs, manoeuvre, flywheel)
         for model in models:
@@ -133,15 +150,10 @@ class Simulator:
                 raise SimulationError(f"unknown model {model!r}: expected one of {', '.join(MODELS)}")
             build = locked_system if model == "locked" else active_system
             systems = [build(self.drivetrain, d) for d in designs]
-            if model == "locked":  # linear: stepped exactly at the output interval
-                step_u, step_s, decimation = np.ascontiguousarray(u[:: self.decimation]), 1.0 / self.fs_hz, 1
-            else:
-                step_u, step_s, decimation = u, self.dt_s, self.decimation
-            result.responses[model] = self._integrate(systems, step_u, step_s, decimation, loads0, flywheel,
-                                                      keep_states)
+            result.responses[model] = self._integrate(systems, *grids[model], loads0, flywheel, keep_states)
         return result
 
-    def _integrate(self, systems, u, step_s, decimation, loads0, flywheel, keep_states) -> ModelResponse:
+    def _integrate(self, systems, u, du, step_s, decimation, loads0, flywheel, keep_states) -> ModelResponse:
         n_nes = {s.kn.size for s in systems}
         if len(n_nes) != 1:
             raise SimulationError("all designs of a batch must have the same number of NESs")
@@ -175,9 +187,10 @@ class Simulator:
         status = np.empty(D, dtype=np.int64)
         stop = np.empty(D, dtype=np.int64)
         kernels.integrate_batch(*split("propagator"), *split("predictor"), *split("corrector"),
+                                stacked("extrapolation"),
                                 *split("input_modal", transpose=True), *split("nes_rows"), kn,
                                 *split("accel_row"), stacked("accel_input"), *split("reconstruct"),
-                                np.ascontiguousarray(eta0.real), np.ascontiguousarray(eta0.imag), u,
+                                np.ascontiguousarray(eta0.real), np.ascontiguousarray(eta0.imag), u, du,
                                 decimation, self.nes_travel_limit_rad, acc, states, keep_states, status, stop)
         eta1 = systems[0].eta1
         gearbox = eta1 * acc + flywheel.mean_accel_rad_s2  # θ̈3 = η1·ẍ4 + φ̈ (η1·r4 = 1)
