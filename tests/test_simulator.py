@@ -286,3 +286,33 @@ def test_quasi_static_start(drivetrain, design, run_up):
     np.testing.assert_allclose(x, x_static, rtol=0, atol=1e-3 * np.abs(x_static).max())
     per_dof = np.abs(x - x_static).max(axis=0) / np.abs(x_static).max(axis=0)
     assert per_dof.max() < 1e-3, per_dof
+
+
+# -- the corrector's weights ---------------------------------------------------------
+
+def test_corrector_from_prediction_is_exact_for_polynomial_inputs():
+    """η' = λη + F(t) over one step, F a polynomial of degree k: the k-point predictor plus γ times the
+    new value's surprise (discretise.py) equals the exact step, against scipy.integrate.quad."""
+    from scipy.integrate import quad
+
+    from pipeline.solvers.discretise import _adams_tables, _gauss
+
+    order, h = 6, 0.01
+    lam = np.array([-300.0, -2.0 + 900.0j, 0.0])
+    z = h * lam
+    basis, omega, alpha = _adams_tables(order)
+    theta, _ = _gauss()
+    kernel = np.exp(np.outer(1.0 - theta, z))
+    coeffs = np.random.default_rng(1).normal(size=order + 1)  # degree `order` in θ = (t − t_n)/h
+    F = lambda th: np.polyval(coeffs, th)
+    history = F(-np.arange(order, dtype=float))  # F_n, F_{n-1}, …
+    predicted = h * (basis[order - 1] @ kernel).T @ history
+    corrected = predicted + h * (omega[order - 1] @ kernel) * (F(1.0) - alpha[order - 1] @ history)
+    for q, zq in enumerate(z):
+        re = quad(lambda th: (np.exp((1 - th) * zq) * F(th)).real, 0, 1, epsabs=1e-14, epsrel=1e-13)[0]
+        im = quad(lambda th: (np.exp((1 - th) * zq) * F(th)).imag, 0, 1, epsabs=1e-14, epsrel=1e-13)[0]
+        exact = h * (re + 1j * im)
+        assert abs(corrected[q] - exact) <= 1e-11 * abs(exact), (q, corrected[q], exact)
+        assert abs(predicted[q] - exact) > 1e-6 * abs(exact)  # the predictor alone is not exact
+    # the extrapolation weights reproduce polynomials of degree < k
+    assert np.isclose(alpha[order - 1] @ np.polyval(coeffs[1:], -np.arange(order)), np.polyval(coeffs[1:], 1.0))

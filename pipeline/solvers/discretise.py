@@ -86,12 +86,20 @@ def first_order(system: VibrationSystem) -> tuple[np.ndarray, np.ndarray]:
 GAUSS_POINTS = 24
 
 
+def _read_only(*arrays: np.ndarray):
+    for a in arrays:
+        a.flags.writeable = False
+    return arrays if len(arrays) > 1 else arrays[0]
+
+
+@lru_cache(maxsize=None)
 def _gauss() -> tuple[np.ndarray, np.ndarray]:
     """Gauss-Legendre points and weights on [0, 1]."""
     x, wg = np.polynomial.legendre.leggauss(GAUSS_POINTS)
-    return 0.5 * (x + 1.0), 0.5 * wg
+    return _read_only(0.5 * (x + 1.0), 0.5 * wg)
 
 
+@lru_cache(maxsize=None)
 def extrapolation_weights(k: int) -> np.ndarray:
     """αj = ℓj(1) for the Lagrange basis on the nodes 0, −1, …, −(k−1): P(1) = Σj αj F(−j)."""
     nodes = -np.arange(k, dtype=float)
@@ -100,7 +108,7 @@ def extrapolation_weights(k: int) -> np.ndarray:
         for m in range(k):
             if m != j:
                 alpha[j] *= (1.0 - nodes[m]) / (nodes[j] - nodes[m])
-    return alpha
+    return _read_only(alpha)
 
 
 @lru_cache(maxsize=None)
@@ -114,12 +122,6 @@ def _lagrange_at_gauss(nodes: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray
             if m != j:
                 basis[j] *= (theta - nodes[m]) / (nodes[j] - nodes[m])
     return basis * wg, theta
-
-
-def adams_weights(z: np.ndarray, nodes) -> np.ndarray:
-    """w[j, q] = ∫₀¹ e^{(1−θ) z_q} ℓj(θ) dθ for the Lagrange basis ℓj on ``nodes``."""
-    basis, theta = _lagrange_at_gauss(tuple(float(v) for v in nodes))
-    return basis @ np.exp(np.outer(1.0 - theta, z))
 
 
 def _modal_basis(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -157,6 +159,24 @@ def _pad(lam, reconstruct, project):
             np.vstack([project, np.zeros((extra, project.shape[1]), dtype=project.dtype)]))
 
 
+@lru_cache(maxsize=None)
+def _adams_tables(order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The mode-independent parts of the weights, for 1 … ``order`` predictor points: the predictor's Lagrange
+    basis (order, order, Gauss points), the corrector's ω(θ) (order, Gauss points), both times the Gauss
+    weights, and the extrapolation weights αj (order, order); rows k − 1, zero beyond k."""
+    theta, wg = _gauss()
+    predictor = np.zeros((order, order, theta.size))
+    corrector = np.zeros((order, theta.size))
+    extrapolation = np.zeros((order, order))
+    omega = np.ones_like(theta)
+    for k in range(1, order + 1):
+        predictor[k - 1, :k] = _lagrange_at_gauss(tuple(-float(j) for j in range(k)))[0]
+        omega = omega * (theta + k - 1) / k  # Π_{j<k} (θ + j)/k!
+        corrector[k - 1] = wg * omega
+        extrapolation[k - 1, :k] = extrapolation_weights(k)
+    return _read_only(predictor, corrector, extrapolation)
+
+
 def discretise(system: VibrationSystem, dt_s: float, order: int) -> ModalDiscretisation:
     A, B = first_order(system)
     lam, reconstruct, project = _modal_basis(A)
@@ -165,17 +185,11 @@ def discretise(system: VibrationSystem, dt_s: float, order: int) -> ModalDiscret
     if np.max(np.abs(z)) > 20.0:
         raise DiscretisationError(f"step {dt_s:g} s is too long for the fastest mode (|hλ| = {np.max(np.abs(z)):.1f})")
     q = lam.size
-    predictor = np.zeros((order, order, q), dtype=complex)
-    corrector = np.zeros((order, q), dtype=complex)
-    extrapolation = np.zeros((order, order))
-    theta, wg = _gauss()
+    predictor_basis, corrector_basis, extrapolation = _adams_tables(order)
+    theta, _ = _gauss()
     kernel = np.exp(np.outer(1.0 - theta, z))
-    omega = np.ones_like(theta)
-    for k in range(1, order + 1):
-        predictor[k - 1, :k] = dt_s * (_lagrange_at_gauss(tuple(-float(j) for j in range(k)))[0] @ kernel)
-        omega *= (theta + k - 1) / k  # Π_{j<k} (θ + j)/k!
-        corrector[k - 1] = dt_s * ((wg * omega) @ kernel)
-        extrapolation[k - 1, :k] = extrapolation_weights(k)
+    predictor = dt_s * (predictor_basis @ kernel)
+    corrector = dt_s * (corrector_basis @ kernel)
     n = system.n_dof
     nes_rows = np.array([reconstruct[CLUTCH] - reconstruct[dof] for dof in system.nes_dofs]).reshape(-1, q)
     return ModalDiscretisation(
