@@ -15,7 +15,7 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 SCHEMA_VERSION = 1
 
 #: The stages of a study, in order (see the optimisation-service issue).
-STAGES = ("explore", "surrogate", "genetic", "verify", "export")
+STAGES = ("explore", "surrogate", "genetic", "verify", "refine", "export")
 STAGE_STATES = ("running", "done", "failed")
 
 
@@ -52,7 +52,7 @@ class StudyRecord(Base):
 
 
 class StageProgress(Base):
-    """A stage of a study at an iteration (explore → surrogate → genetic → verify may loop)."""
+    """A stage of a study at an iteration (explore → surrogate → genetic → verify → refine may loop)."""
 
     __tablename__ = "nes_stage"
     __table_args__ = (UniqueConstraint("study_id", "stage", "iteration"),)

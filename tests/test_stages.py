@@ -1,4 +1,4 @@
-"""The stages after exploration: surrogate, genetic search, verify, export, the loop, kill-and-resume, the CLI."""
+"""The stages after exploration: surrogate, genetic search, verify, refine, export, the loop, kill-and-resume, the CLI."""
 
 from __future__ import annotations
 
@@ -22,6 +22,8 @@ from pipeline.optimisation import (AEARSurrogate, GeneticSearch, OptimisationStu
                                    config_fingerprint, cross_validate, search_space_from_study, stages_from_study)
 from pipeline.optimisation.export import from_csv, from_json, to_csv, to_json, to_markdown
 from pipeline.optimisation.genetic import Candidate, non_dominated
+from pipeline.optimisation.refine import SEPARATION, TrustRegion
+from pipeline.optimisation.space import DesignSpace
 from pipeline.optimisation.verify import Verifier
 from storage import StudyRepository
 
@@ -36,6 +38,9 @@ max_extensions = 1
 population_size = 16
 generations = 10
 n_candidates = 4
+refine_steps = 2
+refine_candidates = 4
+trust_neighbours = 32
 max_iterations = 2
 min_improvement = 0.0
 """
@@ -74,11 +79,16 @@ def test_stages_section(tmp_path):
     assert stages.hidden_layers == (32, 32) and stages.population_size == 16 and stages.min_improvement == 0.0
     assert stages_from_study(load_study(study_file(tmp_path, name="plain"))) == Stages()
     shipped = stages_from_study(load_study(f"{REPO}/study_configs/first_gear_25_throttle.toml"))
-    assert shipped.surrogate_min_r2 == 0.8 and shipped.max_iterations >= 1
+    assert shipped.surrogate_min_r2 == 0.8 and shipped.max_iterations >= 1 and shipped.refine_steps >= 1
+    assert stages_from_study(load_study(study_file(tmp_path, name="off", extra="[stages]\nrefine_steps = 0\n"))
+                             ).refine_steps == 0
     for bad, words in (("[stages]\nfoo = 1\n", "unknown key 'foo'"),
                        ("[stages]\nhidden_layers = [64, 0]\n", "'hidden_layers' must be"),
                        ("[stages]\npopulation_size = 2.5\n", "'population_size' must be a whole number"),
-                       ("[stages]\nsurrogate_min_r2 = 1.5\n", "'surrogate_min_r2' must be in")):
+                       ("[stages]\nsurrogate_min_r2 = 1.5\n", "'surrogate_min_r2' must be in"),
+                       ("[stages]\nrefine_steps = -1\n", "'refine_steps' must be a whole number >= 0"),
+                       ("[stages]\ntrust_radius = 0\n", r"'trust_radius' must be in \(0, 1\]"),
+                       ("[stages]\ntrust_radius = 0.05\ntrust_min_radius = 0.1\n", "must not exceed trust_radius")):
         with pytest.raises(ConfigError, match=words):
             stages_from_study(load_study(study_file(tmp_path, name="bad", extra=bad)))
     # [stages] is part of the fingerprint, like [search]
@@ -164,6 +174,95 @@ def test_verify_never_resimulates(tmp_path):
     assert params_key(trial.params) == params_key(new)
 
 
+def _unit_distance(design_space, A, B) -> np.ndarray:
+    """Max-norm distances (len(A), len(B)) in the normalised space."""
+    ua, ub = design_space.to_unit(A), design_space.to_unit(B)
+    return np.max(np.abs(ua[:, None, :] - ub[None, :, :]), axis=2)
+
+
+def test_trust_region_proposals(tmp_path):
+    """A step's designs: inside the region around the centre and inside the bounds (on a bound when the
+    optimum is beyond it), feasible, apart from each other and from every simulated design, ranked by the
+    local model's upper bound (above its prediction); the same seed gives the same designs."""
+    space = _space(tmp_path)
+    design_space = DesignSpace(space)
+    f = _analytic(space, peaks=(4.0, 7.5))  # kn2's optimum lies beyond its 1e7 bound
+    X = _random_points(space, 300)
+    best = X[np.argmax(f(X))].copy()
+    best[space.names.index("kn2")] = 10 ** 6.8  # the best simulated design, 0.2 decades below the bound
+    X = np.vstack([X, best])
+    Y = f(X)[:, None]
+    centre = int(np.argmax(Y[:, 0]))
+    assert centre == len(X) - 1
+    region = TrustRegion(space, Stages(refine_candidates=12, trust_neighbours=64))
+    radius = 0.1  # 0.4 decades of kn: the region reaches beyond kn2's bound and is clipped to it
+    candidates = region.propose(X, Y, centre, radius, X, Y.max(axis=0), seed=(0, 0, 0))
+    assert len(candidates) == 12
+    P = np.array([[c.params[n] for n in space.names] for c in candidates])
+    U = design_space.to_unit(P)
+    assert np.all(np.abs(U - design_space.to_unit(X[centre:centre + 1])) <= radius + 1e-9)
+    assert np.all(P >= [p.low for p in space.parameters]) and np.all(P <= [p.high for p in space.parameters])
+    assert design_space.feasible(P).all()
+    apart = _unit_distance(design_space, P, P) + np.eye(len(P))
+    assert apart.min() >= SEPARATION * radius and _unit_distance(design_space, P, X).min() >= SEPARATION * radius
+    scores = [c.score for c in candidates]
+    assert scores == sorted(scores, reverse=True) and all(c.predicted[0] < c.score for c in candidates)
+    assert any(c.params["kn2"] == space.parameter("kn2").high for c in candidates)
+    again = region.propose(X, Y, centre, radius, X, Y.max(axis=0), seed=(0, 0, 0))
+    assert [c.params for c in again] == [c.params for c in candidates]
+    other = region.propose(X, Y, centre, radius, X, Y.max(axis=0), seed=(0, 0, 1))
+    assert [c.params for c in other] != [c.params for c in candidates]
+
+
+REFINE_STUDY = """[stages]
+hidden_layers = [32, 32]
+cv_folds = 3
+surrogate_min_r2 = 0.5
+max_extensions = 0
+population_size = 16
+generations = 10
+max_iterations = 2
+min_improvement = 0.0
+"""
+
+
+def test_refine_converges_beyond_the_genetic_search(tmp_path):
+    """With as many simulations (96 explored + 56), GA + trust region ends within 0.2 of the fake evaluator's
+    known optimum (1150: kn1 = 1e4, kn2 = 1e6, Jn1 + Jn2 = 15 %) and ten times closer than the GA alone; every
+    design is feasible, inside the bounds and simulated once; the same config and seed give the same designs."""
+    url = f"sqlite:///{tmp_path}/c.db"
+    ga = study_file(tmp_path, n_trials=96, batch_size=32, name="ga",
+                    extra=REFINE_STUDY + "n_candidates = 28\nrefine_steps = 0\n")
+    tr = study_file(tmp_path, n_trials=96, batch_size=32, name="tr",
+                    extra=REFINE_STUDY + "n_candidates = 4\nrefine_steps = 6\nrefine_candidates = 4\n")
+    runs = {}
+    for name, config in (("ga", ga), ("tr", tr), ("tr_again", tr)):
+        study = OptimisationStudy.launch(config, url, name=name)
+        fake = _CountingEvaluator()
+        runs[name] = (study.run(fake), study.optuna_study.get_trials(), fake.designs)
+    gap = {name: 1150.0 - table["aear"][MANOEUVRE] for name, (table, _t, _d) in runs.items()}
+    assert len(runs["ga"][2]) == len(runs["tr"][2]) == 96 + 2 * 28
+    assert 0 <= gap["tr"] < 0.2 and gap["tr"] < gap["ga"] / 10
+    assert runs["tr"][0]["source"]["stage"] == "refine"
+    space = _space(tmp_path)
+    for name, (_table, trials, designs) in runs.items():
+        assert len(designs) == len(set(designs))
+        X = np.array([[t.params[n] for n in space.names] for t in trials])
+        assert DesignSpace(space).feasible(X).all()
+        assert np.all(X >= [p.low for p in space.parameters]) and np.all(X <= [p.high for p in space.parameters])
+    refined = [t for t in runs["tr"][1] if t.user_attrs.get("stage") == "refine"]
+    assert len(refined) == 2 * 6 * 4 and {t.user_attrs["step"] for t in refined} == set(range(6))
+    assert [t.params for t in refined] == [t.params for t in runs["tr_again"][1]
+                                           if t.user_attrs.get("stage") == "refine"]
+    repo = StudyRepository(url)
+    assert repo.stage("ga", "refine", 0) is None and repo.stage("ga", "verify", 1).payload["stop"]
+    steps = repo.stage("tr", "refine", 0).payload["steps"]
+    assert steps[0]["radius"] == 0.1 and all(s["done"] for s in steps)
+    for a, b in zip(steps, steps[1:]):  # kept after an improvement, halved otherwise, reset once below 0.01
+        expected = a["radius"] if a["improved"] else a["radius"] / 2
+        assert b["radius"] == (expected if expected >= 0.01 else 0.1)
+
+
 def test_full_launch_export_and_round_trips(tmp_path, capsys):
     url = f"sqlite:///{tmp_path}/f.db"
     config = study_file(tmp_path, n_trials=96, batch_size=32, extra=FAST_STAGES)
@@ -173,7 +272,7 @@ def test_full_launch_export_and_round_trips(tmp_path, capsys):
     repo = StudyRepository(url)
     recorded = {(s.stage, s.iteration): s.state for s in repo.stages("fake_study")}
     assert recorded[("explore", 0)] == recorded[("export", 0)] == "done"
-    assert all(recorded[(stage, 0)] == "done" for stage in ("surrogate", "genetic", "verify"))
+    assert all(recorded[(stage, 0)] == "done" for stage in ("surrogate", "genetic", "verify", "refine"))
     trials = study.optuna_study.get_trials()
     simulated = [tuple(params_key(t.params)) for t in trials
                  if t.state == TrialState.COMPLETE or "failure" in t.user_attrs]
@@ -283,10 +382,11 @@ elif {slow!r} == "genetic":
             return predict(X)
         init(self, space, slow_predict, *a, **k)
     genetic.GeneticSearch.__init__ = slow_init
-elif {slow!r} == "verify":
+elif {slow!r} in ("verify", "refine"):
     frozen = verify.Verifier._frozen
     def slow_frozen(self, *a, **k):
-        time.sleep(0.4)
+        if self.stage == {slow!r}:
+            time.sleep(0.4)
         return frozen(self, *a, **k)
     verify.Verifier._frozen = slow_frozen
 study = OptimisationStudy.launch({config!r}, {url!r}, heartbeat_interval_s=1, grace_period_s=2)
@@ -294,7 +394,7 @@ study.run(FakeEvaluator(log={log!r}))
 """
 
 
-@pytest.mark.parametrize("stage", ["surrogate", "genetic", "verify"])
+@pytest.mark.parametrize("stage", ["surrogate", "genetic", "verify", "refine"])
 def test_sigkill_mid_stage_and_resume(tmp_path, stage):
     url = f"sqlite:///{tmp_path}/k.db"
     config = study_file(tmp_path, n_trials=96, batch_size=32, extra=FAST_STAGES)
@@ -320,11 +420,11 @@ def test_sigkill_mid_stage_and_resume(tmp_path, stage):
             trials = optuna.load_study(study_name="fake_study", storage=url).get_trials(deepcopy=False)
         except KeyError:
             return False
-        return any(t.user_attrs.get("stage") == "verify" for t in trials)
+        return any(t.user_attrs.get("stage") == stage for t in trials)
 
     try:
         assert wait_for(running, 60), f"the {stage} stage never started"
-        if stage == "verify":
+        if stage in ("verify", "refine"):
             assert wait_for(one_verified, 30)
         else:
             time.sleep(0.3)  # inside the stage
@@ -342,8 +442,8 @@ def test_sigkill_mid_stage_and_resume(tmp_path, stage):
 
     _trials, done_before = recorded()
     first = len(log.read_text().splitlines())
-    if stage == "verify":  # killed while recording the batch: some verified trials stored, not all
-        verified = [t for t in _trials if t.user_attrs.get("stage") == "verify"]
+    if stage in ("verify", "refine"):  # killed while recording the batch: some of its trials stored, not all
+        verified = [t for t in _trials if t.user_attrs.get("stage") == stage]
         assert 0 < len(verified) < 4
     subprocess.run([sys.executable, str(script("none"))], cwd=REPO, check=True, timeout=60)
     again = [tuple(json.loads(line)["design"]) for line in log.read_text().splitlines()[first:]]
@@ -353,6 +453,11 @@ def test_sigkill_mid_stage_and_resume(tmp_path, stage):
     assert len(simulated) == len(set(simulated)) == len(done_before) + len(again)
     assert not [t for t in trials if t.state == TrialState.RUNNING]
     assert sum(t.user_attrs.get("stage") == "explore" for t in trials) == 96
+    if stage == "refine":  # the killed step went on with the designs it had recorded, not new ones
+        step = repo.stage("fake_study", "refine", 0).payload["steps"][0]
+        simulated_step = [params_key(t.params) for t in trials if t.user_attrs.get("stage") == "refine"
+                          and t.user_attrs.get("iteration") == 0 and t.user_attrs.get("step") == 0]
+        assert sorted(simulated_step) == sorted(params_key(c["params"]) for c in step["candidates"])
 
 
 def test_unknown_study_is_one_line(tmp_path, capsys):

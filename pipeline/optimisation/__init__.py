@@ -8,7 +8,8 @@
 
 - ``OptimisationStudy.run``: every stage, resumable: explore, then surrogate
   (``AEARSurrogate``) → genetic search (``GeneticSearch``, NSGA-II) → verify
-  (``Verifier``), iterated, then export (Table 2 form, ``export``).
+  (``Verifier``) → refine (``TrustRegion``: trust-region steps around the
+  best simulated design), iterated, then export (Table 2 form, ``export``).
 """
 
 from pipeline.optimisation.explore import ExploreCounts, ExploreError, Explorer, ExploreResult, count_trials, worker_id
@@ -19,10 +20,11 @@ from pipeline.optimisation.settings import (Budget, ParameterRange, SearchSpace,
                                             search_space_from_study, stages_from_study)
 from pipeline.optimisation.surrogate import AEARSurrogate, cross_validate
 from pipeline.optimisation.verify import Verifier
+from pipeline.optimisation.refine import TrustRegion
 from pipeline.optimisation.space import CONSTRAINT_KEY, DesignSpace
 
 __all__ = ["AEARSurrogate", "Budget", "CONSTRAINT_KEY", "DesignSpace", "ExploreCounts", "ExploreError",
            "ExploreResult", "Explorer", "GeneticSearch", "IndexedSampler", "OptimisationStudy", "ParameterRange",
-           "Reporter", "SearchSpace", "Stages", "Verifier", "budget_from_study", "compromise", "config_fingerprint",
-           "count_trials", "cross_validate", "make_sampler", "search_space_from_study", "stages_from_study",
-           "worker_id"]
+           "Reporter", "SearchSpace", "Stages", "TrustRegion", "Verifier", "budget_from_study", "compromise",
+           "config_fingerprint", "count_trials", "cross_validate", "make_sampler", "search_space_from_study",
+           "stages_from_study", "worker_id"]

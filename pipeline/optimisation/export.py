@@ -50,7 +50,8 @@ def to_markdown(table: dict) -> str:
     for m, v in table["aear"].items():
         explored = table.get("best_explored_aear", {}).get(m)
         predicted = (table.get("predicted_aear") or {}).get(m)
-        extra = f"; surrogate predicted {_fmt(predicted, '.6g')}" if predicted is not None else ""
+        model = "trust-region model" if table["source"].get("stage") == "refine" else "surrogate"
+        extra = f"; {model} predicted {_fmt(predicted, '.6g')}" if predicted is not None else ""
         lines.append(f"- AEAR {m}: {_fmt(v, '.6g')} {units} (best explored {_fmt(explored, '.6g')}{extra})")
     lines.append(f"- total NES inertia: {table['inertia_percent']:.3f} % of J3 "
                  f"(limit {table['inertia_limit_percent']:g} %)")

@@ -17,7 +17,6 @@ compromise of ``compromise``), excluding points already simulated.
 
 from __future__ import annotations
 
-import math
 import warnings
 from dataclasses import dataclass
 from typing import Callable, Sequence
@@ -116,15 +115,6 @@ class GeneticSearch:
         X, Y = np.concatenate(all_x), np.concatenate(all_y)
         return self._candidates(X, Y, exclude)
 
-    def _unit(self, X: np.ndarray) -> np.ndarray:
-        """Points in the unit cube of the search ranges (log scale where the parameter is)."""
-        out = np.empty_like(X)
-        for j, p in enumerate(self.space.parameters):
-            lo, hi = (math.log10(p.low), math.log10(p.high)) if p.log else (p.low, p.high)
-            v = np.log10(X[:, j]) if p.log else X[:, j]
-            out[:, j] = (v - lo) / (hi - lo)
-        return out
-
     def _candidates(self, X: np.ndarray, Y: np.ndarray, exclude) -> GeneticResult:
         names = self.space.names
         feasible = np.array([self.design_space.constraint(dict(zip(names, x))) <= 0 for x in X]) \
@@ -137,7 +127,7 @@ class GeneticSearch:
         # the front first (several manoeuvres), then by the compromise score
         order = np.lexsort((-score, ~front))
         excluded = {tuple(np.round(e, 12)) for e in exclude}
-        unit = self._unit(X)
+        unit = self.design_space.to_unit(X)
         chosen: list[int] = []
         candidates = []
         for i in order:

@@ -6,12 +6,14 @@ Optuna study named after it; ``OptimisationStudy.attach(name, url)`` opens an
 existing one for an extra worker, from the stored config file.
 
 ``OptimisationStudy.run()`` runs every stage, resuming where a previous
-launch stopped: explore → (surrogate → genetic → verify) × iterations →
-export.  Each stage's progress is recorded (``StudyRepository.set_stage``)
-with its iteration; a stage recorded "done" is never run again, an
-interrupted surrogate or genetic stage is rerun from scratch (cheap; the
-surrogate is seeded, the GA seeded by iteration), an interrupted verify
-skips the candidates already simulated.
+launch stopped: explore → (surrogate → genetic → verify → refine) ×
+iterations → export.  Each stage's progress is recorded
+(``StudyRepository.set_stage``) with its iteration; a stage recorded "done"
+is never run again, an interrupted surrogate or genetic stage is rerun from
+scratch (cheap; the surrogate is seeded, the GA seeded by iteration), an
+interrupted verify skips the candidates already simulated, and an
+interrupted refine goes on from its last recorded step (a step's designs
+are recorded before they are simulated).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from pipeline.optimisation.explore import STAGE, Explorer, ExploreResult, worker
 from pipeline.optimisation.samplers import make_sampler
 from pipeline.optimisation import export as export_stage
 from pipeline.optimisation.genetic import Candidate, GeneticSearch, compromise
+from pipeline.optimisation import refine as refine_stage
 from pipeline.optimisation.settings import (Budget, budget_from_study, search_space_from_study,
                                             stages_from_study)
 from pipeline.optimisation.surrogate import AEARSurrogate, cross_validate
@@ -39,7 +42,7 @@ from storage import StorageError, StudyRepository, optuna_storage, redact, resol
 from storage.optuna_storage import GRACE_PERIOD_S, HEARTBEAT_INTERVAL_S
 
 #: Stages after exploration (see README "Optimisation studies").
-LATER_STAGES = ("surrogate", "genetic", "verify", "export")
+LATER_STAGES = ("surrogate", "genetic", "verify", "refine", "export")
 
 
 class Reporter:
@@ -182,17 +185,20 @@ class OptimisationStudy:
         self._explore_to_target(evaluator, reporter)
         if explore_only:
             return None
+        last = refine_stage.STAGE if self.stages.refine_steps else "verify"  # records the iteration's stop
         iteration = 0
         while iteration < self.stages.max_iterations:
-            verified = self.repository.stage(self.name, "verify", iteration)
-            if verified is not None and verified.state == "done":
-                if verified.payload.get("stop"):
+            ended = self.repository.stage(self.name, last, iteration)
+            if ended is not None and ended.state == "done":
+                if ended.payload.get("stop"):
                     break
                 iteration += 1
                 continue
             model, quality = self._surrogate(iteration, evaluator, reporter)
             candidates = self._genetic(iteration, model, reporter)
             outcome = self._verify(iteration, candidates, evaluator, reporter)
+            if self.stages.refine_steps:
+                outcome = self._refine(iteration, outcome["best_before"], evaluator, reporter)
             if outcome["stop"]:
                 break
             iteration += 1
@@ -305,7 +311,29 @@ class OptimisationStudy:
         Y = np.array([[t.user_attrs["aear"][m] for m in self.manoeuvres] for t in complete], dtype=float)
         return float(np.max(compromise(Y, self._reference())))
 
+    def _best_split(self, numbers: set[int]) -> tuple[float, float]:
+        """The best simulated score without the trials ``numbers``, and with them (one read of the trials)."""
+        _X, Y, trials = self._training_data()
+        if not len(Y):
+            return -np.inf, -np.inf
+        score = compromise(Y, Y.max(axis=0))
+        others = np.array([t.number not in numbers for t in trials])
+        return (float(score[others].max()) if others.any() else -np.inf), float(score.max())
+
+    def _stop(self, iteration: int, before: float, after: float) -> tuple[bool, str, float]:
+        """The loop's rule at the end of an iteration: (stop, reason, relative improvement over it)."""
+        improvement = refine_stage.relative_improvement(before, after)
+        last = iteration + 1 >= self.stages.max_iterations
+        stop = bool(improvement < self.stages.min_improvement or last)
+        reason = ("max_iterations reached" if last and improvement >= self.stages.min_improvement else
+                  f"improvement {improvement:.3g} below min_improvement {self.stages.min_improvement:g}" if stop
+                  else "")
+        return stop, reason, improvement
+
     def _verify(self, iteration: int, candidates: list[Candidate], evaluator, reporter: Reporter) -> dict:
+        stage = self.repository.stage(self.name, "verify", iteration)
+        if stage is not None and stage.state == "done":
+            return stage.payload
         trials = self.optuna_study.get_trials(deepcopy=False)
         before = self._best([t for t in trials if not (t.user_attrs.get("stage") == "verify"
                                                         and t.user_attrs.get("iteration") == iteration)])
@@ -315,12 +343,9 @@ class OptimisationStudy:
         result = verifier.run(candidates, iteration, lambda k, n: reporter.step("verify", iteration, k, n),
                               batch_size=self.budget.batch_size)
         after = self._best(self.optuna_study.get_trials(deepcopy=False))
-        improvement = (after - before) / abs(before) if before not in (0.0, -np.inf) else np.inf
-        last = iteration + 1 >= self.stages.max_iterations
-        stop = bool(improvement < self.stages.min_improvement or last)
-        reason = ("max_iterations reached" if last and improvement >= self.stages.min_improvement else
-                  f"improvement {improvement:.3g} below min_improvement {self.stages.min_improvement:g}" if stop
-                  else "")
+        stop, reason, improvement = self._stop(iteration, before, after)
+        if self.stages.refine_steps:  # the Refine stage ends the iteration and decides
+            stop, reason = False, ""
         verified = [t for t in result.trials if t.state.name == "COMPLETE"]
         payload = {"best_before": before, "best_after": after,
                    "improvement": improvement if np.isfinite(improvement) else None,
@@ -332,6 +357,67 @@ class OptimisationStudy:
                       f"({payload['failed']} failed); best {before:.6g} -> {after:.6g}"
                       + (f"; stopping: {reason}" if stop else ""))
         return payload
+
+    def _refine(self, iteration: int, iteration_before: float, evaluator, reporter: Reporter) -> dict:
+        """Trust-region steps around the best simulated design (see refine.py), then the loop's stop rule
+        over the whole iteration (``iteration_before``: the best before its verify).  Resumable by step: a
+        step's designs are recorded in the stage's payload before they are simulated, and a step recorded
+        done is not run again."""
+        name, s = refine_stage.STAGE, self.stages
+        stage = self.repository.stage(self.name, name, iteration)
+        if stage is not None and stage.state == "done":
+            return stage.payload
+        steps = list(stage.payload.get("steps", [])) if stage is not None else []
+        region = refine_stage.TrustRegion(self.space, s)
+        verifier = Verifier(self.optuna_study, self.space, evaluator, self.manoeuvres, self.worker, stage=name)
+        radius = s.trust_radius
+        for k in range(s.refine_steps):
+            if radius < s.trust_min_radius:  # the region has collapsed: start again around the best design
+                radius = s.trust_radius
+            reporter.step(name, iteration, k, s.refine_steps)
+            if k < len(steps) and steps[k].get("done"):
+                radius = steps[k]["next_radius"]
+                continue
+            if k == len(steps):
+                steps.append(self._trust_region_step(region, iteration, k, radius))
+                self.repository.set_stage(self.name, name, "running", {"steps": steps}, iteration)
+            radius = steps[k]["radius"]
+            candidates = [Candidate(c["params"], c["predicted"], c["score"]) for c in steps[k]["candidates"]]
+            result = verifier.run(candidates, iteration, batch_size=self.budget.batch_size, step=k)
+            mine = {t.number for t in result.trials}
+            before, after = self._best_split(mine)
+            success = refine_stage.improved(before, after, s.min_improvement)
+            steps[k] = {**steps[k], "done": True, "simulated": len(mine), "best_before": before, "best_after": after,
+                        "improved": success, "next_radius": refine_stage.next_radius(radius, success)}
+            self.repository.set_stage(self.name, name, "running", {"steps": steps}, iteration)
+            radius = steps[k]["next_radius"]
+        reporter.step(name, iteration, s.refine_steps, s.refine_steps)
+        refined = [t for t in self.optuna_study.get_trials(deepcopy=False)
+                   if t.user_attrs.get("stage") == name and t.user_attrs.get("iteration") == iteration]
+        before, after = self._best_split({t.number for t in refined})
+        stop, reason, improvement = self._stop(iteration, iteration_before, after)
+        restarts = sum(1 for a, b in zip(steps, steps[1:]) if b["radius"] > a["radius"])
+        payload = {"steps": steps, "simulated": len(refined), "best_before": before, "best_after": after,
+                   "iteration_best_before": iteration_before, "restarts": restarts,
+                   "improvement": improvement if np.isfinite(improvement) else None,
+                   "error": prediction_error(refined, self.manoeuvres), "stop": stop, "reason": reason}
+        self.repository.set_stage(self.name, name, "done", payload, iteration)
+        reporter.note(f"iteration {iteration}: {len(refined)} designs simulated in {len(steps)} trust-region steps "
+                      f"({restarts} restart(s)); best {before:.6g} -> {after:.6g}"
+                      + (f"; stopping: {reason}" if stop else ""))
+        return payload
+
+    def _trust_region_step(self, region: refine_stage.TrustRegion, iteration: int, k: int, radius: float) -> dict:
+        """Step k's record: its region (centred on the best simulated design) and designs, before any is simulated."""
+        X, Y, trials = self._training_data()
+        reference = Y.max(axis=0)
+        centre = int(np.argmax(compromise(Y, reference)))
+        simulated_x = [params_key(t.params, self.space.names) for t in self.optuna_study.get_trials(deepcopy=False)
+                       if simulated(t) and t.params]
+        candidates = region.propose(X, Y, centre, radius, np.array(simulated_x), reference,
+                                    seed=(self.stages.seed, iteration, k))
+        return {"radius": radius, "centre": trials[centre].number,
+                "candidates": [{"params": c.params, "predicted": c.predicted, "score": c.score} for c in candidates]}
 
     def optimum_table(self) -> dict:
         """The optimum (best simulated design by the study's score) as the Table 2 dict (see export.py)."""

@@ -11,7 +11,8 @@ study's fingerprint): ``n_trials`` (exploration simulations), ``batch_size``
 ``seed``.
 
 [stages] (part of the fingerprint, like [search]): the surrogate → genetic
-search → verify loop after exploration, every key optional (``Stages``).
+search → verify → refine loop after exploration, every key optional
+(``Stages``).
 """
 
 from __future__ import annotations
@@ -68,7 +69,8 @@ class Budget:
 
 @dataclass(frozen=True)
 class Stages:
-    """[stages]: surrogate (MLP), genetic search (NSGA-II on it), verification, and the loop's stopping rule."""
+    """[stages]: surrogate (MLP), genetic search (NSGA-II on it), verification, trust-region refinement, and the
+    loop's stopping rule."""
 
     hidden_layers: tuple[int, ...] = (64, 64)   # MLP hidden layer sizes
     cv_folds: int = 5                           # K-fold cross-validation of the surrogate
@@ -78,13 +80,22 @@ class Stages:
     population_size: int = 64                   # NSGA-II population
     generations: int = 40                       # NSGA-II generations per iteration
     n_candidates: int = 16                      # GA candidates simulated per iteration (verify)
-    max_iterations: int = 4                     # surrogate → GA → verify iterations at most
-    min_improvement: float = 0.005              # stop when the verified best improves less (relative)
+    refine_steps: int = 8                       # trust-region steps per iteration after verify (0: none)
+    refine_candidates: int = 16                 # designs simulated per trust-region step
+    trust_radius: float = 0.1                   # the region's first half-width (fraction of each normalised range)
+    trust_min_radius: float = 0.01              # below it, the region starts again from trust_radius
+    trust_neighbours: int = 128                 # simulated designs nearest the centre the local model is fitted on
+    max_iterations: int = 4                     # surrogate → GA → verify → refine iterations at most
+    min_improvement: float = 0.005              # stop when an iteration improves the simulated best less (relative)
     seed: int = 0
 
 
 _STAGE_INTS = {"cv_folds": 2, "extra_exploration_trials": 1, "max_extensions": 0, "population_size": 4,
-               "generations": 1, "n_candidates": 1, "max_iterations": 1, "seed": 0}
+               "generations": 1, "n_candidates": 1, "max_iterations": 1, "seed": 0, "refine_steps": 0,
+               "refine_candidates": 1, "trust_neighbours": 8}
+#: float keys: (low, high, low excluded)
+_STAGE_FLOATS = {"surrogate_min_r2": (-math.inf, 1.0, False), "min_improvement": (0.0, math.inf, False),
+                 "trust_radius": (0.0, 1.0, True), "trust_min_radius": (0.0, 1.0, True)}
 
 
 def _section(study: Study, name: str, settings) -> tuple[dict, str]:
@@ -107,12 +118,16 @@ def stages_from_study(study: Study) -> Stages:
             if not value.is_integer() or value < minimum:
                 raise ConfigError(f"{where}: key {key!r} must be a whole number >= {minimum}, got {table[key]!r}")
             values[key] = int(value)
-    for key, (low, high) in {"surrogate_min_r2": (-math.inf, 1.0), "min_improvement": (0.0, math.inf)}.items():
+    for key, (low, high, open_low) in _STAGE_FLOATS.items():
         if key in table:
             value = _number(table, key, where)
-            if not (low <= value <= high):
-                raise ConfigError(f"{where}: key {key!r} must be in [{low:g}, {high:g}], got {table[key]!r}")
+            if not (low < value <= high if open_low else low <= value <= high):
+                interval = f"{'(' if open_low else '['}{low:g}, {high:g}]"
+                raise ConfigError(f"{where}: key {key!r} must be in {interval}, got {table[key]!r}")
             values[key] = value
+    radius = values.get("trust_radius", Stages.trust_radius)
+    if values.get("trust_min_radius", Stages.trust_min_radius) > radius:
+        raise ConfigError(f"{where}: key 'trust_min_radius' must not exceed trust_radius ({radius:g})")
     if "hidden_layers" in table:
         layers = table["hidden_layers"]
         if (not isinstance(layers, list) or not layers

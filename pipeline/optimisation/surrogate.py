@@ -8,6 +8,8 @@ fixed random_state) in between.  Several manoeuvres make one multi-output
 network.  ``cross_validate`` gives the K-fold out-of-fold R² (averaged over
 the outputs) and RMSE (rad/s²·Hz, over all outputs) that the study stores
 with the model and checks against [stages] surrogate_min_r2.
+
+Fits and predictions run with BLAS on one thread (``one_blas_thread``).
 """
 
 from __future__ import annotations
@@ -26,8 +28,16 @@ from sklearn.model_selection import KFold
 from sklearn.neural_network import MLPRegressor
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import FunctionTransformer, StandardScaler
+from threadpoolctl import threadpool_limits  # (a dependency of scikit-learn)
 
 STAGE = "surrogate"
+
+
+def one_blas_thread():
+    """A context with BLAS on one thread.  The MLP's and the local models' matrices are small, so a second
+    thread gains nothing; on a shared machine OpenBLAS's threads waiting for a busy core made one surrogate
+    fit 20-40 times slower (2 s → 40-80 s measured beside one busy process on 2 cores)."""
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 def _log_columns(X, log_mask):
@@ -62,14 +72,15 @@ class AEARSurrogate(RegressorMixin, BaseEstimator):
         X = np.asarray(X, dtype=float)
         y = np.asarray(y, dtype=float)
         self.n_outputs_ = 1 if y.ndim == 1 else y.shape[1]
-        with warnings.catch_warnings():
+        with warnings.catch_warnings(), one_blas_thread():
             warnings.simplefilter("ignore", ConvergenceWarning)
             self.model_ = self._network().fit(X, y.reshape(len(y), -1) if y.ndim > 1 else y)
         return self
 
     def predict(self, X) -> np.ndarray:
         """(n,) for one output, (n, outputs) for several."""
-        prediction = np.asarray(self.model_.predict(np.asarray(X, dtype=float)), dtype=float)
+        with one_blas_thread():
+            prediction = np.asarray(self.model_.predict(np.asarray(X, dtype=float)), dtype=float)
         return prediction.reshape(len(prediction), -1) if self.n_outputs_ > 1 else prediction.reshape(-1)
 
     def to_bytes(self) -> bytes:
@@ -110,4 +121,4 @@ def cross_validate(estimator: AEARSurrogate, X, y, folds: int = 5, seed: int = 0
     return CrossValidation(r2, rmse, folds, len(X))
 
 
-__all__ = ["AEARSurrogate", "CrossValidation", "STAGE", "cross_validate"]
+__all__ = ["AEARSurrogate", "CrossValidation", "STAGE", "cross_validate", "one_blas_thread"]

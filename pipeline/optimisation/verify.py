@@ -10,6 +10,10 @@ candidates are simulated on the relaunch).  User attributes: ``stage``
 ("verify"), ``iteration``, ``worker``, ``aear``, ``inertia_percent``,
 ``predicted_aear`` (the surrogate's, per manoeuvre) and ``failure`` when the
 simulation failed; the inertia constraint as on explored trials.
+
+The Refine stage records its trust-region designs the same way, with
+``stage`` "refine" and the user attribute ``step`` (``Verifier(...,
+stage="refine").run(candidates, iteration, step=k)``).
 """
 
 from __future__ import annotations
@@ -67,12 +71,15 @@ class VerifyResult:
 
 
 class Verifier:
+    """Simulates candidates not simulated yet and records them as trials of ``stage`` (verify or refine)."""
+
     def __init__(self, study: optuna.Study, space: SearchSpace, evaluator, manoeuvres: Sequence[str],
-                 worker: str = ""):
+                 worker: str = "", stage: str = STAGE):
         self.study, self.space, self.evaluator = study, space, evaluator
         self.design_space = DesignSpace(space)
         self.manoeuvres = tuple(manoeuvres)
         self.worker = worker
+        self.stage = stage
 
     def prepare(self, candidate: Candidate) -> _Params:
         fixed = _Params(candidate.params)
@@ -80,7 +87,8 @@ class Verifier:
         return fixed
 
     def run(self, candidates: Sequence[Candidate], iteration: int,
-            progress: Callable[[int, int], None] | None = None, batch_size: int = 64) -> VerifyResult:
+            progress: Callable[[int, int], None] | None = None, batch_size: int = 64,
+            step: int | None = None) -> VerifyResult:
         names = self.space.names
         done = {params_key(t.params, names) for t in self.study.get_trials(deepcopy=False) if simulated(t)}
         todo, seen, skipped = [], set(), 0
@@ -96,29 +104,34 @@ class Verifier:
             progress(0, len(todo))
         for start in range(0, len(todo), batch_size):
             batch = todo[start:start + batch_size]
-            designs = [self.design_space.design(f.params, name=f"verify {iteration}.{start + k}")
+            designs = [self.design_space.design(f.params, name=f"{self.stage} {iteration}.{start + k}")
                        for k, (_c, f) in enumerate(batch)]
             try:
                 scores = list(self.evaluator.evaluate(designs))
             except Exception as exc:
-                raise VerifyError(f"verify: evaluator raised {type(exc).__name__}: {' '.join(str(exc).split())}") \
-                    from exc
+                reason = " ".join(str(exc).split())
+                raise VerifyError(f"{self.stage}: evaluator raised {type(exc).__name__}: {reason}") from exc
             if len(scores) != len(designs):
-                raise VerifyError(f"verify: the evaluator returned {len(scores)} scores for {len(designs)} designs")
+                raise VerifyError(f"{self.stage}: the evaluator returned {len(scores)} scores for "
+                                  f"{len(designs)} designs")
             for (c, fixed), score in zip(batch, scores):
-                self.study.add_trial(self._frozen(c, fixed, score, iteration))
+                self.study.add_trial(self._frozen(c, fixed, score, iteration, step))
             if progress:
                 progress(min(start + batch_size, len(todo)), len(todo))
         mine = [t for t in self.study.get_trials(deepcopy=False)
-                if t.user_attrs.get("stage") == STAGE and t.user_attrs.get("iteration") == iteration]
+                if t.user_attrs.get("stage") == self.stage and t.user_attrs.get("iteration") == iteration
+                and t.user_attrs.get("step") == step]
         return VerifyResult(mine, len(todo), skipped)
 
-    def _frozen(self, candidate: Candidate, fixed: _Params, score, iteration: int) -> optuna.trial.FrozenTrial:
+    def _frozen(self, candidate: Candidate, fixed: _Params, score, iteration: int,
+                step: int | None = None) -> optuna.trial.FrozenTrial:
         aear = {name: float(score.aear.get(name, math.nan)) for name in self.manoeuvres}
-        user_attrs = {"stage": STAGE, "iteration": int(iteration), "worker": self.worker,
+        user_attrs = {"stage": self.stage, "iteration": int(iteration), "worker": self.worker,
                       "inertia_percent": float(score.inertia_percent),
                       "aear": {k: (v if math.isfinite(v) else None) for k, v in aear.items()},
                       "predicted_aear": dict(zip(self.manoeuvres, map(float, candidate.predicted)))}
+        if step is not None:
+            user_attrs["step"] = int(step)
         values = [aear[name] for name in self.manoeuvres]
         state, failure = TrialState.COMPLETE, None
         if not score.ok:
