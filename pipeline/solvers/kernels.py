@@ -41,7 +41,7 @@ def _real_dot(a_re, a_im, b_re, b_im):
 def _nes_forces(e_re, e_im, rows_re, rows_im, kn, s):
     """s_j = kn_j · Δ_j³ with Δ_j = x_clutch − x_NES_j; returns max |Δ_j|."""
     worst = 0.0
-    for j in range(kn.size):
+    for j in range(kn.size):  # _real_dot on rows_*[j] written out: the row views cost 3 % of the step
         rel = 0.0
         for i in range(e_re.size):
             rel += rows_re[j, i] * e_re[i] - rows_im[j, i] * e_im[i]
@@ -71,6 +71,22 @@ def _add_history(w_re, w_im, o, h_re, h_im, first, newest, out_re, out_im):
             out_im[i] += a * y + b * x
 
 
+@njit(cache=True, fastmath=FASTMATH, inline="always")
+def _push_history(in_re, in_im, u_row, s, h_re, h_im, sh, top):
+    """Row ``top`` of the history: the modal input F = W⁻¹B [u, s] and the NES forces s."""
+    nu = u_row.size
+    for i in range(h_re.shape[1]):
+        h_re[top, i] = 0.0
+        h_im[top, i] = 0.0
+    for k in range(nu + s.size):
+        v = u_row[k] if k < nu else s[k - nu]
+        for i in range(h_re.shape[1]):
+            h_re[top, i] += in_re[k, i] * v
+            h_im[top, i] += in_im[k, i] * v
+    for k in range(s.size):
+        sh[k, top] = s[k]
+
+
 @njit(cache=True, fastmath=FASTMATH)
 def _integrate_one(prop_re, prop_im, pred_re, pred_im, gam_re, gam_im, extra, in_re, in_im, rows_re, rows_im, kn,
                    acc_re, acc_im, acc_input, rec_re, rec_im, eta_re0, eta_im0, u, du, decimation, limit,
@@ -84,8 +100,6 @@ def _integrate_one(prop_re, prop_im, pred_re, pred_im, gam_re, gam_im, extra, in
     e_im = eta_im0.copy()
     p_re = np.empty(q)
     p_im = np.empty(q)
-    fu_re = np.zeros(q)
-    fu_im = np.zeros(q)
     d_re = np.empty(q)
     d_im = np.empty(q)
     surprise = np.empty(nu + m)
@@ -97,9 +111,7 @@ def _integrate_one(prop_re, prop_im, pred_re, pred_im, gam_re, gam_im, extra, in
     s_pred = np.zeros(m)
     top = K - 1
     worst = _nes_forces(e_re, e_im, rows_re, rows_im, kn, s)
-    _add_inputs(in_re, in_im, 0, u[0], h_re[top], h_im[top])
-    _add_inputs(in_re, in_im, nu, s, h_re[top], h_im[top])
-    sh[:, top] = s
+    _push_history(in_re, in_im, u[0], s, h_re, h_im, sh, top)
     n_steps = (n_out - 1) * decimation
     next_out = 0
     for n in range(n_steps + 1):
@@ -152,16 +164,7 @@ def _integrate_one(prop_re, prop_im, pred_re, pred_im, gam_re, gam_im, extra, in
             sh[:, : K - 1] = sh[:, top - K + 2: top + 1]
             top = K - 2
         top += 1
-        for i in range(q):
-            fu_re[i] = 0.0
-            fu_im[i] = 0.0
-        _add_inputs(in_re, in_im, 0, u[n + 1], fu_re, fu_im)
-        _add_inputs(in_re, in_im, nu, s, fu_re, fu_im)
-        for i in range(q):
-            h_re[top, i] = fu_re[i]
-            h_im[top, i] = fu_im[i]
-        for k in range(m):
-            sh[k, top] = s[k]
+        _push_history(in_re, in_im, u[n + 1], s, h_re, h_im, sh, top)
     return OK, n_out
 
 

@@ -80,11 +80,11 @@ class Simulator:
     The scheme (see discretise.py and kernels.py) is an exponential
     Adams predictor-corrector in the modal coordinates of each model's linear
     part: ``order`` points in the predictor, one more in the corrector, so
-    that it converges at order ``order`` + 1 (12.0 measured for the default 12).  dt_s: integration step of the active model
-    (s); the locked model, linear, is stepped at the output interval 1/fs_hz,
-    which must be a whole multiple of dt_s; nes_travel_limit_rad: a
-    design whose NES-clutch relative angle exceeds it is stopped and flagged
-    as diverged.
+    that it converges at order ``order`` + 1 (12.0 measured for the default
+    12).  dt_s: integration step of the active model (s); the locked model,
+    linear, is stepped at the output interval 1/fs_hz, which must be a whole
+    multiple of dt_s; nes_travel_limit_rad: a design whose NES-clutch
+    relative angle exceeds it is stopped and flagged as diverged.
     """
 
     def __init__(self, drivetrain: Drivetrain, dt_s: float = DEFAULT_DT_S, fs_hz: float = 2000.0,
