@@ -117,8 +117,7 @@ class GeneticSearch:
 
     def _candidates(self, X: np.ndarray, Y: np.ndarray, exclude) -> GeneticResult:
         names = self.space.names
-        feasible = np.array([self.design_space.constraint(dict(zip(names, x))) <= 0 for x in X]) \
-            & np.all(np.isfinite(Y), axis=1)
+        feasible = self.design_space.feasible(X) & np.all(np.isfinite(Y), axis=1)
         X, Y = X[feasible], Y[feasible]
         X, unique = np.unique(X, axis=0, return_index=True)
         Y = Y[unique]
