@@ -316,3 +316,24 @@ def test_corrector_from_prediction_is_exact_for_polynomial_inputs():
         assert abs(predicted[q] - exact) > 1e-6 * abs(exact)  # the predictor alone is not exact
     # the extrapolation weights reproduce polynomials of degree < k
     assert np.isclose(alpha[order - 1] @ np.polyval(coeffs[1:], -np.arange(order)), np.polyval(coeffs[1:], 1.0))
+
+
+def test_stiff_nes_at_full_throttle_runs_or_is_flagged(design):
+    """The README's stability figures: on the 3rd-gear full-throttle run-up (first 4 s), Table 2's NESs with
+    kn × 1e4 run at the shipped order 12 and 1/6000 s; kn × 1e5 is flagged there (never silent NaNs) and
+    runs at order 8 and 1e-4 s."""
+    from pipeline.benchmark import THIRD_GEAR, _simulator
+    from pipeline.config import load_study
+
+    simulator, spec = _simulator(load_study(THIRD_GEAR))
+    manoeuvre = dataclasses.replace(spec.manoeuvre, duration_s=4.0)
+    shipped = Simulator(spec.drivetrain, simulator.dt_s, simulator.fs_hz, order=simulator.order)
+    robust = Simulator(spec.drivetrain, 1e-4, simulator.fs_hz, order=8)
+    x1e4, x1e5 = scaled(design, 1e4), scaled(design, 1e5)
+    ok = shipped.run([x1e4], manoeuvre, models=("active",)).responses["active"]
+    assert ok.ok[0], ok.reason(0)
+    assert np.all(np.isfinite(ok.gearbox_input_accel_rad_s2))
+    flagged = shipped.run([x1e5], manoeuvre, models=("active",)).responses["active"]
+    assert not flagged.ok[0] and flagged.stop_time_s[0] < manoeuvre.duration_s
+    robust_run = robust.run([x1e5], manoeuvre, models=("active",)).responses["active"]
+    assert robust_run.ok[0], robust_run.reason(0)
