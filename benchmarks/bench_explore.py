@@ -50,8 +50,9 @@ class InstantEvaluator:
 
     def __init__(self, manoeuvre: str):
         self.manoeuvre = manoeuvre
+        self.manoeuvre_names = (manoeuvre,)
 
-    def evaluate(self, designs):
+    def evaluate(self, designs, excitation: float = 1.0):
         return [DesignScore(d, d.inertia_percent, 15.0,
                             [ManoeuvreScore(self.manoeuvre, aear=1000.0 - sum(math.log10(n.kn) ** 2 for n in d.nes))])
                 for d in designs]
@@ -100,13 +101,13 @@ class PostgresDatabase:
 
 def storage_overhead(url: str, folder: Path, n: int, batched: bool) -> float:
     """ms per trial of an exploration of n trials with the instant evaluator."""
+    from pipeline.objectives import NominalAEAR
     from pipeline.optimisation import Explorer, OptimisationStudy
 
     name = f"overhead_{'batched' if batched else 'optuna'}_{uuid.uuid4().hex[:6]}"
     study = OptimisationStudy.launch(study_copy(folder, name, n), url)
-    manoeuvres = [s.manoeuvre.name for s in study.config.manoeuvres]
-    explorer = Explorer(study.optuna_study, study.space, study.budget, InstantEvaluator(manoeuvres[0]), manoeuvres,
-                        batched=batched)
+    explorer = Explorer(study.optuna_study, study.space, study.budget,
+                        NominalAEAR(InstantEvaluator(study.manoeuvres[0])), batched=batched)
     t0 = time.perf_counter()
     result = explorer.run()
     elapsed = time.perf_counter() - t0
@@ -117,13 +118,13 @@ def storage_overhead(url: str, folder: Path, n: int, batched: bool) -> float:
 def evaluator_alone(n: int, batch: int = 64) -> float:
     """Designs/s of the evaluator by itself (the ceiling of one worker): Sobol designs, batches of 64."""
     from pipeline.config import load_study
-    from pipeline.optimisation import DesignSpace, search_space_from_study
+
     from pipeline.optimisation.sweep import sweep_params
     from pipeline.scoring import Evaluator
 
     study = load_study(STUDY)
-    space = search_space_from_study(study)
-    designs = [DesignSpace(space).design(p) for p in sweep_params(space, 0, 0, n)]
+    space = study.search
+    designs = [space.design(p) for p in sweep_params(space, 0, 0, n)]
     evaluator = Evaluator(study)
     evaluator.evaluate(designs[:2])  # load the compiled kernels, build the scoring operator
     t0 = time.perf_counter()

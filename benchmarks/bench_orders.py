@@ -26,7 +26,7 @@ if __name__ == "__main__":
                                   method="DOP853", rtol=1e-10)
     print("steps/s  order  rel_error  ms")
     for rate, order in CASES:
-        sim = Simulator(spec.drivetrain, 1.0 / rate, simulator.fs_hz, order=order)
+        sim = Simulator.from_options(spec.drivetrain, dt_s=1.0 / rate, fs_hz=simulator.fs_hz, order=order)
         accel = sim.run(design, manoeuvre, models=("active",)).accel("active")[0]
         ms = 1e3 * _best_time(lambda: sim.run(design, manoeuvre, models=("active",)), 5)
         print(f"{rate:7d}  {order:5d}  {np.linalg.norm(accel - dop) / np.linalg.norm(dop):9.2e}  {ms:.1f}")

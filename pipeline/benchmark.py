@@ -48,10 +48,8 @@ def random_designs(n: int, seed: int = 0) -> list[Design]:
 
 
 def _simulator(study):
-    from pipeline.cli.common import simulator_for
-
     spec = study.manoeuvre()
-    return simulator_for(study, spec.drivetrain), spec
+    return Simulator(spec.drivetrain, study.solver), spec
 
 
 def run(repeats: int = 5, reference: bool = True, batch: int = 64, progress=print) -> dict:
@@ -69,7 +67,7 @@ def run(repeats: int = 5, reference: bool = True, batch: int = 64, progress=prin
         result = simulator.run(design, manoeuvre, models=("active",))
         accel = result.accel("active")[0]
         out["simulate_ms"] = 1e3 * _best_time(lambda: simulator.run(design, manoeuvre, models=("active",)), repeats)
-        cold = lambda: Simulator(spec.drivetrain, simulator.dt_s, simulator.fs_hz, order=simulator.order).run(
+        cold = lambda: Simulator(spec.drivetrain, simulator.settings).run(
             design, manoeuvre, models=("active",))
         out["simulate_cold_ms"] = 1e3 * _best_time(cold, repeats)
         out["simulate_both_models_ms"] = 1e3 * _best_time(lambda: simulator.run(design, manoeuvre), repeats)

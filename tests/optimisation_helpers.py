@@ -43,7 +43,12 @@ class FakeEvaluator:
         self.manoeuvre, self.sleep_s, self.log, self.raise_on_batch = manoeuvre, sleep_s, log, raise_on_batch
         self.batches = 0
 
-    def evaluate(self, designs):
+    @property
+    def manoeuvre_names(self) -> tuple[str, ...]:
+        return (self.manoeuvre,)
+
+    def evaluate(self, designs, excitation: float = 1.0):
+        """The analytic AEAR times ``excitation`` (a factor on the excitation, as the robust objective asks)."""
         self.batches += 1
         if self.raise_on_batch == self.batches:
             raise RuntimeError("synthetic evaluator crash")
@@ -57,7 +62,7 @@ class FakeEvaluator:
             else:
                 aear = 1000.0 - 100 * (math.log10(kn1) - 4) ** 2 - 100 * (math.log10(kn2) - 6) ** 2 \
                     + 10 * d.inertia_percent
-                m = ManoeuvreScore(self.manoeuvre, aear=aear)
+                m = ManoeuvreScore(self.manoeuvre, aear=aear * excitation)
             scores.append(DesignScore(d, d.inertia_percent, 15.0, [m]))
         if self.log:
             with open(self.log, "a") as fh:

@@ -70,7 +70,7 @@ def test_undamped_energy_equals_the_work_of_the_loads(drivetrain, design):
     nes = Design.from_arrays([s.kn for s in design.nes], [s.Jn_percent for s in design.nes], [0.0, 0.0])
     run = RunUp("short", start_rpm=1500.0, end_rpm=2500.0, duration_s=0.5, throttle=0.25,
                 orders=(EngineOrder(1.5, 12000.0),), fade_in_s=0.1)
-    sim = Simulator(undamped, dt_s=1 / 12000, fs_hz=12000.0)
+    sim = Simulator.from_options(undamped, dt_s=1 / 12000, fs_hz=12000.0)
     result = sim.run(nes, run, keep_states=True)
     u = sim.inputs(result.flywheel)
     t = result.time_s
@@ -111,7 +111,7 @@ def test_eq24_and_cumulative_share_by_hand():
 
 def test_energy_balance_of_a_damped_run(drivetrain, design, run_up):
     """Energy entering through k1, c1 (plus the inertial and road work) = stored + structural + NES dissipation."""
-    sim = Simulator(drivetrain, dt_s=1 / 6000, fs_hz=6000.0)
+    sim = Simulator.from_options(drivetrain, dt_s=1 / 6000, fs_hz=6000.0)
     result = sim.run(design, run_up, keep_states=True)
     analysis = analyze(sim, result, ScoringSettings(), window_s=(0.0, run_up.duration_s), remove_windup=False)
     system = result.responses["active"].systems[0]

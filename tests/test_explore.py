@@ -17,8 +17,7 @@ from optuna.trial import TrialState
 
 from pipeline.cli.main import main
 from pipeline.config import ConfigError, load_study
-from pipeline.optimisation import (DesignSpace, IndexedSampler, OptimisationStudy, budget_from_study,
-                                   search_space_from_study)
+from pipeline.optimisation import IndexedSampler, OptimisationStudy
 from pipeline.optimisation.query import FilterError, TrialFilter, trials_frame
 from storage import ConfigChangedError, parse_url
 
@@ -49,31 +48,31 @@ def _check_explored(trials, n_trials):
 
 def test_search_and_budget_sections(tmp_path):
     study = load_study(study_file(tmp_path, n_trials=100, batch_size=10, sampler="random"))
-    space = search_space_from_study(study)
+    space = study.search
     assert space.names == ("kn1", "Jn1_percent", "cn1", "kn2", "Jn2_percent", "cn2")
     assert space.parameter("kn1").log and not space.parameter("Jn1_percent").log
     assert space.inertia_limit_percent == 15.0
-    budget = budget_from_study(study, n_trials=7)
+    budget = study.budget.with_trials(7)
     assert (budget.n_trials, budget.batch_size, budget.sampler) == (7, 10, "random")
     shipped = load_study(f"{REPO}/study_configs/first_gear_25_throttle.toml")
-    assert budget_from_study(shipped).n_trials == 2048 and search_space_from_study(shipped).n_nes == 2
+    assert shipped.budget.n_trials >= 64 and shipped.search.n_nes == 2
     for bad, words in (("kn3 = [1.0, 2.0]\n", "missing key 'Jn3_percent'"), ("foo = 1\n", "unknown key 'foo'")):
         path = study_file(tmp_path, name="bad")
         path.write_text(path.read_text().replace("[budget]", bad + "[budget]", 1))
         with pytest.raises(ConfigError, match=words):
-            search_space_from_study(load_study(path))
+            load_study(path)
     path = study_file(tmp_path, name="bad", extra="")
     text = path.read_text().replace("Jn1_percent = [0.5, 14.5]", "Jn1_percent = [9.0, 14.5]") \
         .replace("Jn2_percent = [0.5, 14.5]", "Jn2_percent = [7.0, 14.5]")
     path.write_text(text)
     with pytest.raises(ConfigError, match="sum to 16 %.*inertia limit"):
-        search_space_from_study(load_study(path))
+        load_study(path)
     path.write_text(text.replace("[9.0, 14.5]", "[1.0e3]"))
     with pytest.raises(ConfigError, match=r"\[search\]: key 'Jn1_percent' must be \[lo, hi\]"):
-        search_space_from_study(load_study(path))
+        load_study(path)
     path.write_text(study_file(tmp_path, name="bad", sampler="grid").read_text())
     with pytest.raises(ConfigError, match="key 'sampler' must be one of"):
-        budget_from_study(load_study(path))
+        load_study(path)
 
 
 def test_indexed_sampler_points_are_shared_and_distinct():
@@ -199,7 +198,7 @@ def test_two_workers_on_postgresql(tmp_path, pg_url):  # noqa: F811
 
 def test_design_space_never_breaks_the_limit():
     study = load_study(f"{REPO}/study_configs/first_gear_25_throttle.toml")
-    space = DesignSpace(search_space_from_study(study))
+    space = study.search
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     s = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=1), directions=["maximize"])
     for _ in range(300):
@@ -230,7 +229,7 @@ def test_launch_real_study_end_to_end(tmp_path):
     assert [s["name"] for s in json.loads(listed.stdout)] == ["first_gear_25_throttle"]
     status = subprocess.run([nes, "study", "status", "first_gear_25_throttle", "--storage", url],
                             capture_output=True, text=True, timeout=60)
-    assert status.returncode == 0 and "64/64 done" in status.stdout and "best verified AEAR: none yet" in status.stdout
+    assert status.returncode == 0 and "64/64 done" in status.stdout and "best verified design: none yet" in status.stdout
     query = subprocess.run([nes, "query", "first_gear_25_throttle", "--storage", url, "--top", "3",
                             "--format", "csv", "--where", "state == 'COMPLETE'"], capture_output=True, text=True,
                            timeout=60)

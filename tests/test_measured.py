@@ -122,7 +122,7 @@ def test_simulated_gearbox_acceleration_matches_run_up(records, drivetrain, desi
     so no reproduction of the input short of bit-exact can match it sample
     by sample; its RMS level, and the NES's effect on it, must agree.
     """
-    simulator = Simulator(drivetrain, dt_s=2.5e-4, fs_hz=2000.0)
+    simulator = Simulator.from_options(drivetrain, dt_s=2.5e-4, fs_hz=2000.0)
     expected = simulator.run(design, run_up(FADE_S))
     got = simulator.run(design, records["flywheel_speed_rad_s"])
     assert got.time_s.size == expected.time_s.size

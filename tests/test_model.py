@@ -148,7 +148,7 @@ def test_road_load_matches_eq_1_to_3(drivetrain, speed_m_s):
 
 def test_simulator_applies_road_load_at_vehicle_speed(drivetrain, run_up):
     """The road torque input is τ(V) at V = φ̇ · r_w / (η1 η2), on each driven tyre."""
-    sim = Simulator(drivetrain, 1.25e-4, 2000.0)
+    sim = Simulator.from_options(drivetrain, dt_s=1.25e-4, fs_hz=2000.0)
     t = np.array([0.0, 0.5, 1.0])
     fly = run_up.flywheel(t)
     u = sim.inputs(fly)

@@ -25,7 +25,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pipeline.cli.common import simulator_for
+from pipeline.solvers import Simulator
 from pipeline.config import load_study
 from pipeline.model.nes import NES, Design
 from pipeline.scoring import score_simulation
@@ -45,7 +45,7 @@ def simulate(study_name: str, variants: dict[str, list[Design]]):
     """{variant: [(eq18 score, tracking score), ...]} for each ensemble member, both models simulated once."""
     study = load_study(CONFIGS / f"{study_name}.toml")
     spec = study.manoeuvre()
-    simulator = simulator_for(study, spec.drivetrain)
+    simulator = Simulator(spec.drivetrain, study.solver)
     tracking = dataclasses.replace(study.scoring, method="order_tracking")
     out = {}
     for name, designs in variants.items():

@@ -14,8 +14,8 @@ import pandas as pd
 import pytest
 from scipy.signal import get_window, welch
 
-from pipeline.cli.common import simulator_for
 from pipeline.cli.main import main
+from pipeline.solvers import Simulator
 from pipeline.config import ConfigError, ScoringSettings, load_study
 from pipeline.manoeuvres import EngineOrder, RunUp
 from pipeline.manoeuvres.base import FlywheelMotion
@@ -192,7 +192,7 @@ def test_band_outside_the_curves_is_refused():
 def test_locked_amplitude_is_the_drivetrain_frequency_response(study):
     """The locked model is linear: its tracked 1.5 EO is |H(ω)|·(throttle·a_o), H from (K − ω²M + iωC)⁻¹."""
     spec = study.manoeuvre()
-    result = simulator_for(study, spec.drivetrain).run(study.design, spec.manoeuvre, models=("locked",))
+    result = Simulator(spec.drivetrain, study.solver).run(study.design, spec.manoeuvre, models=("locked",))
     f, amp = OrderTracking(ORDER).curves(result.accel("locked")[0], result.flywheel)
     system, dt, run_up = locked_system(spec.drivetrain, study.design), spec.drivetrain, spec.manoeuvre
     forcing = run_up.throttle * run_up.orders[0].accel_rad_s2  # flywheel oscillation's acceleration amplitude
@@ -220,7 +220,7 @@ def test_failed_simulation_is_flagged_not_raised(tmp_path):
 
 def test_score_simulation_needs_both_models(study):
     spec = study.manoeuvre()
-    result = simulator_for(study, spec.drivetrain).run(study.design, spec.manoeuvre, models=("locked",))
+    result = Simulator(spec.drivetrain, study.solver).run(study.design, spec.manoeuvre, models=("locked",))
     with pytest.raises(ValueError, match="active"):
         score_simulation(result, study.scoring)
 

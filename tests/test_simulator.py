@@ -54,7 +54,7 @@ ERROR_BOUND = {"locked": 1e-7, "active": 1e-6}
 def test_matches_scipy_reference(drivetrain, design, run_up, model):
     build = locked_system if model == "locked" else active_system
     system = build(drivetrain, design)
-    sim = Simulator(drivetrain, DT, FS)
+    sim = Simulator.from_options(drivetrain, dt_s=DT, fs_hz=FS)
     result = sim.run(design, run_up, models=(model,))
     assert result.responses[model].ok[0]
     ref = reference_gearbox_accel(system, sim, run_up, result.time_s, method="DOP853", rtol=1e-10)
@@ -89,7 +89,7 @@ def test_self_convergence_order(drivetrain, design, run_up, model):
     fast = dataclasses.replace(run_up, start_rpm=4000.0, end_rpm=6000.0)
     steps = [1e-3 / 2**k for k in range(6)]
     # Output at every step (the locked model is stepped at the output interval), compared at 1 kHz.
-    runs = [Simulator(drivetrain, h, 1.0 / h).run(design, fast, models=(model,)) for h in steps]
+    runs = [Simulator.from_options(drivetrain, dt_s=h, fs_hz=1.0 / h).run(design, fast, models=(model,)) for h in steps]
     assert all(r.responses[model].ok[0] for r in runs)
     a = [r.accel(model)[0][:: 2**k] for k, r in enumerate(runs)]
     scale = np.linalg.norm(a[-1])
@@ -125,7 +125,7 @@ def test_active_converges_to_locked_as_kn_grows(drivetrain, design, run_up):
     factors = (1.0, 1e2, 1e4, 1e6)
     designs = [scaled(design, f) for f in factors]
     # kn × 1e6 (1e12 N·m/rad³) needs the larger stability region of order 8 at this dt.
-    result = Simulator(drivetrain, DT, FS, order=8).run(designs, run_up, keep_states=True)
+    result = Simulator.from_options(drivetrain, dt_s=DT, fs_hz=FS, order=8).run(designs, run_up, keep_states=True)
     active, locked = result.responses["active"], result.responses["locked"]
     assert active.ok.all() and locked.ok.all(), [active.reason(i) for i in range(len(designs))]
 
@@ -175,7 +175,7 @@ def test_energy_balance(drivetrain, design, run_up, model):
     rule: ~1e-7, the quadrature's own error).
     """
     dt = 6.25e-5
-    sim = Simulator(drivetrain, dt, 1.0 / dt)
+    sim = Simulator.from_options(drivetrain, dt_s=dt, fs_hz=1.0 / dt)
     result = sim.run(design, run_up, models=(model,), keep_states=True)
     response = result.responses[model]
     assert response.ok[0]
@@ -218,7 +218,7 @@ def test_batch_equals_single(drivetrain, design, run_up):
     designs = [design,
                Design((NES(2e5, 4.0, 0.01), NES(3e6, 7.0, 0.002)), "b"),
                Design((NES(5e3, 2.0, 0.0), NES(1e7, 12.0, 0.05)), "c")]
-    sim = Simulator(drivetrain, DT, FS)
+    sim = Simulator.from_options(drivetrain, dt_s=DT, fs_hz=FS)
     batch = sim.run(designs, run_up)
     for i, d in enumerate(designs):
         single = sim.run(d, run_up)
@@ -232,7 +232,7 @@ def test_batch_equals_single(drivetrain, design, run_up):
 
 def test_blow_up_is_flagged_without_poisoning_valid_samples(drivetrain, design, run_up):
     absurd = Design((NES(1e14, 0.01, 0.001), NES(1e14, 0.01, 0.001)), "absurd")
-    sim = Simulator(drivetrain, DT, FS)
+    sim = Simulator.from_options(drivetrain, dt_s=DT, fs_hz=FS)
     start = time.perf_counter()
     result = sim.run([design, absurd], run_up)
     elapsed = time.perf_counter() - start
@@ -269,7 +269,7 @@ def test_quasi_static_start(drivetrain, design, run_up):
     A start from rest (x = 0) would ring the 1-2 Hz modes at ~5 rad/s².
     """
     quiet = dataclasses.replace(run_up, orders=tuple(EngineOrder(o.order, 0.0) for o in run_up.orders))
-    sim = Simulator(drivetrain, DT, FS)
+    sim = Simulator.from_options(drivetrain, dt_s=DT, fs_hz=FS)
     result = sim.run(design, quiet, keep_states=True)
     phi_ddot = quiet.flywheel(result.time_s).mean_accel_rad_s2
     assert phi_ddot[0] == pytest.approx(1000 * 2 * np.pi / 60)
@@ -327,8 +327,8 @@ def test_stiff_nes_at_full_throttle_runs_or_is_flagged(design):
 
     simulator, spec = _simulator(load_study(THIRD_GEAR))
     manoeuvre = dataclasses.replace(spec.manoeuvre, duration_s=4.0)
-    shipped = Simulator(spec.drivetrain, simulator.dt_s, simulator.fs_hz, order=simulator.order)
-    robust = Simulator(spec.drivetrain, 1e-4, simulator.fs_hz, order=8)
+    shipped = Simulator(spec.drivetrain, simulator.settings)
+    robust = Simulator.from_options(spec.drivetrain, dt_s=1e-4, fs_hz=simulator.fs_hz, order=8)
     x1e4, x1e5 = scaled(design, 1e4), scaled(design, 1e5)
     ok = shipped.run([x1e4], manoeuvre, models=("active",)).responses["active"]
     assert ok.ok[0], ok.reason(0)

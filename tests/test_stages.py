@@ -19,12 +19,12 @@ from optuna.trial import TrialState
 from pipeline.cli.main import main
 from pipeline.config import ConfigError, load_study
 from pipeline.optimisation import (AEARSurrogate, GeneticSearch, OptimisationStudy, Reporter, Stages,
-                                   config_fingerprint, cross_validate, search_space_from_study, stages_from_study)
+                                   config_fingerprint, cross_validate)
 from pipeline.optimisation.export import from_csv, from_json, to_csv, to_json, to_markdown
 from pipeline.optimisation.genetic import Candidate, non_dominated
 from pipeline.optimisation.refine import SEPARATION, TrustRegion
-from pipeline.optimisation.space import DesignSpace
 from pipeline.optimisation.verify import Verifier
+from pipeline.objectives import NominalAEAR
 from storage import StudyRepository
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -47,7 +47,7 @@ min_improvement = 0.0
 
 
 def _space(tmp_path):
-    return search_space_from_study(load_study(study_file(tmp_path)))
+    return load_study(study_file(tmp_path)).search
 
 
 def _random_points(space, n, seed=0):
@@ -75,13 +75,12 @@ def _analytic(space, peaks=(4.0, 6.0)):
 
 def test_stages_section(tmp_path):
     study = load_study(study_file(tmp_path, extra=FAST_STAGES))
-    stages = stages_from_study(study)
+    stages = study.stages
     assert stages.hidden_layers == (32, 32) and stages.population_size == 16 and stages.min_improvement == 0.0
-    assert stages_from_study(load_study(study_file(tmp_path, name="plain"))) == Stages()
-    shipped = stages_from_study(load_study(f"{REPO}/study_configs/first_gear_25_throttle.toml"))
+    assert load_study(study_file(tmp_path, name="plain")).stages == Stages()
+    shipped = load_study(f"{REPO}/study_configs/first_gear_25_throttle.toml").stages
     assert shipped.surrogate_min_r2 == 0.8 and shipped.max_iterations >= 1 and shipped.refine_steps >= 1
-    assert stages_from_study(load_study(study_file(tmp_path, name="off", extra="[stages]\nrefine_steps = 0\n"))
-                             ).refine_steps == 0
+    assert load_study(study_file(tmp_path, name="off", extra="[stages]\nrefine_steps = 0\n")).stages.refine_steps == 0
     for bad, words in (("[stages]\nfoo = 1\n", "unknown key 'foo'"),
                        ("[stages]\nhidden_layers = [64, 0]\n", "'hidden_layers' must be"),
                        ("[stages]\npopulation_size = 2.5\n", "'population_size' must be a whole number"),
@@ -90,7 +89,7 @@ def test_stages_section(tmp_path):
                        ("[stages]\ntrust_radius = 0\n", r"'trust_radius' must be in \(0, 1\]"),
                        ("[stages]\ntrust_radius = 0.05\ntrust_min_radius = 0.1\n", "must not exceed trust_radius")):
         with pytest.raises(ConfigError, match=words):
-            stages_from_study(load_study(study_file(tmp_path, name="bad", extra=bad)))
+            load_study(study_file(tmp_path, name="bad", extra=bad))
     # [stages] is part of the fingerprint, like [search]
     other = load_study(study_file(tmp_path, name="other", extra=FAST_STAGES.replace("cv_folds = 3", "cv_folds = 4")))
     assert config_fingerprint(other) != config_fingerprint(study)
@@ -148,9 +147,9 @@ class _CountingEvaluator(FakeEvaluator):
         super().__init__()
         self.designs = []
 
-    def evaluate(self, designs):
+    def evaluate(self, designs, excitation=1.0):
         self.designs += [tuple(design_key(d)) for d in designs]
-        return super().evaluate(designs)
+        return super().evaluate(designs, excitation)
 
 
 def test_verify_never_resimulates(tmp_path):
@@ -162,13 +161,13 @@ def test_verify_never_resimulates(tmp_path):
     candidates = [Candidate(dict(explored[0].params), [1.0], 1.0), Candidate(new, [1234.5], 1.0),
                   Candidate(dict(new), [1234.5], 1.0)]
     fake = _CountingEvaluator()
-    verifier = Verifier(study.optuna_study, study.space, fake, [MANOEUVRE], "me")
+    verifier = Verifier(study.optuna_study, study.space, NominalAEAR(fake), "me")
     result = verifier.run(candidates, iteration=0)
     assert result.evaluated_here == 1 and result.skipped == 2 and len(fake.designs) == 1
     again = verifier.run(candidates, iteration=0)
     assert again.evaluated_here == 0 and len(fake.designs) == 1
     (trial,) = again.trials
-    assert trial.user_attrs["stage"] == "verify" and trial.user_attrs["predicted_aear"] == {MANOEUVRE: 1234.5}
+    assert trial.user_attrs["stage"] == "verify" and trial.user_attrs["predicted"] == {MANOEUVRE: 1234.5}
     assert trial.value == pytest.approx(trial.user_attrs["aear"][MANOEUVRE])
     assert trial.system_attrs["constraints:inertia"] == pytest.approx(new["Jn1_percent"] + new["Jn2_percent"] - 15)
     assert params_key(trial.params) == params_key(new)
@@ -185,7 +184,7 @@ def test_trust_region_proposals(tmp_path):
     optimum is beyond it), feasible, apart from each other and from every simulated design, ranked by the
     local model's upper bound (above its prediction); the same seed gives the same designs."""
     space = _space(tmp_path)
-    design_space = DesignSpace(space)
+    design_space = space
     f = _analytic(space, peaks=(4.0, 7.5))  # kn2's optimum lies beyond its 1e7 bound
     X = _random_points(space, 300)
     best = X[np.argmax(f(X))].copy()
@@ -248,7 +247,7 @@ def test_refine_converges_beyond_the_genetic_search(tmp_path):
     for name, (_table, trials, designs) in runs.items():
         assert len(designs) == len(set(designs))
         X = np.array([[t.params[n] for n in space.names] for t in trials])
-        assert DesignSpace(space).feasible(X).all()
+        assert space.feasible(X).all()
         assert np.all(X >= [p.low for p in space.parameters]) and np.all(X <= [p.high for p in space.parameters])
     refined = [t for t in runs["tr"][1] if t.user_attrs.get("stage") == "refine"]
     assert len(refined) == 2 * 6 * 4 and {t.user_attrs["step"] for t in refined} == set(range(6))
@@ -278,7 +277,7 @@ def test_full_launch_export_and_round_trips(tmp_path, capsys):
                  if t.state == TrialState.COMPLETE or "failure" in t.user_attrs]
     assert len(simulated) == len(set(simulated)) == len(fake.designs) == len(set(fake.designs))
     verified = [t for t in trials if t.user_attrs.get("stage") == "verify"]
-    assert verified and all("predicted_aear" in t.user_attrs for t in verified)
+    assert verified and all("predicted" in t.user_attrs for t in verified)
     # the answer is the best simulated design, feasible
     complete = [t for t in trials if t.state == TrialState.COMPLETE]
     assert table["aear"][MANOEUVRE] == max(t.value for t in complete)
@@ -332,7 +331,9 @@ def test_surrogate_below_the_bar_extends_exploration(tmp_path):
 class _TwoManoeuvres:
     """Two manoeuvres whose AEARs peak at different kn1 (1e4 and 1e5): a Pareto front between them."""
 
-    def evaluate(self, designs):
+    manoeuvre_names = (MANOEUVRE, "second")
+
+    def evaluate(self, designs, excitation=1.0):
         from pipeline.scoring import DesignScore, ManoeuvreScore
 
         scores = []

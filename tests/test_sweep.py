@@ -14,7 +14,8 @@ from optimisation_helpers import FakeEvaluator, study_file
 
 from pipeline.cli.main import main
 from pipeline.config import load_study
-from pipeline.optimisation import DesignSpace, IndexedSampler, search_space_from_study
+from pipeline.objectives import NominalAEAR
+from pipeline.optimisation import IndexedSampler
 from pipeline.optimisation.sweep import Sweep, SweepError, sweep_params
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -23,7 +24,7 @@ PARAMS = ("kn1", "Jn1_percent", "cn1", "kn2", "Jn2_percent", "cn2")
 
 
 def _space(tmp_path):
-    return search_space_from_study(load_study(study_file(tmp_path)))
+    return load_study(study_file(tmp_path)).search
 
 
 def _rows(path):
@@ -38,18 +39,18 @@ class _Interrupting(FakeEvaluator):
         super().__init__()
         self.on_batch = on_batch
 
-    def evaluate(self, designs):
+    def evaluate(self, designs, excitation=1.0):
         if self.batches + 1 == self.on_batch:
             self.batches += 1
             raise KeyboardInterrupt
-        return super().evaluate(designs)
+        return super().evaluate(designs, excitation)
 
 
 def test_rows_distinct_feasible_and_exploration_points(tmp_path):
     space = _space(tmp_path)
     out = tmp_path / "s.csv"
     evaluator = FakeEvaluator()
-    result = Sweep(space, evaluator, [MANOEUVRE], seed=3, batch_size=16).run(100, out)
+    result = Sweep(space, NominalAEAR(evaluator), seed=3, batch_size=16).run(100, out)
     rows = _rows(out)
     assert result.n == result.evaluated_here == len(rows) == 100 and evaluator.batches == 7  # 6 × 16 + 4
     assert list(rows[0]) == ["index", *PARAMS, "inertia_percent", "aear", "ok", "reason"]
@@ -73,7 +74,7 @@ def test_rows_distinct_feasible_and_exploration_points(tmp_path):
     s = optuna.create_study(sampler=IndexedSampler(space.names, "qmc", 3), directions=["maximize"])
     for i in range(20):
         trial = s.ask()
-        params = DesignSpace(space).suggest(trial)
+        params = space.suggest(trial)
         assert [float(rows[i][k]) for k in PARAMS] == [params[k] for k in PARAMS]
         s.tell(trial, 0.0)
     # the Sobol points cover the unit cube evenly: each parameter's decile holds ~10 % of the rows
@@ -85,37 +86,37 @@ def test_rows_distinct_feasible_and_exploration_points(tmp_path):
 def test_interrupt_then_resume_continues_exactly(tmp_path):
     space = _space(tmp_path)
     whole, part = tmp_path / "whole.csv", tmp_path / "part.csv"
-    Sweep(space, FakeEvaluator(), [MANOEUVRE], batch_size=8).run(50, whole)
+    Sweep(space, NominalAEAR(FakeEvaluator()), batch_size=8).run(50, whole)
     with pytest.raises(KeyboardInterrupt):
-        Sweep(space, _Interrupting(on_batch=3), [MANOEUVRE], batch_size=8).run(50, part)
+        Sweep(space, NominalAEAR(_Interrupting(on_batch=3)), batch_size=8).run(50, part)
     assert len(_rows(part)) == 16  # the two finished batches are on disk
     with open(part, "a") as fh:  # and a row torn by a kill while writing
         fh.write("16,123.4,5")
     with pytest.raises(SweepError, match="exists: pass --resume"):
-        Sweep(space, FakeEvaluator(), [MANOEUVRE], batch_size=8).run(50, part)
+        Sweep(space, NominalAEAR(FakeEvaluator()), batch_size=8).run(50, part)
     evaluator = FakeEvaluator()
-    result = Sweep(space, evaluator, [MANOEUVRE], batch_size=8).run(50, part, resume=True)
+    result = Sweep(space, NominalAEAR(evaluator), batch_size=8).run(50, part, resume=True)
     assert result.evaluated_here == 34 and evaluator.batches == 5
     assert part.read_text() == whole.read_text()  # identical to the uninterrupted sweep
     # resuming a finished file evaluates nothing; a larger N extends it
-    assert Sweep(space, FakeEvaluator(), [MANOEUVRE]).run(50, part, resume=True).evaluated_here == 0
-    assert Sweep(space, FakeEvaluator(), [MANOEUVRE]).run(60, part, resume=True).evaluated_here == 10
+    assert Sweep(space, NominalAEAR(FakeEvaluator())).run(50, part, resume=True).evaluated_here == 0
+    assert Sweep(space, NominalAEAR(FakeEvaluator())).run(60, part, resume=True).evaluated_here == 10
     assert _rows(part)[:50] == _rows(whole)
     # a file killed right after its header continues with one header
     head = tmp_path / "head.csv"
     head.write_text(whole.read_text().splitlines()[0] + "\n")
-    Sweep(space, FakeEvaluator(), [MANOEUVRE], batch_size=8).run(50, head, resume=True)
+    Sweep(space, NominalAEAR(FakeEvaluator()), batch_size=8).run(50, head, resume=True)
     assert head.read_text() == whole.read_text()
     # another seed's file is not continued
     with pytest.raises(SweepError, match="row 1 is not design 0 .* seed 1"):
-        Sweep(space, FakeEvaluator(), [MANOEUVRE], seed=1).run(70, part, resume=True)
+        Sweep(space, NominalAEAR(FakeEvaluator()), seed=1).run(70, part, resume=True)
     assert len(_rows(part)) == 60  # and not touched
     # nor is a file that is not a sweep's, with or without a last newline
     for text in ("some notes", "a,b\n1,2\n3,"):
         other = tmp_path / "other.csv"
         other.write_text(text)
         with pytest.raises(SweepError, match="not a sweep's|not this sweep's"):
-            Sweep(space, FakeEvaluator(), [MANOEUVRE]).run(8, other, resume=True)
+            Sweep(space, NominalAEAR(FakeEvaluator())).run(8, other, resume=True)
         assert other.read_text() == text
 
 
@@ -124,14 +125,16 @@ def test_two_manoeuvres_get_one_column_each(tmp_path):
     assert sweep_params(space, 0, 5, 7) == sweep_params(space, 0, 0, 7)[5:]
 
     class Two(FakeEvaluator):
-        def evaluate(self, designs):
-            scores = super().evaluate(designs)
+        manoeuvre_names = (MANOEUVRE, "third gear")
+
+        def evaluate(self, designs, excitation=1.0):
+            scores = super().evaluate(designs, excitation)
             for s in scores:
                 s.manoeuvres.append(type(s.manoeuvres[0])("third gear", aear=1.0))
             return scores
 
     out = tmp_path / "two.csv"
-    Sweep(space, Two(), [MANOEUVRE, "third gear"], batch_size=4).run(6, out)
+    Sweep(space, NominalAEAR(Two()), batch_size=4).run(6, out)
     row = _rows(out)[0]
     assert {"aear_first_gear_25_throttle", "aear_third_gear"} <= set(row) and "aear" not in row
 

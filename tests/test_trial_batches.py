@@ -14,7 +14,7 @@ from optuna.distributions import FloatDistribution
 from optuna.trial import TrialState
 
 from pipeline.config import load_study
-from pipeline.optimisation import DesignSpace, IndexedSampler, OptimisationStudy, search_space_from_study
+from pipeline.optimisation import IndexedSampler, OptimisationStudy
 from storage import optuna_storage
 from storage.trial_batches import NewTrial, Outcome, TrialBatches
 
@@ -63,11 +63,11 @@ def test_batched_trials_get_the_samplers_points(tmp_path):
     from optimisation_helpers import FakeEvaluator
     OptimisationStudy.launch(config, url).explore(FakeEvaluator())
     trials = optuna.load_study(study_name="fake_study", storage=url).get_trials()
-    space = search_space_from_study(load_study(config))
+    space = load_study(config).search
     reference = optuna.create_study(sampler=IndexedSampler(space.names, "qmc", 0), directions=["maximize"])
     for t in sorted(trials, key=lambda t: t.number):
         trial = reference.ask()
-        assert params_key(DesignSpace(space).suggest(trial)) == params_key(t.params)
+        assert params_key(space.suggest(trial)) == params_key(t.params)
         assert trial.distributions == t.distributions
         reference.tell(trial, 0.0)
     assert not [t for t in trials if t.state == TrialState.PRUNED]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import threading
 from pathlib import Path
@@ -9,6 +10,7 @@ from pathlib import Path
 from pipeline.config import ConfigError, Study, load_design, load_study
 from pipeline.model.nes import Design
 from pipeline.solvers import Simulator
+from pipeline.validation import build
 
 
 class UsageError(Exception):
@@ -29,13 +31,12 @@ def study_design(study: Study, path: str | None) -> Design:
 
 
 def simulator_for(study: Study, drivetrain, fs_hz: float | None = None) -> Simulator:
-    solver = study.solver
-    try:
-        return Simulator(drivetrain, dt_s=solver.dt_s, fs_hz=fs_hz or solver.fs_hz,
-                         nes_travel_limit_rad=solver.nes_travel_limit_rad, order=solver.order)
-    except ValueError as exc:
-        where = f"--fs {fs_hz:g} with {study.path} [solver]" if fs_hz else f"{study.path} [solver]"
-        raise ConfigError(f"{where}: {exc}") from None
+    """The study's simulator, with the output rate of a command's --fs if given."""
+    if not fs_hz:
+        return Simulator(drivetrain, study.solver)
+    settings = build(lambda: dataclasses.replace(study.solver, fs_hz=fs_hz),
+                     f"--fs {fs_hz:g} with {study.path} [solver]")
+    return Simulator(drivetrain, settings)
 
 
 class DelayedProgress:

@@ -4,6 +4,8 @@ Per manoeuvre: AEAR (Fig. 5) over the band, the bands where the active
 order amplitude is below the locked one by more than the margin, and the
 peak amplitudes; the design's total NES inertia against the study's limit.
 --each adds every NES alone (Fig. 6a, 6b) beside all of them (Fig. 7).
+With [robustness], the distribution over the study's members too (the
+statistic, mean ± std, P10, share above zero), and --plot draws it.
 Exit status 1 if a simulation failed (the reason is reported), 2 on bad input.
 """
 
@@ -15,6 +17,7 @@ import pandas as pd
 
 from pipeline.cli.common import (DelayedProgress, add_study_argument, check_output_folder, load_study,
                                  study_design)
+from pipeline.objectives import make_objective
 from pipeline.scoring import AEAR_UNITS, DesignScore, Evaluator, amplitude_units
 
 
@@ -55,9 +58,14 @@ def run(args) -> int:
     design = study_design(study, args.design)
     settings = study.scoring
     evaluator = Evaluator(study, manoeuvres=args.manoeuvre)
+    objective = make_objective(study, evaluator, keep_members=bool(args.plot))
     variants = [design.only(i) for i in range(len(design.nes))] if args.each and len(design.nes) > 1 else []
     with DelayedProgress() as progress:
-        scores = evaluator.evaluate([*variants, design], progress)
+        progress(f"simulating {len(variants) + 1} design(s) by {objective.label} on "
+                 f"{', '.join(objective.manoeuvres)} ...")
+        results = objective.evaluate([*variants, design])
+    scores = [r.nominal for r in results]
+    robust = objective.name != "nominal"
     whole, each = scores[-1], scores[:-1]
     ordered = [*each, whole]  # the paper's order: NES1, NES2, both (Fig. 6a, 6b, 7)
     units = amplitude_units(settings)
@@ -68,6 +76,10 @@ def run(args) -> int:
                **whole.to_dict()}
         if args.each:
             out["each"] = [{"nes": _variant_label(s, whole), **s.to_dict()} for s in ordered]
+        if robust:
+            out["robust"] = {**objective.describe(), "value": results[-1].values,
+                             **results[-1].attrs.get("robust", {}), "ok": results[-1].ok,
+                             "reason": results[-1].reason or None}
         print(json.dumps(out, indent=2))
     else:
         verdict = "ok" if whole.inertia_ok else "EXCEEDS the limit"
@@ -89,6 +101,8 @@ def run(args) -> int:
                 print(f"{spec.manoeuvre.name:<26} {label:<5} {m.aear:>10.4g} {band:>13} "
                       f"{m.peak_locked:>8.4g} @ {m.peak_locked_hz:>5.1f} {m.peak_active:>8.4g} @ "
                       f"{m.peak_active_hz:>5.1f}  {_bands_text(m.effective_bands_hz)}")
+        if robust:
+            _print_robust(objective, results[-1])
 
     if args.curves:
         frames = [pd.DataFrame({"design": s.design.name, "nes": _variant_label(s, whole), "manoeuvre": m.manoeuvre,
@@ -106,4 +120,28 @@ def run(args) -> int:
         plot_scores(panels, args.plot, f"order {settings.order:g} amplitude, {units}",
                     f"order {settings.order:g} frequency (Hz)",
                     title=f"{study.name}, design {design.name} ({settings.method})")
-    return 0 if all(s.ok for s in scores) else 1
+        if robust:
+            from pipeline.objectives.plots import plot_ensemble
+
+            path = args.plot.rsplit(".", 1)[0] + "_robust.png"
+            plot_ensemble(results[-1], path, objective.label, f"order {settings.order:g} amplitude, {units}",
+                          title=f"{study.name}, design {design.name}: {objective.label} over "
+                                f"{objective.settings.draws} members")
+            print(f"wrote {args.plot} and {path}")
+    return 0 if all(r.ok for r in results) else 1
+
+
+def _print_robust(objective, result) -> None:
+    """The ensemble's figures: the statistic, mean ± std, P10 and the share of members with AEAR > 0."""
+    s = objective.settings
+    print(f"robust: {s.draws} members (kn ±{100 * s.kn_tolerance:g} %, cn ±{100 * s.cn_tolerance:g} %, "
+          f"Jn ±{100 * s.Jn_tolerance:g} %, excitation x{s.excitation_range[0]:g}-{s.excitation_range[1]:g}, "
+          f"seed {s.seed}); design scored by {objective.label}")
+    if not result.ok:
+        print(f"robust: failed: {result.reason}")
+        return
+    stats = result.attrs["robust"]
+    for m in objective.manoeuvres:
+        print(f"{m:<26} {objective.label} {result.values[m]:.5g} {AEAR_UNITS}; mean {stats['mean'][m]:.5g} ± "
+              f"{stats['std'][m]:.4g}, P10 {stats['p10'][m]:.5g}, AEAR > 0 in {100 * stats['positive_share'][m]:.0f} %"
+              f" of members; nominal {result.aear[m]:.5g}")

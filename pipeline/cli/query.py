@@ -26,7 +26,7 @@ def run(args) -> int:
     if args.top is not None:
         if args.top < 1:
             raise ValueError(f"--top must be positive, got {args.top}")
-        objective = next(c for c in frame.columns if c.startswith("aear"))
+        objective = next(c for c in frame.columns if c.startswith("value"))
         frame = frame.sort_values(objective, ascending=False, na_position="last").head(args.top)
     if args.format == "csv":
         print(frame.to_csv(index=False), end="")

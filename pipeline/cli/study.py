@@ -127,10 +127,10 @@ def _explore(study: OptimisationStudy, wait_for_others: bool) -> int:
     print(f"study {study.name} ({redact(study.url)}): explore {'done' if c.done >= study.budget.n_trials else 'open'}"
           f": {c.done}/{study.budget.n_trials} trials ({c.complete} complete, {c.failed} failed), "
           f"{result.evaluated_here} evaluated by this worker in {result.elapsed_s:.1f} s ({rate:.1f} trials/s)")
+    label = study.objective().label if result.best else ""
     for trial in result.best[:3]:
-        aear = trial.user_attrs.get("aear", {})
-        print(f"best explored: trial {trial.number}: " + ", ".join(f"AEAR {m} = {v:.6g} {AEAR_UNITS}"
-                                                                  for m, v in aear.items()))
+        print(f"best explored: trial {trial.number}: " + ", ".join(
+            f"{label} {m} = {v:.6g} {AEAR_UNITS}" for m, v in zip(study.manoeuvres, trial.values)))
         print(f"  {_params_text(trial.params)} (Jn total {trial.user_attrs.get('inertia_percent', math.nan):.3g} %)")
     return 0
 
@@ -205,10 +205,16 @@ def run_status(args) -> int:
     explored = [t for t in trials if t.state.name == "COMPLETE" and t.user_attrs.get("stage") == "explore"]
     verified = [t for t in trials if t.state.name == "COMPLETE" and t.user_attrs.get("stage") in ("verify", "refine")]
 
+    robust = any("robust" in t.user_attrs for t in explored[:1])
+
     def best_line(label, group):
-        best = max(group, key=lambda t: min(t.user_attrs["aear"][m] for m in names))
-        aear = ", ".join(f"{m} {best.user_attrs['aear'][m]:.6g}" for m in names)
-        return f"  best {label} AEAR: trial {best.number}: {aear} {AEAR_UNITS}; {_params_text(best.params)}"
+        best = max(group, key=lambda t: min(t.values))
+        values = ", ".join(f"{m} {v:.6g}" for m, v in zip(names, best.values))
+        nominal = (" (nominal AEAR " + ", ".join(f"{best.user_attrs['aear'][m]:.6g}" for m in names) + ")"
+                   if robust else "")
+        what = "robust score" if robust else "AEAR"
+        return (f"  best {label} {what}: trial {best.number}: {values} {AEAR_UNITS}{nominal}; "
+                f"{_params_text(best.params)}")
 
     if explored:
         print(best_line("explored", explored))
@@ -224,7 +230,7 @@ def run_status(args) -> int:
         print(best_line("verified", verified) + f" ({n_verify} candidates verified, {n_refine} trust-region "
                                                 f"designs simulated)")
     else:
-        print("  best verified AEAR: none yet")
+        print("  best verified design: none yet")
     return 0
 
 

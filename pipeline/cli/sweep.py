@@ -41,30 +41,28 @@ class _Bar:
 
 
 def run(args) -> int:
-    from pipeline.optimisation.settings import budget_from_study, search_space_from_study
+    from pipeline.objectives import make_objective
     from pipeline.optimisation.sweep import Sweep
     from pipeline.scoring import Evaluator
 
     study = load_study(args.study)
-    space = search_space_from_study(study)
-    budget = budget_from_study(study)
-    specs = [study.manoeuvre(name) for name in args.manoeuvre] if args.manoeuvre else list(study.manoeuvres)
-    names = [s.manoeuvre.name for s in specs]
+    space = study.search_space()
+    budget = study.budget
     seed = budget.seed if args.seed is None else args.seed
     if seed < 0:
         raise ValueError(f"--seed must be non-negative, got {seed}")
-    sweep = Sweep(space, Evaluator(study, manoeuvres=names), names, seed,
-                  args.batch_size if args.batch_size is not None else budget.batch_size)
+    objective = make_objective(study, Evaluator(study, manoeuvres=args.manoeuvre))
+    sweep = Sweep(space, objective, seed, args.batch_size if args.batch_size is not None else budget.batch_size)
     bar = _Bar(f"sweep {study.name}")
     try:
         result = sweep.run(args.n, args.out, resume=args.resume, progress=bar)
     finally:
         bar.close()
-    print(f"sweep of {study.name} (seed {seed}): {result.n} designs in {result.path} ({result.failed} failed); "
+    print(f"sweep of {study.name} by {objective.label} (seed {seed}): {result.n} designs in {result.path} ({result.failed} failed); "
           f"{result.evaluated_here} evaluated in {result.elapsed_s:.1f} s ({result.rate:.1f} designs/s)")
     if result.best is not None:
         b = result.best
-        aear = ", ".join(f"{c} = {float(b[c]):.6g}" for c in result.columns if c.startswith("aear"))
+        aear = ", ".join(f"{c} = {float(b[c]):.6g}" for c in result.columns if c.startswith(("aear", "value")))
         params = ", ".join(f"{k}={float(b[k]):.4g}" for k in space.names)
         print(f"best: design {b['index']}: {aear} {AEAR_UNITS}; {params} "
               f"(Jn total {float(b['inertia_percent']):.3g} % of J3)")

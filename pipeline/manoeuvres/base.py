@@ -30,12 +30,36 @@ class Manoeuvre(ABC):
     def flywheel(self, time_s: np.ndarray) -> FlywheelMotion:
         """The flywheel motion at the given times (0 ≤ t ≤ duration_s)."""
 
+    def scaled(self, factor: float) -> "Manoeuvre":
+        """This manoeuvre with its excitation (the oscillation θ1 − φ) times ``factor``; itself for 1."""
+        return self if factor == 1.0 else ScaledExcitation(self, factor)
+
     def engine_speed_rad_s(self, time_s: np.ndarray) -> np.ndarray:
         return self.flywheel(np.asarray(time_s, dtype=float)).mean_speed_rad_s
 
     def order_frequency_hz(self, time_s: np.ndarray, order: float) -> np.ndarray:
         """Frequency of engine order ``order`` (multiples of crankshaft speed), Hz."""
         return order * self.engine_speed_rad_s(time_s) / (2.0 * np.pi)
+
+
+class ScaledExcitation(Manoeuvre):
+    """A manoeuvre with its excitation scaled: the oscillation θ1 − φ (every engine order's amplitude, or a
+    measured record's oscillation) times ``factor``, the mean rotation φ unchanged.  The robust objective's
+    excitation members (load and unit-to-unit variation of the engine)."""
+
+    def __init__(self, base: Manoeuvre, factor: float):
+        if not factor > 0:
+            raise ValueError(f"excitation factor must be positive, got {factor!r}")
+        self.base, self.factor = base, float(factor)
+        self.name, self.duration_s = base.name, base.duration_s
+
+    def flywheel(self, time_s: np.ndarray) -> FlywheelMotion:
+        m = self.base.flywheel(time_s)
+        return FlywheelMotion(m.time_s, m.mean_angle_rad, m.mean_speed_rad_s, m.mean_accel_rad_s2,
+                              self.factor * m.oscillation_rad, self.factor * m.oscillation_rate_rad_s)
+
+    def scaled(self, factor: float) -> Manoeuvre:
+        return self.base.scaled(self.factor * factor)
 
 
 def fade_in(time_s: np.ndarray, fade_s: float) -> tuple[np.ndarray, np.ndarray]:

@@ -1,30 +1,42 @@
-"""The optimisation service: persisted, resumable NES studies (see README "Optimisation studies").
+"""The optimisation service: persisted, resumable NES studies (see docs/optimisation.md).
 
 - ``OptimisationStudy``: a study in a storage (``launch`` / ``attach``), its
-  Optuna exploration study and stage progress.
-- ``Explorer``: the Explore stage (batches of trials through one evaluator call).
-- ``SearchSpace``/``Budget`` ([search], [budget]), ``DesignSpace``, ``IndexedSampler``.
-- ``trials_frame``, ``TrialFilter``: the trials as a DataFrame, filtered safely.
+  Optuna study and stage progress; ``run`` runs every stage, resumable:
+  explore, then surrogate (``AEARSurrogate``) → genetic search
+  (``GeneticSearch``, NSGA-II) → verify (``Verifier``) → refine
+  (``TrustRegion``), iterated, then export (Table 2 form).
+- ``Explorer``: the Explore stage (batches of trials through one objective call).
+- ``SearchSpace``, ``Budget``, ``Stages``: the [search], [budget], [stages] settings.
+- ``IndexedSampler``: the exploration's sampler, safe for many workers.
 
-- ``OptimisationStudy.run``: every stage, resumable: explore, then surrogate
-  (``AEARSurrogate``) → genetic search (``GeneticSearch``, NSGA-II) → verify
-  (``Verifier``) → refine (``TrustRegion``: trust-region steps around the
-  best simulated design), iterated, then export (Table 2 form, ``export``).
+Names are imported on first use, so that ``pipeline.config`` can register
+this package's settings without loading Optuna or scikit-learn.
 """
 
-from pipeline.optimisation.explore import ExploreCounts, ExploreError, Explorer, ExploreResult, count_trials, worker_id
-from pipeline.optimisation.samplers import IndexedSampler, make_sampler
-from pipeline.optimisation.genetic import GeneticSearch, compromise
-from pipeline.optimisation.service import OptimisationStudy, Reporter, config_fingerprint
-from pipeline.optimisation.settings import (Budget, ParameterRange, SearchSpace, Stages, budget_from_study,
-                                            search_space_from_study, stages_from_study)
-from pipeline.optimisation.surrogate import AEARSurrogate, cross_validate
-from pipeline.optimisation.verify import Verifier
-from pipeline.optimisation.refine import TrustRegion
-from pipeline.optimisation.space import CONSTRAINT_KEY, DesignSpace
+import importlib
 
-__all__ = ["AEARSurrogate", "Budget", "CONSTRAINT_KEY", "DesignSpace", "ExploreCounts", "ExploreError",
-           "ExploreResult", "Explorer", "GeneticSearch", "IndexedSampler", "OptimisationStudy", "ParameterRange",
-           "Reporter", "SearchSpace", "Stages", "TrustRegion", "Verifier", "budget_from_study", "compromise",
-           "config_fingerprint", "count_trials", "cross_validate", "make_sampler", "search_space_from_study",
-           "stages_from_study", "worker_id"]
+_EXPORTS = {
+    "AEARSurrogate": "surrogate", "cross_validate": "surrogate",
+    "Budget": "settings", "Stages": "settings",
+    "CONSTRAINT_KEY": "space", "ParameterRange": "space", "SearchSpace": "space",
+    "ExploreCounts": "explore", "ExploreError": "explore", "ExploreResult": "explore", "Explorer": "explore",
+    "count_trials": "explore", "worker_id": "explore",
+    "GeneticSearch": "genetic", "compromise": "genetic",
+    "IndexedSampler": "samplers", "make_sampler": "samplers",
+    "OptimisationStudy": "service", "Reporter": "service",
+    "config_fingerprint": "fingerprint",
+    "TrustRegion": "refine",
+    "Verifier": "verify",
+}
+
+__all__ = sorted(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{_EXPORTS[name]}"), name)
+
+
+def __dir__():
+    return __all__

@@ -1,10 +1,10 @@
 """The Explore stage: Optuna trials over the design space, scored a batch at a time.
 
-``Explorer(optuna_study, space, budget, evaluator).run()`` asks a batch of
-trials, builds their designs, scores them with ONE ``evaluator.evaluate``
-call (``pipeline.scoring.Evaluator`` or anything with that interface) and
-tells each trial its AEAR per manoeuvre (maximised; several manoeuvres make
-a multi-objective study).  It stops when the budget is met.
+``Explorer(optuna_study, space, budget, objective).run()`` asks a batch of
+trials, builds their designs, scores them with ONE ``objective.evaluate``
+call (a ``pipeline.objectives.Objective``) and tells each trial the
+objective's value per manoeuvre (maximised; several manoeuvres make a
+multi-objective study).  It stops when the budget is met.
 
 Budget accounting, shared by every worker through the storage: a trial
 counts when it is COMPLETE or failed by its simulation (user attribute
@@ -13,8 +13,9 @@ stale) do not count: a copy with the same parameters is queued and
 evaluated by the next worker that asks.  Trials asked beyond the budget by
 concurrent workers are pruned before any simulation (user attribute
 ``note``).  User attributes of every trial: ``worker`` (host:pid),
-``stage`` ("explore"), ``aear`` ({manoeuvre: rad/s²·Hz}),
-``inertia_percent``, and ``failure`` (reason) when it failed.
+``stage`` ("explore") and those of ``pipeline.objectives.trial_record``
+(``aear``: the nominal AEAR {manoeuvre: rad/s²·Hz}, ``inertia_percent``,
+the objective's own, ``failure`` when it failed).
 
 Storage cost: with the indexed samplers ("qmc", "random") and an RDBStorage,
 a batch's trials are created (parameters, constraint, heartbeat, ``worker``,
@@ -25,7 +26,6 @@ go through Optuna's ask/suggest, and are finished in bulk as well.
 
 from __future__ import annotations
 
-import math
 from contextlib import nullcontext
 import os
 import socket
@@ -39,9 +39,10 @@ from typing import Callable, Sequence
 import optuna
 from optuna.trial import TrialState
 
+from pipeline.objectives import Objective, trial_record
 from pipeline.optimisation.samplers import IndexedSampler, PointTrial
-from pipeline.optimisation.settings import Budget, SearchSpace
-from pipeline.optimisation.space import CONSTRAINT_KEY, DesignSpace
+from pipeline.optimisation.settings import Budget
+from pipeline.optimisation.space import CONSTRAINT_KEY, SearchSpace
 from storage.trial_batches import NewTrial, Outcome, TrialBatches
 
 STAGE = "explore"
@@ -135,14 +136,14 @@ class _Heartbeat:
 class Explorer:
     """Runs the Explore stage of one study on one worker (any number may share the study)."""
 
-    def __init__(self, study: optuna.Study, space: SearchSpace, budget: Budget, evaluator,
-                 manoeuvres: Sequence[str], worker: str | None = None, batched: bool = True):
+    def __init__(self, study: optuna.Study, space: SearchSpace, budget: Budget, objective: Objective,
+                 worker: str | None = None, batched: bool = True):
         """batched=False: Optuna's per-call path for every trial (the baseline of benchmarks/bench_explore.py)."""
         self.study = study
-        self.design_space = DesignSpace(space)
+        self.space = space
         self.budget = budget
-        self.evaluator = evaluator
-        self.manoeuvres = tuple(manoeuvres)
+        self.objective = objective
+        self.manoeuvres = objective.manoeuvres
         self.worker = worker or worker_id()
         self._storage = study._storage
         self._heartbeat_s = self._storage.get_heartbeat_interval() if hasattr(self._storage,
@@ -293,9 +294,9 @@ class Explorer:
 
         def make(number: int) -> NewTrial:
             point = PointTrial(self._indexed, number)
-            params = self.design_space.suggest(point)
+            params = self.space.suggest(point)
             spec = NewTrial(params, point.distributions, {"worker": self.worker, "stage": STAGE},
-                            {f"constraints:{CONSTRAINT_KEY}": self.design_space.constraint(params)})
+                            {f"constraints:{CONSTRAINT_KEY}": self.space.constraint(params)})
             specs[number] = (params, spec)
             return spec
 
@@ -306,10 +307,10 @@ class Explorer:
         """Optuna's path (TPE, queued retries): suggest on each trial, record its constraint."""
         pending = []
         for trial in trials:
-            params = self.design_space.suggest(trial)
+            params = self.space.suggest(trial)
             with warnings.catch_warnings():  # a retried trial has its constraint already (Optuna warns)
                 warnings.simplefilter("ignore")
-                trial.set_constraint(CONSTRAINT_KEY, self.design_space.constraint(params))
+                trial.set_constraint(CONSTRAINT_KEY, self.space.constraint(params))
             pending.append(_Pending(trial._trial_id, trial.number, params))
         return pending
 
@@ -330,14 +331,14 @@ class Explorer:
         return [t for t in asked if t.number in holding]
 
     def _evaluate(self, trials: list[_Pending]) -> None:
-        designs = [self.design_space.design(t.params, name=f"trial {t.number}") for t in trials]
+        designs = [self.space.design(t.params, name=f"trial {t.number}") for t in trials]
         try:
             beat = (_Heartbeat(self._beat, [t.trial_id for t in trials], self._heartbeat_s)
                     if self._heartbeat_s else nullcontext())
             with beat:
-                scores = list(self.evaluator.evaluate(designs))
+                scores = list(self.objective.evaluate(designs))
             if len(scores) != len(designs):
-                raise RuntimeError(f"the evaluator returned {len(scores)} scores for {len(designs)} designs")
+                raise RuntimeError(f"the objective returned {len(scores)} scores for {len(designs)} designs")
         except Exception as exc:  # the evaluator blew up: fail the batch with the reason, carry on
             reason = f"evaluator raised {type(exc).__name__}: {' '.join(str(exc).split())}"
             self._finish([Outcome(t.trial_id, TrialState.FAIL, None, {"failure": reason}) for t in trials])
@@ -345,16 +346,9 @@ class Explorer:
         self._finish([self._outcome(t, score) for t, score in zip(trials, scores)])
 
     def _outcome(self, trial: _Pending, score) -> Outcome:
-        aear = {name: float(score.aear.get(name, math.nan)) for name in self.manoeuvres}
-        attrs = {"inertia_percent": float(score.inertia_percent),
-                 "aear": {k: (v if math.isfinite(v) else None) for k, v in aear.items()}}
-        values = [aear[name] for name in self.manoeuvres]
-        if not score.ok:
-            reasons = "; ".join(f"{m.manoeuvre}: {m.reason}" for m in score.manoeuvres if not m.ok)
-            return Outcome(trial.trial_id, TrialState.FAIL, None, {**attrs, "failure": reasons or "simulation failed"})
-        if not all(math.isfinite(v) for v in values):
-            return Outcome(trial.trial_id, TrialState.FAIL, None, {**attrs, "failure": f"non-finite AEAR {aear}"})
-        return Outcome(trial.trial_id, TrialState.COMPLETE, values, attrs)
+        record = trial_record(score, self.manoeuvres)
+        return Outcome(trial.trial_id, TrialState.COMPLETE if record.ok else TrialState.FAIL, record.values,
+                       record.user_attrs)
 
     def _finish(self, outcomes: list[Outcome]) -> None:
         """Values, attributes and states of the batch: one transaction, or Optuna's calls without one."""

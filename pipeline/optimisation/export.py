@@ -3,10 +3,13 @@
 ``optimum_table(...)`` builds the table as a dict (the JSON form):
 
     {"study", "manoeuvres": [...], "nes": [{"kn", "Jn_percent", "cn"}, ...],
-     "aear": {manoeuvre: rad/s²·Hz}, "aear_units", "inertia_percent", "inertia_limit_percent",
-     "source": {"trial", "stage", "iteration"}, "predicted_aear": {...} | null,
-     "best_explored_aear": {...}, "surrogate": {"cv_r2", "cv_rmse", "n_train", "iteration", "min_r2",
-     "accepted"} | null, "verify_error": {"n", "rmse", "bias"}, "compromise": str | null}
+     "objective": {"name", "label", "units", ...}, "value": {manoeuvre: the optimised value},
+     "aear": {manoeuvre: the nominal AEAR, rad/s²·Hz}, "aear_units",
+     "robust": {"statistic", "draws", "value", "mean", "std", "p10", "positive_share",
+                "out_of_sample": {"draws", "value", "stderr"}} | null,
+     "inertia_percent", "inertia_limit_percent", "source": {"trial", "stage", "iteration"},
+     "predicted": {...} | null, "best_explored": {...}, "surrogate": {"cv_r2", "cv_rmse", "n_train",
+     "iteration", "min_r2", "accepted"} | null, "verify_error": {"n", "rmse", "bias"}, "compromise": str | null}
 
 kn in N·m/rad³, Jn in % of the gearbox input-shaft inertia J3, cn in
 N·m·s/rad.  ``to_markdown``, ``to_csv`` (one row per NES, the study-level
@@ -20,6 +23,8 @@ import csv
 import io
 import json
 import math
+
+from pipeline.scoring.evaluate import AEAR_UNITS
 
 STAGE = "export"
 FORMATS = ("md", "csv", "json")
@@ -40,19 +45,41 @@ def from_json(text: str) -> dict:
     return json.loads(text)
 
 
+def _robust_lines(table: dict, units: str) -> list[str]:
+    r = table["robust"]
+    check = r["out_of_sample"]
+    lines = [f"- robust objective: {r['statistic']} over {r['draws']} common-random-number members "
+             f"(manufacturing tolerances and excitation, see docs/robustness.md)"]
+    for m in table["manoeuvres"]:
+        oos = check["value"].get(m)
+        err = check["stderr"].get(m)
+        shift = (f", {100 * (oos / r['value'][m] - 1):+.1f} % from in-sample"
+                 if oos is not None and r["value"][m] else "")
+        lines.append(f"- {m}: {r['statistic']} {_fmt(r['value'][m], '.5g')} {units}; mean {_fmt(r['mean'][m], '.5g')}"
+                     f" ± {_fmt(r['std'][m], '.4g')} (std), P10 {_fmt(r['p10'][m], '.5g')}; nominal AEAR "
+                     f"{_fmt(table['aear'][m], '.5g')}; out of sample ({check['draws']} fresh members): "
+                     f"{_fmt(oos, '.5g')} ± {_fmt(err, '.3g')} (standard error){shift}")
+    if check.get("failure"):
+        lines.append(f"- out-of-sample check FAILED: {check['failure']}")
+    return lines
+
+
 def to_markdown(table: dict) -> str:
-    units = table.get("aear_units", "rad/s²·Hz")
+    units = table.get("aear_units", AEAR_UNITS)
+    label = table["objective"]["label"]
     lines = [f"Optimal NES of study {table['study']} (Table 2 form), on {', '.join(table['manoeuvres'])}", "",
              "| NES | kn (N·m/rad³) | Jn (% of J3) | cn (N·m·s/rad) |", "| --- | --- | --- | --- |"]
     for i, nes in enumerate(table["nes"], start=1):
         lines.append(f"| {i} | {nes['kn']:.4g} | {nes['Jn_percent']:.3f} | {nes['cn']:.4g} |")
     lines.append("")
-    for m, v in table["aear"].items():
-        explored = table.get("best_explored_aear", {}).get(m)
-        predicted = (table.get("predicted_aear") or {}).get(m)
+    if table.get("robust"):
+        lines += _robust_lines(table, units)
+    for m, v in table["value"].items():
+        explored = table.get("best_explored", {}).get(m)
+        predicted = (table.get("predicted") or {}).get(m)
         model = "trust-region model" if table["source"].get("stage") == "refine" else "surrogate"
         extra = f"; {model} predicted {_fmt(predicted, '.6g')}" if predicted is not None else ""
-        lines.append(f"- AEAR {m}: {_fmt(v, '.6g')} {units} (best explored {_fmt(explored, '.6g')}{extra})")
+        lines.append(f"- {label} {m}: {_fmt(v, '.6g')} {units} (best explored {_fmt(explored, '.6g')}{extra})")
     lines.append(f"- total NES inertia: {table['inertia_percent']:.3f} % of J3 "
                  f"(limit {table['inertia_limit_percent']:g} %)")
     src = table["source"]
@@ -74,23 +101,36 @@ def to_markdown(table: dict) -> str:
 
 
 def to_csv(table: dict) -> str:
-    aear_columns = [f"aear_{m}" for m in table["manoeuvres"]]
+    """One row per NES; the study-level figures (nominal AEAR and the objective's value per manoeuvre, with a
+    robust objective its out-of-sample value) repeated on each row."""
+    names = table["manoeuvres"]
+    robust = table.get("robust")
+    value_columns = [f"value_{m}" for m in names]
+    robust_columns = [f"{k}_{m}" for k in ("mean", "std", "p10", "out_of_sample", "out_of_sample_stderr")
+                      for m in names] if robust else []
     s = table.get("surrogate") or {}
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
-    writer.writerow([*_CSV_NES, *aear_columns, "inertia_percent", "inertia_limit_percent", "study", "trial",
-                     "stage", "surrogate_cv_r2", "surrogate_cv_rmse"])
+    writer.writerow([*_CSV_NES, *[f"aear_{m}" for m in names], *value_columns, *robust_columns, "objective",
+                     "inertia_percent", "inertia_limit_percent", "study", "trial", "stage", "surrogate_cv_r2",
+                     "surrogate_cv_rmse"])
+    figures = [*[table["aear"][m] for m in names], *[table["value"][m] for m in names]]
+    if robust:
+        check = robust["out_of_sample"]
+        figures += [robust[k][m] for k in ("mean", "std", "p10") for m in names]
+        figures += [check[k][m] for k in ("value", "stderr") for m in names]
     for i, nes in enumerate(table["nes"], start=1):
         writer.writerow([i, repr(nes["kn"]), repr(nes["Jn_percent"]), repr(nes["cn"]),
-                         *[repr(table["aear"][m]) for m in table["manoeuvres"]], repr(table["inertia_percent"]),
-                         repr(table["inertia_limit_percent"]), table["study"], table["source"]["trial"],
-                         table["source"]["stage"], "" if s.get("cv_r2") is None else repr(s["cv_r2"]),
+                         *["" if v is None else repr(v) for v in figures], table["objective"]["name"],
+                         repr(table["inertia_percent"]), repr(table["inertia_limit_percent"]), table["study"],
+                         table["source"]["trial"], table["source"]["stage"],
+                         "" if s.get("cv_r2") is None else repr(s["cv_r2"]),
                          "" if s.get("cv_rmse") is None else repr(s["cv_rmse"])])
     return out.getvalue()
 
 
 def from_csv(text: str) -> dict:
-    """The NES table, AEAR per manoeuvre and inertia of a CSV export."""
+    """The NES table, nominal AEAR and objective value per manoeuvre and inertia of a CSV export."""
     rows = list(csv.DictReader(io.StringIO(text)))
     if not rows:
         raise ValueError("CSV export holds no NES row")
@@ -100,6 +140,8 @@ def from_csv(text: str) -> dict:
             "nes": [{"kn": float(r["kn_N_m_per_rad3"]), "Jn_percent": float(r["Jn_percent_of_J3"]),
                      "cn": float(r["cn_N_m_s_per_rad"])} for r in rows],
             "aear": {m: float(first[f"aear_{m}"]) for m in manoeuvres},
+            "value": {m: float(first[f"value_{m}"]) for m in manoeuvres},
+            "objective": first["objective"],
             "inertia_percent": float(first["inertia_percent"]),
             "inertia_limit_percent": float(first["inertia_limit_percent"]),
             "source": {"trial": int(first["trial"]), "stage": first["stage"]},

@@ -26,8 +26,8 @@ import optuna
 from optuna.distributions import FloatDistribution
 from optuna.trial import TrialState
 
-from pipeline.optimisation.settings import SearchSpace, Stages
-from pipeline.optimisation.space import CONSTRAINT_KEY, DesignSpace
+from pipeline.optimisation.settings import Stages
+from pipeline.optimisation.space import CONSTRAINT_KEY, SearchSpace
 
 STAGE = "genetic"
 MIN_SEPARATION = 0.01  # candidates differ by at least this in some parameter (fraction of its range)
@@ -58,7 +58,7 @@ def non_dominated(values: np.ndarray) -> np.ndarray:
 @dataclass
 class Candidate:
     params: dict[str, float]
-    predicted: list[float]          # surrogate AEAR per manoeuvre
+    predicted: list[float]          # the surrogate's objective value per manoeuvre
     score: float                    # compromise of the prediction
 
 
@@ -76,7 +76,6 @@ class GeneticSearch:
     def __init__(self, space: SearchSpace, predict: Callable[[np.ndarray], np.ndarray], n_objectives: int,
                  settings: Stages, name: str = "genetic", reference: Sequence[float] | None = None):
         self.space = space
-        self.design_space = DesignSpace(space)
         self.predict = predict
         self.n_objectives = n_objectives
         self.settings = settings
@@ -103,7 +102,7 @@ class GeneticSearch:
             X = np.array([[t.params[n] for n in names] for t in trials])
             Y = np.asarray(self.predict(X), dtype=float).reshape(len(X), -1)
             for trial, y in zip(trials, Y):
-                trial.set_constraint(CONSTRAINT_KEY, self.design_space.constraint(trial.params))
+                trial.set_constraint(CONSTRAINT_KEY, self.space.constraint(trial.params))
                 if np.all(np.isfinite(y)):
                     study.tell(trial, y.tolist() if self.n_objectives > 1 else float(y[0]))
                 else:
@@ -117,7 +116,7 @@ class GeneticSearch:
 
     def _candidates(self, X: np.ndarray, Y: np.ndarray, exclude) -> GeneticResult:
         names = self.space.names
-        feasible = self.design_space.feasible(X) & np.all(np.isfinite(Y), axis=1)
+        feasible = self.space.feasible(X) & np.all(np.isfinite(Y), axis=1)
         X, Y = X[feasible], Y[feasible]
         X, unique = np.unique(X, axis=0, return_index=True)
         Y = Y[unique]
@@ -126,7 +125,7 @@ class GeneticSearch:
         # the front first (several manoeuvres), then by the compromise score
         order = np.lexsort((-score, ~front))
         excluded = {tuple(np.round(e, 12)) for e in exclude}
-        unit = self.design_space.to_unit(X)
+        unit = self.space.to_unit(X)
         chosen: list[int] = []
         candidates = []
         for i in order:
@@ -141,8 +140,4 @@ class GeneticSearch:
         return GeneticResult(candidates, int(feasible.size), int(feasible.sum()), int(front.sum()))
 
 
-def params_vector(params: dict, names: Sequence[str]) -> list[float]:
-    return [float(params[n]) for n in names]
-
-
-__all__ = ["Candidate", "GeneticResult", "GeneticSearch", "STAGE", "compromise", "non_dominated", "params_vector"]
+__all__ = ["Candidate", "GeneticResult", "GeneticSearch", "STAGE", "compromise", "non_dominated"]

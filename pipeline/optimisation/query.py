@@ -30,10 +30,17 @@ def column_name(text: str) -> str:
     return re.sub(r"\W", "_", text)
 
 
+def manoeuvre_columns(manoeuvres, prefix: str) -> list[str]:
+    """``prefix`` for one manoeuvre, else ``prefix_<name>`` each."""
+    return [prefix] if len(manoeuvres) == 1 else [f"{prefix}_{column_name(m)}" for m in manoeuvres]
+
+
 def trials_frame(study: optuna.Study, manoeuvres) -> pd.DataFrame:
-    """One row per trial: number, state, parameters, AEAR (per manoeuvre), constraint, inertia, stage, worker."""
+    """One row per trial: number, state, parameters, the objective's value and the nominal AEAR (per
+    manoeuvre), constraint, inertia, stage, worker."""
     manoeuvres = list(manoeuvres)
-    aear_columns = ["aear"] if len(manoeuvres) == 1 else [f"aear_{column_name(m)}" for m in manoeuvres]
+    aear_columns = manoeuvre_columns(manoeuvres, "aear")
+    value_columns = manoeuvre_columns(manoeuvres, "value")
     rows = []
     param_names: list[str] = []
     for t in study.get_trials(deepcopy=False):
@@ -45,6 +52,7 @@ def trials_frame(study: optuna.Study, manoeuvres) -> pd.DataFrame:
         if isinstance(constraint, (list, tuple)):
             constraint = constraint[0] if constraint else None
         row = {"number": t.number, "state": t.state.name, **t.params,
+               **dict(zip(value_columns, t.values if t.values is not None else [math.nan] * len(manoeuvres))),
                **{c: (aear.get(m) if aear.get(m) is not None else math.nan) for c, m in zip(aear_columns, manoeuvres)},
                "inertia_percent": t.user_attrs.get("inertia_percent", math.nan),
                "constraint": constraint if constraint is not None else math.nan,
@@ -52,7 +60,7 @@ def trials_frame(study: optuna.Study, manoeuvres) -> pd.DataFrame:
                "failure": t.user_attrs.get("failure", ""),
                "duration_s": t.duration.total_seconds() if t.duration is not None else math.nan}
         rows.append(row)
-    columns = ["number", "state", *param_names, *aear_columns, "inertia_percent", "constraint", "stage", "worker",
+    columns = ["number", "state", *param_names, *value_columns, *aear_columns, "inertia_percent", "constraint", "stage", "worker",
                "failure", "duration_s"]
     return pd.DataFrame(rows, columns=columns)
 

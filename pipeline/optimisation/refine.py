@@ -7,7 +7,7 @@ at scales the MLP does not resolve.  Each step of this stage simulates
 designs close to the best simulated one instead (``TrustRegion.propose``):
 
 1. the region: a box of half-width ``radius`` around the centre in the
-   normalised space (``DesignSpace.to_unit``: each parameter's range as
+   normalised space (``SearchSpace.to_unit``: each parameter's range as
    [0, 1], log10 for kn and cn), clipped to the search bounds, so that
    designs on a bound are proposed too;
 2. a pool of ``POOL_SIZE`` scrambled Sobol points in it (seeded by the
@@ -46,8 +46,8 @@ from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
 
 from pipeline.optimisation.genetic import Candidate, compromise
-from pipeline.optimisation.settings import SearchSpace, Stages
-from pipeline.optimisation.space import DesignSpace
+from pipeline.optimisation.settings import Stages
+from pipeline.optimisation.space import SearchSpace
 from pipeline.optimisation.surrogate import one_blas_thread
 
 STAGE = "refine"
@@ -86,16 +86,15 @@ class TrustRegion:
 
     def __init__(self, space: SearchSpace, settings: Stages):
         self.space = space
-        self.design_space = DesignSpace(space)
         self.settings = settings
 
     def pool(self, centre: np.ndarray, radius: float, seed: Sequence[int]) -> np.ndarray:
         """Feasible Sobol points (designs, (n, d)) of the box of half-width ``radius`` around ``centre``
         (a design), clipped to the search bounds."""
         sobol = qmc.Sobol(len(self.space.names), scramble=True, seed=np.random.default_rng(list(seed)))
-        c = self.design_space.to_unit(np.asarray(centre, dtype=float)[None])[0]
-        X = self.design_space.from_unit(c + (2 * sobol.random(POOL_SIZE) - 1) * radius)
-        return X[self.design_space.feasible(X)]
+        c = self.space.to_unit(np.asarray(centre, dtype=float)[None])[0]
+        X = self.space.from_unit(c + (2 * sobol.random(POOL_SIZE) - 1) * radius)
+        return X[self.space.feasible(X)]
 
     def propose(self, X: np.ndarray, Y: np.ndarray, centre: int, radius: float, simulated: np.ndarray,
                 reference: Sequence[float], seed: Sequence[int]) -> list[Candidate]:
@@ -109,15 +108,15 @@ class TrustRegion:
         P = self.pool(X[centre], radius, seed)
         if not len(P):
             return []
-        U = self.design_space.to_unit(X)
+        U = self.space.to_unit(X)
         near = np.argsort(np.max(np.abs(U - U[centre]), axis=1), kind="stable")[:s.trust_neighbours]
         models = [local_model(U[near], Y[near, m]) for m in range(Y.shape[1])]
-        Up = self.design_space.to_unit(P)
+        Up = self.space.to_unit(P)
         with one_blas_thread():
             fits = [model.predict(Up, return_std=True) for model in models]
         predicted = np.column_stack([mean for mean, _std in fits])
         score = compromise(predicted + EXPLORATION * np.column_stack([std for _mean, std in fits]), reference)
-        taken = self.design_space.to_unit(np.asarray(simulated, dtype=float).reshape(-1, len(self.space.names)))
+        taken = self.space.to_unit(np.asarray(simulated, dtype=float).reshape(-1, len(self.space.names)))
         separation = SEPARATION * radius
         chosen: list[int] = []
         for i in np.argsort(-score, kind="stable"):

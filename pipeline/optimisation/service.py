@@ -19,8 +19,6 @@ are recorded before they are simulated).
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import warnings
 from pathlib import Path
 
@@ -29,20 +27,18 @@ import optuna
 
 from pipeline.config import ConfigError, Study, load_study
 from pipeline.model.nes import Design
+from pipeline.objectives import Objective, make_objective
 from pipeline.optimisation.explore import STAGE, Explorer, ExploreResult, worker_id
+from pipeline.optimisation.fingerprint import config_fingerprint
 from pipeline.optimisation.samplers import make_sampler
 from pipeline.optimisation import export as export_stage
 from pipeline.optimisation.genetic import Candidate, GeneticSearch, compromise
 from pipeline.optimisation import refine as refine_stage
-from pipeline.optimisation.settings import (Budget, budget_from_study, search_space_from_study,
-                                            stages_from_study)
+from pipeline.optimisation.settings import Budget
 from pipeline.optimisation.surrogate import AEARSurrogate, cross_validate
-from pipeline.optimisation.verify import Verifier, params_key, prediction_error, simulated
+from pipeline.optimisation.verify import Verifier, prediction_error, simulated
 from storage import StorageError, StudyRepository, optuna_storage, redact, resolve_url
 from storage.optuna_storage import GRACE_PERIOD_S, HEARTBEAT_INTERVAL_S
-
-#: Stages after exploration (see README "Optimisation studies").
-LATER_STAGES = ("surrogate", "genetic", "verify", "refine", "export")
 
 
 class Reporter:
@@ -58,37 +54,6 @@ class Reporter:
         pass
 
 
-def _canonical(value):
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {f.name: _canonical(getattr(value, f.name)) for f in dataclasses.fields(value)}
-    if isinstance(value, np.ndarray):
-        return {"sha256": hashlib.sha256(np.ascontiguousarray(value).tobytes()).hexdigest(), "shape": value.shape}
-    if isinstance(value, dict):
-        return {str(k): _canonical(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_canonical(v) for v in value]
-    if isinstance(value, Path):
-        return str(value)
-    if isinstance(value, float):
-        return repr(value)
-    return value
-
-
-def config_fingerprint(study: Study) -> str:
-    """SHA-256 of what the study's results depend on: drivetrains and manoeuvres as resolved (the files
-    they name included), [solver], [scoring], [search], [stages].  Not [study] (name, description, default design)
-    nor [budget], which may change between launches (e.g. to extend a study)."""
-    content = {
-        "manoeuvres": [{"manoeuvre": _canonical(s.manoeuvre), "drivetrain": _canonical(s.drivetrain)}
-                       for s in study.manoeuvres],
-        "solver": _canonical(study.solver), "scoring": _canonical(study.scoring),
-        "search": _canonical(study.raw.get("search")),
-    }
-    if "stages" in study.raw:  # (absent: the fingerprint of a study from before [stages] existed)
-        content["stages"] = _canonical(study.raw.get("stages"))
-    return hashlib.sha256(json.dumps(content, sort_keys=True, default=str).encode()).hexdigest()
-
-
 class OptimisationStudy:
     """One study in one storage: config, repository (project tables) and the Optuna exploration study."""
 
@@ -96,18 +61,33 @@ class OptimisationStudy:
                  budget: Budget, worker: str):
         self.config, self.name, self.url = config, name, url
         self.repository, self.optuna_study, self.budget, self.worker = repository, optuna_study, budget, worker
-        self.space = search_space_from_study(config)
-        self.stages = stages_from_study(config)
-        self.manoeuvres = [s.manoeuvre.name for s in config.manoeuvres]
+        self.space = config.search_space()
+        self.stages = config.stages
+        self.manoeuvres = list(config.manoeuvre_names)
+        self._objective: Objective | None = None
+
+    def objective(self, evaluator=None) -> Objective:
+        """The study's objective ([robustness]) around ``evaluator`` (default: pipeline.scoring.Evaluator,
+        built once); an Objective is used as it is."""
+        if isinstance(evaluator, Objective):
+            objective = evaluator
+        elif evaluator is not None:
+            objective = make_objective(self.config, evaluator)
+        else:
+            self._objective = self._objective or make_objective(self.config)
+            objective = self._objective
+        if list(objective.manoeuvres) != self.manoeuvres:
+            raise ValueError(f"study {self.name!r}: the objective scores {list(objective.manoeuvres)}, the study "
+                             f"has the manoeuvres {self.manoeuvres}")
+        return objective
 
     @classmethod
     def launch(cls, config_path, url: str | None = None, name: str | None = None, n_trials: int | None = None,
                heartbeat_interval_s: int = HEARTBEAT_INTERVAL_S, grace_period_s: int = GRACE_PERIOD_S
                ) -> "OptimisationStudy":
         config = load_study(config_path)
-        search_space_from_study(config)  # strict parsing before anything is stored
-        stages_from_study(config)
-        budget = budget_from_study(config, n_trials)
+        config.search_space()  # a study to optimise needs [search]: said before anything is stored
+        budget = config.budget.with_trials(n_trials)
         name = name or config.name
         url = resolve_url(url)
         repository = StudyRepository(url)
@@ -123,13 +103,13 @@ class OptimisationStudy:
         repository = StudyRepository(url)
         config = launch_config(repository.study(name))
         stage = repository.stage(name, STAGE)
-        budget = budget_from_study(config, (stage.payload.get("n_trials") if stage else None))
+        budget = config.budget.with_trials(stage.payload.get("n_trials") if stage else None)
         return cls._open(config, name, url, repository, budget, heartbeat_interval_s, grace_period_s, create=False)
 
     @classmethod
     def _open(cls, config, name, url, repository, budget, heartbeat_interval_s, grace_period_s, create):
         storage = optuna_storage(url, heartbeat_interval_s, grace_period_s)
-        space = search_space_from_study(config)
+        space = config.search_space()
         worker = worker_id()
         sampler = make_sampler(budget.sampler, [p.name for p in space.parameters], budget.seed, worker)
         directions = ["maximize"] * len(config.manoeuvres)
@@ -147,12 +127,8 @@ class OptimisationStudy:
         return cls(config, name, url, repository, study, budget, worker)
 
     def explorer(self, evaluator=None) -> Explorer:
-        """The Explore stage's worker; ``evaluator`` defaults to pipeline.scoring.Evaluator(config)."""
-        if evaluator is None:
-            from pipeline.scoring import Evaluator
-            evaluator = Evaluator(self.config)
-        return Explorer(self.optuna_study, self.space, self.budget, evaluator,
-                        [s.manoeuvre.name for s in self.config.manoeuvres], self.worker)
+        """The Explore stage's worker, on the study's objective (see ``objective``)."""
+        return Explorer(self.optuna_study, self.space, self.budget, self.objective(evaluator), self.worker)
 
     def explore(self, evaluator=None, progress=None, wait_for_others: bool = True) -> ExploreResult:
         """Run (or resume, or help) the Explore stage until its budget is met; records its progress."""
@@ -179,10 +155,8 @@ class OptimisationStudy:
             stored = self.repository.export(self.name, "json")
             if stored is not None:
                 return export_stage.from_json(stored.content)
-        if evaluator is None:
-            from pipeline.scoring import Evaluator
-            evaluator = Evaluator(self.config)
-        self._explore_to_target(evaluator, reporter)
+        objective = self.objective(evaluator)
+        self._explore_to_target(objective, reporter)
         if explore_only:
             return None
         last = refine_stage.STAGE if self.stages.refine_steps else "verify"  # records the iteration's stop
@@ -194,30 +168,30 @@ class OptimisationStudy:
                     break
                 iteration += 1
                 continue
-            model, quality = self._surrogate(iteration, evaluator, reporter)
+            model, quality = self._surrogate(iteration, objective, reporter)
             candidates = self._genetic(iteration, model, reporter)
-            outcome = self._verify(iteration, candidates, evaluator, reporter)
+            outcome = self._verify(iteration, candidates, objective, reporter)
             if self.stages.refine_steps:
-                outcome = self._refine(iteration, outcome["best_before"], evaluator, reporter)
+                outcome = self._refine(iteration, outcome["best_before"], objective, reporter)
             if outcome["stop"]:
                 break
             iteration += 1
-        return self.export()
+        return self.export(objective, reporter)
 
-    def _explore_to_target(self, evaluator, reporter: Reporter) -> None:
+    def _explore_to_target(self, objective: Objective, reporter: Reporter) -> None:
         """The Explore stage up to its recorded target (an extension may have raised it), if not met."""
         stage = self.repository.stage(self.name, STAGE)
         target = max(self.budget.n_trials, int((stage.payload.get("n_trials") if stage else 0) or 0))
         if stage is not None and stage.state == "done" and target == stage.payload.get("n_trials"):
             return
         self.budget = dataclasses.replace(self.budget, n_trials=target)
-        self.explore(evaluator, progress=lambda counts: reporter.explore(counts, target))
+        self.explore(objective, progress=lambda counts: reporter.explore(counts, target))
 
     def _training_data(self):
         trials = [t for t in self.optuna_study.get_trials(deepcopy=False)
                   if t.state.name == "COMPLETE" and all(n in t.params for n in self.space.names)]
-        X = np.array([params_key(t.params, self.space.names) for t in trials], dtype=float)
-        Y = np.array([[t.user_attrs["aear"][m] for m in self.manoeuvres] for t in trials], dtype=float)
+        X = np.array([self.space.key(t.params) for t in trials], dtype=float).reshape(len(trials), -1)
+        Y = np.array([t.values for t in trials], dtype=float).reshape(len(trials), -1)
         ok = np.all(np.isfinite(Y), axis=1)
         return X[ok], Y[ok], [t for t, k in zip(trials, ok) if k]
 
@@ -225,7 +199,7 @@ class OptimisationStudy:
         return AEARSurrogate([p.log for p in self.space.parameters], self.stages.hidden_layers,
                              random_state=self.stages.seed)
 
-    def _surrogate(self, iteration: int, evaluator, reporter: Reporter):
+    def _surrogate(self, iteration: int, objective: Objective, reporter: Reporter):
         """Fit (or load) the iteration's surrogate; below the bar, explore more (up to max_extensions)."""
         stage = self.repository.stage(self.name, "surrogate", iteration)
         stored = self.repository.surrogate(self.name, iteration)
@@ -253,7 +227,7 @@ class OptimisationStudy:
             payload = {"n_train": len(X), "cv_r2": cv.r2, "cv_rmse": cv.rmse, "min_r2": s.surrogate_min_r2,
                        "accepted": accepted}
             if not accepted and extensions < s.max_extensions:
-                counts = self.explorer(evaluator).counts()
+                counts = self.explorer(objective).counts()
                 target = counts.done + s.extra_exploration_trials
                 mine = int((stage.payload.get("extensions", 0) if stage else 0) or 0) + 1
                 stage = self.repository.set_stage(self.name, "surrogate", "running",
@@ -262,7 +236,7 @@ class OptimisationStudy:
                               f"{s.surrogate_min_r2:g}: exploring {s.extra_exploration_trials} more trials "
                               f"(extension {extensions + 1} of {s.max_extensions})")
                 self.budget = dataclasses.replace(self.budget, n_trials=target)
-                self.explore(evaluator, progress=lambda c: reporter.explore(c, target))
+                self.explore(objective, progress=lambda c: reporter.explore(c, target))
                 continue
             if not accepted:
                 reporter.note(f"surrogate iteration {iteration}: cross-validated R² {cv.r2:.3f} still below "
@@ -287,7 +261,7 @@ class OptimisationStudy:
         reference = self._reference()
         order = np.argsort(-compromise(Y, reference))
         seeds = [trials[i].params for i in order[:max(s.population_size // 4, 1)]]
-        exclude = [params_key(t.params, self.space.names) for t in self.optuna_study.get_trials(deepcopy=False)
+        exclude = [self.space.key(t.params) for t in self.optuna_study.get_trials(deepcopy=False)
                    if simulated(t) and t.params]
 
         def predict(X):
@@ -308,7 +282,7 @@ class OptimisationStudy:
         complete = [t for t in trials if t.state.name == "COMPLETE"]
         if not complete:
             return -np.inf
-        Y = np.array([[t.user_attrs["aear"][m] for m in self.manoeuvres] for t in complete], dtype=float)
+        Y = np.array([t.values for t in complete], dtype=float)
         return float(np.max(compromise(Y, self._reference())))
 
     def _best_split(self, numbers: set[int]) -> tuple[float, float]:
@@ -330,7 +304,7 @@ class OptimisationStudy:
                   else "")
         return stop, reason, improvement
 
-    def _verify(self, iteration: int, candidates: list[Candidate], evaluator, reporter: Reporter) -> dict:
+    def _verify(self, iteration: int, candidates: list[Candidate], objective: Objective, reporter: Reporter) -> dict:
         stage = self.repository.stage(self.name, "verify", iteration)
         if stage is not None and stage.state == "done":
             return stage.payload
@@ -339,7 +313,7 @@ class OptimisationStudy:
                                                         and t.user_attrs.get("iteration") == iteration)])
         self.repository.set_stage(self.name, "verify", "running",
                                   {"best_before": before, "n_candidates": len(candidates)}, iteration)
-        verifier = Verifier(self.optuna_study, self.space, evaluator, self.manoeuvres, self.worker)
+        verifier = Verifier(self.optuna_study, self.space, objective, self.worker)
         result = verifier.run(candidates, iteration, lambda k, n: reporter.step("verify", iteration, k, n),
                               batch_size=self.budget.batch_size)
         after = self._best(self.optuna_study.get_trials(deepcopy=False))
@@ -358,7 +332,7 @@ class OptimisationStudy:
                       + (f"; stopping: {reason}" if stop else ""))
         return payload
 
-    def _refine(self, iteration: int, iteration_before: float, evaluator, reporter: Reporter) -> dict:
+    def _refine(self, iteration: int, iteration_before: float, objective: Objective, reporter: Reporter) -> dict:
         """Trust-region steps around the best simulated design (see refine.py), then the loop's stop rule
         over the whole iteration (``iteration_before``: the best before its verify).  Resumable by step: a
         step's designs are recorded in the stage's payload before they are simulated, and a step recorded
@@ -369,7 +343,7 @@ class OptimisationStudy:
             return stage.payload
         steps = list(stage.payload.get("steps", [])) if stage is not None else []
         region = refine_stage.TrustRegion(self.space, s)
-        verifier = Verifier(self.optuna_study, self.space, evaluator, self.manoeuvres, self.worker, stage=name)
+        verifier = Verifier(self.optuna_study, self.space, objective, self.worker, stage=name)
         radius = s.trust_radius
         for k in range(s.refine_steps):
             if radius < s.trust_min_radius:  # the region has collapsed: start again around the best design
@@ -412,40 +386,52 @@ class OptimisationStudy:
         X, Y, trials = self._training_data()
         reference = Y.max(axis=0)
         centre = int(np.argmax(compromise(Y, reference)))
-        simulated_x = [params_key(t.params, self.space.names) for t in self.optuna_study.get_trials(deepcopy=False)
+        simulated_x = [self.space.key(t.params) for t in self.optuna_study.get_trials(deepcopy=False)
                        if simulated(t) and t.params]
         candidates = region.propose(X, Y, centre, radius, np.array(simulated_x), reference,
                                     seed=(self.stages.seed, iteration, k))
         return {"radius": radius, "centre": trials[centre].number,
                 "candidates": [{"params": c.params, "predicted": c.predicted, "score": c.score} for c in candidates]}
 
-    def optimum_table(self) -> dict:
-        """The optimum (best simulated design by the study's score) as the Table 2 dict (see export.py)."""
+    def optimum_table(self, objective: Objective | None = None) -> dict:
+        """The optimum (best simulated design by the study's objective) as the Table 2 dict (see export.py);
+        with a robust objective, its ensemble figures and their out-of-sample check (``objective.check``:
+        fresh members, simulated here)."""
+        objective = objective or self.objective()
         trials = self.optuna_study.get_trials(deepcopy=False)
-        X, Y, complete = self._training_data()
+        _X, Y, complete = self._training_data()
         if not complete:
             raise ValueError(f"study {self.name!r} has no completed trial to export")
-        reference = Y.max(axis=0)
-        best = complete[int(np.argmax(compromise(Y, reference)))]
+        best_index = int(np.argmax(compromise(Y, Y.max(axis=0))))
+        best = complete[best_index]
         params = best.params
         n = range(1, self.space.n_nes + 1)
-        explored = [t for t in complete if t.user_attrs.get("stage") == "explore"]
+        explored = [k for k, t in enumerate(complete) if t.user_attrs.get("stage") == "explore"]
         surrogate = self.repository.surrogate(self.name)
         verify = [t for t in trials if t.user_attrs.get("stage") == "verify"]
+        robust = None
+        check = objective.check(self.space.design(params, name=f"{self.name} optimum"))
+        if check is not None:
+            stats = best.user_attrs["robust"]
+            robust = {"statistic": objective.label, **{k: stats[k] for k in ("mean", "std", "p10", "positive_share")},
+                      **{k: v for k, v in objective.describe().items() if k in ("draws", "quantile", "seed")},
+                      "value": dict(zip(self.manoeuvres, map(float, Y[best_index]))), "out_of_sample": check}
         return {
             "study": self.name, "manoeuvres": list(self.manoeuvres),
             "nes": [{"kn": params[f"kn{i}"], "Jn_percent": params[f"Jn{i}_percent"], "cn": params[f"cn{i}"]}
                     for i in n],
+            "objective": objective.describe(),
+            "value": dict(zip(self.manoeuvres, map(float, Y[best_index]))),
             "aear": {m: best.user_attrs["aear"][m] for m in self.manoeuvres},
-            "aear_units": "rad/s²·Hz",
+            "aear_units": objective.units,
+            "robust": robust,
             "inertia_percent": best.user_attrs.get("inertia_percent",
                                                    sum(params[f"Jn{i}_percent"] for i in n)),
             "inertia_limit_percent": self.space.inertia_limit_percent,
             "source": {"trial": best.number, "stage": best.user_attrs.get("stage", "explore"),
                        "iteration": best.user_attrs.get("iteration")},
-            "predicted_aear": best.user_attrs.get("predicted_aear"),
-            "best_explored_aear": {m: max(t.user_attrs["aear"][m] for t in explored) for m in self.manoeuvres}
-            if explored else {},
+            "predicted": best.user_attrs.get("predicted"),
+            "best_explored": dict(zip(self.manoeuvres, map(float, Y[explored].max(axis=0)))) if explored else {},
             "surrogate": None if surrogate is None else {
                 "cv_r2": surrogate.cv_r2, "cv_rmse": surrogate.cv_rmse, "n_train": surrogate.n_train,
                 "iteration": surrogate.iteration, "min_r2": self.stages.surrogate_min_r2,
@@ -455,17 +441,18 @@ class OptimisationStudy:
             "compromise": export_stage.COMPROMISE if len(self.manoeuvres) > 1 else None,
         }
 
-    def export(self) -> dict:
+    def export(self, objective: Objective | None = None, reporter: Reporter | None = None) -> dict:
         """Build the optimum table, store it in every format (nes_export) and record the export stage."""
         self.repository.set_stage(self.name, export_stage.STAGE, "running")
-        table = self.optimum_table()
+        objective = objective or self.objective()
+        if objective.name != "nominal" and reporter is not None:
+            reporter.note(f"export: checking the optimum out of sample ({self.config.robustness.check_draws} fresh "
+                          f"members per manoeuvre) ...")
+        table = self.optimum_table(objective)
         for fmt, render in export_stage.RENDER.items():
             self.repository.save_export(self.name, fmt, render(table))
         self.repository.set_stage(self.name, export_stage.STAGE, "done", {"trial": table["source"]["trial"]})
         return table
-
-
-
 
 
 def launch_config(info) -> Study:
@@ -517,5 +504,7 @@ def manoeuvre_names(info) -> list[str]:
 
     raw = tomllib.loads(info.config_text)
     return [str(m.get("name")) for m in raw.get("manoeuvre", [])]
-__all__ = ["LATER_STAGES", "OptimisationStudy", "Reporter", "config_fingerprint", "exported_optimum",
+
+
+__all__ = ["OptimisationStudy", "Reporter", "config_fingerprint", "exported_optimum",
            "launch_config", "manoeuvre_names", "open_existing"]

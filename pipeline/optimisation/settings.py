@@ -1,4 +1,4 @@
-"""[search] and [budget]: the exploration's design space and budget, validated strictly.
+"""[search], [budget] and [stages]: the optimisation's sections of a study, validated strictly.
 
 [search] gives, per NES i (the paper's symbols), ``kn{i} = [lo, hi]``
 (N·m/rad³, sampled on a log scale), ``Jn{i}_percent = [lo, hi]`` (% of J3,
@@ -6,57 +6,29 @@ linear) and ``cn{i} = [lo, hi]`` (N·m·s/rad, log).  The total inertia limit is
 [scoring] inertia_limit_percent (the paper's 15 %).
 
 [budget] (may change between launches of a study: it is not part of the
-study's fingerprint): ``n_trials`` (exploration simulations), ``batch_size``
+study's fingerprint): ``n_trials`` (exploration trials), ``batch_size``
 (designs per simulator call), ``sampler`` ("qmc", "random" or "tpe") and
 ``seed``.
 
 [stages] (part of the fingerprint, like [search]): the surrogate → genetic
 search → verify → refine loop after exploration, every key optional
 (``Stages``).
+
+The parsers are registered with ``pipeline.config``'s study loader.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
-from pipeline.config import ConfigError, Study, _check_keys, _number
+from pipeline.optimisation.space import SYMBOLS, ParameterRange, SearchSpace, parameter_name
+from pipeline.validation import ConfigError, check_keys, number, pair, table_of, text, whole_number
 
 SAMPLERS = ("qmc", "random", "tpe")
 _KEY = re.compile(r"^(kn|Jn|cn)(\d+)(_percent)?$")
-#: parameter symbol -> (unit, log scale)
-SYMBOLS = {"kn": ("N·m/rad³", True), "Jn": ("% of J3", False), "cn": ("N·m·s/rad", True)}
-
-
-@dataclass(frozen=True)
-class ParameterRange:
-    """One searched parameter: Optuna name (kn1, Jn1_percent, cn1, ...), bounds, log scale, unit."""
-
-    name: str
-    low: float
-    high: float
-    log: bool
-    unit: str
-
-
-@dataclass(frozen=True)
-class SearchSpace:
-    """The exploration's design space: n NESs, three parameters each, and the total-inertia limit (% of J3)."""
-
-    n_nes: int
-    parameters: tuple[ParameterRange, ...]
-    inertia_limit_percent: float
-
-    def parameter(self, name: str) -> ParameterRange:
-        for p in self.parameters:
-            if p.name == name:
-                return p
-        raise KeyError(name)
-
-    @property
-    def names(self) -> tuple[str, ...]:
-        return tuple(p.name for p in self.parameters)
 
 
 @dataclass(frozen=True)
@@ -65,6 +37,14 @@ class Budget:
     batch_size: int = 64
     sampler: str = "qmc"
     seed: int = 0
+
+    def with_trials(self, n_trials: int | None) -> "Budget":
+        """This budget with another exploration size (``--n-trials``); None keeps it."""
+        if n_trials is None:
+            return self
+        if n_trials < 1:
+            raise ConfigError(f"--n-trials must be a positive whole number, got {n_trials}")
+        return dataclasses.replace(self, n_trials=int(n_trials))
 
 
 @dataclass(frozen=True)
@@ -98,29 +78,15 @@ _STAGE_FLOATS = {"surrogate_min_r2": (-math.inf, 1.0, False), "min_improvement":
                  "trust_radius": (0.0, 1.0, True), "trust_min_radius": (0.0, 1.0, True)}
 
 
-def _section(study: Study, name: str, settings) -> tuple[dict, str]:
-    """The optional ``[name]`` table of a study (empty if absent), its keys checked against ``settings``' fields."""
-    where = f"{study.path} [{name}]"
-    table = study.raw.get(name, {})
-    if not isinstance(table, dict):
-        raise ConfigError(f"{where}: must be a table")
-    _check_keys(table, tuple(settings.__dataclass_fields__), where)
-    return table, where
-
-
-def stages_from_study(study: Study) -> Stages:
+def stages_from_table(table, where: str) -> Stages:
     """[stages] (every key optional), validated strictly."""
-    table, where = _section(study, "stages", Stages)
-    values: dict = {}
-    for key, minimum in _STAGE_INTS.items():
-        if key in table:
-            value = _number(table, key, where)
-            if not value.is_integer() or value < minimum:
-                raise ConfigError(f"{where}: key {key!r} must be a whole number >= {minimum}, got {table[key]!r}")
-            values[key] = int(value)
+    table = table_of(table, where)
+    check_keys(table, [f.name for f in fields(Stages)], where)
+    values: dict = {key: whole_number(table, key, where, minimum) for key, minimum in _STAGE_INTS.items()
+                    if key in table}
     for key, (low, high, open_low) in _STAGE_FLOATS.items():
         if key in table:
-            value = _number(table, key, where)
+            value = number(table, key, where)
             if not (low < value <= high if open_low else low <= value <= high):
                 interval = f"{'(' if open_low else '['}{low:g}, {high:g}]"
                 raise ConfigError(f"{where}: key {key!r} must be in {interval}, got {table[key]!r}")
@@ -138,19 +104,9 @@ def stages_from_study(study: Study) -> Stages:
     return Stages(**values)
 
 
-def parameter_name(symbol: str, i: int) -> str:
-    """Optuna parameter name of NES i's symbol: kn1, Jn1_percent, cn1."""
-    return f"Jn{i}_percent" if symbol == "Jn" else f"{symbol}{i}"
-
-
-def search_space_from_study(study: Study) -> SearchSpace:
-    where = f"{study.path} [search]"
-    table = study.raw.get("search")
-    if table is None:
-        raise ConfigError(f"{study.path}: missing [search] table (the exploration's design space: kn1 = [lo, hi], "
-                          f"Jn1_percent, cn1, ... per NES)")
-    if not isinstance(table, dict):
-        raise ConfigError(f"{where}: must be a table")
+def search_from_table(table, where: str, inertia_limit_percent: float) -> SearchSpace:
+    """[search]: kn<i>, Jn<i>_percent, cn<i> = [lo, hi] for every NES i, validated strictly."""
+    table = table_of(table, where)
     indices: set[int] = set()
     for key in table:
         match = _KEY.match(key)
@@ -161,49 +117,32 @@ def search_space_from_study(study: Study) -> SearchSpace:
         raise ConfigError(f"{where}: no parameter given (expected kn1, Jn1_percent, cn1, ...)")
     n_nes = max(indices)
     required = [parameter_name(s, i) for i in range(1, n_nes + 1) for s in SYMBOLS]
-    _check_keys(table, required, where, required)
-    limit = study.scoring.inertia_limit_percent
+    check_keys(table, required, where, required)
     parameters = []
     for name in required:
-        symbol = _KEY.match(name)[1]
-        unit, log = SYMBOLS[symbol]
-        bounds = table[name]
-        if not isinstance(bounds, list) or len(bounds) != 2:
-            raise ConfigError(f"{where}: key {name!r} must be [lo, hi] in {unit}, got {bounds!r}")
-        low, high = (_number({name: b}, name, where) for b in bounds)
-        if not (math.isfinite(low) and math.isfinite(high) and 0 < low < high):
-            raise ConfigError(f"{where}: key {name!r} must be [lo, hi] with 0 < lo < hi ({unit}), got {bounds!r}")
+        unit, log = SYMBOLS[_KEY.match(name)[1]]
+        low, high = pair(table, name, where, f"in {unit}")
+        if not 0 < low < high:
+            raise ConfigError(f"{where}: key {name!r} must be [lo, hi] with 0 < lo < hi ({unit}), "
+                              f"got {table[name]!r}")
         parameters.append(ParameterRange(name, low, high, log, unit))
-    space = SearchSpace(n_nes, tuple(parameters), limit)
+    space = SearchSpace(n_nes, tuple(parameters), inertia_limit_percent)
     lows = sum(space.parameter(parameter_name("Jn", i)).low for i in range(1, n_nes + 1))
-    if lows >= limit:
+    if lows >= inertia_limit_percent:
         raise ConfigError(f"{where}: the lower bounds of Jn<i>_percent sum to {lows:g} %, not below the "
-                          f"inertia limit ({limit:g} % of J3, [scoring] inertia_limit_percent)")
+                          f"inertia limit ({inertia_limit_percent:g} % of J3, [scoring] inertia_limit_percent)")
     return space
 
 
-def budget_from_study(study: Study, n_trials: int | None = None) -> Budget:
-    """[budget] (every key optional); ``n_trials`` overrides the table's (``--n-trials``)."""
-    table, where = _section(study, "budget", Budget)
-    values: dict = {}
-    for key in ("n_trials", "batch_size", "seed"):
-        if key in table:
-            value = _number(table, key, where)
-            if not value.is_integer() or value < (0 if key == "seed" else 1):
-                kind = "a non-negative" if key == "seed" else "a positive"
-                raise ConfigError(f"{where}: key {key!r} must be {kind} whole number, got {table[key]!r}")
-            values[key] = int(value)
+def budget_from_table(table, where: str) -> Budget:
+    """[budget] (every key optional), validated strictly."""
+    table = table_of(table, where)
+    check_keys(table, [f.name for f in fields(Budget)], where)
+    values: dict = {key: whole_number(table, key, where, 0 if key == "seed" else 1)
+                    for key in ("n_trials", "batch_size", "seed") if key in table}
     if "sampler" in table:
-        if table["sampler"] not in SAMPLERS:
-            raise ConfigError(f"{where}: key 'sampler' must be one of {', '.join(map(repr, SAMPLERS))}, "
-                              f"got {table['sampler']!r}")
-        values["sampler"] = table["sampler"]
-    if n_trials is not None:
-        if n_trials < 1:
-            raise ConfigError(f"--n-trials must be a positive whole number, got {n_trials}")
-        values["n_trials"] = int(n_trials)
+        values["sampler"] = text(table, "sampler", where, SAMPLERS)
     return Budget(**values)
 
 
-__all__ = ["Budget", "ParameterRange", "SAMPLERS", "SearchSpace", "Stages", "stages_from_study", "budget_from_study", "parameter_name",
-           "search_space_from_study"]
+__all__ = ["Budget", "SAMPLERS", "Stages", "budget_from_table", "search_from_table", "stages_from_table"]

@@ -1,6 +1,6 @@
-"""Designs from Optuna trials: the paper's parameters, with the total-inertia limit built in.
+"""The design space of a study ([search]): the paper's parameters per NES, with the total-inertia limit built in.
 
-``DesignSpace.suggest(trial)`` suggests, per NES i, kn_i and cn_i (log
+``SearchSpace.suggest(trial)`` suggests, per NES i, kn_i and cn_i (log
 scale) and Jn_i_percent with its upper bound lowered so that the NESs'
 total can never exceed the limit: Jn_i ≤ L − Σ_{j<i} Jn_j − Σ_{j>i} lo_j.
 Any sampler therefore stays feasible; the constraint Σ Jn − L ≤ 0 is also
@@ -15,55 +15,91 @@ trust region of the Refine stage.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Mapping
 
 import numpy as np
 
 from pipeline.model.nes import Design
-from pipeline.optimisation.settings import SearchSpace, parameter_name
 
 CONSTRAINT_KEY = "inertia"  # Optuna constraint: Σ Jn_percent − limit (feasible ≤ 0)
+#: parameter symbol -> (unit, log scale)
+SYMBOLS = {"kn": ("N·m/rad³", True), "Jn": ("% of J3", False), "cn": ("N·m·s/rad", True)}
 
 
-class DesignSpace:
-    """Suggests NES designs in a SearchSpace and rebuilds them from trial parameters."""
+def parameter_name(symbol: str, i: int) -> str:
+    """Optuna parameter name of NES i's symbol: kn1, Jn1_percent, cn1."""
+    return f"Jn{i}_percent" if symbol == "Jn" else f"{symbol}{i}"
 
-    def __init__(self, space: SearchSpace):
-        self.space = space
+
+@dataclass(frozen=True)
+class ParameterRange:
+    """One searched parameter: Optuna name (kn1, Jn1_percent, cn1, ...), bounds, log scale, unit."""
+
+    name: str
+    low: float
+    high: float
+    log: bool
+    unit: str
+
+
+@dataclass(frozen=True)
+class SearchSpace:
+    """n NESs, three parameters each (kn N·m/rad³, Jn % of J3, cn N·m·s/rad), and the total-inertia limit
+    (% of J3)."""
+
+    n_nes: int
+    parameters: tuple[ParameterRange, ...]
+    inertia_limit_percent: float
+
+    def parameter(self, name: str) -> ParameterRange:
+        for p in self.parameters:
+            if p.name == name:
+                return p
+        raise KeyError(name)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(p.name for p in self.parameters)
 
     def jn_high(self, i: int, previous_total: float) -> float:
         """Upper bound of Jn_i given the Jn of the NESs before it (all % of J3)."""
-        later_lows = sum(self.space.parameter(parameter_name("Jn", j)).low for j in range(i + 1, self.space.n_nes + 1))
-        return min(self.space.parameter(parameter_name("Jn", i)).high,
-                   self.space.inertia_limit_percent - previous_total - later_lows)
+        later_lows = sum(self.parameter(parameter_name("Jn", j)).low for j in range(i + 1, self.n_nes + 1))
+        return min(self.parameter(parameter_name("Jn", i)).high,
+                   self.inertia_limit_percent - previous_total - later_lows)
 
     def suggest(self, trial) -> dict[str, float]:
-        """Suggest every parameter on an Optuna trial; returns the parameters (Optuna names)."""
+        """Suggest every parameter on an Optuna trial (or anything with its ``suggest_float``); returns the
+        parameters (Optuna names)."""
         params: dict[str, float] = {}
         total = 0.0
-        for i in range(1, self.space.n_nes + 1):
-            for symbol in ("kn", "Jn", "cn"):
-                p = self.space.parameter(parameter_name(symbol, i))
+        for i in range(1, self.n_nes + 1):
+            for symbol in SYMBOLS:
+                p = self.parameter(parameter_name(symbol, i))
                 high = self.jn_high(i, total) if symbol == "Jn" else p.high
                 params[p.name] = trial.suggest_float(p.name, p.low, max(high, p.low), log=p.log)
             total += params[parameter_name("Jn", i)]
         return params
 
     def design(self, params: Mapping[str, float], name: str = "design") -> Design:
-        n = range(1, self.space.n_nes + 1)
+        n = range(1, self.n_nes + 1)
         return Design.from_arrays([params[parameter_name("kn", i)] for i in n],
                                   [params[parameter_name("Jn", i)] for i in n],
                                   [params[parameter_name("cn", i)] for i in n], name)
 
+    def key(self, params: Mapping[str, float]) -> tuple[float, ...]:
+        """The parameters as a tuple in the space's order (a design's identity among trials)."""
+        return tuple(float(params[n]) for n in self.names)
+
     def constraint(self, params: Mapping[str, float]) -> float:
         """Σ Jn_percent − limit: feasible when ≤ 0."""
-        total = sum(params[parameter_name("Jn", i)] for i in range(1, self.space.n_nes + 1))
-        return total - self.space.inertia_limit_percent
+        total = sum(params[parameter_name("Jn", i)] for i in range(1, self.n_nes + 1))
+        return total - self.inertia_limit_percent
 
     def _scale(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        log = np.array([p.log for p in self.space.parameters])
-        low = np.array([np.log10(p.low) if p.log else p.low for p in self.space.parameters])
-        high = np.array([np.log10(p.high) if p.log else p.high for p in self.space.parameters])
+        log = np.array([p.log for p in self.parameters])
+        low = np.array([np.log10(p.low) if p.log else p.low for p in self.parameters])
+        high = np.array([np.log10(p.high) if p.log else p.high for p in self.parameters])
         return log, low, high
 
     def to_unit(self, X) -> np.ndarray:
@@ -76,13 +112,13 @@ class DesignSpace:
         """Points of the unit cube (clipped to it) → designs (n, d) in parameter order, inside the bounds."""
         log, low, high = self._scale()
         V = low + np.clip(np.asarray(U, dtype=float), 0.0, 1.0) * (high - low)
-        return np.clip(np.where(log, 10.0 ** V, V), [p.low for p in self.space.parameters],
-                       [p.high for p in self.space.parameters])
+        return np.clip(np.where(log, 10.0 ** V, V), [p.low for p in self.parameters],
+                       [p.high for p in self.parameters])
 
     def feasible(self, X) -> np.ndarray:
         """Mask of the designs (n, d) in parameter order within the total-inertia limit."""
-        columns = [self.space.names.index(parameter_name("Jn", i)) for i in range(1, self.space.n_nes + 1)]
-        return np.asarray(X, dtype=float)[:, columns].sum(axis=1) <= self.space.inertia_limit_percent
+        columns = [self.names.index(parameter_name("Jn", i)) for i in range(1, self.n_nes + 1)]
+        return np.asarray(X, dtype=float)[:, columns].sum(axis=1) <= self.inertia_limit_percent
 
 
-__all__ = ["CONSTRAINT_KEY", "DesignSpace"]
+__all__ = ["CONSTRAINT_KEY", "ParameterRange", "SYMBOLS", "SearchSpace", "parameter_name"]

@@ -1,18 +1,19 @@
 """A space-filling sweep of a study's [search] space, straight to CSV (``nes sweep``): the paper's DoE.
 
 Row i is point i of the scrambled Sobol sequence of ``IndexedSampler`` (seed
-[budget] seed unless given), mapped onto the space by ``DesignSpace`` — so it
+[budget] seed unless given), mapped onto the space by ``SearchSpace.suggest`` — so it
 is exactly the design that exploration trial i gets, and the total-inertia
-limit holds by construction.  Designs go through ONE evaluator
-(``pipeline.scoring.Evaluator``, or anything with its ``evaluate``) a batch at
-a time; each batch's rows are appended and flushed to disk before the next
+limit holds by construction.  Designs go through the study's objective
+(``pipeline.objectives``) a batch at a time; each batch's rows are appended and flushed to disk before the next
 batch is simulated, so an interrupted sweep keeps every finished row, and
 ``resume=True`` continues the file after checking that its rows are the
 sweep's own (same columns, indices 0..k-1, parameters equal to the points).
 
 Columns: ``index``, the parameters (kn1, Jn1_percent, cn1, ...: N·m/rad³,
-% of J3, N·m·s/rad), ``inertia_percent``, ``aear`` (rad/s²·Hz; one
-``aear_<manoeuvre>`` column each when there are several), ``ok``, ``reason``.
+% of J3, N·m·s/rad), ``inertia_percent``, ``aear`` (the nominal AEAR,
+rad/s²·Hz; one ``aear_<manoeuvre>`` column each when there are several),
+with a robust objective ``value`` (its statistic, ``value_<manoeuvre>``
+likewise), ``ok``, ``reason``.  The best row is the best by the objective.
 """
 
 from __future__ import annotations
@@ -25,30 +26,26 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
-from pipeline.optimisation.query import column_name
+from pipeline.objectives import Objective
+from pipeline.optimisation.query import manoeuvre_columns
 from pipeline.optimisation.samplers import IndexedSampler, PointTrial
-from pipeline.optimisation.settings import SearchSpace
-from pipeline.optimisation.space import DesignSpace
+from pipeline.optimisation.space import SearchSpace
 
 
 class SweepError(ValueError):
     """The output file cannot be written or continued (one line)."""
 
 
-def aear_columns(manoeuvres: Sequence[str]) -> list[str]:
-    """``aear`` for one manoeuvre, else ``aear_<name>`` each (the columns of ``nes query``)."""
-    return ["aear"] if len(manoeuvres) == 1 else [f"aear_{column_name(m)}" for m in manoeuvres]
-
-
-def sweep_columns(space: SearchSpace, manoeuvres: Sequence[str]) -> list[str]:
-    return ["index", *space.names, "inertia_percent", *aear_columns(manoeuvres), "ok", "reason"]
+def sweep_columns(space: SearchSpace, manoeuvres: Sequence[str], robust: bool = False) -> list[str]:
+    values = manoeuvre_columns(manoeuvres, "value") if robust else []
+    return ["index", *space.names, "inertia_percent", *manoeuvre_columns(manoeuvres, "aear"), *values, "ok",
+            "reason"]
 
 
 def sweep_params(space: SearchSpace, seed: int, start: int, stop: int) -> list[dict[str, float]]:
     """The parameters of sweep rows start..stop-1 (= exploration trials of those numbers, qmc sampler)."""
     sampler = IndexedSampler(space.names, "qmc", seed)
-    design_space = DesignSpace(space)
-    return [design_space.suggest(PointTrial(sampler, i)) for i in range(start, stop)]
+    return [space.suggest(PointTrial(sampler, i)) for i in range(start, stop)]
 
 
 def _number(text: str) -> float:
@@ -66,7 +63,7 @@ class SweepResult:
     evaluated_here: int          # rows this run added
     elapsed_s: float
     failed: int                  # rows with ok False (whole file)
-    best: dict | None = None     # the best ok row (first AEAR column), as written
+    best: dict | None = None     # the best ok row (first objective column), as written
     columns: list[str] = field(default_factory=list)
 
     @property
@@ -75,17 +72,18 @@ class SweepResult:
 
 
 class Sweep:
-    """N designs of a study's space through one evaluator, appended to a CSV a batch at a time."""
+    """N designs of a study's space through its objective, appended to a CSV a batch at a time."""
 
-    def __init__(self, space: SearchSpace, evaluator, manoeuvres: Sequence[str], seed: int = 0,
-                 batch_size: int = 64):
+    def __init__(self, space: SearchSpace, objective: Objective, seed: int = 0, batch_size: int = 64):
         if batch_size < 1:
             raise SweepError(f"batch size must be positive, got {batch_size}")
-        self.space, self.evaluator, self.manoeuvres = space, evaluator, tuple(manoeuvres)
+        self.space, self.objective, self.manoeuvres = space, objective, objective.manoeuvres
         self.seed, self.batch_size = int(seed), int(batch_size)
-        self.design_space = DesignSpace(space)
-        self.columns = sweep_columns(space, self.manoeuvres)
-        self._aear = aear_columns(self.manoeuvres)
+        robust = objective.name != "nominal"
+        self.columns = sweep_columns(space, self.manoeuvres, robust)
+        self._aear = manoeuvre_columns(self.manoeuvres, "aear")
+        self._values = manoeuvre_columns(self.manoeuvres, "value") if robust else []
+        self.objective_column = (self._values or self._aear)[0]
 
     # -- the file ----------------------------------------------------------
 
@@ -123,14 +121,13 @@ class Sweep:
         rows = []
         for i, (p, score) in enumerate(zip(params, scores), start):
             aear = [float(score.aear.get(m, math.nan)) for m in self.manoeuvres]
-            reasons = [f"{m.manoeuvre}: {m.reason}" for m in score.manoeuvres if not m.ok]
-            if not reasons and not all(math.isfinite(a) for a in aear):
-                reasons = ["non-finite AEAR"]
-            row = {"index": str(i), **{k: _cell(v) for k, v in p.items()},
-                   "inertia_percent": _cell(score.inertia_percent),
-                   **{c: _cell(a) for c, a in zip(self._aear, aear)},
-                   "ok": "false" if reasons else "true", "reason": "; ".join(" ".join(r.split()) for r in reasons)}
-            rows.append(row)
+            values = [float(score.values.get(m, math.nan)) for m in self.manoeuvres]
+            reason = score.reason if not score.ok else ("" if all(map(math.isfinite, values)) else "non-finite value")
+            rows.append({"index": str(i), **{k: _cell(v) for k, v in p.items()},
+                         "inertia_percent": _cell(score.inertia_percent),
+                         **{c: _cell(a) for c, a in zip(self._aear, aear)},
+                         **{c: _cell(v) for c, v in zip(self._values, values)},
+                         "ok": "false" if reason else "true", "reason": " ".join(reason.split())})
         return rows
 
     # -- the run -----------------------------------------------------------
@@ -157,7 +154,7 @@ class Sweep:
             nonlocal best, failed
             if row["ok"] != "true":
                 failed += 1
-            elif best is None or _number(row[self._aear[0]]) > _number(best[self._aear[0]]):
+            elif best is None or _number(row[self.objective_column]) > _number(best[self.objective_column]):
                 best = row
 
         for row in existing:
@@ -172,10 +169,10 @@ class Sweep:
             while done < n:
                 stop = min(done + self.batch_size, n)
                 params = sweep_params(self.space, self.seed, done, stop)
-                designs = [self.design_space.design(p, name=f"sweep {i}") for i, p in enumerate(params, done)]
-                scores = list(self.evaluator.evaluate(designs))
+                designs = [self.space.design(p, name=f"sweep {i}") for i, p in enumerate(params, done)]
+                scores = list(self.objective.evaluate(designs))
                 if len(scores) != len(designs):
-                    raise SweepError(f"the evaluator returned {len(scores)} scores for {len(designs)} designs")
+                    raise SweepError(f"the objective returned {len(scores)} scores for {len(designs)} designs")
                 rows = self._rows(done, params, scores)
                 writer.writerows(rows)
                 fh.flush()
@@ -188,4 +185,4 @@ class Sweep:
         return SweepResult(path, done, done - len(existing), time.monotonic() - start, failed, best, self.columns)
 
 
-__all__ = ["Sweep", "SweepError", "SweepResult", "aear_columns", "sweep_columns", "sweep_params"]
+__all__ = ["Sweep", "SweepError", "SweepResult", "sweep_columns", "sweep_params"]

@@ -1,15 +1,16 @@
 """The Verify stage: the genetic search's candidates simulated for real, recorded as trials of the study.
 
-``Verifier(optuna_study, space, evaluator, manoeuvres).run(candidates, iteration)``
+``Verifier(optuna_study, space, objective).run(candidates, iteration)``
 skips every candidate whose parameters some trial of the study was already
 simulated with (explored or verified; a failed simulation counts), scores
-the rest with ONE ``evaluator.evaluate`` call and adds each as a finished
-trial (``study.add_trial``: a trial appears only once its simulation is
-done, so a worker killed mid-batch leaves nothing half-recorded and its
-candidates are simulated on the relaunch).  User attributes: ``stage``
-("verify"), ``iteration``, ``worker``, ``aear``, ``inertia_percent``,
-``predicted_aear`` (the surrogate's, per manoeuvre) and ``failure`` when the
-simulation failed; the inertia constraint as on explored trials.
+the rest with ``objective.evaluate`` a batch at a time and adds each as a
+finished trial (``study.add_trial``: a trial appears only once its
+simulation is done, so a worker killed mid-batch leaves nothing
+half-recorded and its candidates are simulated on the relaunch).  User
+attributes: ``stage`` ("verify"), ``iteration``, ``worker``, ``predicted``
+(the surrogate's prediction of the objective, per manoeuvre) and those of
+``pipeline.objectives.trial_record``; the inertia constraint as on explored
+trials.
 
 The Refine stage records its trust-region designs the same way, with
 ``stage`` "refine" and the user attribute ``step`` (``Verifier(...,
@@ -18,7 +19,6 @@ stage="refine").run(candidates, iteration, step=k)``).
 
 from __future__ import annotations
 
-import math
 import warnings
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
@@ -28,9 +28,9 @@ import optuna
 from optuna.distributions import FloatDistribution
 from optuna.trial import TrialState
 
+from pipeline.objectives import Objective, trial_record
 from pipeline.optimisation.genetic import Candidate
-from pipeline.optimisation.settings import SearchSpace
-from pipeline.optimisation.space import CONSTRAINT_KEY, DesignSpace
+from pipeline.optimisation.space import CONSTRAINT_KEY, SearchSpace
 
 STAGE = "verify"
 
@@ -44,12 +44,8 @@ def simulated(trial: optuna.trial.FrozenTrial) -> bool:
     return trial.state == TrialState.COMPLETE or (trial.state == TrialState.FAIL and "failure" in trial.user_attrs)
 
 
-def params_key(params: dict, names: Sequence[str]) -> tuple:
-    return tuple(float(params[n]) for n in names)
-
-
 class _Params:
-    """Stands in for an Optuna trial in DesignSpace.suggest: returns the given values, clipped to the
+    """Stands in for an Optuna trial in SearchSpace.suggest: returns the given values, clipped to the
     bounds asked (a candidate on the constraint boundary may exceed Jn's dynamic bound by a rounding
     error), and records the distributions."""
 
@@ -73,28 +69,26 @@ class VerifyResult:
 class Verifier:
     """Simulates candidates not simulated yet and records them as trials of ``stage`` (verify or refine)."""
 
-    def __init__(self, study: optuna.Study, space: SearchSpace, evaluator, manoeuvres: Sequence[str],
-                 worker: str = "", stage: str = STAGE):
-        self.study, self.space, self.evaluator = study, space, evaluator
-        self.design_space = DesignSpace(space)
-        self.manoeuvres = tuple(manoeuvres)
+    def __init__(self, study: optuna.Study, space: SearchSpace, objective: Objective, worker: str = "",
+                 stage: str = STAGE):
+        self.study, self.space, self.objective = study, space, objective
+        self.manoeuvres = objective.manoeuvres
         self.worker = worker
         self.stage = stage
 
     def prepare(self, candidate: Candidate) -> _Params:
         fixed = _Params(candidate.params)
-        self.design_space.suggest(fixed)
+        self.space.suggest(fixed)
         return fixed
 
     def run(self, candidates: Sequence[Candidate], iteration: int,
             progress: Callable[[int, int], None] | None = None, batch_size: int = 64,
             step: int | None = None) -> VerifyResult:
-        names = self.space.names
-        done = {params_key(t.params, names) for t in self.study.get_trials(deepcopy=False) if simulated(t)}
+        done = {self.space.key(t.params) for t in self.study.get_trials(deepcopy=False) if simulated(t)}
         todo, seen, skipped = [], set(), 0
         for c in candidates:
             fixed = self.prepare(c)
-            key = params_key(fixed.params, names)
+            key = self.space.key(fixed.params)
             if key in done or key in seen:
                 skipped += 1
                 continue
@@ -104,15 +98,15 @@ class Verifier:
             progress(0, len(todo))
         for start in range(0, len(todo), batch_size):
             batch = todo[start:start + batch_size]
-            designs = [self.design_space.design(f.params, name=f"{self.stage} {iteration}.{start + k}")
+            designs = [self.space.design(f.params, name=f"{self.stage} {iteration}.{start + k}")
                        for k, (_c, f) in enumerate(batch)]
             try:
-                scores = list(self.evaluator.evaluate(designs))
+                scores = list(self.objective.evaluate(designs))
             except Exception as exc:
                 reason = " ".join(str(exc).split())
                 raise VerifyError(f"{self.stage}: evaluator raised {type(exc).__name__}: {reason}") from exc
             if len(scores) != len(designs):
-                raise VerifyError(f"{self.stage}: the evaluator returned {len(scores)} scores for "
+                raise VerifyError(f"{self.stage}: the objective returned {len(scores)} scores for "
                                   f"{len(designs)} designs")
             for (c, fixed), score in zip(batch, scores):
                 self.study.add_trial(self._frozen(c, fixed, score, iteration, step))
@@ -125,39 +119,31 @@ class Verifier:
 
     def _frozen(self, candidate: Candidate, fixed: _Params, score, iteration: int,
                 step: int | None = None) -> optuna.trial.FrozenTrial:
-        aear = {name: float(score.aear.get(name, math.nan)) for name in self.manoeuvres}
-        user_attrs = {"stage": self.stage, "iteration": int(iteration), "worker": self.worker,
-                      "inertia_percent": float(score.inertia_percent),
-                      "aear": {k: (v if math.isfinite(v) else None) for k, v in aear.items()},
-                      "predicted_aear": dict(zip(self.manoeuvres, map(float, candidate.predicted)))}
+        record = trial_record(score, self.manoeuvres)
+        user_attrs = {**record.user_attrs, "stage": self.stage, "iteration": int(iteration), "worker": self.worker,
+                      "predicted": dict(zip(self.manoeuvres, map(float, candidate.predicted)))}
         if step is not None:
             user_attrs["step"] = int(step)
-        values = [aear[name] for name in self.manoeuvres]
-        state, failure = TrialState.COMPLETE, None
-        if not score.ok:
-            failure = "; ".join(f"{m.manoeuvre}: {m.reason}" for m in score.manoeuvres if not m.ok) \
-                or "simulation failed"
-        elif not all(math.isfinite(v) for v in values):
-            failure = f"non-finite AEAR {aear}"
-        if failure is not None:
-            state, user_attrs["failure"] = TrialState.FAIL, failure
+        values = {} if not record.ok else (
+            {"values": record.values} if len(record.values) > 1 else {"value": record.values[0]})
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
             return optuna.trial.create_trial(
-                state=state, params=fixed.params, distributions=fixed.distributions, user_attrs=user_attrs,
-                constraints={CONSTRAINT_KEY: self.design_space.constraint(fixed.params)},
-                **({} if failure else ({"values": values} if len(values) > 1 else {"value": values[0]})))
+                state=TrialState.COMPLETE if record.ok else TrialState.FAIL, params=fixed.params,
+                distributions=fixed.distributions, user_attrs=user_attrs,
+                constraints={CONSTRAINT_KEY: self.space.constraint(fixed.params)}, **values)
 
 
 def prediction_error(trials: Sequence[optuna.trial.FrozenTrial], manoeuvres: Sequence[str]) -> dict:
-    """Surrogate prediction against simulation on verified trials: n, RMSE, mean (predicted − simulated)."""
-    errors = [t.user_attrs["predicted_aear"][m] - t.user_attrs["aear"][m]
-              for t in trials if t.state == TrialState.COMPLETE and "predicted_aear" in t.user_attrs
-              for m in manoeuvres]
+    """Prediction against simulation of the objective on verified trials: n, RMSE, mean (predicted −
+    simulated)."""
+    errors = [t.user_attrs["predicted"][m] - value
+              for t in trials if t.state == TrialState.COMPLETE and "predicted" in t.user_attrs
+              for m, value in zip(manoeuvres, t.values)]
     if not errors:
         return {"n": 0, "rmse": None, "bias": None}
     e = np.asarray(errors, dtype=float)
     return {"n": len(e) // max(len(manoeuvres), 1), "rmse": float(np.sqrt(np.mean(e ** 2))), "bias": float(e.mean())}
 
 
-__all__ = ["STAGE", "VerifyError", "VerifyResult", "Verifier", "params_key", "prediction_error", "simulated"]
+__all__ = ["STAGE", "VerifyError", "VerifyResult", "Verifier", "prediction_error", "simulated"]

@@ -11,7 +11,7 @@
 Plots (matplotlib) live in ``pipeline.scoring.plots``, imported on demand.
 """
 
-from pipeline.config import ScoringSettings
+from pipeline.scoring.settings import ScoringSettings
 from pipeline.scoring.aear import aear, band_curves, effective_bands
 from pipeline.scoring.evaluate import (AEAR_UNITS, DesignScore, Evaluator, ManoeuvreScore, amplitude_units,
                                        estimator_for, evaluate, score_simulation)

@@ -13,16 +13,20 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 
-from pipeline.cli.common import simulator_for
-from pipeline.config import ConfigError, ScoringSettings, Study
+from pipeline.manoeuvres.base import Manoeuvre
 from pipeline.model.nes import Design
 from pipeline.scoring.aear import aear, band_curves, effective_bands
 from pipeline.scoring.order_amplitude import Eq18Welch, OrderAmplitude, OrderTracking
-from pipeline.solvers.simulator import MODELS, SimulationResult
+from pipeline.scoring.settings import ScoringSettings
+from pipeline.solvers.simulator import MODELS, SimulationResult, Simulator
+from pipeline.validation import ConfigError
+
+if TYPE_CHECKING:
+    from pipeline.config import Study
 
 AEAR_UNITS = "rad/s²·Hz"
 
@@ -144,23 +148,38 @@ class Evaluator:
         self.settings = settings or study.scoring
         self.estimator = estimator_for(self.settings)
         self.specs = [study.manoeuvre(n) for n in manoeuvres] if manoeuvres else list(study.manoeuvres)
-        self.simulators = [simulator_for(study, spec.drivetrain) for spec in self.specs]
+        self.simulators = [Simulator(spec.drivetrain, study.solver) for spec in self.specs]
+        self._scaled: dict[tuple[int, float], Manoeuvre] = {}
 
-    def evaluate(self, designs: Design | Sequence[Design],
-                 progress: Callable[[str], None] | None = None) -> list[DesignScore]:
-        """One DesignScore per design, in order; manoeuvres in the study's order."""
+    @property
+    def manoeuvre_names(self) -> tuple[str, ...]:
+        return tuple(spec.manoeuvre.name for spec in self.specs)
+
+    def _manoeuvre(self, k: int, excitation: float) -> Manoeuvre:
+        """Manoeuvre k with its excitation scaled, the same object for the same factor (the simulator
+        caches its inputs per manoeuvre)."""
+        key = (k, float(excitation))
+        if key not in self._scaled:
+            self._scaled[key] = self.specs[k].manoeuvre.scaled(excitation)
+        return self._scaled[key]
+
+    def evaluate(self, designs: Design | Sequence[Design], progress: Callable[[str], None] | None = None,
+                 excitation: float = 1.0) -> list[DesignScore]:
+        """One DesignScore per design, in order; manoeuvres in the study's order.  ``excitation``: a factor
+        on every manoeuvre's oscillation θ1 − φ (1: as configured)."""
         designs = [designs] if isinstance(designs, Design) else list(designs)
         groups: dict[int, list[int]] = {}
         for i, design in enumerate(designs):
             groups.setdefault(len(design.nes), []).append(i)
         per_design: list[list[ManoeuvreScore]] = [[] for _ in designs]
-        for spec, simulator in zip(self.specs, self.simulators):
+        for k, (spec, simulator) in enumerate(zip(self.specs, self.simulators)):
+            manoeuvre = self._manoeuvre(k, excitation)
             for indices in groups.values():
                 batch = [designs[i] for i in indices]
                 if progress:
                     progress(f"simulating {spec.manoeuvre.name} ({spec.manoeuvre.duration_s:g} s) for "
                              f"{len(batch)} design{'s' * (len(batch) > 1)}, locked and active ...")
-                result = simulator.run(batch, spec.manoeuvre)
+                result = simulator.run(batch, manoeuvre)
                 try:
                     scores = score_simulation(result, self.settings, self.estimator)
                 except ValueError as exc:  # the [scoring] settings do not fit this manoeuvre

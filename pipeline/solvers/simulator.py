@@ -12,9 +12,10 @@ from pipeline.model.nes import Design
 from pipeline.model.systems import VibrationSystem, active_system, locked_system
 from pipeline.solvers import kernels
 from pipeline.solvers.discretise import DiscretisationError, ModalDiscretisation, discretise, extrapolation_weights
+from pipeline.solvers.settings import SolverSettings
 
 MODELS = ("locked", "active")
-DEFAULT_DT_S = 1.0 / 6000.0
+INPUT_CACHE_SIZE = 64  # manoeuvres whose step inputs a simulator keeps (a robust study's excitation members)
 STATUS_TEXT = {kernels.OK: "ok", kernels.NON_FINITE: "non-finite state", kernels.DIVERGED: "NES travel limit exceeded"}
 
 
@@ -87,24 +88,21 @@ class Simulator:
     relative angle exceeds it is stopped and flagged as diverged.
     """
 
-    def __init__(self, drivetrain: Drivetrain, dt_s: float = DEFAULT_DT_S, fs_hz: float = 2000.0,
-                 nes_travel_limit_rad: float = np.pi, order: int = 12):
-        if not (dt_s > 0 and fs_hz > 0):
-            raise ValueError("dt_s and fs_hz must be positive")
-        decimation = 1.0 / (fs_hz * dt_s)
-        if abs(decimation - round(decimation)) > 1e-9 or round(decimation) < 1:
-            raise ValueError(f"1/(fs_hz·dt_s) must be a whole number ≥ 1, got {decimation:g}")
-        if not nes_travel_limit_rad > 0:
-            raise ValueError("nes_travel_limit_rad must be positive")
-        if not (float(order).is_integer() and 1 <= order <= 16):
-            raise ValueError(f"order must be a whole number from 1 to 16, got {order!r}")
-        self.order = int(order)
+    def __init__(self, drivetrain: Drivetrain, settings: SolverSettings | None = None):
+        settings = settings or SolverSettings()
+        self.settings = settings
         self.drivetrain = drivetrain
-        self.dt_s = float(dt_s)
-        self.decimation = int(round(decimation))
-        self.fs_hz = float(fs_hz)
-        self.nes_travel_limit_rad = float(nes_travel_limit_rad)
-        self._inputs_cache: tuple[Manoeuvre, FlywheelMotion, np.ndarray] | None = None
+        self.order = settings.order
+        self.dt_s = settings.dt_s
+        self.decimation = settings.decimation
+        self.fs_hz = settings.fs_hz
+        self.nes_travel_limit_rad = settings.nes_travel_limit_rad
+        self._inputs_cache: dict[int, tuple[Manoeuvre, FlywheelMotion, dict]] = {}
+
+    @classmethod
+    def from_options(cls, drivetrain: Drivetrain, **options) -> "Simulator":
+        """A simulator with some SolverSettings changed from their defaults (dt_s, fs_hz, order, ...)."""
+        return cls(drivetrain, SolverSettings(**options))
 
     def inputs(self, flywheel: FlywheelMotion) -> np.ndarray:
         """u(t) = [f1, φ̈, τ] of the model at the flywheel's sample times."""
@@ -123,8 +121,9 @@ class Simulator:
     def _step_inputs(self, manoeuvre: Manoeuvre, n_out: int) -> tuple[FlywheelMotion, dict]:
         """The flywheel motion at the output samples and, per model, the inputs at its steps, their
         surprises (input_surprise) and its step (s); cached per manoeuvre."""
-        if self._inputs_cache is not None and self._inputs_cache[0] is manoeuvre:
-            return self._inputs_cache[1], self._inputs_cache[2]
+        cached = self._inputs_cache.get(id(manoeuvre))
+        if cached is not None and cached[0] is manoeuvre:
+            return cached[1], cached[2]
         n_steps = (n_out - 1) * self.decimation
         at_steps = manoeuvre.flywheel(np.arange(n_steps + 1) * self.dt_s)
         u = np.ascontiguousarray(self.inputs(at_steps))
@@ -133,7 +132,9 @@ class Simulator:
         locked = np.ascontiguousarray(u[:: self.decimation])  # linear: stepped exactly at the output interval
         grids = {"active": (u, input_surprise(u, self.order), self.dt_s, self.decimation),
                  "locked": (locked, input_surprise(locked, self.order), 1.0 / self.fs_hz, 1)}
-        self._inputs_cache = (manoeuvre, flywheel, grids)
+        if len(self._inputs_cache) >= INPUT_CACHE_SIZE:
+            self._inputs_cache.pop(next(iter(self._inputs_cache)))
+        self._inputs_cache[id(manoeuvre)] = (manoeuvre, flywheel, grids)
         return flywheel, grids
 
     def run(self, designs, manoeuvre: Manoeuvre, models=MODELS, keep_states: bool = False) -> SimulationResult:

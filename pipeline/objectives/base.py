@@ -1,0 +1,147 @@
+"""The objective seam: what a study optimises, as one small protocol with a registry.
+
+An ``Objective`` turns designs into ``ObjectiveScore``s: the optimised value per
+manoeuvre (maximised), the design's nominal AEAR, and the attributes a trial
+records.  It wraps an *evaluator* (``pipeline.scoring.Evaluator``, or any
+object whose ``evaluate(designs, excitation=1.0)`` returns DesignScores),
+which simulates and scores single runs.  The study picks its objective from
+its sections (``objective_name``); ``make_objective`` builds it.  A new
+objective is one module with a subclass and ``@register``.
+
+``trial_record`` is the one translation of a score into a trial's state,
+values and user attributes, used by every stage that records trials.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, ClassVar, Sequence
+
+import numpy as np
+
+from pipeline.model.nes import Design
+from pipeline.scoring.evaluate import AEAR_UNITS, DesignScore
+
+if TYPE_CHECKING:
+    from pipeline.config import Study
+
+
+@dataclass
+class ObjectiveScore:
+    """One design under an objective.
+
+    values: the optimised value per manoeuvre (rad/s²·Hz; NaN where it
+    failed); aear: the nominal design's AEAR per manoeuvre; ok/reason: whether
+    every simulation it needed succeeded; attrs: what a trial records besides
+    (JSON-ready); nominal: the nominal design's full score (curves);
+    members: per manoeuvre, the ensemble's member AEARs (robust objectives).
+    """
+
+    design: Design
+    inertia_percent: float
+    values: dict[str, float]
+    aear: dict[str, float]
+    ok: bool = True
+    reason: str = ""
+    attrs: dict = field(default_factory=dict)
+    nominal: DesignScore | None = None
+    members: dict[str, np.ndarray] | None = None
+    member_scores: list[DesignScore] | None = field(default=None, repr=False)
+
+
+def failure_reason(score: DesignScore) -> str:
+    """Why a design's single run cannot be used ("" if it can): a failed simulation or a non-finite AEAR."""
+    if not score.ok:
+        return "; ".join(f"{m.manoeuvre}: {m.reason}" for m in score.manoeuvres if not m.ok) or "simulation failed"
+    if not all(math.isfinite(v) for v in score.aear.values()):
+        return f"non-finite AEAR {score.aear}"
+    return ""
+
+
+class Objective(ABC):
+    """What a study maximises per manoeuvre.  Subclasses set ``name`` and implement ``evaluate``."""
+
+    name: ClassVar[str]
+    units: ClassVar[str] = AEAR_UNITS
+
+    def __init__(self, evaluator):
+        self.evaluator = evaluator
+
+    @property
+    def manoeuvres(self) -> tuple[str, ...]:
+        return tuple(self.evaluator.manoeuvre_names)
+
+    @property
+    def label(self) -> str:
+        """The value as a user reads it (a table heading)."""
+        return "AEAR"
+
+    def describe(self) -> dict:
+        """The objective's settings, JSON-ready (exported with the table)."""
+        return {"name": self.name, "label": self.label, "units": self.units}
+
+    @abstractmethod
+    def evaluate(self, designs: Design | Sequence[Design]) -> list[ObjectiveScore]:
+        """One score per design, in order."""
+
+    def check(self, design: Design) -> dict | None:
+        """An independent re-evaluation of an exported design (fresh draws), or None where the objective has
+        nothing random to redraw."""
+        return None
+
+
+#: name -> Objective subclass
+OBJECTIVES: dict[str, type[Objective]] = {}
+
+
+def register(cls: type[Objective]) -> type[Objective]:
+    """Class decorator: make an objective available to studies by its ``name``."""
+    OBJECTIVES[cls.name] = cls
+    return cls
+
+
+def objective_name(study: "Study") -> str:
+    """The objective a study asks for: "robust" with [robustness] draws > 0, else the paper's "nominal"."""
+    return "robust" if study.robustness.enabled else "nominal"
+
+
+def make_objective(study: "Study", evaluator=None, **options) -> Objective:
+    """The study's objective around ``evaluator`` (default: ``pipeline.scoring.Evaluator(study)``)."""
+    if evaluator is None:
+        from pipeline.scoring.evaluate import Evaluator
+
+        evaluator = Evaluator(study)
+    return OBJECTIVES[objective_name(study)].from_study(study, evaluator, **options)
+
+
+@dataclass(frozen=True)
+class TrialRecord:
+    """What a trial stores of a score: completed with values (manoeuvre order), or failed with a reason."""
+
+    ok: bool
+    values: list[float] | None
+    user_attrs: dict
+
+
+def _finite_or_none(value: float):
+    return float(value) if math.isfinite(value) else None
+
+
+def trial_record(score: ObjectiveScore, manoeuvres: Sequence[str]) -> TrialRecord:
+    """A score as a trial: state, values and user attributes (``inertia_percent``, ``aear``: the nominal AEAR
+    per manoeuvre, the objective's own attributes, and ``failure`` when it failed)."""
+    aear = {m: float(score.aear.get(m, math.nan)) for m in manoeuvres}
+    values = [float(score.values.get(m, math.nan)) for m in manoeuvres]
+    attrs = {"inertia_percent": float(score.inertia_percent),
+             "aear": {m: _finite_or_none(v) for m, v in aear.items()}, **score.attrs}
+    reason = score.reason if not score.ok else ("" if all(map(math.isfinite, values))
+                                                else f"non-finite value {dict(zip(manoeuvres, values))}")
+    if score.ok and not reason:
+        return TrialRecord(True, values, attrs)
+    return TrialRecord(False, None, {**attrs, "failure": reason or "simulation failed"})
+
+
+__all__ = ["OBJECTIVES", "Objective", "ObjectiveScore", "TrialRecord", "failure_reason", "make_objective",
+           "objective_name", "register", "trial_record"]

@@ -1,0 +1,101 @@
+"""Strict validation of configuration tables: one-line ConfigErrors that name the file and the key.
+
+The settings of every package (solvers, scoring, optimisation, objectives) are
+parsed from their TOML tables with these helpers, once, at the boundary
+(``pipeline.config.load_study``); nothing downstream reads raw tables.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Callable
+
+
+class ConfigError(ValueError):
+    """A configuration file cannot be used; the message names file and key."""
+
+
+def read_toml(path: str | Path) -> dict:
+    path = Path(path)
+    try:
+        with path.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a directory, expected a TOML file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: malformed TOML: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: malformed TOML: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+
+
+def table_of(value, where: str) -> dict:
+    """``value`` if it is a TOML table, else a one-line error."""
+    if not isinstance(value, dict):
+        raise ConfigError(f"{where}: must be a table")
+    return value
+
+
+def check_keys(table: dict, allowed, where: str, required=()) -> None:
+    unknown = sorted(set(table) - set(allowed))
+    if unknown:
+        raise ConfigError(f"{where}: unknown key {unknown[0]!r}")
+    for key in required:
+        if key not in table:
+            raise ConfigError(f"{where}: missing key {key!r}")
+
+
+def number(table: dict, key: str, where: str) -> float:
+    """A finite number (int or float, not a boolean)."""
+    value = table[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(f"{where}: key {key!r} must be a number, got {value!r}")
+    if not math.isfinite(value):
+        raise ConfigError(f"{where}: key {key!r} must be finite, got {value!r}")
+    return float(value)
+
+
+def whole_number(table: dict, key: str, where: str, minimum: int) -> int:
+    value = number(table, key, where)
+    if not value.is_integer() or value < minimum:
+        raise ConfigError(f"{where}: key {key!r} must be a whole number >= {minimum}, got {table[key]!r}")
+    return int(value)
+
+
+def pair(table: dict, key: str, where: str, what: str) -> tuple[float, float]:
+    """``key = [lo, hi]``: two finite numbers (``what`` names them in the error, e.g. "in Hz")."""
+    value = table[key]
+    if not isinstance(value, list) or len(value) != 2:
+        raise ConfigError(f"{where}: key {key!r} must be [lo, hi] {what}, got {value!r}")
+    return number({key: value[0]}, key, where), number({key: value[1]}, key, where)
+
+
+def text(table: dict, key: str, where: str, choices=None) -> str:
+    value = table[key]
+    if not isinstance(value, str):
+        raise ConfigError(f"{where}: key {key!r} must be a string, got {value!r}")
+    if choices is not None and value not in choices:
+        raise ConfigError(f"{where}: key {key!r} must be one of {', '.join(map(repr, choices))}, got {value!r}")
+    return value
+
+
+def build(factory: Callable, where: str, **kwargs):
+    """``factory(**kwargs)``, its ValueError as a ConfigError naming ``where``."""
+    try:
+        return factory(**kwargs)
+    except ValueError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+
+
+def resolve(base: Path, name, where: str, key: str) -> Path:
+    if not isinstance(name, str):
+        raise ConfigError(f"{where}: key {key!r} must be a file path, got {name!r}")
+    path = Path(name)
+    return path if path.is_absolute() else base / path
+
+
+__all__ = ["ConfigError", "build", "check_keys", "number", "pair", "read_toml", "resolve", "table_of", "text",
+           "whole_number"]
