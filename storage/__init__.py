@@ -5,6 +5,7 @@
 - ``optuna_storage``: Optuna's RDBStorage with heartbeats and retry of trials
   left RUNNING by dead workers.
 - ``StudyRepository``: studies, their config fingerprint, stage progress.
+- ``surrogate_format``: the plain-data (JSON) form of stored surrogates; any other record is refused.
 """
 
 from storage.optuna_storage import optuna_storage

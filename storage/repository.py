@@ -11,6 +11,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from storage.tables import (SCHEMA_VERSION, STAGE_STATES, STAGES, Base, ExportRecord, SchemaVersion, StageProgress,
                             StudyRecord, SurrogateRecord, utc_now)
+from storage.surrogate_format import RefusedSurrogateError, decode as decode_surrogate
 from storage.urls import StorageError, create_engine, create_tables, describe, redact
 
 
@@ -245,24 +246,31 @@ class StudyRepository:
 
     def save_surrogate(self, name: str, iteration: int, target: str, n_train: int, cv_r2: float | None,
                        cv_rmse: float | None, settings: dict, model: bytes) -> None:
-        """Store a fitted surrogate (pickled bytes) with its cross-validated quality."""
+        """Store a fitted surrogate (plain data, storage/surrogate_format.py) with its cross-validated quality."""
         with self._errors("store the surrogate"), self._session() as session, session.begin():
             study = self._row(session, name)
             session.add(SurrogateRecord(study_id=study.id, iteration=iteration, target=target, n_train=n_train,
                                         cv_r2=cv_r2, cv_rmse=cv_rmse, settings=dict(settings), model=model))
 
     def surrogate(self, name: str, iteration: int | None = None) -> SurrogateInfo | None:
-        """The latest stored surrogate (of an iteration, if given), None if there is none."""
+        """The latest stored surrogate (of an iteration, if given) in the plain-data form, None if there is none.
+
+        A record in another form (a pickle from an older nes-pipeline, damaged bytes) is passed over, never
+        loaded: to a resuming study it is no stored model, so the study refits.
+        """
         with self._errors("read the surrogate"), self._session() as session:
             study = self._row(session, name)
             query = select(SurrogateRecord).where(SurrogateRecord.study_id == study.id)
             if iteration is not None:
                 query = query.where(SurrogateRecord.iteration == iteration)
-            row = session.scalar(query.order_by(SurrogateRecord.iteration.desc(), SurrogateRecord.id.desc()))
-            if row is None:
-                return None
-            return SurrogateInfo(row.iteration, row.target, row.n_train, row.cv_r2, row.cv_rmse,
-                                 dict(row.settings or {}), bytes(row.model), _utc(row.created_utc))
+            for row in session.scalars(query.order_by(SurrogateRecord.iteration.desc(), SurrogateRecord.id.desc())):
+                try:
+                    decode_surrogate(row.model)
+                except RefusedSurrogateError:
+                    continue
+                return SurrogateInfo(row.iteration, row.target, row.n_train, row.cv_r2, row.cv_rmse,
+                                     dict(row.settings or {}), bytes(row.model), _utc(row.created_utc))
+            return None
 
     def save_export(self, name: str, format: str, content: str) -> None:
         with self._errors("store the export"), self._session() as session, session.begin():

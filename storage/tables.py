@@ -69,7 +69,7 @@ class StageProgress(Base):
 
 
 class SurrogateRecord(Base):
-    """A fitted surrogate (pickled model bytes) and its cross-validated quality (used by a later stage)."""
+    """A fitted surrogate (plain data: storage/surrogate_format.py) and its cross-validated quality."""
 
     __tablename__ = "nes_surrogate"
 
@@ -82,7 +82,7 @@ class SurrogateRecord(Base):
     cv_r2: Mapped[float | None] = mapped_column(Float, nullable=True)
     cv_rmse: Mapped[float | None] = mapped_column(Float, nullable=True)
     settings: Mapped[dict] = mapped_column(JSON, nullable=False, default=dict)
-    model: Mapped[bytes] = mapped_column(LargeBinary, nullable=False)
+    model: Mapped[bytes] = mapped_column(LargeBinary, nullable=False)  # JSON weights and scalers, never code
 
 
 class ExportRecord(Base):

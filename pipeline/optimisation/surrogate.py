@@ -10,11 +10,12 @@ the outputs) and RMSE (rad/s²·Hz, over all outputs) that the study stores
 with the model and checks against [stages] surrogate_min_r2.
 
 Fits and predictions run with BLAS on one thread (``one_blas_thread``).
+``to_bytes``/``from_bytes`` store a fitted model as plain data (weights,
+biases, scalers: storage/surrogate_format.py), never as a pickle.
 """
 
 from __future__ import annotations
 
-import pickle
 import warnings
 from dataclasses import dataclass
 from typing import Callable, Sequence
@@ -28,15 +29,19 @@ from sklearn.model_selection import KFold
 from sklearn.neural_network import MLPRegressor
 from sklearn.pipeline import make_pipeline
 from sklearn.preprocessing import FunctionTransformer, StandardScaler
+from sklearn.utils.validation import check_is_fitted
 from threadpoolctl import threadpool_limits  # (a dependency of scikit-learn)
+
+from storage import surrogate_format
+from storage.surrogate_format import PlainSurrogate, RefusedSurrogateError, Scaler
 
 STAGE = "surrogate"
 
 
 def one_blas_thread():
     """A context with BLAS on one thread.  The MLP's and the local models' matrices are small, so a second
-    thread gains nothing; on a shared machine OpenBLAS's threads waiting for a busy core made one surrogate
-    fit 20-40 times slower (2 s → 40-80 s measured beside one busy process on 2 cores)."""
+    thread gains nothing, and on a shared machine BLAS threads waiting for a busy core slow a fit down many
+    times over."""
     return threadpool_limits(limits=1, user_api="blas")
 
 
@@ -84,14 +89,47 @@ class AEARSurrogate(RegressorMixin, BaseEstimator):
         return prediction.reshape(len(prediction), -1) if self.n_outputs_ > 1 else prediction.reshape(-1)
 
     def to_bytes(self) -> bytes:
-        return pickle.dumps(self, protocol=pickle.HIGHEST_PROTOCOL)
+        """The fitted model as plain data (JSON: weights, biases, scalers, settings), for the study database."""
+        check_is_fitted(self, "model_")
+        _inputs, x_scaler, mlp = (step for _name, step in self.model_.regressor_.steps)
+        random_state = None if self.random_state is None else int(self.random_state)
+        return surrogate_format.encode(PlainSurrogate(
+            tuple(bool(b) for b in self.log_mask), tuple(int(h) for h in self.hidden_layers), int(self.max_iter),
+            random_state, int(self.model_._training_dim), mlp.activation, mlp.out_activation_,
+            _scaler_state(x_scaler), _scaler_state(self.model_.transformer_),
+            tuple(mlp.coefs_), tuple(mlp.intercepts_)))
 
     @staticmethod
     def from_bytes(data: bytes) -> "AEARSurrogate":
-        model = pickle.loads(data)
-        if not isinstance(model, AEARSurrogate):
-            raise TypeError(f"stored surrogate is a {type(model).__name__}, not an AEARSurrogate")
+        """The model ``to_bytes`` wrote, rebuilt (bitwise the same predictions); anything else is refused with
+        a one-line RefusedSurrogateError (a ValueError), never unpickled."""
+        plain = surrogate_format.decode(data)
+        model = AEARSurrogate(list(plain.log_mask), plain.hidden_layers, plain.max_iter, plain.random_state)
+        network = model._network()
+        regressor = clone(network.regressor)
+        inputs, x_scaler, mlp = (step for _name, step in regressor.steps)
+        n_inputs, n_outputs = len(plain.log_mask), len(plain.y_scaler.mean)
+        inputs.fit(np.ones((1, n_inputs)))  # stateless: records the input width only
+        _restore_scaler(x_scaler, plain.x_scaler)
+        mlp.set_params(activation=plain.activation)
+        mlp.coefs_, mlp.intercepts_ = list(plain.coefs), list(plain.intercepts)
+        mlp.n_layers_, mlp.n_outputs_, mlp.out_activation_ = len(plain.coefs) + 1, n_outputs, plain.out_activation
+        mlp.n_features_in_ = n_inputs
+        network.regressor_ = regressor
+        network.transformer_ = _restore_scaler(clone(network.transformer), plain.y_scaler)
+        network._training_dim = plain.target_ndim  # TransformedTargetRegressor: 1 squeezes a 1-column prediction
+        model.model_, model.n_outputs_ = network, n_outputs
         return model
+
+
+def _scaler_state(scaler: StandardScaler) -> Scaler:
+    return Scaler(scaler.mean_, scaler.scale_, scaler.var_)
+
+
+def _restore_scaler(scaler: StandardScaler, state: Scaler) -> StandardScaler:
+    scaler.mean_, scaler.scale_, scaler.var_ = state.mean, state.scale, state.var
+    scaler.n_features_in_ = len(state.mean)
+    return scaler
 
 
 @dataclass(frozen=True)
@@ -121,4 +159,4 @@ def cross_validate(estimator: AEARSurrogate, X, y, folds: int = 5, seed: int = 0
     return CrossValidation(r2, rmse, folds, len(X))
 
 
-__all__ = ["AEARSurrogate", "CrossValidation", "STAGE", "cross_validate", "one_blas_thread"]
+__all__ = ["AEARSurrogate", "CrossValidation", "RefusedSurrogateError", "STAGE", "cross_validate", "one_blas_thread"]
