@@ -1,7 +1,8 @@
 """Figures, report.html and summary.json of an energy analysis (paper Fig. 8, 10-18, Fig. 2 style).
 
 Plot style of ``pipeline.scoring.plots``: locked solid black, active dashed
-grey; the window where the NESs are effective shaded.  matplotlib Agg.
+grey; the window where the NESs are effective shaded.  Drawn on
+matplotlib Figure objects, no pyplot: importing this module selects no backend.
 report.html is self-contained: every figure is embedded as a base64 PNG.
 """
 
@@ -13,14 +14,11 @@ import json
 from pathlib import Path
 from typing import Sequence
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
+from scipy.signal import spectrogram
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
-import numpy as np  # noqa: E402
-from scipy.signal import spectrogram  # noqa: E402
-
-from pipeline.analysis.energy import EnergyAnalysis  # noqa: E402
+from pipeline.analysis.energy import EnergyAnalysis
 
 LOCKED = dict(ls="-", color="black", lw=0.8, label="locked")
 ACTIVE = dict(ls="--", color="0.5", lw=0.8, label="active")
@@ -49,7 +47,6 @@ def _shade(ax, analysis: EnergyAnalysis, label: bool = False) -> None:
 
 def _finish(fig, path: Path, dpi: int) -> Path:
     fig.savefig(path, dpi=dpi)
-    plt.close(fig)
     return path
 
 
@@ -57,7 +54,7 @@ def plot_gearbox_speed(analysis: EnergyAnalysis, path: Path, zoom_s: Sequence[fl
     """Fig. 8/10: absolute gearbox input speed θ̇3 over the run, and zooms of a few order periods."""
     t = analysis.time_s
     zooms = list(zoom_s)
-    fig = plt.figure(figsize=(10, 6.2), constrained_layout=True)
+    fig = Figure(figsize=(10, 6.2), layout="constrained")
     grid = fig.add_gridspec(2, max(len(zooms), 1))
     ax = fig.add_subplot(grid[0, :])
     _shade(ax, analysis, label=True)
@@ -107,8 +104,8 @@ def _moving_mean(t: np.ndarray, values: np.ndarray, span_s: float) -> np.ndarray
 def plot_modal_energy(analysis: EnergyAnalysis, modes: Sequence[int], path: Path, dpi: int = 100) -> Path:
     """Fig. 11/12, 14/15: E_i(t) of the given modes (1-based), locked and active, log scale."""
     t = analysis.time_s
-    fig, axes = plt.subplots(len(modes), 1, figsize=(9, 1.9 * len(modes) + 0.6), sharex=True,
-                             constrained_layout=True, squeeze=False)
+    fig = Figure(figsize=(9, 1.9 * len(modes) + 0.6), layout="constrained")
+    axes = fig.subplots(len(modes), 1, sharex=True, squeeze=False)
     for ax, mode in zip(axes[:, 0], modes):
         i = mode - 1
         _shade(ax, analysis, label=mode == modes[0])
@@ -142,7 +139,8 @@ def plot_effective_damping(analysis: EnergyAnalysis, path: Path, dpi: int = 100)
     t = analysis.time_s
     n = analysis.modes.omega.size
     summary = {m["mode"]: m for m in analysis.summary()["modes"]}
-    fig, axes = plt.subplots(n, 1, figsize=(9, 1.45 * n + 0.6), sharex=True, constrained_layout=True)
+    fig = Figure(figsize=(9, 1.45 * n + 0.6), layout="constrained")
+    axes = fig.subplots(n, 1, sharex=True)
     for i, ax in enumerate(axes):
         _shade(ax, analysis, label=i == 0)
         locked = analysis.models["locked"].normalized_damping[:, i]
@@ -173,7 +171,8 @@ def plot_nes_dissipation(analysis: EnergyAnalysis, path: Path, dpi: int = 100) -
     """Fig. 17/18: per NES, (a) Eq. 24 and the cumulative share, (b) the NES-clutch relative angle."""
     t = analysis.time_s
     m = len(analysis.nes)
-    fig, axes = plt.subplots(m, 2, figsize=(11, 2.8 * m + 0.5), constrained_layout=True, squeeze=False)
+    fig = Figure(figsize=(11, 2.8 * m + 0.5), layout="constrained")
+    axes = fig.subplots(m, 2, squeeze=False)
     for row, nes in zip(axes, analysis.nes):
         ax, axr = row
         _shade(ax, analysis, label=True)
@@ -216,7 +215,8 @@ def plot_time_frequency(analysis: EnergyAnalysis, path: Path, dpi: int = 100, ma
     t = analysis.time_s
     fs = 1.0 / (t[1] - t[0])
     top = max_hz or min(0.5 * fs, 4.0 * float(np.max(analysis.order_frequency_hz)))
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True, constrained_layout=True)
+    fig = Figure(figsize=(11, 4), layout="constrained")
+    axes = fig.subplots(1, 2, sharey=True)
     nper = max(16, int(round(segment_s * fs)))
     spectra = {}
     for model in ("locked", "active"):

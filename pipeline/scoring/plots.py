@@ -1,4 +1,4 @@
-"""Order-amplitude spectra in the style of the paper's Fig. 5-7 and 9 (matplotlib, Agg backend).
+"""Order-amplitude spectra in the style of the paper's Fig. 5-7 and 9 (matplotlib).
 
 Locked solid black, active dashed grey, the AEAR shaded where the active
 amplitude lies below the locked one (and, lighter and hatched, where it lies
@@ -11,15 +11,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
-import matplotlib
+import numpy as np
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Patch
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402  (after the backend is chosen)
-import numpy as np  # noqa: E402
-from matplotlib.lines import Line2D  # noqa: E402
-from matplotlib.patches import Patch  # noqa: E402
-
-from pipeline.scoring.evaluate import AEAR_UNITS, ManoeuvreScore  # noqa: E402
+from pipeline.scoring.evaluate import AEAR_UNITS, ManoeuvreScore
 
 PANEL_SIZE_IN = (4.6, 3.1)
 AEAR_COLOUR, ABOVE_COLOUR, ABOVE_EDGE = "#9ecae1", "#fdd0c2", "#ef3b2c"
@@ -35,8 +32,8 @@ def plot_scores(panels: Sequence[Sequence[tuple[str, ManoeuvreScore]]], path: st
     the steep low-frequency end of the curves runs off the top.
     """
     rows, cols = len(panels), max(len(r) for r in panels)
-    fig, axes = plt.subplots(rows, cols, figsize=(PANEL_SIZE_IN[0] * cols, PANEL_SIZE_IN[1] * rows + 0.35),
-                             squeeze=False, constrained_layout=True)
+    fig = Figure(figsize=(PANEL_SIZE_IN[0] * cols, PANEL_SIZE_IN[1] * rows + 0.35), layout="constrained")
+    axes = fig.subplots(rows, cols, squeeze=False)
     for r, row in enumerate(panels):
         for c in range(cols):
             ax = axes[r][c]
@@ -56,7 +53,6 @@ def plot_scores(panels: Sequence[Sequence[tuple[str, ManoeuvreScore]]], path: st
         fig.suptitle(title, fontsize=10)
     path = Path(path)
     fig.savefig(path, dpi=dpi)
-    plt.close(fig)
     return path
 
 
