@@ -25,14 +25,15 @@ RUN groupadd --gid 1000 nes \
     && chown -R nes:nes /home/nes/.cache
 
 WORKDIR /app
+# the shipped studies, at the same absolute path in every container: `nes worker NAME` reopens a study
+# from the path it was launched from (/app/study_configs/...); copied before the install because the
+# package carries them too (pipeline/study_configs links here: `nes bench` reads its reference studies)
+COPY study_configs ./study_configs
 # the package and its dependencies (wheels from PyPI)
 COPY pyproject.toml README.md ./
 COPY pipeline ./pipeline
 COPY storage ./storage
 RUN pip install . && rm -rf build *.egg-info
-# the shipped studies, at the same absolute path in every container: `nes worker NAME` reopens a study
-# from the path it was launched from (/app/study_configs/...)
-COPY study_configs ./study_configs
 
 
 FROM base AS dashboard

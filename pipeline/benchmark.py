@@ -21,10 +21,12 @@ from pipeline.model.systems import active_system
 from pipeline.solvers import Simulator
 from pipeline.solvers.reference import reference_gearbox_accel
 
-ROOT = Path(__file__).resolve().parent.parent
-FIRST_GEAR = ROOT / "study_configs" / "first_gear_25_throttle.toml"
-THIRD_GEAR = ROOT / "study_configs" / "third_gear_full_throttle.toml"
-PAPER_DESIGN = ROOT / "study_configs" / "designs" / "paper_table2.toml"
+# the reference studies: pipeline/study_configs links to the repository's study_configs/ and is package
+# data of an installed wheel (pyproject.toml), so the same paths hold in a checkout and an installation
+CONFIGS = Path(__file__).resolve().parent / "study_configs"
+FIRST_GEAR = CONFIGS / "first_gear_25_throttle.toml"
+THIRD_GEAR = CONFIGS / "third_gear_full_throttle.toml"
+PAPER_DESIGN = CONFIGS / "designs" / "paper_table2.toml"
 
 
 def _best_time(fn, repeats: int) -> float:

@@ -1,0 +1,20 @@
+"""The wheel carries what the installed package reads: `nes bench`'s reference studies."""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+from pipeline import benchmark
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def test_bench_reads_the_study_configs_the_wheel_ships():
+    package_data = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]
+    linked = REPO / "pipeline" / "study_configs"
+    assert linked.resolve() == (REPO / "study_configs").resolve()
+    shipped = {p for pattern in package_data["pipeline.study_configs"] for p in linked.glob(pattern)}
+    assert shipped == set(linked.rglob("*.toml"))  # no TOML file left out of the wheel
+    for path in (benchmark.FIRST_GEAR, benchmark.THIRD_GEAR, benchmark.PAPER_DESIGN):
+        assert path in shipped and path.is_relative_to(Path(benchmark.__file__).resolve().parent), path
