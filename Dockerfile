@@ -30,7 +30,7 @@ WORKDIR /app
 # package carries them too (pipeline/study_configs links here: `nes bench` reads its reference studies)
 COPY study_configs ./study_configs
 # the package and its dependencies (wheels from PyPI)
-COPY pyproject.toml README.md ./
+COPY pyproject.toml README.md nes_text.py ./
 COPY pipeline ./pipeline
 COPY storage ./storage
 RUN pip install . && rm -rf build *.egg-info

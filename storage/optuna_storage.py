@@ -15,6 +15,7 @@ import optuna
 from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
 from sqlalchemy.exc import SQLAlchemyError
 
+from nes_text import one_line
 from storage.urls import (StorageError, add_sqlite_pragmas, create_engine, describe, engine_kwargs, parse_url, redact,
                           schema_lock)
 
@@ -50,7 +51,7 @@ def optuna_storage(url: str, heartbeat_interval_s: int = HEARTBEAT_INTERVAL_S,
     except (SQLAlchemyError, optuna.exceptions.StorageInternalError) as exc:
         raise StorageError(f"cannot open Optuna storage at {redact(parsed)}: {describe(exc, parsed)}") from None
     except RuntimeError as exc:  # Optuna's schema-version check
-        raise StorageError(f"Optuna storage at {redact(parsed)}: {' '.join(str(exc).split())}") from None
+        raise StorageError(f"Optuna storage at {redact(parsed)}: {one_line(exc)}") from None
     finally:
         engine.dispose()
     add_sqlite_pragmas(storage.engine)

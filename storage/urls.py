@@ -17,6 +17,8 @@ from sqlalchemy import event
 from sqlalchemy.engine import URL, Engine, make_url
 from sqlalchemy.exc import ArgumentError, DBAPIError, NoSuchModuleError, SQLAlchemyError
 
+from nes_text import one_line
+
 ENV_VAR = "NES_STORAGE"
 DEFAULT_URL = "sqlite:///nes-studies.db"
 BACKENDS = ("sqlite", "postgresql")
@@ -51,7 +53,7 @@ def parse_url(url: str) -> URL:
     try:
         parsed = make_url(url)
     except (ArgumentError, ValueError) as exc:
-        raise StorageError(f"malformed storage URL {redact(url)!r}: {_one_line(exc)} "
+        raise StorageError(f"malformed storage URL {redact(url)!r}: {one_line(exc)} "
                            f"(expected e.g. sqlite:///nes-studies.db or postgresql://user@host/db)") from None
     backend = parsed.get_backend_name()
     if backend not in BACKENDS:
@@ -73,7 +75,7 @@ def parse_url(url: str) -> URL:
     try:
         parsed.get_dialect().import_dbapi()
     except (NoSuchModuleError, ImportError) as exc:
-        raise StorageError(f"storage URL {redact(parsed)!r}: database driver not available: {_one_line(exc)}") from None
+        raise StorageError(f"storage URL {redact(parsed)!r}: database driver not available: {one_line(exc)}") from None
     return parsed
 
 
@@ -135,16 +137,12 @@ def check_connection(engine: Engine) -> None:
 def describe(exc: BaseException, url: str | URL | None = None) -> str:
     """A database error as one line, without SQL, parameters or the URL's password."""
     original = getattr(exc, "orig", None) or exc
-    text = _one_line(original) or type(original).__name__
+    text = one_line(original)
     if url is not None:
         password = make_url(url).password if not isinstance(url, URL) else url.password
         if password:
             text = text.replace(str(password), "***")
     return text
-
-
-def _one_line(exc: BaseException) -> str:
-    return " ".join(str(exc).split())
 
 
 __all__ = ["DEFAULT_URL", "ENV_VAR", "StorageError", "add_sqlite_pragmas", "check_connection", "create_engine",

@@ -220,3 +220,18 @@ def test_simulate_writes_the_time_series(tmp_path, capsys):
         acc = frame[f"gearbox_input_accel_{model}_rad_s2"].to_numpy()
         assert np.trapezoid(acc, t) / T == pytest.approx(phi_ddot, rel=2e-3)  # measured 1e-4
         assert np.abs(acc).max() > 2 * phi_ddot  # the engine order is there
+
+
+def test_one_line_text_of_errors():
+    from nes_text import one_line
+
+    assert one_line(ValueError("a\n  b\tc ")) == "a b c"
+    assert one_line(RuntimeError()) == "RuntimeError"
+    assert one_line(FileNotFoundError(2, "No such file", "x.toml")) == "[Errno 2] No such file: 'x.toml'"  # once
+
+    class Quiet(OSError):
+        def __str__(self):
+            return "permission denied"
+
+    assert one_line(Quiet(13, "denied", "out.png")) == "out.png: permission denied"
+    assert one_line("header\n  line") == "header line"

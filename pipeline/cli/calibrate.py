@@ -16,6 +16,7 @@ import shlex
 import sys
 from pathlib import Path
 
+from nes_text import one_line
 from pipeline.calibration import DEFAULT_STARTS, STIFFNESS_KEYS, calibrate
 from pipeline.cli.common import add_study_argument, load_study
 from pipeline.config import DRIVETRAIN_REQUIRED, ZETA_KEYS
@@ -112,7 +113,7 @@ def _toml_string(text: str) -> str:
 
 def drivetrain_toml(drivetrain, name: str, source: str, header: list[str]) -> str:
     """A complete drivetrain file (every symbol, zeta1..7, [road_load]) for ``load_drivetrain``."""
-    lines = [f"# {' '.join(h.split())}" for h in header]
+    lines = [f"# {one_line(h)}" for h in header]
     lines += [f"name = {_toml_string(name)}", f"source = {_toml_string(source)}", ""]
     lines += [f"{k} = {getattr(drivetrain, k)!r}" for k in DRIVETRAIN_REQUIRED]
     lines += [f"{k} = {z!r}" for k, z in zip(ZETA_KEYS, drivetrain.zeta)]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from nes_text import one_line
 from pipeline.cli import bench, calibrate, evaluate, modes, simulate
 from pipeline.cli import query, study
 from pipeline.cli import analyze
@@ -36,18 +37,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except (ConfigError, SimulationError, UsageError, StorageError, ValueError, OSError) as exc:
-        print(f"nes {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        print(f"nes {args.command}: error: {one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"nes {args.command}: interrupted", file=sys.stderr)
         return 130
-
-
-def _one_line(exc: BaseException) -> str:
-    text = str(exc) or type(exc).__name__
-    if isinstance(exc, OSError) and exc.filename and str(exc.filename) not in text:
-        text = f"{exc.filename}: {text}"
-    return " ".join(text.split())
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import sys
 
+from nes_text import one_line
 from pipeline.cli.common import add_study_argument
 from pipeline.optimisation import ExploreCounts, ExploreError, OptimisationStudy, count_trials
 from pipeline.optimisation.export import to_markdown
@@ -147,7 +148,7 @@ def run_launch(args) -> int:
         table = study.run(reporter=bars)
     except (ExploreError, VerifyError) as exc:  # the evaluator keeps failing: what is stored stays stored
         bars.close()
-        print(f"nes study: error: {' '.join(str(exc).split())} (stored results are kept; launch again to resume)",
+        print(f"nes study: error: {one_line(exc)} (stored results are kept; launch again to resume)",
               file=sys.stderr)
         return 1
     finally:

@@ -17,6 +17,7 @@ import pandas as pd
 from scipy.interpolate import BSpline, make_interp_spline
 from scipy.signal import butter, sosfiltfilt
 
+from nes_text import one_line
 from pipeline.manoeuvres.base import FlywheelMotion, Manoeuvre, fade_in
 from pipeline.manoeuvres.run_up import RPM
 
@@ -158,7 +159,7 @@ class MeasuredRecord(Manoeuvre):
         except IsADirectoryError:
             raise ValueError(f"{path}: is a directory, expected a CSV file") from None
         except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
-            raise ValueError(f"{path}: malformed CSV: {' '.join(str(exc).split())}") from None
+            raise ValueError(f"{path}: malformed CSV: {one_line(exc)}") from None
         frame.columns = [str(c).strip() for c in frame.columns]
         found = ", ".join(frame.columns) or "none"
         if time_column not in frame.columns:
