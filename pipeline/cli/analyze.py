@@ -15,8 +15,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from pipeline.analysis import analyze
-from pipeline.cli.common import (DelayedProgress, UsageError, check_output_folder, load_study, simulator_for,
-                                 study_design)
+from pipeline.cli.common import (DelayedProgress, UsageError, add_storage_argument, check_output_folder, load_study,
+                                 simulator_for, study_design)
 from pipeline.solvers import SimulationError
 
 
@@ -28,8 +28,7 @@ def register(sub) -> None:
                                    "manoeuvre of the study.")
     p.add_argument("study", metavar="STUDY.toml|NAME",
                    help="study configuration file, or the name of a stored study whose exported optimum to analyse")
-    p.add_argument("--storage", metavar="URL", help="with NAME: SQLAlchemy URL of the study storage "
-                                                    "(default: $NES_STORAGE, else sqlite:///nes-studies.db)")
+    add_storage_argument(p, when="with NAME: ")
     p.add_argument("--design", metavar="DESIGN.toml", help="with STUDY.toml: NES design (default: the study's)")
     p.add_argument("--manoeuvre", metavar="NAME", help="manoeuvre of the study (default: the first)")
     p.add_argument("--window", metavar="T0,T1", help="window of the averages, s (default: the design's effective "

@@ -1,4 +1,4 @@
-"""Pieces shared by the subcommands: loading a study, its design, a simulator."""
+"""Pieces shared by the subcommands: loading a study, its design, a simulator; options, progress bars."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from pathlib import Path
 from pipeline.config import ConfigError, Study, load_design, load_study
 from pipeline.model.nes import Design
 from pipeline.solvers import Simulator
+from storage import DEFAULT_URL, ENV_VAR
 
 
 class UsageError(Exception):
@@ -17,6 +18,12 @@ class UsageError(Exception):
 
 def add_study_argument(parser) -> None:
     parser.add_argument("study", metavar="STUDY.toml", help="study configuration file")
+
+
+def add_storage_argument(parser, when: str = "") -> None:
+    """``--storage URL``; ``when`` opens its help (e.g. "with NAME: ")."""
+    parser.add_argument("--storage", metavar="URL", help=f"{when}SQLAlchemy URL of the study storage "
+                                                         f"(default: ${ENV_VAR}, else {DEFAULT_URL})")
 
 
 def study_design(study: Study, path: str | None) -> Design:
@@ -71,6 +78,26 @@ class DelayedProgress:
         self.done()
 
 
+class ProgressBar:
+    """A tqdm bar on stderr, hidden when stderr is not a terminal (tqdm is imported when a bar is made)."""
+
+    def __init__(self, label: str, unit: str, total: int | None = None):
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, desc=label, unit=unit, file=sys.stderr, disable=None, dynamic_ncols=True)
+
+    def update(self, done: int, total: int, **postfix) -> None:
+        """Show ``done`` of ``total`` (at most total) and the ``postfix`` figures."""
+        self.bar.total = total
+        self.bar.n = min(done, total)
+        if postfix:
+            self.bar.set_postfix(refresh=False, **postfix)
+        self.bar.refresh()
+
+    def close(self) -> None:
+        self.bar.close()
+
+
 def check_output_folder(option: str, path: str | None) -> None:
     """A file to be written must have an existing folder (checked before any work is done)."""
     if path is not None:
@@ -79,5 +106,5 @@ def check_output_folder(option: str, path: str | None) -> None:
             raise UsageError(f"{option} {path}: folder {folder} does not exist")
 
 
-__all__ = ["DelayedProgress", "UsageError", "add_study_argument", "check_output_folder", "load_study",
-           "simulator_for", "study_design"]
+__all__ = ["DelayedProgress", "ProgressBar", "UsageError", "add_storage_argument", "add_study_argument",
+           "check_output_folder", "load_study", "simulator_for", "study_design"]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from pipeline.cli.common import UsageError, check_output_folder
+from pipeline.cli.common import UsageError, add_storage_argument, check_output_folder
 from storage import StudyRepository, redact, resolve_url
 
 _STORED = {"md": "md", "csv": "csv", "json": "json"}
@@ -16,7 +16,7 @@ def register(sub) -> None:
                                    "per NES kn (N·m/rad³), Jn (% of J3), cn (N·m·s/rad), with AEAR, total inertia, "
                                    "the manoeuvres and the surrogate's quality.")
     p.add_argument("name", metavar="NAME")
-    p.add_argument("--storage", metavar="URL", help="SQLAlchemy URL (default: $NES_STORAGE, else sqlite:///nes-studies.db)")
+    add_storage_argument(p)
     p.add_argument("--format", choices=tuple(_STORED), default="md")
     p.add_argument("--out", metavar="FILE", help="write to FILE instead of stdout")
     p.set_defaults(func=run)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pipeline.cli.common import add_storage_argument
 from pipeline.optimisation.query import TrialFilter, trials_frame
 from pipeline.optimisation.service import manoeuvre_names, open_existing
 
@@ -11,7 +12,7 @@ def register(sub) -> None:
                        description="The study's trials.  --where filters on the columns with comparisons and "
                                    "and/or/not, e.g. \"state == 'COMPLETE' and Jn1_percent < 8\".")
     p.add_argument("name", metavar="NAME")
-    p.add_argument("--storage", metavar="URL", help="SQLAlchemy URL (default: $NES_STORAGE, else sqlite:///nes-studies.db)")
+    add_storage_argument(p)
     p.add_argument("--top", type=int, metavar="N", help="only the N best by AEAR (first manoeuvre)")
     p.add_argument("--where", metavar="EXPR", help="filter, e.g. \"aear > 1000 and worker == 'host:123'\"")
     p.add_argument("--format", choices=("table", "csv", "json"), default="table")

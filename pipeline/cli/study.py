@@ -12,18 +12,13 @@ import math
 import sys
 
 from nes_text import one_line
-from pipeline.cli.common import add_study_argument
+from pipeline.cli.common import ProgressBar, add_storage_argument, add_study_argument
 from pipeline.optimisation import ExploreCounts, ExploreError, OptimisationStudy, count_trials
 from pipeline.optimisation.export import to_markdown
 from pipeline.optimisation.service import Reporter, manoeuvre_names, open_existing
 from pipeline.optimisation.verify import VerifyError
 from pipeline.scoring import AEAR_UNITS
-from storage import ENV_VAR, StudyRepository, optuna_storage, redact, resolve_url
-
-
-def _add_storage(p) -> None:
-    p.add_argument("--storage", metavar="URL",
-                   help=f"SQLAlchemy URL (default: ${ENV_VAR}, else sqlite:///nes-studies.db)")
+from storage import StudyRepository, optuna_storage, redact, resolve_url
 
 
 def register(sub) -> None:
@@ -34,7 +29,7 @@ def register(sub) -> None:
                              description="Run the study's stages; killed and launched again, it continues "
                                          "where it stopped, and prints the optimal NES table (Table 2 form).")
     add_study_argument(launch)
-    _add_storage(launch)
+    add_storage_argument(launch)
     launch.add_argument("--name", help="study name in the storage (default: [study] name)")
     launch.add_argument("--n-trials", type=int, metavar="N", help="exploration budget (overrides [budget] n_trials)")
     launch.add_argument("--explore-only", action="store_true",
@@ -42,35 +37,18 @@ def register(sub) -> None:
     launch.set_defaults(func=run_launch)
     status = ssub.add_parser("status", help="a study's stage, trials, best AEAR, rate and ETA")
     status.add_argument("name", metavar="NAME")
-    _add_storage(status)
+    add_storage_argument(status)
     status.set_defaults(func=run_status)
 
     p = sub.add_parser("studies", help="list the studies in a storage")
-    _add_storage(p)
+    add_storage_argument(p)
     p.set_defaults(func=run_studies)
 
     p = sub.add_parser("worker", help="an extra worker for a study's simulation stages",
                        description="Join a launched study and evaluate trials until the stage's budget is met.")
     p.add_argument("name", metavar="NAME")
-    _add_storage(p)
+    add_storage_argument(p)
     p.set_defaults(func=run_worker)
-
-
-class _Progress:
-    """A tqdm bar on stderr (hidden when stderr is not a terminal) of the study's counted trials."""
-
-    def __init__(self, total: int, label: str):
-        from tqdm import tqdm
-
-        self.bar = tqdm(total=total, desc=label, unit="trial", file=sys.stderr, disable=None, dynamic_ncols=True)
-
-    def __call__(self, counts: ExploreCounts) -> None:
-        self.bar.n = min(counts.done, self.bar.total)
-        self.bar.set_postfix(failed=counts.failed, running=counts.running, refresh=False)
-        self.bar.refresh()
-
-    def close(self) -> None:
-        self.bar.close()
 
 
 class _StageBars(Reporter):
@@ -81,27 +59,20 @@ class _StageBars(Reporter):
         self.bar = None
         self.key = None
 
-    def _bar(self, key, total: int, label: str, unit: str):
+    def _bar(self, key, total: int, label: str, unit: str) -> ProgressBar:
         if self.key != key:
             self.close()
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=total, desc=label, unit=unit, file=sys.stderr, disable=None, dynamic_ncols=True)
+            self.bar = ProgressBar(label, unit, total)
             self.key = key
-        self.bar.total = total
         return self.bar
 
     def explore(self, counts: ExploreCounts, total: int) -> None:
         bar = self._bar(("explore", total), total, f"explore {self.name}", "trial")
-        bar.n = min(counts.done, total)
-        bar.set_postfix(failed=counts.failed, running=counts.running, refresh=False)
-        bar.refresh()
+        bar.update(counts.done, total, failed=counts.failed, running=counts.running)
 
     def step(self, stage: str, iteration: int, done: int, total: int) -> None:
         unit = {"surrogate": "fit", "genetic": "gen", "verify": "sim"}.get(stage, "step")
-        bar = self._bar((stage, iteration), total, f"{stage} #{iteration}", unit)
-        bar.n = min(done, total)
-        bar.refresh()
+        self._bar((stage, iteration), total, f"{stage} #{iteration}", unit).update(done, total)
 
     def note(self, text: str) -> None:
         self.close()
@@ -118,11 +89,12 @@ def _params_text(params: dict) -> str:
 
 
 def _explore(study: OptimisationStudy, wait_for_others: bool) -> int:
-    progress = _Progress(study.budget.n_trials, f"explore {study.name}")
+    bars = _StageBars(study.name)
     try:
-        result = study.explore(progress=progress, wait_for_others=wait_for_others)
+        result = study.explore(progress=lambda counts: bars.explore(counts, study.budget.n_trials),
+                               wait_for_others=wait_for_others)
     finally:
-        progress.close()
+        bars.close()
     c = result.counts
     rate = result.evaluated_here / result.elapsed_s if result.elapsed_s > 0 else math.nan
     print(f"study {study.name} ({redact(study.url)}): explore {'done' if c.done >= study.budget.n_trials else 'open'}"

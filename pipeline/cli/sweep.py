@@ -3,9 +3,7 @@ paper's DoE), written a batch at a time so it can be interrupted and continued (
 
 from __future__ import annotations
 
-import sys
-
-from pipeline.cli.common import add_study_argument, load_study
+from pipeline.cli.common import ProgressBar, add_study_argument, load_study
 from pipeline.scoring import AEAR_UNITS
 
 
@@ -25,21 +23,6 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-class _Bar:
-    def __init__(self, label: str):
-        from tqdm import tqdm
-
-        self.bar = tqdm(desc=label, unit="design", file=sys.stderr, disable=None, dynamic_ncols=True)
-
-    def __call__(self, done: int, total: int) -> None:
-        self.bar.total = total
-        self.bar.n = done
-        self.bar.refresh()
-
-    def close(self) -> None:
-        self.bar.close()
-
-
 def run(args) -> int:
     from pipeline.optimisation.settings import budget_from_study, search_space_from_study
     from pipeline.optimisation.sweep import Sweep
@@ -55,9 +38,9 @@ def run(args) -> int:
         raise ValueError(f"--seed must be non-negative, got {seed}")
     sweep = Sweep(space, Evaluator(study, manoeuvres=names), names, seed,
                   args.batch_size if args.batch_size is not None else budget.batch_size)
-    bar = _Bar(f"sweep {study.name}")
+    bar = ProgressBar(f"sweep {study.name}", "design")
     try:
-        result = sweep.run(args.n, args.out, resume=args.resume, progress=bar)
+        result = sweep.run(args.n, args.out, resume=args.resume, progress=bar.update)
     finally:
         bar.close()
     print(f"sweep of {study.name} (seed {seed}): {result.n} designs in {result.path} ({result.failed} failed); "
