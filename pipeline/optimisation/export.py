@@ -21,6 +21,8 @@ import io
 import json
 import math
 
+from pipeline.scoring import AEAR_UNITS
+
 STAGE = "export"
 FORMATS = ("md", "csv", "json")
 COMPROMISE = ("several manoeuvres: the exported design maximises min over manoeuvres of AEAR_m / best_m "
@@ -41,7 +43,7 @@ def from_json(text: str) -> dict:
 
 
 def to_markdown(table: dict) -> str:
-    units = table.get("aear_units", "rad/s²·Hz")
+    units = table.get("aear_units", AEAR_UNITS)
     lines = [f"Optimal NES of study {table['study']} (Table 2 form), on {', '.join(table['manoeuvres'])}", "",
              "| NES | kn (N·m/rad³) | Jn (% of J3) | cn (N·m·s/rad) |", "| --- | --- | --- | --- |"]
     for i, nes in enumerate(table["nes"], start=1):
