@@ -14,7 +14,7 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
 SCHEMA_VERSION = 1
 
-#: The stages of a study, in order (see the optimisation-service issue).
+#: The stages of a study, in order (README, "Optimisation studies").
 STAGES = ("explore", "surrogate", "genetic", "verify", "refine", "export")
 STAGE_STATES = ("running", "done", "failed")
 

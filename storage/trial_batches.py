@@ -1,11 +1,11 @@
 """A batch of Optuna trials created and finished in ONE transaction each (the Explore stage's storage path).
 
 Optuna's own calls write a trial attribute, parameter or state per
-transaction and re-read the trial around most of them: ~14 transactions
-and ~4 trial reads per trial of the exploration (≈ 17 ms per trial on
-SQLite).  ``TrialBatches`` writes the same rows of Optuna's schema (so
-Optuna, its CLI, optuna-dashboard and ``nes query`` read them unchanged)
-a batch at a time:
+transaction and re-read the trial around most of them: many transactions
+and reads per trial of the exploration (the README's "Exploration
+throughput" counts them).  ``TrialBatches`` writes the same rows of
+Optuna's schema (so Optuna, its CLI, optuna-dashboard and ``nes query``
+read them unchanged) a batch at a time:
 
 - ``create``: under the study's lock, count the trials that hold a slot of
   the budget and create at most the free slots' worth of RUNNING trials,

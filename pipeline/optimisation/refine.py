@@ -21,8 +21,7 @@ designs close to the best simulated one instead (``TrustRegion.propose``):
    those for several manoeuvres), at least ``SEPARATION`` × radius apart
    from each other and from every simulated design.  The AEAR is so rugged
    at these scales that ranking by the mean alone did worse than picking at
-   random (offline, 8 seeds × 128 simulations from the same start: mean
-   3907, random 4002, this bound 4014 rad/s²·Hz).
+   random (README, "Optimisation studies", compares the three).
 
 Each step is centred on the best simulated design then.  ``next_radius``:
 kept after a step that improved the best simulated score by at least

@@ -7,11 +7,11 @@ discretise.py), evaluate again (PECE).  The order grows from 1 to k
 over the first steps, which start from the quasi-static windup.
 
 Complex modal quantities are stored as separate real and imaginary arrays
-(last axis: modes) so that the loops over modes vectorise.  Measured on the
-step (benchmarks/bench_simulator.py), three rules are worth 1.6× together:
-every loop over modes is innermost and over contiguous memory; it reads its
-operands into locals before it writes (no reloads for possible aliasing);
-and the helpers are inlined into the step (as calls they cost 15 %).
+(last axis: modes) so that the loops over modes vectorise.  Three rules keep
+the step fast (the README's "Accuracy and speed" has the figures): every loop
+over modes is innermost and over contiguous memory; it reads its operands
+into locals before it writes (no reloads for possible aliasing); and the
+helpers are inlined into the step rather than called.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ def _real_dot(a_re, a_im, b_re, b_im):
 def _nes_forces(e_re, e_im, rows_re, rows_im, kn, s):
     """s_j = kn_j · Δ_j³ with Δ_j = x_clutch − x_NES_j; returns max |Δ_j|."""
     worst = 0.0
-    for j in range(kn.size):  # _real_dot on rows_*[j] written out: the row views cost 3 % of the step
+    for j in range(kn.size):  # _real_dot on rows_*[j] written out: row views would slow the step
         rel = 0.0
         for i in range(e_re.size):
             rel += rows_re[j, i] * e_re[i] - rows_im[j, i] * e_im[i]
