@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nes_text import one_line
+
 FORMAT = "nes-aear-surrogate"
 VERSION = 1
 ACTIVATIONS = ("identity", "logistic", "tanh", "relu")  # scikit-learn's MLP activations
@@ -98,7 +100,7 @@ def decode(data: bytes) -> PlainSurrogate:
     try:
         document = json.loads(bytes(data).decode("utf-8"), parse_constant=_no_constant)
     except (UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-        _refuse(f"not JSON ({' '.join(str(exc).split())})")
+        _refuse(f"not JSON ({one_line(exc)})")
     if not isinstance(document, dict):
         _refuse(f"a JSON {type(document).__name__}, not an object")
     if document.get("format") != FORMAT or document.get("version") != VERSION:

@@ -39,6 +39,7 @@ from typing import Callable, Sequence
 import optuna
 from optuna.trial import TrialState
 
+from nes_text import one_line
 from pipeline.objectives import Objective, trial_record
 from pipeline.optimisation.samplers import IndexedSampler, PointTrial
 from pipeline.optimisation.settings import Budget
@@ -340,7 +341,7 @@ class Explorer:
             if len(scores) != len(designs):
                 raise RuntimeError(f"the objective returned {len(scores)} scores for {len(designs)} designs")
         except Exception as exc:  # the evaluator blew up: fail the batch with the reason, carry on
-            reason = f"evaluator raised {type(exc).__name__}: {' '.join(str(exc).split())}"
+            reason = f"evaluator raised {type(exc).__name__}: {one_line(exc)}"
             self._finish([Outcome(t.trial_id, TrialState.FAIL, None, {"failure": reason}) for t in trials])
             raise ExploreError(reason) from exc
         self._finish([self._outcome(t, score) for t, score in zip(trials, scores)])

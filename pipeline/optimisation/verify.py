@@ -28,6 +28,7 @@ import optuna
 from optuna.distributions import FloatDistribution
 from optuna.trial import TrialState
 
+from nes_text import one_line
 from pipeline.objectives import Objective, trial_record
 from pipeline.optimisation.genetic import Candidate
 from pipeline.optimisation.space import CONSTRAINT_KEY, SearchSpace
@@ -103,7 +104,7 @@ class Verifier:
             try:
                 scores = list(self.objective.evaluate(designs))
             except Exception as exc:
-                reason = " ".join(str(exc).split())
+                reason = one_line(exc)
                 raise VerifyError(f"{self.stage}: evaluator raised {type(exc).__name__}: {reason}") from exc
             if len(scores) != len(designs):
                 raise VerifyError(f"{self.stage}: the objective returned {len(scores)} scores for "
