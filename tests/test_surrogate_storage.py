@@ -11,6 +11,7 @@ import pytest
 from optimisation_helpers import FakeEvaluator, study_file
 
 from pipeline.optimisation import AEARSurrogate, OptimisationStudy, Reporter
+from pipeline.optimisation.stages import STAGES as STAGE_REGISTRY
 from storage import StudyRepository
 from storage.surrogate_format import RefusedSurrogateError
 
@@ -125,7 +126,8 @@ def test_planted_pickle_in_a_study_database_is_never_loaded(tmp_path):
     assert repository.surrogate("fake_study", 0) is None and repository.surrogate("fake_study") is None
 
     resumed = OptimisationStudy.launch(config, url)
-    model, payload = resumed._surrogate(0, FakeEvaluator(), Reporter())  # the resume's load-or-refit
+    carry = STAGE_REGISTRY["surrogate"]().run(resumed, 0, {}, resumed.objective(FakeEvaluator()), Reporter())  # load-or-refit
+    model, payload = carry["model"], repository.stage("fake_study", "surrogate", 0).payload
 
     assert not marker.exists()
     stored = repository.surrogate("fake_study", 0)

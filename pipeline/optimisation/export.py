@@ -1,6 +1,6 @@
-"""The Export stage: a study's optimal NES table in the form of the paper's Table 2.
+"""The Export stage's format: a study's optimal NES table in the form of the paper's Table 2.
 
-``optimum_table(...)`` builds the table as a dict (the JSON form):
+``stages.Export.table`` builds the table as a dict (the JSON form):
 
     {"study", "manoeuvres": [...], "nes": [{"kn", "Jn_percent", "cn"}, ...],
      "objective": {"name", "label", "units", ...}, "value": {manoeuvre: the optimised value},
