@@ -5,7 +5,8 @@
 #   docker run --rm nes-pipeline modes /app/study_configs/first_gear_25_throttle.toml
 #
 # Build-time downloads: the base image and pip packages from PyPI only (every dependency ships wheels:
-# numba/llvmlite, psycopg2-binary, scipy, ...; no compiler, no apt packages needed).
+# numba/llvmlite, psycopg2-binary, scipy, ...; no compiler, no apt packages needed), at the exact versions
+# of requirements.lock, as in the README's quick start (docs/environment.md).
 
 FROM python:3.11-slim AS base
 
@@ -29,16 +30,19 @@ WORKDIR /app
 # from the path it was launched from (/app/study_configs/...); copied before the install because the
 # package carries them too (pipeline/study_configs links here: `nes bench` reads its reference studies)
 COPY study_configs ./study_configs
-# the package and its dependencies (wheels from PyPI)
-COPY pyproject.toml README.md nes_text.py ./
+# the package and its dependencies (wheels from PyPI, the locked versions; the check fails the build on
+# any other version; --partial: the test extra's packages are not installed)
+COPY pyproject.toml README.md nes_text.py requirements.lock ./
+COPY tools/check_lock.py ./tools/
 COPY pipeline ./pipeline
 COPY storage ./storage
-RUN pip install . && rm -rf build *.egg-info
+RUN pip install -c requirements.lock . && python tools/check_lock.py --partial && rm -rf build *.egg-info
 
 
 FROM base AS dashboard
-# optuna-dashboard beside the Optuna the workers write with (one schema version)
-RUN pip install "optuna-dashboard>=0.15"
+# optuna-dashboard beside the Optuna the workers write with (one schema version): the lock keeps Optuna
+# and the shared dependencies at their locked versions (the dashboard's own are not in the lock)
+RUN pip install -c requirements.lock "optuna-dashboard>=0.15"
 USER nes
 EXPOSE 8080
 ENTRYPOINT ["optuna-dashboard", "--host", "0.0.0.0", "--port", "8080"]
