@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import dataclasses
 import re
-import time
 
 import numpy as np
 import pytest
@@ -233,10 +232,7 @@ def test_batch_equals_single(drivetrain, design, run_up):
 def test_blow_up_is_flagged_without_poisoning_valid_samples(drivetrain, design, run_up):
     absurd = Design((NES(1e14, 0.01, 0.001), NES(1e14, 0.01, 0.001)), "absurd")
     sim = Simulator.from_options(drivetrain, dt_s=DT, fs_hz=FS)
-    start = time.perf_counter()
-    result = sim.run([design, absurd], run_up)
-    elapsed = time.perf_counter() - start
-    assert elapsed < 20.0, elapsed
+    result = sim.run([design, absurd], run_up)  # its cost: benchmarks/bench_blow_up.py
 
     active = result.responses["active"]
     assert active.ok[0] and not active.ok[1]

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
 
+import psycopg2
 import pytest
 import sqlalchemy
 from optimisation_helpers import pg_url  # noqa: F401  (fixture)
@@ -44,11 +44,21 @@ def test_bad_urls_are_one_line_errors(url, words):
     assert words in text and "\n" not in text and "pw@" not in text
 
 
-def test_unreachable_server_fails_fast_without_password():
-    start = time.monotonic()
+def test_unreachable_server_fails_fast_without_password(monkeypatch):
+    """One StorageError line without the password; libpq is given a short connect timeout (no hang)."""
+    url = "postgresql://postgres:topsecret@127.0.0.1:1/x"
+    assert parse_url(url).drivername == "postgresql+psycopg2"
+    calls = []
+
+    def connect(*args, **kwargs):
+        calls.append(kwargs)
+        return real_connect(*args, **kwargs)
+
+    real_connect = psycopg2.connect
+    monkeypatch.setattr(psycopg2, "connect", connect)
     with pytest.raises(StorageError) as info:
-        create_engine("postgresql://postgres:topsecret@127.0.0.1:1/x")
-    assert time.monotonic() - start < 5
+        create_engine(url)
+    assert calls and all(0 < int(c["connect_timeout"]) <= 10 and c["port"] == 1 for c in calls), calls
     text = str(info.value)
     assert text.startswith("cannot reach database at postgresql") and "postgres:***@127.0.0.1:1/x" in text
     assert "topsecret" not in text and "\n" not in text
