@@ -8,6 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from scipy.integrate import cumulative_trapezoid, solve_ivp
+from scipy.linalg import eigvals
 
 from pipeline.analysis import (analyze, clutch_input_power, cumulative_energy, damper_power, eq24_percent,
                                locked_modes, modal_coordinates, modal_energy, nes_energy,
@@ -32,8 +33,24 @@ def test_modal_transform_round_trips_theta(locked):
     assert np.allclose(physical_coordinates(modal_coordinates(x, modes), modes), x, rtol=0, atol=1e-12)
     # a mode shape maps onto its unit modal coordinate, and the locked damping is Caughey's diag(2ζω)
     assert np.allclose(modal_coordinates(modes.shapes[:, 2], modes), np.eye(7)[2], atol=1e-12)
-    assert np.allclose(modes.zeta, locked_modes(locked).zeta)
     assert np.allclose(modes.zeta, (0.0065, 0.0065, 0.055, 0.065, 0.75, 0.65, 0.75), rtol=1e-9)
+
+
+def test_locked_modes_are_the_state_space_eigenvalues(locked):
+    """ω and ζ equal |λ| and −Re λ/|λ| of the first-order system's eigenvalues; C is classical (Caughey)."""
+    modes = locked_modes(locked)
+    M, C, K = locked.mass, locked.damping, locked.stiffness
+    n = len(M)
+    a = np.block([[np.zeros((n, n)), np.eye(n)], [-K / M[:, None], -C / M[:, None]]])
+    lam = eigvals(a)
+    upper = lam[lam.imag > 0]  # every locked mode is underdamped (ζ < 1): n conjugate pairs
+    assert len(upper) == n
+    upper = upper[np.argsort(np.abs(upper))]
+    np.testing.assert_allclose(np.abs(upper), modes.omega, rtol=1e-8)
+    np.testing.assert_allclose(-upper.real / np.abs(upper), modes.zeta, rtol=1e-7)
+    # classical damping: C M⁻¹ K = K M⁻¹ C, so the undamped modes diagonalise C
+    lhs, rhs = C @ (K / M[:, None]), K @ (C / M[:, None])
+    assert np.abs(lhs - rhs).max() < 1e-9 * np.abs(lhs).max()
 
 
 @pytest.mark.parametrize("mode", [3, 5])

@@ -149,14 +149,22 @@ def test_cli_json_and_out_round_trip(tmp_path, capsys, reference):
 
 
 def test_cli_table_for_a_subset_of_modes(capsys, reference):
-    f3 = reference.modes().frequency_hz[2]
-    code = main(["calibrate", str(STUDY), "--targets", f"3:{1.01 * f3}", "--fit", "k1",
+    """The table's printed k1 puts mode 3 on its target, recomputed with eigh; its other columns agree."""
+    target = 1.01 * reference.modes().frequency_hz[2]
+    code = main(["calibrate", str(STUDY), "--targets", f"3:{target}", "--fit", "k1",
                  "--bounds", "k1=100:2000", "--starts", "2"])
     captured = capsys.readouterr()
     assert code == 0, captured.err
-    lines = captured.out.splitlines()
-    assert any(line.split()[:1] == ["3"] for line in lines)
-    assert any(line.startswith("k1 ") for line in lines)
+    rows = {line.split()[0]: line.split()[1:] for line in captured.out.splitlines()[1:] if line.strip()}
+    printed_target, achieved, error_percent = map(float, rows["3"])
+    initial, fitted, change_percent = map(float, rows["k1"])
+    assert printed_target == pytest.approx(target, abs=5e-5) and achieved == pytest.approx(target, abs=5e-5)
+    assert abs(error_percent) < 1e-4
+    assert initial == pytest.approx(reference.k1, rel=1e-6) and fitted > initial
+    assert change_percent == pytest.approx(100 * (fitted / initial - 1), abs=0.01)
+    # k1 is printed to 6 digits and mode 3's frequency goes at most as sqrt(k1): 1e-5 relative
+    assert eigh_frequencies_hz(replace(reference, k1=fitted))[2] == pytest.approx(target, rel=1e-5)
+    assert {"3", "k1"} <= set(rows) and not {"1", "2", "4", "5", "6", "7"} & set(rows)
 
 
 def test_cli_missed_tolerance_exits_1_with_one_line(tmp_path, capsys):
