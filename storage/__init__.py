@@ -10,9 +10,9 @@
 
 from storage.optuna_storage import optuna_storage
 from storage.repository import ConfigChangedError, StageInfo, StudyInfo, StudyRepository, UnknownStudyError
-from storage.tables import SCHEMA_VERSION, STAGES
+from storage.tables import SCHEMA_VERSION
 from storage.urls import DEFAULT_URL, ENV_VAR, StorageError, create_engine, parse_url, redact, resolve_url
 
-__all__ = ["ConfigChangedError", "DEFAULT_URL", "ENV_VAR", "SCHEMA_VERSION", "STAGES", "StageInfo", "StorageError",
+__all__ = ["ConfigChangedError", "DEFAULT_URL", "ENV_VAR", "SCHEMA_VERSION", "StageInfo", "StorageError",
            "StudyInfo", "StudyRepository", "UnknownStudyError", "create_engine", "optuna_storage", "parse_url",
            "redact", "resolve_url"]

@@ -9,7 +9,7 @@ from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
-from storage.tables import (SCHEMA_VERSION, STAGE_STATES, STAGES, Base, ExportRecord, SchemaVersion, StageProgress,
+from storage.tables import (SCHEMA_VERSION, FIRST_STAGE, STAGE_NAME, STAGE_STATES, Base, ExportRecord, SchemaVersion, StageProgress,
                             StudyRecord, SurrogateRecord, utc_now)
 from storage.surrogate_format import RefusedSurrogateError, decode as decode_surrogate
 from storage.urls import StorageError, create_engine, create_tables, describe, redact
@@ -164,7 +164,7 @@ class StudyRepository:
                     row = session.scalar(select(StudyRecord).where(StudyRecord.name == name))
                     if row is None:
                         row = StudyRecord(name=name, config_text=config_text, config_hash=config_hash,
-                                          config_path=config_path, stage=STAGES[0], status="created")
+                                          config_path=config_path, stage=FIRST_STAGE, status="created")
                         try:
                             with session.begin_nested():
                                 session.add(row)
@@ -193,8 +193,8 @@ class StudyRepository:
     def set_stage(self, name: str, stage: str, state: str, payload: dict | None = None,
                   iteration: int = 0) -> StageInfo:
         """Record a stage's progress (state "running", "done" or "failed"; payload merged in)."""
-        if stage not in STAGES:
-            raise ValueError(f"unknown stage {stage!r} (expected one of {', '.join(STAGES)})")
+        if not isinstance(stage, str) or not STAGE_NAME.match(stage):
+            raise ValueError(f"bad stage name {stage!r} (lower-case letters, digits, _; at most 32)")
         if state not in STAGE_STATES:
             raise ValueError(f"unknown stage state {state!r} (expected one of {', '.join(STAGE_STATES)})")
         with self._errors("record the stage"):

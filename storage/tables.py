@@ -7,6 +7,7 @@ models and exports.  All times are UTC.
 
 from __future__ import annotations
 
+import re
 from datetime import datetime, timezone
 
 from sqlalchemy import JSON, DateTime, Float, ForeignKey, Integer, LargeBinary, String, Text, UniqueConstraint
@@ -14,8 +15,10 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
 SCHEMA_VERSION = 1
 
-#: The stages of a study, in order (README, "Optimisation studies").
-STAGES = ("explore", "surrogate", "genetic", "verify", "refine", "export")
+#: A stage's name: the optimisation's stages are a registry of their own (pipeline.optimisation.stages); the
+#: storage only asks for a short identifier that fits its column.
+STAGE_NAME = re.compile(r"^[a-z][a-z0-9_]{0,31}$")
+FIRST_STAGE = "explore"
 STAGE_STATES = ("running", "done", "failed")
 
 
@@ -47,7 +50,7 @@ class StudyRecord(Base):
     config_hash: Mapped[str] = mapped_column(String(64), nullable=False)
     created_utc: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utc_now)
     updated_utc: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utc_now, onupdate=utc_now)
-    stage: Mapped[str] = mapped_column(String(32), nullable=False, default=STAGES[0])
+    stage: Mapped[str] = mapped_column(String(32), nullable=False, default=FIRST_STAGE)
     status: Mapped[str] = mapped_column(String(32), nullable=False, default="created")
 
 
@@ -97,5 +100,5 @@ class ExportRecord(Base):
     content: Mapped[str] = mapped_column(Text, nullable=False)
 
 
-__all__ = ["Base", "ExportRecord", "SCHEMA_VERSION", "STAGES", "STAGE_STATES", "SchemaVersion", "StageProgress",
+__all__ = ["Base", "ExportRecord", "SCHEMA_VERSION", "FIRST_STAGE", "STAGE_NAME", "STAGE_STATES", "SchemaVersion", "StageProgress",
            "StudyRecord", "SurrogateRecord", "utc_now"]

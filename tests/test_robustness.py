@@ -19,6 +19,7 @@ from pipeline.model.nes import Design
 from pipeline.objectives import NominalAEAR, Robustness, RobustAEAR, make_objective, statistic, trial_record
 from pipeline.optimisation import OptimisationStudy
 from pipeline.scoring import DesignScore, Evaluator, ManoeuvreScore
+from storage import StudyRepository
 
 from conftest import CONFIGS
 
@@ -185,7 +186,9 @@ def test_robust_study_exports_the_plateau_nominal_the_peak(tmp_path):
     assert nominal["robust"] is None and nominal["value"] == nominal["aear"]
     assert abs(math.log10(robust["nes"][0]["kn"]) - 4) < 0.5
     r = robust["robust"]
-    assert r["statistic"] == "mean AEAR" and r["draws"] == 16 and r["value"] == robust["value"]
+    assert r["statistic"] == "mean AEAR" and r["value"] == robust["value"]
+    # the search's 16 members, then its 8 best designs re-scored on 64 members of the same sequence
+    assert r["search_draws"] == 16 and r["draws"] == 64 and r["confirmed"] == 8
     check = r["out_of_sample"]
     assert check["draws"] == 64
     # the out-of-sample mean agrees with the in-sample one within a few standard errors (independent draws)
@@ -265,3 +268,17 @@ def test_nes_evaluate_shows_the_distribution(tmp_path, capsys):
 
     image = matplotlib.image.imread(tmp_path / "spectra_robust.png")
     assert image.shape[0] > 100 and image[..., :3].std() > 0.05          # drawn, not blank
+
+
+def test_confirm_stage_extends_the_same_members(tmp_path):
+    """Member k scores k: the search's value is the mean of 1..16, the confirmed one the mean of 1..64 (the
+    same sequence, 48 members more), and the export reports the confirmed one."""
+    path = study_file(tmp_path, n_trials=32, batch_size=16, extra=STAGES.replace("refine_steps = 2", "refine_steps = 0")
+                      + "[robustness]\ndraws = 16\nconfirm_candidates = 3\nconfirm_draws = 64\ncheck_draws = 8\n")
+    study = OptimisationStudy.launch(path, f"sqlite:///{tmp_path}/c.db")
+    table = study.run(MemberIndex())
+    r = table["robust"]
+    assert r["search_value"][MANOEUVRE] == 8.5 and r["value"][MANOEUVRE] == 32.5 and r["confirmed"] == 3
+    assert r["out_of_sample"]["value"][MANOEUVRE] == 4.5                   # mean of 1..8
+    confirm = StudyRepository(f"sqlite:///{tmp_path}/c.db").stage(study.name, "confirm")
+    assert confirm.state == "done" and len(confirm.payload["candidates"]) == 3

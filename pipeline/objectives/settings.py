@@ -32,6 +32,8 @@ class Robustness:
     statistic: str = "mean"
     quantile: float = 0.1
     seed: int = 0
+    confirm_candidates: int = 8
+    confirm_draws: int = 64
     check_draws: int = 64
 
     def __post_init__(self):
@@ -46,6 +48,8 @@ class Robustness:
                              f"got {self.statistic!r}")
         if not 0 < self.quantile < 1:
             raise ValueError(f"key 'quantile' must lie in (0, 1), got {self.quantile!r}")
+        if self.draws and self.confirm_candidates and self.confirm_draws < self.draws:
+            raise ValueError(f"key 'confirm_draws' ({self.confirm_draws}) must be at least 'draws' ({self.draws})")
         if self.draws and self.statistic != "mean" and self.quantile * self.draws < 1:
             raise ValueError(f"key 'quantile' ({self.quantile:g}) times 'draws' ({self.draws}) must be at least 1: "
                              f"the {self.statistic} needs one member in its tail")
@@ -67,9 +71,9 @@ def robustness_from_table(table, where: str) -> Robustness:
     check_keys(table, [f.name for f in fields(Robustness)], where)
     values: dict = {}
     for key in table:
-        if key in ("draws", "seed"):
+        if key in ("draws", "seed", "confirm_candidates"):
             values[key] = whole_number(table, key, where, 0)
-        elif key == "check_draws":
+        elif key in ("check_draws", "confirm_draws"):
             values[key] = whole_number(table, key, where, 2)
         elif key == "statistic":
             values[key] = text(table, key, where)

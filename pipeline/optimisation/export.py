@@ -5,8 +5,8 @@
     {"study", "manoeuvres": [...], "nes": [{"kn", "Jn_percent", "cn"}, ...],
      "objective": {"name", "label", "units", ...}, "value": {manoeuvre: the optimised value},
      "aear": {manoeuvre: the nominal AEAR, rad/s²·Hz}, "aear_units",
-     "robust": {"statistic", "draws", "value", "mean", "std", "p10", "positive_share",
-                "out_of_sample": {"draws", "value", "stderr"}} | null,
+     "robust": {"statistic", "draws", "value", "mean", "std", "p10", "positive_share", "search_draws",
+                "search_value", "confirmed", "out_of_sample": {"draws", "value", "stderr"}} | null,
      "inertia_percent", "inertia_limit_percent", "source": {"trial", "stage", "iteration"},
      "predicted": {...} | null, "best_explored": {...}, "surrogate": {"cv_r2", "cv_rmse", "n_train",
      "iteration", "min_r2", "accepted"} | null, "verify_error": {"n", "rmse", "bias"}, "compromise": str | null}
@@ -48,14 +48,18 @@ def from_json(text: str) -> dict:
 def _robust_lines(table: dict, units: str) -> list[str]:
     r = table["robust"]
     check = r["out_of_sample"]
-    lines = [f"- robust objective: {r['statistic']} over {r['draws']} common-random-number members "
-             f"(manufacturing tolerances and excitation, see docs/robustness.md)"]
+    lines = [f"- robust objective: {r['statistic']} over common-random-number members (manufacturing tolerances "
+             f"and excitation, see docs/robustness.md): {r['search_draws']} per design in the search"
+             + (f", the best {r['confirmed']} re-scored on {r['draws']}" if r.get("confirmed") else "")]
     for m in table["manoeuvres"]:
         oos = check["value"].get(m)
         err = check["stderr"].get(m)
         shift = (f", {100 * (oos / r['value'][m] - 1):+.1f} % from in-sample"
                  if oos is not None and r["value"][m] else "")
-        lines.append(f"- {m}: {r['statistic']} {_fmt(r['value'][m], '.5g')} {units}; mean {_fmt(r['mean'][m], '.5g')}"
+        search = (f" (search: {_fmt(r['search_value'][m], '.5g')} on {r['search_draws']})"
+                  if r.get("confirmed") else "")
+        lines.append(f"- {m}: {r['statistic']} {_fmt(r['value'][m], '.5g')} {units} on {r['draws']} members{search}; "
+                     f"mean {_fmt(r['mean'][m], '.5g')}"
                      f" ± {_fmt(r['std'][m], '.4g')} (std), P10 {_fmt(r['p10'][m], '.5g')}; nominal AEAR "
                      f"{_fmt(table['aear'][m], '.5g')}; out of sample ({check['draws']} fresh members): "
                      f"{_fmt(oos, '.5g')} ± {_fmt(err, '.3g')} (standard error){shift}")

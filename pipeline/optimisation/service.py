@@ -32,7 +32,8 @@ from pipeline.optimisation.genetic import compromise
 from pipeline.optimisation.refine import relative_improvement
 from pipeline.optimisation.samplers import make_sampler
 from pipeline.optimisation.settings import Budget
-from pipeline.optimisation.stages import ITERATION, STAGES
+from pipeline.optimisation import confirm  # noqa: F401  (registers the Confirm stage)
+from pipeline.optimisation.stages import FINAL, ITERATION, STAGES
 from storage import StorageError, StudyRepository, optuna_storage, redact, resolve_url
 from storage.optuna_storage import GRACE_PERIOD_S, HEARTBEAT_INTERVAL_S
 
@@ -179,8 +180,12 @@ class OptimisationStudy:
         return self.export(objective, reporter)
 
     def export(self, objective: Objective | None = None, reporter: Reporter | None = None) -> dict:
-        """The Export stage: build the optimum table, store it in every format; returns it."""
-        return STAGES[EXPORT]().run(self, None, {}, objective or self.objective(), reporter or Reporter())["table"]
+        """The stages after the loop (confirm, export): the optimum table, stored in every format; returns it."""
+        objective, reporter, carry = objective or self.objective(), reporter or Reporter(), {}
+        for stage in (STAGES[name]() for name in FINAL):
+            if stage.enabled(self):
+                carry = stage.run(self, None, carry, objective, reporter)
+        return carry["table"]
 
     # -- what the stages read of the trials ----------------------------------------
 

@@ -1,7 +1,8 @@
 """The study's stages as parts: each a ``Stage`` with its run and resume logic, found by name in one registry.
 
 ``OptimisationStudy.run`` runs ``explore``, then the ``ITERATION`` stages
-(surrogate → genetic → verify → refine) until the stop rule, then ``export``.
+(surrogate → genetic → verify → refine) until the stop rule, then the
+``FINAL`` ones (confirm, in confirm.py, for a robust study; export).
 Each stage records its progress (``StudyRepository.set_stage``) with its
 iteration: a stage recorded "done" is never run again; an interrupted
 surrogate or genetic stage is rerun from scratch (cheap; the surrogate is
@@ -13,7 +14,7 @@ A stage's ``run(study, iteration, carry, objective, reporter)`` takes what the
 stages before it in the iteration left in ``carry`` (the surrogate, the
 candidates, the best score before the iteration) and returns it with its own
 results; the last stage of an iteration sets ``carry["stop"]``.  A new stage is
-a subclass with ``@register_stage`` and its name in ``ITERATION``.
+a subclass with ``@register_stage`` and its name in ``ITERATION`` or ``FINAL``.
 """
 
 from __future__ import annotations
@@ -33,8 +34,9 @@ from pipeline.optimisation.verify import Verifier, prediction_error, simulated
 if TYPE_CHECKING:
     from pipeline.optimisation.service import OptimisationStudy, Reporter
 
-#: The stages of one iteration of the loop, in order.
+#: The stages of one iteration of the loop, in order; then the stages after the loop.
 ITERATION = ("surrogate", "genetic", "verify", "refine")
+FINAL = ("confirm", "export")
 
 
 class Stage(ABC):
@@ -295,36 +297,47 @@ class Export(Stage):
         if objective.name != "nominal":
             reporter.note(f"export: checking the optimum out of sample ({study.config.robustness.check_draws} "
                           f"fresh members per manoeuvre) ...")
-        table = self.table(study, objective)
+        table = self.table(study, objective, carry.get("confirmed"))
         for fmt, render in export_format.RENDER.items():
             study.repository.save_export(study.name, fmt, render(table))
         study.repository.set_stage(study.name, self.name, "done", {"trial": table["source"]["trial"]})
         return {**carry, "table": table}
 
     @staticmethod
-    def table(study, objective: Objective) -> dict:
-        """The Table 2 dict (see export.py); with a robust objective, its ensemble figures and their
-        out-of-sample check (``objective.check``: fresh members, simulated here)."""
+    def table(study, objective: Objective, confirmed: list[dict] | None = None) -> dict:
+        """The Table 2 dict (see export.py): the best simulated design by the study's objective, or, when the
+        Confirm stage re-scored the best ones (``confirmed``), the best of those on its larger sample; with a
+        robust objective its ensemble figures and their out-of-sample check (``objective.check``: fresh
+        members, simulated here)."""
         trials = study.optuna_study.get_trials(deepcopy=False)
         _X, Y, complete = study.training_data()
         if not complete:
             raise ValueError(f"study {study.name!r} has no completed trial to export")
-        best_index = int(np.argmax(compromise(Y, Y.max(axis=0))))
-        best = complete[best_index]
+        manoeuvres = study.manoeuvres
+        ok = [c for c in confirmed or [] if c["ok"]]
+        if ok:
+            values = np.array([[c["value"][m] for m in manoeuvres] for c in ok])
+            pick = ok[int(np.argmax(compromise(values, values.max(axis=0))))]
+            best = next(t for t in complete if t.number == pick["trial"])
+            value, stats = pick["value"], pick
+        else:
+            best_index = int(np.argmax(compromise(Y, Y.max(axis=0))))
+            best = complete[best_index]
+            value, stats = dict(zip(manoeuvres, map(float, Y[best_index]))), best.user_attrs.get("robust")
         params = best.params
         n = range(1, study.space.n_nes + 1)
-        manoeuvres = study.manoeuvres
-        value = dict(zip(manoeuvres, map(float, Y[best_index])))
         explored = [k for k, t in enumerate(complete) if t.user_attrs.get("stage") == "explore"]
         surrogate = study.repository.surrogate(study.name)
         verify = [t for t in trials if t.user_attrs.get("stage") == "verify"]
         robust = None
         check = objective.check(study.space.design(params, name=f"{study.name} optimum"))
         if check is not None:
-            stats = best.user_attrs["robust"]
+            described = objective.describe()
             robust = {"statistic": objective.label, **{k: stats[k] for k in ("mean", "std", "p10", "positive_share")},
-                      **{k: v for k, v in objective.describe().items() if k in ("draws", "quantile", "seed")},
-                      "value": value, "out_of_sample": check}
+                      **{k: v for k, v in described.items() if k in ("quantile", "seed")},
+                      "draws": study.config.robustness.confirm_draws if ok else described["draws"],
+                      "search_draws": described["draws"], "search_value": dict(zip(manoeuvres, best.values)),
+                      "confirmed": len(ok), "value": value, "out_of_sample": check}
         limit = study.stages.surrogate_min_r2
         return {
             "study": study.name, "manoeuvres": list(manoeuvres),
@@ -349,4 +362,4 @@ class Export(Stage):
         }
 
 
-__all__ = ["ITERATION", "STAGES", "Stage", "register_stage"]
+__all__ = ["FINAL", "ITERATION", "STAGES", "Stage", "register_stage"]

@@ -1,10 +1,10 @@
-"""The Surrogate stage: an MLP of the AEAR over the design parameters (the paper's neural network).
+"""The surrogate: an MLP of the study's objective over the design parameters (the paper's neural network).
 
 ``AEARSurrogate`` is a plain scikit-learn-style estimator (``fit``/``predict``/
 ``score``): inputs in the SearchSpace's parameter order, log10 of the
 log-scaled ones (kn, cn), Jn linear, then a StandardScaler; the targets (one
-column per manoeuvre) standardised too; an ``MLPRegressor`` (early stopping,
-fixed random_state) in between.  Several manoeuvres make one multi-output
+column per manoeuvre) standardised too; an ``MLPRegressor`` (L-BFGS, L2 penalty
+``L2_PENALTY``, fixed random_state) in between.  Several manoeuvres make one multi-output
 network.  ``cross_validate`` gives the K-fold out-of-fold R² (averaged over
 the outputs) and RMSE (rad/s²·Hz, over all outputs) that the study stores
 with the model and checks against [stages] surrogate_min_r2.
@@ -36,6 +36,10 @@ from storage import surrogate_format
 from storage.surrogate_format import PlainSurrogate, RefusedSurrogateError, Scaler
 
 STAGE = "surrogate"
+#: The MLP's L2 penalty on standardised inputs and targets.  With L-BFGS (full-batch, the better solver for a few
+#: hundred designs) it keeps the network smooth enough to generalise across the chaotic AEAR landscape (see
+#: docs/optimisation.md for the cross-validated comparison).
+L2_PENALTY = 1.0
 
 
 def one_blas_thread():
@@ -59,7 +63,7 @@ class AEARSurrogate(RegressorMixin, BaseEstimator):
     """
 
     def __init__(self, log_mask: Sequence[bool] = (), hidden_layers: Sequence[int] = (64, 64),
-                 max_iter: int = 1000, random_state: int = 0):
+                 max_iter: int = 500, random_state: int = 0):
         self.log_mask = log_mask
         self.hidden_layers = hidden_layers
         self.max_iter = max_iter
@@ -68,9 +72,8 @@ class AEARSurrogate(RegressorMixin, BaseEstimator):
     def _network(self):
         mask = np.asarray(self.log_mask, dtype=bool)
         inputs = FunctionTransformer(_log_columns, kw_args={"log_mask": mask})
-        mlp = MLPRegressor(hidden_layer_sizes=tuple(self.hidden_layers), early_stopping=True,
-                           validation_fraction=0.1, n_iter_no_change=20, max_iter=self.max_iter,
-                           learning_rate_init=3e-3, random_state=self.random_state)
+        mlp = MLPRegressor(hidden_layer_sizes=tuple(self.hidden_layers), solver="lbfgs", alpha=L2_PENALTY,
+                           max_iter=self.max_iter, random_state=self.random_state)
         return TransformedTargetRegressor(make_pipeline(inputs, StandardScaler(), mlp), transformer=StandardScaler())
 
     def fit(self, X, y):

@@ -1,0 +1,61 @@
+"""The Confirm stage: the search's best designs re-scored on more members of the same common random numbers.
+
+A study's search ranks hundreds of designs by one fixed set of ``draws``
+members; the best of them is best partly because it suits those members (the
+sample-average optimum is biased upward, the more so as the refine stage
+samples many designs near the best).  This stage takes the
+``confirm_candidates`` best distinct designs and re-scores each on
+``confirm_draws`` members of the same scrambled Sobol sequence (its first
+``draws`` members are the search's own), so the export chooses among them on
+a sample four times larger and reports its statistic there.  The record
+(the stage's payload) holds each candidate's trial, parameters, value and
+ensemble figures; a killed stage is simply rerun (it is deterministic).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pipeline.optimisation.genetic import compromise
+from pipeline.optimisation.stages import Stage, register_stage
+
+STAGE = "confirm"
+
+
+@register_stage
+class Confirm(Stage):
+    """Re-scores the best designs of a robust study on ``confirm_draws`` members (module docstring)."""
+
+    name = STAGE
+
+    def enabled(self, study) -> bool:
+        r = study.config.robustness
+        return r.enabled and r.confirm_candidates > 0
+
+    def run(self, study, iteration, carry, objective, reporter) -> dict:
+        stage = study.repository.stage(study.name, self.name)
+        if stage is not None and stage.state == "done":
+            return {**carry, "confirmed": stage.payload["candidates"]}
+        r = study.config.robustness
+        _X, Y, trials = study.training_data()
+        order = np.argsort(-compromise(Y, Y.max(axis=0)), kind="stable")[:r.confirm_candidates]
+        chosen = [trials[i] for i in order]
+        study.repository.set_stage(study.name, self.name, "running",
+                                   {"trials": [t.number for t in chosen], "draws": r.confirm_draws})
+        reporter.note(f"confirm: the {len(chosen)} best designs on {r.confirm_draws} members each ...")
+        wider = objective.with_draws(r.confirm_draws, r.seed)
+        records = []
+        for k, trial in enumerate(chosen):
+            reporter.step(self.name, 0, k, len(chosen))
+            score = wider.evaluate([study.space.design(trial.params, name=f"trial {trial.number}")])[0]
+            records.append({"trial": trial.number, "params": trial.params, "ok": score.ok,
+                            "reason": score.reason or None,
+                            "search_value": dict(zip(study.manoeuvres, trial.values)),
+                            "value": {m: (score.values[m] if score.ok else None) for m in study.manoeuvres},
+                            **score.attrs.get("robust", {})})
+        reporter.step(self.name, 0, len(chosen), len(chosen))
+        study.repository.set_stage(study.name, self.name, "done", {"draws": r.confirm_draws, "candidates": records})
+        return {**carry, "confirmed": records}
+
+
+__all__ = ["Confirm", "STAGE"]
