@@ -70,6 +70,36 @@ class Outcome:
     user_attrs: Mapping[str, object] = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class StudyStorage:
+    """What the Explore stage uses of an Optuna study's storage, reached through Optuna's private attributes
+    here only: the storage (its public API), the study's id, its heartbeat interval and grace period (s; None
+    without heartbeats), the stale-trial callback, and ``batches`` (None unless relational)."""
+
+    storage: object
+    study_id: int
+    heartbeat_s: float | None
+    grace_s: float | None
+    stale_callback: object
+    batches: "TrialBatches | None"
+
+
+def study_storage(study) -> StudyStorage:
+    """The storage of an ``optuna.Study`` (the one place this project reads Optuna's private attributes)."""
+    storage = study._storage
+    backend = getattr(storage, "_backend", storage)
+    heartbeat = storage.get_heartbeat_interval() if hasattr(storage, "get_heartbeat_interval") else None
+    grace = (getattr(backend, "grace_period", None) or 2 * heartbeat) if heartbeat else None
+    callback = storage.get_heartbeat_stale_trial_callback() if heartbeat else None
+    batches = TrialBatches(storage, study._study_id) if hasattr(backend, "engine") else None
+    return StudyStorage(storage, study._study_id, heartbeat, grace, callback, batches)
+
+
+def storage_id(trial) -> int:
+    """The storage id of an Optuna trial (``Trial`` or ``FrozenTrial``), which Optuna keeps private."""
+    return trial._trial_id
+
+
 def _utc_now() -> datetime:
     return datetime.now(timezone.utc).replace(tzinfo=None)  # Optuna stores naive UTC
 
@@ -188,4 +218,4 @@ class TrialBatches:
                           .values(heartbeat=func.now()))  # as Optuna: the database's clock
 
 
-__all__ = ["CreatedTrial", "NewTrial", "Outcome", "TrialBatches"]
+__all__ = ["CreatedTrial", "NewTrial", "Outcome", "StudyStorage", "TrialBatches", "storage_id", "study_storage"]

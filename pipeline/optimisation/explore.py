@@ -41,10 +41,10 @@ from optuna.trial import TrialState
 
 from nes_text import one_line
 from pipeline.objectives import Objective, trial_record
-from pipeline.optimisation.samplers import IndexedSampler, PointTrial
+from pipeline.optimisation.samplers import IndexedSampler, point_trial
 from pipeline.optimisation.settings import Budget
 from pipeline.optimisation.space import CONSTRAINT_KEY, SearchSpace
-from storage.trial_batches import NewTrial, Outcome, TrialBatches
+from storage.trial_batches import NewTrial, Outcome, storage_id, study_storage
 
 STAGE = "explore"
 MAX_CONSECUTIVE_ERRORS = 3  # evaluator exceptions in a row before the worker gives up
@@ -146,12 +146,9 @@ class Explorer:
         self.objective = objective
         self.manoeuvres = objective.manoeuvres
         self.worker = worker or worker_id()
-        self._storage = study._storage
-        self._heartbeat_s = self._storage.get_heartbeat_interval() if hasattr(self._storage,
-                                                                              "get_heartbeat_interval") else None
-        backend = getattr(self._storage, "_backend", self._storage)
-        self._batches = (TrialBatches(self._storage, study._study_id) if batched and hasattr(backend, "engine")
-                         else None)
+        self._handle = study_storage(study)
+        self._storage, self._heartbeat_s = self._handle.storage, self._handle.heartbeat_s
+        self._batches = self._handle.batches if batched else None
         sampler = study.sampler
         self._indexed = sampler if isinstance(sampler, IndexedSampler) else None
 
@@ -180,25 +177,13 @@ class Explorer:
         self._fail_orphans()
 
     def _fail_orphans(self) -> None:
-        """RUNNING trials that never got a heartbeat (worker killed right after asking)."""
-        storage = getattr(self._storage, "_backend", self._storage)
-        if not hasattr(storage, "engine"):
+        """RUNNING trials that never got a heartbeat (worker killed right after asking): one query."""
+        handle = self._handle
+        if handle.batches is None:
             return
-        from optuna.storages._rdb import models  # Optuna's schema: heartbeats are not in FrozenTrial
-        from sqlalchemy import select
-
-        grace = storage.grace_period or 2 * storage.heartbeat_interval
-        callback = storage.get_heartbeat_stale_trial_callback()
-        if self._batches is not None:  # one query, without reading the running trials
-            cutoff_utc = datetime.now(timezone.utc).replace(tzinfo=None) - timedelta(seconds=grace)
-            orphans = self._batches.orphans(cutoff_utc)
-        else:
-            cutoff = datetime.now() - timedelta(seconds=grace)
-            with storage.engine.connect() as connection:
-                beating = set(connection.scalars(select(models.TrialHeartbeatModel.trial_id)))
-            orphans = [t._trial_id for t in self.study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
-                       if t._trial_id not in beating and t.datetime_start is not None and t.datetime_start <= cutoff]
-        for trial_id in orphans:
+        cutoff_utc = datetime.now(timezone.utc).replace(tzinfo=None) - timedelta(seconds=handle.grace_s)
+        callback = handle.stale_callback
+        for trial_id in handle.batches.orphans(cutoff_utc):
             try:
                 if self._storage.set_trial_state_values(trial_id, state=TrialState.FAIL):
                     if callback is not None:
@@ -267,7 +252,7 @@ class Explorer:
             with warnings.catch_warnings():  # "heartbeat is supposed to be used with Study.optimize"
                 warnings.simplefilter("ignore", UserWarning)
                 return self.study.ask()
-        trial_id = self._storage.create_new_trial(self.study._study_id)
+        trial_id = self._storage.create_new_trial(self._handle.study_id)
         return optuna.Trial(self.study, trial_id)
 
     def _ask(self, n: int, queued: bool = False) -> list[optuna.trial.Trial]:
@@ -275,7 +260,7 @@ class Explorer:
         for _ in range(n):
             trial = self._new_trial(queued)
             if self._heartbeat_s:
-                self._storage.record_heartbeat(trial._trial_id)
+                self._storage.record_heartbeat(storage_id(trial))
             asked.append(trial)
         keep = self._within_budget(asked)
         for trial in asked:
@@ -290,11 +275,11 @@ class Explorer:
 
     def _create(self, n: int) -> list[_Pending]:
         """A batch of new trials in one transaction: parameters (point n of the indexed sampler, through
-        DesignSpace: what trial.suggest would give), constraint, worker, stage, heartbeat."""
+        SearchSpace: what trial.suggest would give), constraint, worker, stage, heartbeat."""
         specs: dict[int, tuple[dict, NewTrial]] = {}
 
         def make(number: int) -> NewTrial:
-            point = PointTrial(self._indexed, number)
+            point = point_trial(self._indexed, number)
             params = self.space.suggest(point)
             spec = NewTrial(params, point.distributions, {"worker": self.worker, "stage": STAGE},
                             {f"constraints:{CONSTRAINT_KEY}": self.space.constraint(params)})
@@ -312,7 +297,7 @@ class Explorer:
             with warnings.catch_warnings():  # a retried trial has its constraint already (Optuna warns)
                 warnings.simplefilter("ignore")
                 trial.set_constraint(CONSTRAINT_KEY, self.space.constraint(params))
-            pending.append(_Pending(trial._trial_id, trial.number, params))
+            pending.append(_Pending(storage_id(trial), trial.number, params))
         return pending
 
     def _beat(self, trial_ids: list[int]) -> None:

@@ -11,7 +11,7 @@ point, and it samples the first trial at random; hence this sampler.)
 
 Each parameter takes its own coordinate of the point, mapped onto the
 distribution the trial asks for (log or linear), so the dynamic Jn bounds of
-DesignSpace are respected.  A trial retried after its worker died keeps its
+SearchSpace are respected.  A trial retried after its worker died keeps its
 parameters (Optuna's fixed parameters bypass the sampler).
 
 "tpe" is Optuna's TPESampler with a constant liar (pending trials count as
@@ -28,6 +28,8 @@ import numpy as np
 from optuna.distributions import BaseDistribution, FloatDistribution
 from optuna.samplers import BaseSampler, RandomSampler, TPESampler
 from scipy.stats import qmc
+
+from pipeline.optimisation.space import StandInTrial
 
 BLOCK = 256  # Sobol points generated at a time (a power of 2 keeps scipy's balance)
 
@@ -72,22 +74,11 @@ class IndexedSampler(BaseSampler):
         return min(max(value, low), high)
 
 
-class PointTrial:
-    """Stands in for an Optuna trial: ``suggest_float`` answers from point ``number`` of an IndexedSampler.
-
-    ``DesignSpace(space).suggest(PointTrial(sampler, n))`` gives exactly the
-    parameters that exploration trial n gets from that sampler, without a
-    storage (``nes sweep`` and the Explore stage's batched trials use it);
-    ``distributions`` records what was asked, as Optuna would store it.
-    """
-
-    def __init__(self, sampler: IndexedSampler, number: int):
-        self.sampler, self.number = sampler, int(number)
-        self.distributions: dict[str, FloatDistribution] = {}
-
-    def suggest_float(self, name: str, low: float, high: float, *, log: bool = False) -> float:
-        self.distributions[name] = FloatDistribution(low, high, log=log)
-        return self.sampler.value(self.number, name, low, high, log)
+def point_trial(sampler: IndexedSampler, number: int) -> StandInTrial:
+    """A stand-in trial answering from point ``number`` of ``sampler``: ``space.suggest(point_trial(sampler,
+    n))`` gives exactly the parameters exploration trial n gets from that sampler, without a storage (``nes
+    sweep`` and the Explore stage's batched trials use it)."""
+    return StandInTrial(lambda name, low, high, log: sampler.value(number, name, low, high, log))
 
 
 @lru_cache(maxsize=64)
@@ -106,9 +97,9 @@ def make_sampler(kind: str, names, seed: int, worker: str = "") -> BaseSampler:
         return IndexedSampler(names, kind, seed)
     if kind == "tpe":
         worker_seed = zlib.crc32(f"{seed}:{worker}".encode())
-        # independent TPE: the Jn bounds vary from trial to trial (see DesignSpace)
+        # independent TPE: the Jn bounds vary from trial to trial (see SearchSpace)
         return TPESampler(seed=worker_seed, constant_liar=True, multivariate=False, n_startup_trials=20)
     raise ValueError(f"unknown sampler {kind!r} (expected 'qmc', 'random' or 'tpe')")
 
 
-__all__ = ["IndexedSampler", "PointTrial", "make_sampler"]
+__all__ = ["IndexedSampler", "make_sampler", "point_trial"]

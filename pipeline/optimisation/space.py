@@ -16,9 +16,10 @@ trust region of the Refine stage.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Mapping
+from typing import Callable, Mapping
 
 import numpy as np
+from optuna.distributions import FloatDistribution
 
 from pipeline.model.nes import Design
 
@@ -30,6 +31,29 @@ SYMBOLS = {"kn": ("N·m/rad³", True), "Jn": ("% of J3", False), "cn": ("N·m·s
 def parameter_name(symbol: str, i: int) -> str:
     """Optuna parameter name of NES i's symbol: kn1, Jn1_percent, cn1."""
     return f"Jn{i}_percent" if symbol == "Jn" else f"{symbol}{i}"
+
+
+class StandInTrial:
+    """Stands in for an Optuna trial in ``SearchSpace.suggest`` without a storage: ``suggest_float`` answers
+    ``value(name, low, high, log)`` clipped to [low, high] (a design on the constraint boundary may exceed
+    Jn's dynamic bound by a rounding error) and records ``params`` and ``distributions`` as Optuna would
+    store them."""
+
+    def __init__(self, value: Callable[[str, float, float, bool], float]):
+        self.value = value
+        self.params: dict[str, float] = {}
+        self.distributions: dict[str, FloatDistribution] = {}
+
+    @classmethod
+    def fixed(cls, values: Mapping[str, float]) -> "StandInTrial":
+        """A trial that suggests the given parameters (a candidate of the genetic or refine stage)."""
+        return cls(lambda name, _low, _high, _log: values[name])
+
+    def suggest_float(self, name: str, low: float, high: float, *, log: bool = False) -> float:
+        value = min(max(float(self.value(name, low, high, log)), low), high)
+        self.params[name] = value
+        self.distributions[name] = FloatDistribution(low, high, log=log)
+        return value
 
 
 @dataclass(frozen=True)
@@ -121,4 +145,4 @@ class SearchSpace:
         return np.asarray(X, dtype=float)[:, columns].sum(axis=1) <= self.inertia_limit_percent
 
 
-__all__ = ["CONSTRAINT_KEY", "ParameterRange", "SYMBOLS", "SearchSpace", "parameter_name"]
+__all__ = ["CONSTRAINT_KEY", "ParameterRange", "SYMBOLS", "SearchSpace", "StandInTrial", "parameter_name"]

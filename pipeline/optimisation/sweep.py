@@ -28,7 +28,7 @@ from typing import Callable, Sequence
 
 from pipeline.objectives import Objective
 from pipeline.optimisation.query import manoeuvre_columns
-from pipeline.optimisation.samplers import IndexedSampler, PointTrial
+from pipeline.optimisation.samplers import IndexedSampler, point_trial
 from pipeline.optimisation.space import SearchSpace
 
 
@@ -45,7 +45,7 @@ def sweep_columns(space: SearchSpace, manoeuvres: Sequence[str], robust: bool = 
 def sweep_params(space: SearchSpace, seed: int, start: int, stop: int) -> list[dict[str, float]]:
     """The parameters of sweep rows start..stop-1 (= exploration trials of those numbers, qmc sampler)."""
     sampler = IndexedSampler(space.names, "qmc", seed)
-    return [space.suggest(PointTrial(sampler, i)) for i in range(start, stop)]
+    return [space.suggest(point_trial(sampler, i)) for i in range(start, stop)]
 
 
 def _number(text: str) -> float:

@@ -25,13 +25,12 @@ from typing import Callable, Sequence
 
 import numpy as np
 import optuna
-from optuna.distributions import FloatDistribution
 from optuna.trial import TrialState
 
 from nes_text import one_line
 from pipeline.objectives import Objective, trial_record
 from pipeline.optimisation.genetic import Candidate
-from pipeline.optimisation.space import CONSTRAINT_KEY, SearchSpace
+from pipeline.optimisation.space import CONSTRAINT_KEY, SearchSpace, StandInTrial
 
 STAGE = "verify"
 
@@ -43,21 +42,6 @@ class VerifyError(RuntimeError):
 def simulated(trial: optuna.trial.FrozenTrial) -> bool:
     """The trial holds a finished simulation (complete, or failed by its simulation)."""
     return trial.state == TrialState.COMPLETE or (trial.state == TrialState.FAIL and "failure" in trial.user_attrs)
-
-
-class _Params:
-    """Stands in for an Optuna trial in SearchSpace.suggest: returns the given values, clipped to the
-    bounds asked (a candidate on the constraint boundary may exceed Jn's dynamic bound by a rounding
-    error), and records the distributions."""
-
-    def __init__(self, values: dict):
-        self.values, self.params, self.distributions = values, {}, {}
-
-    def suggest_float(self, name, low, high, log=False):
-        value = min(max(float(self.values[name]), low), high)
-        self.params[name] = value
-        self.distributions[name] = FloatDistribution(low, high, log=log)
-        return value
 
 
 @dataclass
@@ -77,8 +61,8 @@ class Verifier:
         self.worker = worker
         self.stage = stage
 
-    def prepare(self, candidate: Candidate) -> _Params:
-        fixed = _Params(candidate.params)
+    def prepare(self, candidate: Candidate) -> StandInTrial:
+        fixed = StandInTrial.fixed(candidate.params)
         self.space.suggest(fixed)
         return fixed
 
@@ -118,7 +102,7 @@ class Verifier:
                 and t.user_attrs.get("step") == step]
         return VerifyResult(mine, len(todo), skipped)
 
-    def _frozen(self, candidate: Candidate, fixed: _Params, score, iteration: int,
+    def _frozen(self, candidate: Candidate, fixed: StandInTrial, score, iteration: int,
                 step: int | None = None) -> optuna.trial.FrozenTrial:
         record = trial_record(score, self.manoeuvres)
         user_attrs = {**record.user_attrs, "stage": self.stage, "iteration": int(iteration), "worker": self.worker,
