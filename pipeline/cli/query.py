@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pipeline.cli.common import add_storage_argument
 from pipeline.optimisation.query import TrialFilter, trials_frame
-from pipeline.optimisation.service import manoeuvre_names, open_existing
+from pipeline.optimisation.lookup import manoeuvre_names, open_existing
 
 
 def register(sub) -> None:

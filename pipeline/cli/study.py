@@ -15,7 +15,8 @@ from nes_text import one_line
 from pipeline.cli.common import ProgressBar, add_storage_argument, add_study_argument
 from pipeline.optimisation import ExploreCounts, ExploreError, OptimisationStudy, count_trials
 from pipeline.optimisation.export import to_markdown
-from pipeline.optimisation.service import Reporter, manoeuvre_names, open_existing
+from pipeline.optimisation.lookup import manoeuvre_names, open_existing
+from pipeline.optimisation.service import Reporter
 from pipeline.optimisation.verify import VerifyError
 from pipeline.scoring import AEAR_UNITS
 from storage import StudyRepository, optuna_storage, redact, resolve_url

@@ -21,8 +21,7 @@ from pathlib import Path
 import numpy as np
 import optuna
 
-from pipeline.config import ConfigError, Study, load_study
-from pipeline.model.nes import Design
+from pipeline.config import Study, load_study
 from pipeline.objectives import Objective, make_objective
 from pipeline.optimisation.explore import STAGE, Explorer, ExploreResult, worker_id
 from pipeline.optimisation.fingerprint import config_fingerprint
@@ -34,7 +33,8 @@ from pipeline.optimisation.samplers import make_sampler
 from pipeline.optimisation.settings import Budget
 from pipeline.optimisation import confirm  # noqa: F401  (registers the Confirm stage)
 from pipeline.optimisation.stages import FINAL, ITERATION, STAGES
-from storage import StorageError, StudyRepository, optuna_storage, redact, resolve_url
+from pipeline.optimisation.lookup import launch_config
+from storage import StorageError, StudyRepository, optuna_storage, resolve_url
 from storage.optuna_storage import GRACE_PERIOD_S, HEARTBEAT_INTERVAL_S
 
 
@@ -232,56 +232,4 @@ class OptimisationStudy:
         return stop, reason, improvement
 
 
-def launch_config(info) -> Study:
-    """The configuration a stored study was launched with: its file, where and as it was then."""
-    path = Path(info.config_path)
-    if not path.is_file():
-        raise ConfigError(f"study {info.name!r} was launched from {path}, which this machine does not have "
-                          f"(the same study_configs are needed)")
-    config = load_study(path)
-    if config_fingerprint(config) != info.config_hash:
-        raise StorageError(f"study {info.name!r}: {path} (or a file it names) has changed since the study was "
-                           f"launched; use the launch's configuration")
-    return config
-
-
-def exported_optimum(name: str, url: str | None = None) -> tuple[Study, Design]:
-    """A finished study's launch configuration and its exported optimal design (the Table 2 it printed)."""
-    url = resolve_url(url)
-    repository = StudyRepository(url)
-    info = repository.study(name)
-    stored = repository.export(name, "json")
-    if stored is None:
-        raise StorageError(f"study {name!r} in {redact(url)} has no export yet (stage: {info.status}); "
-                           f"run `nes study launch` to finish its stages")
-    table = export_format.from_json(stored.content)
-    nes = table["nes"]
-    design = Design.from_arrays([n["kn"] for n in nes], [n["Jn_percent"] for n in nes], [n["cn"] for n in nes],
-                                name=f"{name} optimum")
-    return launch_config(info), design
-
-
-def open_existing(name: str, url: str | None = None):
-    """(repository, study info, Optuna study) of a stored study, read-only use (status, query)."""
-    url = resolve_url(url)
-    repository = StudyRepository(url)
-    info = repository.study(name)
-    storage = optuna_storage(url)
-    try:
-        study = optuna.load_study(study_name=name, storage=storage)
-    except KeyError:
-        raise StorageError(f"study {name!r} has no Optuna study in {redact(url)} (its exploration never started)") \
-            from None
-    return repository, info, study
-
-
-def manoeuvre_names(info) -> list[str]:
-    """The manoeuvre names of a stored study, from its stored config text."""
-    import tomllib
-
-    raw = tomllib.loads(info.config_text)
-    return [str(m.get("name")) for m in raw.get("manoeuvre", [])]
-
-
-__all__ = ["OptimisationStudy", "Reporter", "config_fingerprint", "exported_optimum",
-           "launch_config", "manoeuvre_names", "open_existing"]
+__all__ = ["OptimisationStudy", "Reporter", "config_fingerprint"]
