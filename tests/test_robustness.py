@@ -141,7 +141,7 @@ def test_robust_score_is_bitwise_the_same_in_any_batch_and_process(tmp_path):
     other_process = float(subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
                                          check=True).stdout)
     assert math.isfinite(alone)
-    assert alone == batched == other_process
+    assert alone == batched == other_process, f"alone {alone!r}, in a batch {batched!r}, other process {other_process!r}"
 
 
 PLATEAU = 1000.0
