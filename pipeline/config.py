@@ -26,7 +26,7 @@ from pipeline.optimisation.space import SearchSpace
 from pipeline.parameter_sets import PAPER_TABLE1_DAMPING_RATIOS
 from pipeline.scoring.settings import ScoringSettings, scoring_from_table
 from pipeline.solvers.settings import SolverSettings, solver_from_table
-from pipeline.validation import ConfigError, build, check_keys, number, read_toml, resolve, table_of
+from pipeline.validation import ConfigError, build, check_keys, number, read_toml, resolve, shown, table_of, text
 
 DRIVETRAIN_REQUIRED = ("J2", "J3", "J4", "J5", "J6", "J7", "J8", "Jl", "Jr",
                        "k1", "k2", "k3", "k4", "k5", "k6", "k7", "eta1", "eta2", "c1")
@@ -83,25 +83,41 @@ class Study:
 
 # -- drivetrain ------------------------------------------------------------
 
-def drivetrain_from_table(table: dict, where: str, base: Path) -> Drivetrain:
-    """A drivetrain table: all the paper's symbols, or ``file`` plus overrides."""
+def metadata(table: dict, where: str) -> None:
+    """name, source and description, where given, are strings."""
+    for key in METADATA_KEYS:
+        if key in table:
+            text(table, key, where)
+
+
+def _road_load_table(table: dict, where: str) -> dict:
+    road = table.get("road_load", {})
+    if not isinstance(road, dict):
+        raise ConfigError(f"{where}: 'road_load' must be a table, got {shown(road)}")
+    return road
+
+
+def drivetrain_from_table(table: dict, where: str, base: Path, _files: tuple[Path, ...] = ()) -> Drivetrain:
+    """A drivetrain table: all the paper's symbols, or ``file`` plus overrides (a file may name another)."""
     table = dict(table)
     if "file" in table:
         path = resolve(base, table.pop("file"), where, "file")
         merged = read_toml(path)
-        road = {**merged.get("road_load", {}), **table.pop("road_load", {})}
+        if path.resolve() in _files:
+            raise ConfigError(f"{where}: key 'file' names {path}, which is already being read (a cycle)")
+        road = {**_road_load_table(merged, f"{where} (file {path})"), **_road_load_table(table, where)}
+        table.pop("road_load", None)
         merged.update(table)
         if road:
             merged["road_load"] = road
-        return drivetrain_from_table(merged, f"{where} (file {path})", path.parent)
+        return drivetrain_from_table(merged, f"{where} (file {path})", path.parent, _files + (path.resolve(),))
     allowed = DRIVETRAIN_REQUIRED + ZETA_KEYS + METADATA_KEYS + ("road_load",)
     check_keys(table, allowed, where, DRIVETRAIN_REQUIRED)
+    metadata(table, where)
     values = {k: number(table, k, where) for k in DRIVETRAIN_REQUIRED}
     zeta = tuple(number(table, k, where) if k in table else PAPER_TABLE1_DAMPING_RATIOS[i]
                  for i, k in enumerate(ZETA_KEYS))
-    road_table = table.get("road_load", {})
-    if not isinstance(road_table, dict):
-        raise ConfigError(f"{where}: 'road_load' must be a table")
+    road_table = _road_load_table(table, where)
     check_keys(road_table, ROAD_LOAD_KEYS, f"{where} [road_load]")
     road = build(RoadLoad, f"{where} [road_load]",
                   **{k: number(road_table, k, f"{where} [road_load]") for k in road_table})
@@ -117,6 +133,7 @@ def load_drivetrain(path: str | Path) -> Drivetrain:
 
 def design_from_table(table: dict, where: str) -> Design:
     check_keys(table, METADATA_KEYS + ("nes",), where, ("nes",))
+    metadata(table, where)
     entries = table["nes"]
     if not isinstance(entries, list) or not entries:
         raise ConfigError(f"{where}: 'nes' must be a non-empty array of [[nes]] tables")
@@ -189,9 +206,9 @@ def manoeuvre_from_table(table: dict, where: str, base: Path, default_drivetrain
             raise ConfigError(f"{where}: missing key {key!r}")
     kind, name = table["kind"], table["name"]
     if not isinstance(name, str):
-        raise ConfigError(f"{where}: key 'name' must be a string, got {name!r}")
+        raise ConfigError(f"{where}: key 'name' must be a string, got {shown(name)}")
     if not isinstance(kind, str) or kind not in MANOEUVRE_KINDS:
-        raise ConfigError(f"{where}: unknown manoeuvre kind {kind!r} (expected one of {', '.join(MANOEUVRE_KINDS)})")
+        raise ConfigError(f"{where}: unknown manoeuvre kind {shown(kind)} (expected one of {', '.join(MANOEUVRE_KINDS)})")
     manoeuvre = MANOEUVRE_KINDS[kind](table, where, base)
     drivetrain = default_drivetrain
     if "drivetrain" in table:
@@ -226,7 +243,7 @@ def load_study(path: str | Path) -> Study:
     check_keys(head, ("name", "description", "design"), f"{where} [study]", ("name",))
     for key in ("name", "description"):
         if key in head and not isinstance(head[key], str):
-            raise ConfigError(f"{where} [study]: key {key!r} must be a string, got {head[key]!r}")
+            raise ConfigError(f"{where} [study]: key {key!r} must be a string, got {shown(head[key])}")
     dt_table = raw["drivetrain"]
     dt_table = {"file": dt_table} if isinstance(dt_table, str) else dt_table
     if not isinstance(dt_table, dict):

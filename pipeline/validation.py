@@ -12,6 +12,8 @@ import tomllib
 from pathlib import Path
 from typing import Callable
 
+from nes_text import one_line
+
 
 class ConfigError(ValueError):
     """A configuration file cannot be used; the message names file and key."""
@@ -30,6 +32,10 @@ def read_toml(path: str | Path) -> dict:
         raise ConfigError(f"{path}: malformed TOML: {exc}") from None
     except UnicodeDecodeError as exc:
         raise ConfigError(f"{path}: malformed TOML: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    except OSError as exc:  # permission, a name too long, a loop of links, ...
+        raise ConfigError(f"{shown(str(path))}: cannot read: {exc.strerror or one_line(exc)}") from None
+    except ValueError:  # a NUL character in the path
+        raise ConfigError(f"{shown(str(path))}: not a valid file path") from None
 
 
 def table_of(value, where: str) -> dict:
@@ -48,20 +54,35 @@ def check_keys(table: dict, allowed, where: str, required=()) -> None:
             raise ConfigError(f"{where}: missing key {key!r}")
 
 
+def shown(value, limit: int = 60) -> str:
+    """``repr(value)`` shortened to ``limit`` characters (a huge number or a long list stays readable)."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit - 5]}...{text[-2:]}"
+
+
 def number(table: dict, key: str, where: str) -> float:
     """A finite number (int or float, not a boolean)."""
     value = table[key]
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ConfigError(f"{where}: key {key!r} must be a number, got {value!r}")
-    if not math.isfinite(value):
-        raise ConfigError(f"{where}: key {key!r} must be finite, got {value!r}")
-    return float(value)
+        raise ConfigError(f"{where}: key {key!r} must be a number, got {shown(value)}")
+    try:
+        result = float(value)
+    except OverflowError:  # an integer beyond the float range
+        result = math.inf
+    if not math.isfinite(result):
+        raise ConfigError(f"{where}: key {key!r} must be finite, got {shown(value)}")
+    return result
 
 
-def whole_number(table: dict, key: str, where: str, minimum: int) -> int:
+#: Largest whole number a count or seed may be (NumPy, scikit-learn and Optuna seeds must be below 2**32).
+MAX_WHOLE = 2**31 - 1
+
+
+def whole_number(table: dict, key: str, where: str, minimum: int, maximum: int = MAX_WHOLE) -> int:
     value = number(table, key, where)
-    if not value.is_integer() or value < minimum:
-        raise ConfigError(f"{where}: key {key!r} must be a whole number >= {minimum}, got {table[key]!r}")
+    if not value.is_integer() or not minimum <= value <= maximum:
+        raise ConfigError(f"{where}: key {key!r} must be a whole number >= {minimum} and <= {maximum}, "
+                          f"got {shown(table[key])}")
     return int(value)
 
 
@@ -69,16 +90,16 @@ def pair(table: dict, key: str, where: str, what: str) -> tuple[float, float]:
     """``key = [lo, hi]``: two finite numbers (``what`` names them in the error, e.g. "in Hz")."""
     value = table[key]
     if not isinstance(value, list) or len(value) != 2:
-        raise ConfigError(f"{where}: key {key!r} must be [lo, hi] {what}, got {value!r}")
+        raise ConfigError(f"{where}: key {key!r} must be [lo, hi] {what}, got {shown(value)}")
     return number({key: value[0]}, key, where), number({key: value[1]}, key, where)
 
 
 def text(table: dict, key: str, where: str, choices=None) -> str:
     value = table[key]
     if not isinstance(value, str):
-        raise ConfigError(f"{where}: key {key!r} must be a string, got {value!r}")
+        raise ConfigError(f"{where}: key {key!r} must be a string, got {shown(value)}")
     if choices is not None and value not in choices:
-        raise ConfigError(f"{where}: key {key!r} must be one of {', '.join(map(repr, choices))}, got {value!r}")
+        raise ConfigError(f"{where}: key {key!r} must be one of {', '.join(map(repr, choices))}, got {shown(value)}")
     return value
 
 
@@ -87,15 +108,15 @@ def build(factory: Callable, where: str, **kwargs):
     try:
         return factory(**kwargs)
     except ValueError as exc:
-        raise ConfigError(f"{where}: {exc}") from None
+        raise ConfigError(f"{where}: {one_line(exc)}") from None
 
 
 def resolve(base: Path, name, where: str, key: str) -> Path:
     if not isinstance(name, str):
-        raise ConfigError(f"{where}: key {key!r} must be a file path, got {name!r}")
+        raise ConfigError(f"{where}: key {key!r} must be a file path, got {shown(name)}")
     path = Path(name)
     return path if path.is_absolute() else base / path
 
 
-__all__ = ["ConfigError", "build", "check_keys", "number", "pair", "read_toml", "resolve", "table_of", "text",
-           "whole_number"]
+__all__ = ["MAX_WHOLE", "ConfigError", "build", "check_keys", "number", "pair", "read_toml", "resolve", "shown", "table_of",
+           "text", "whole_number"]
