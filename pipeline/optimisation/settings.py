@@ -25,10 +25,11 @@ import re
 from dataclasses import dataclass, fields
 
 from pipeline.optimisation.space import SYMBOLS, ParameterRange, SearchSpace, parameter_name
-from pipeline.validation import ConfigError, check_keys, number, pair, table_of, text, whole_number
+from pipeline.validation import ConfigError, check_keys, number, pair, shown, table_of, text, whole_number
 
 SAMPLERS = ("qmc", "random", "tpe")
-_KEY = re.compile(r"^(kn|Jn|cn)(\d+)(_percent)?$")
+MAX_LAYERS, MAX_NEURONS = 32, 100_000  # [stages] hidden_layers: beyond them the MLP cannot be held in memory
+_KEY = re.compile(r"^(kn|Jn|cn)([0-9]{1,6})(_percent)?$")
 
 
 @dataclass(frozen=True)
@@ -89,17 +90,18 @@ def stages_from_table(table, where: str) -> Stages:
             value = number(table, key, where)
             if not (low < value <= high if open_low else low <= value <= high):
                 interval = f"{'(' if open_low else '['}{low:g}, {high:g}]"
-                raise ConfigError(f"{where}: key {key!r} must be in {interval}, got {table[key]!r}")
+                raise ConfigError(f"{where}: key {key!r} must be in {interval}, got {shown(table[key])}")
             values[key] = value
     radius = values.get("trust_radius", Stages.trust_radius)
     if values.get("trust_min_radius", Stages.trust_min_radius) > radius:
         raise ConfigError(f"{where}: key 'trust_min_radius' must not exceed trust_radius ({radius:g})")
     if "hidden_layers" in table:
         layers = table["hidden_layers"]
-        if (not isinstance(layers, list) or not layers
-                or not all(isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in layers)):
-            raise ConfigError(f"{where}: key 'hidden_layers' must be a non-empty list of positive whole numbers "
-                              f"(neurons per hidden layer), got {layers!r}")
+        if (not isinstance(layers, list) or not 1 <= len(layers) <= MAX_LAYERS
+                or not all(isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= MAX_NEURONS
+                           for n in layers)):
+            raise ConfigError(f"{where}: key 'hidden_layers' must be a list of 1 to {MAX_LAYERS} whole numbers "
+                              f"from 1 to {MAX_NEURONS} (neurons per hidden layer), got {shown(layers)}")
         values["hidden_layers"] = tuple(layers)
     return Stages(**values)
 
@@ -116,6 +118,10 @@ def search_from_table(table, where: str, inertia_limit_percent: float) -> Search
     if not indices:
         raise ConfigError(f"{where}: no parameter given (expected kn1, Jn1_percent, cn1, ...)")
     n_nes = max(indices)
+    if 3 * n_nes > len(table):  # some NES below n_nes lacks a parameter: name the first (kn99999999 included)
+        missing = next(name for i in range(1, n_nes + 1) for name in (parameter_name(s, i) for s in SYMBOLS)
+                       if name not in table)
+        raise ConfigError(f"{where}: missing key {missing!r}")
     required = [parameter_name(s, i) for i in range(1, n_nes + 1) for s in SYMBOLS]
     check_keys(table, required, where, required)
     parameters = []
@@ -124,7 +130,7 @@ def search_from_table(table, where: str, inertia_limit_percent: float) -> Search
         low, high = pair(table, name, where, f"in {unit}")
         if not 0 < low < high:
             raise ConfigError(f"{where}: key {name!r} must be [lo, hi] with 0 < lo < hi ({unit}), "
-                              f"got {table[name]!r}")
+                              f"got {shown(table[name])}")
         parameters.append(ParameterRange(name, low, high, log, unit))
     space = SearchSpace(n_nes, tuple(parameters), inertia_limit_percent)
     lows = sum(space.parameter(parameter_name("Jn", i)).low for i in range(1, n_nes + 1))

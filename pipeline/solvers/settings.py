@@ -8,6 +8,9 @@ from dataclasses import dataclass, fields
 from pipeline.validation import ConfigError, build, check_keys, number, table_of
 
 
+MAX_DECIMATION = 10**6  # active-model steps per output sample: beyond it a run would never end
+
+
 @dataclass(frozen=True)
 class SolverSettings:
     """Integration step dt_s (s) of the active model, output rate fs_hz (Hz; the locked model is stepped at
@@ -22,9 +25,12 @@ class SolverSettings:
     def __post_init__(self):
         if not (self.dt_s > 0 and self.fs_hz > 0):
             raise ValueError("dt_s and fs_hz must be positive")
-        decimation = 1.0 / (self.fs_hz * self.dt_s)
-        if abs(decimation - round(decimation)) > 1e-9 or round(decimation) < 1:
-            raise ValueError(f"1/(fs_hz·dt_s) must be a whole number ≥ 1, got {decimation:g}")
+        product = self.fs_hz * self.dt_s
+        decimation = 1.0 / product if product > 0 else math.inf  # 0 when both are tiny
+        if (not decimation <= MAX_DECIMATION or abs(decimation - round(decimation)) > 1e-9
+                or round(decimation) < 1):
+            raise ValueError(f"1/(fs_hz·dt_s) must be a whole number from 1 to {MAX_DECIMATION:,}, "
+                             f"got {decimation:g}")
         if not self.nes_travel_limit_rad > 0:
             raise ValueError("nes_travel_limit_rad must be positive")
         if not (float(self.order).is_integer() and 1 <= self.order <= 16):
