@@ -160,6 +160,8 @@ class MeasuredRecord(Manoeuvre):
             raise ValueError(f"{path}: is a directory, expected a CSV file") from None
         except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
             raise ValueError(f"{path}: malformed CSV: {one_line(exc)}") from None
+        except OSError as exc:  # permission, a name too long, ...
+            raise ValueError(f"{path}: cannot read: {exc.strerror or one_line(exc)}") from None
         frame.columns = [str(c).strip() for c in frame.columns]
         found = ", ".join(frame.columns) or "none"
         if time_column not in frame.columns:
