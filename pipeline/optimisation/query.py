@@ -17,8 +17,22 @@ import numpy as np
 import optuna
 import pandas as pd
 
+from nes_text import one_line
+
 _COMPARE = {ast.Eq: operator.eq, ast.NotEq: operator.ne, ast.Lt: operator.lt, ast.LtE: operator.le,
             ast.Gt: operator.gt, ast.GtE: operator.ge}
+
+
+_MAX_INT = 2**1023  # beyond it an integer cannot be compared with a float column
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float))
+
+
+def _short(value) -> str:
+    text = repr(value)
+    return text if len(text) <= 30 else f"{text[:12]}...({len(text)} digits)"
 
 
 class FilterError(ValueError):
@@ -73,14 +87,24 @@ class TrialFilter:
         try:
             self.tree = ast.parse(expression.strip(), mode="eval")
         except SyntaxError as exc:
-            raise FilterError(f"--where {expression!r}: not an expression ({exc.msg})") from None
-        self._check(self.tree.body)
+            raise FilterError(f"--where {expression!r}: not an expression ({one_line(exc.msg)})") from None
+        except (ValueError, RecursionError, MemoryError) as exc:  # NUL characters; nesting beyond the parser
+            raise FilterError(f"--where {expression!r}: not an expression ({one_line(exc)})") from None
+        try:
+            self._check(self.tree.body)
+        except RecursionError:
+            raise FilterError(f"--where {expression!r}: nested too deeply") from None
 
     def _check(self, node) -> None:
         if isinstance(node, ast.BoolOp):
             for value in node.values:
                 self._check(value)
-        elif isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.Not, ast.USub)):
+        elif isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.Not):
+            self._check(node.operand)
+        elif isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub):
+            if isinstance(node.operand, ast.Constant) and not _is_number(node.operand.value):
+                raise FilterError(f"--where {self.expression!r}: minus needs a number, got "
+                                  f"{ast.unparse(node.operand)!r}")
             self._check(node.operand)
         elif isinstance(node, ast.Compare):
             for op in node.ops:
@@ -92,16 +116,18 @@ class TrialFilter:
         elif isinstance(node, ast.Name):
             pass
         elif isinstance(node, ast.Constant) and (node.value is None or isinstance(node.value, (int, float, str))):
-            pass
+            if isinstance(node.value, int) and not isinstance(node.value, bool) and abs(node.value) > _MAX_INT:
+                raise FilterError(f"--where {self.expression!r}: number {_short(node.value)} is too large")
         else:
             raise FilterError(f"--where {self.expression!r}: {ast.unparse(node)!r} is not allowed "
                               f"(only column names, numbers, strings, comparisons, and/or/not)")
 
     def mask(self, frame: pd.DataFrame) -> pd.Series:
-        value = self._eval(self.tree.body, frame)
-        if not isinstance(value, pd.Series):
-            value = pd.Series(bool(value), index=frame.index)
-        return value.fillna(False).astype(bool)
+        try:
+            value = self._eval(self.tree.body, frame)
+        except RecursionError:
+            raise FilterError(f"--where {self.expression!r}: nested too deeply") from None
+        return self._as_mask(value, frame)
 
     def _eval(self, node, frame):
         if isinstance(node, ast.BoolOp):
@@ -113,7 +139,13 @@ class TrialFilter:
             return result
         if isinstance(node, ast.UnaryOp):
             operand = self._eval(node.operand, frame)
-            return ~self._as_mask(operand, frame) if isinstance(node.op, ast.Not) else -operand
+            if isinstance(node.op, ast.Not):
+                return ~self._as_mask(operand, frame)
+            try:
+                return -operand
+            except TypeError:  # a column of text
+                raise FilterError(f"--where {self.expression!r}: minus needs numbers, "
+                                  f"got {ast.unparse(node.operand)!r}") from None
         if isinstance(node, ast.Compare):
             left = self._eval(node.left, frame)
             result = None
@@ -135,9 +167,13 @@ class TrialFilter:
 
     @staticmethod
     def _as_mask(value, frame) -> pd.Series:
-        if isinstance(value, pd.Series):
-            return value.fillna(False).astype(bool)
-        return pd.Series(bool(value), index=frame.index)
+        """Truth per row; a missing value (NaN, None) is False, whatever the column's dtype."""
+        if not isinstance(value, pd.Series):
+            return pd.Series(bool(value), index=frame.index)
+        known = value.notna()
+        mask = pd.Series(False, index=value.index)
+        mask[known] = value[known].astype(bool)
+        return mask
 
 
 __all__ = ["FilterError", "TrialFilter", "column_name", "trials_frame"]
