@@ -64,9 +64,17 @@ def parse_url(url: str) -> URL:
         if database in ("", ":memory:") or database.startswith("file::memory:"):
             raise StorageError(f"storage URL {redact(parsed)!r} is an in-memory database, which keeps nothing: "
                                f"give a file, e.g. sqlite:///nes-studies.db")
-        folder = Path(database).expanduser().resolve().parent
-        if not folder.is_dir():
-            raise StorageError(f"storage URL {redact(parsed)!r}: folder {folder} does not exist")
+        if "\x00" in database:
+            raise StorageError(f"storage URL {redact(parsed)!r}: the file name holds a NUL character")
+        try:
+            target = Path(database).expanduser().resolve()
+            folder_exists, is_folder = target.parent.is_dir(), target.is_dir()
+        except OSError as exc:  # a name too long, a loop of links, ...
+            raise StorageError(f"storage URL {redact(parsed)!r}: {exc.strerror or one_line(exc)}") from None
+        if not folder_exists:
+            raise StorageError(f"storage URL {redact(parsed)!r}: folder {target.parent} does not exist")
+        if is_folder:
+            raise StorageError(f"storage URL {redact(parsed)!r}: {target} is a folder, not a database file")
     else:
         if not parsed.database:
             raise StorageError(f"storage URL {redact(parsed)!r} names no database (postgresql://user@host/DB)")
