@@ -164,6 +164,9 @@ class MeasuredRecord(Manoeuvre):
             raise ValueError(f"{path}: cannot read: {exc.strerror or one_line(exc)}") from None
         frame.columns = [str(c).strip() for c in frame.columns]
         found = ", ".join(frame.columns) or "none"
+        twice = [c for c in (time_column, *FLYWHEEL_COLUMNS) if list(frame.columns).count(c) > 1]
+        if twice:
+            raise ValueError(f"{path}: column {twice[0]!r} is given more than once (found: {found})")
         if time_column not in frame.columns:
             raise ValueError(f"{path}: missing column {time_column!r} (found: {found})")
         given = [c for c in FLYWHEEL_COLUMNS if c in frame.columns]
@@ -184,7 +187,8 @@ class MeasuredRecord(Manoeuvre):
             angle = values
         else:
             speed = make_interp_spline(t, values, k=SPLINE_DEGREE)
-            angle = speed.antiderivative()(t)
+            with np.errstate(over="ignore", invalid="ignore"):  # a non-finite angle is refused below
+                angle = speed.antiderivative()(t)
         try:
             return cls(name if name is not None else path.stem, t, angle, mean_cutoff_hz, fade_in_s)
         except ValueError as exc:
