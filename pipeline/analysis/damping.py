@@ -30,7 +30,21 @@ from scipy.signal import find_peaks
 
 
 def envelope_log_spline(time_s: np.ndarray, squared: np.ndarray) -> PchipInterpolator | None:
-    """Spline of ln⟨s⟩ through ln of the local maxima of s = q̇² (≥ 0); None with fewer than 2 maxima."""
+    """Envelope ⟨q̇²⟩ of Eq. 23: a spline of ln⟨s⟩ through ln of the local maxima of s = q̇².
+
+    Parameters
+    ----------
+    time_s : ndarray, (T,)
+        Sample times, s.
+    squared : ndarray, (T,)
+        s = q̇² ≥ 0, e.g. (rad/s)²·kg·m² for a modal rate.
+
+    Returns
+    -------
+    PchipInterpolator or None
+        ln⟨s⟩ as a function of time (s), NaN outside the first and last
+        positive maxima; None with fewer than 2 of them.
+    """
     t = np.asarray(time_s, dtype=float)
     s = np.asarray(squared, dtype=float)
     peaks, _ = find_peaks(s)
@@ -41,10 +55,19 @@ def envelope_log_spline(time_s: np.ndarray, squared: np.ndarray) -> PchipInterpo
 
 
 def effective_damping(time_s: np.ndarray, q_dot: np.ndarray) -> np.ndarray:
-    """Eq. 23 (sign and factor ½ as in the module docstring): λ_eff = −(d/dt⟨q̇²⟩)/(2⟨q̇²⟩), 1/s.
+    """Eq. 23 (sign and factor ½ as in the module docstring): λ_eff = −(d/dt⟨q̇²⟩)/(2⟨q̇²⟩).
 
-    time_s: (T,); q_dot: (T,) or (T, n) modal velocities.  Returns the same
-    shape; NaN before the first and after the last local maximum of q̇².
+    Parameters
+    ----------
+    time_s : ndarray, (T,)
+        Sample times, s.
+    q_dot : ndarray, (T,) or (T, n)
+        Modal velocities, rad/s·√(kg·m²) (the ratio does not depend on their scale).
+
+    Returns
+    -------
+    ndarray, shape of ``q_dot``
+        λ_eff, 1/s; NaN before the first and after the last local maximum of q̇².
     """
     t = np.asarray(time_s, dtype=float)
     qd = np.asarray(q_dot, dtype=float)
@@ -59,10 +82,31 @@ def effective_damping(time_s: np.ndarray, q_dot: np.ndarray) -> np.ndarray:
 
 def normalized_effective_damping(time_s: np.ndarray, q_dot: np.ndarray, zeta: np.ndarray,
                                  omega_rad_s: np.ndarray) -> np.ndarray:
-    """λ_eff,i / λ_i (Eq. 23) with λ_i = ζ_i ω_i the locked system's modal damping; (T, n), dimensionless.
+    """λ_eff,i / λ_i (Eq. 23) with λ_i = ζ_i ω_i the locked system's modal damping.
 
     > 1: the mode loses energy faster than its own damping explains (exports
     energy to other modes or to the NESs); < 1: it imports energy.
+
+    Parameters
+    ----------
+    time_s : ndarray, (T,)
+        Sample times, s.
+    q_dot : ndarray, (T, n)
+        Modal velocities, rad/s·√(kg·m²).
+    zeta : ndarray, (n,)
+        Locked modal damping ratios (dimensionless).
+    omega_rad_s : ndarray, (n,)
+        Locked natural frequencies, rad/s.
+
+    Returns
+    -------
+    ndarray, (T, n)
+        λ_eff,i / λ_i, dimensionless; NaN outside each envelope's span.
+
+    Raises
+    ------
+    ValueError
+        If any ζ_i ω_i ≤ 0.
     """
     lam = np.asarray(zeta, dtype=float) * np.asarray(omega_rad_s, dtype=float)
     if np.any(lam <= 0):
@@ -71,7 +115,23 @@ def normalized_effective_damping(time_s: np.ndarray, q_dot: np.ndarray, zeta: np
 
 
 def window_mean(time_s: np.ndarray, values: np.ndarray, window_s: tuple[float, float]) -> np.ndarray:
-    """Time average of values (T, ...) over window_s = (t0, t1), s, ignoring NaN (trapezoid)."""
+    """Time average of values over a window (trapezoid rule over the finite samples), ignoring NaN.
+
+    Parameters
+    ----------
+    time_s : ndarray, (T,)
+        Sample times, s.
+    values : ndarray, (T, ...)
+        Any quantity, e.g. modal energies (T, 7), J.
+    window_s : (float, float)
+        The window (t0, t1), s; must hold at least 2 samples.
+
+    Returns
+    -------
+    ndarray, ``values.shape[1:]`` (0-d for 1-D values)
+        The mean, in the units of ``values``; NaN where fewer than 2 finite
+        samples lie in the window.
+    """
     t = np.asarray(time_s, dtype=float)
     inside = (t >= window_s[0]) & (t <= window_s[1])
     v = np.asarray(values, dtype=float)[inside]

@@ -35,19 +35,49 @@ from scipy.integrate import cumulative_trapezoid
 
 
 def damper_power(cn: np.ndarray, relative_rate_rad_s: np.ndarray) -> np.ndarray:
-    """Power dissipated by each NES damper, c_n Δ̇_n² (W); relative_rate (T, m) = ẋ_n − ẋ_clutch."""
+    """Power dissipated by each NES damper, c_n Δ̇_n² (the numerator of Eq. 24).
+
+    Parameters
+    ----------
+    cn : ndarray, (m,)
+        NES damping coefficients, N·m·s/rad.
+    relative_rate_rad_s : ndarray, (T, m)
+        Δ̇_n = ẋ_n − ẋ_clutch, rad/s.
+
+    Returns
+    -------
+    ndarray, (T, m)
+        Power, W.
+    """
     return np.asarray(cn, dtype=float) * np.asarray(relative_rate_rad_s, dtype=float) ** 2
 
 
 def eq24_percent(cn, relative_rate_rad_s, k1: float, spring_angle_rad, J2: float, clutch_rate_rad_s,
                  mean_speed_rad_s=None) -> np.ndarray:
-    """Eq. 24 as printed: 100 c_n (θ̇_n − θ̇_2)² / (k1 (θ1 − θ2)² + J2 θ̇2²), per NES; (T, m), "%" (1/s).
+    """Eq. 24 as printed: 100 c_n (θ̇_n − θ̇_2)² / (k1 (θ1 − θ2)² + J2 θ̇2²), per NES.
 
-    relative_rate (T, m): θ̇_n − θ̇_2 (rad/s); spring_angle (T,): θ1 − θ2, the
-    clutch damper's deflection (rad); clutch_rate (T,): ẋ_clutch, the disc's
-    speed about the rigid rotation (rad/s); k1 N·m/rad, J2 kg·m² (the clutch
-    inertia without the NESs, as printed).  With mean_speed_rad_s (T,) the
-    denominator uses the absolute θ̇2 = ẋ_clutch + φ̇.
+    Parameters
+    ----------
+    cn : ndarray, (m,)
+        NES damping coefficients, N·m·s/rad.
+    relative_rate_rad_s : ndarray, (T, m)
+        θ̇_n − θ̇_2, rad/s.
+    k1 : float
+        Clutch damper stiffness, N·m/rad.
+    spring_angle_rad : ndarray, (T,)
+        θ1 − θ2, the clutch damper's deflection, rad.
+    J2 : float
+        Clutch disc inertia without the NESs (as printed), kg·m².
+    clutch_rate_rad_s : ndarray, (T,)
+        ẋ_clutch, the disc's speed about the rigid rotation, rad/s.
+    mean_speed_rad_s : ndarray, (T,), optional
+        φ̇, rad/s: if given, the denominator uses the absolute θ̇2 = ẋ_clutch + φ̇.
+
+    Returns
+    -------
+    ndarray, (T, m)
+        "%" as printed, though a power (W) over twice an energy (J): units
+        1/s.  inf or NaN where the denominator vanishes.
     """
     speed = np.asarray(clutch_rate_rad_s, dtype=float)
     if mean_speed_rad_s is not None:
@@ -59,10 +89,28 @@ def eq24_percent(cn, relative_rate_rad_s, k1: float, spring_angle_rad, J2: float
 
 def clutch_input_power(k1: float, c1: float, flywheel_oscillation_rad, flywheel_oscillation_rate_rad_s,
                        clutch_rate_rad_s) -> np.ndarray:
-    """Power entering the drivetrain's vibration through the clutch damper, f1·ẋ_clutch (W); (T,).
+    """Power entering the drivetrain's vibration through the clutch damper, f1·ẋ_clutch.
 
-    f1 = k1 (θ1 − φ) + c1 (θ̇1 − φ̇) (N·m) is the flywheel's oscillation acting through k1 and c1;
-    ẋ_clutch the clutch disc's speed about the rigid rotation (rad/s).
+    f1 = k1 (θ1 − φ) + c1 (θ̇1 − φ̇) (N·m) is the flywheel's oscillation
+    acting through k1 and c1.
+
+    Parameters
+    ----------
+    k1 : float
+        Clutch damper stiffness, N·m/rad.
+    c1 : float
+        Clutch damper damping, N·m·s/rad.
+    flywheel_oscillation_rad : ndarray, (T,)
+        θ1 − φ, rad.
+    flywheel_oscillation_rate_rad_s : ndarray, (T,)
+        θ̇1 − φ̇, rad/s.
+    clutch_rate_rad_s : ndarray, (T,)
+        ẋ_clutch, the clutch disc's speed about the rigid rotation, rad/s.
+
+    Returns
+    -------
+    ndarray, (T,)
+        Power, W.
     """
     torque = (k1 * np.asarray(flywheel_oscillation_rad, dtype=float)
               + c1 * np.asarray(flywheel_oscillation_rate_rad_s, dtype=float))
@@ -70,9 +118,21 @@ def clutch_input_power(k1: float, c1: float, flywheel_oscillation_rad, flywheel_
 
 
 def cumulative_energy(time_s: np.ndarray, power_w: np.ndarray, start_s: float | None = None) -> np.ndarray:
-    """∫ power dt (trapezoid) from the first sample at or after start_s (default the first), J; zero before it.
+    """Cumulative energy ∫ power dt (trapezoid rule) from the first sample at or after start_s.
 
-    power (T,) or (T, m).
+    Parameters
+    ----------
+    time_s : ndarray, (T,)
+        Sample times, s.
+    power_w : ndarray, (T,) or (T, m)
+        Power, W.
+    start_s : float, optional
+        Start of the integral, s; default the first sample.
+
+    Returns
+    -------
+    ndarray, shape of ``power_w``
+        Energy, J; zero before the start.
     """
     t = np.asarray(time_s, dtype=float)
     total = cumulative_trapezoid(np.asarray(power_w, dtype=float), t, axis=0, initial=0.0)
@@ -85,7 +145,20 @@ def cumulative_energy(time_s: np.ndarray, power_w: np.ndarray, start_s: float | 
 
 
 def dissipation_share_percent(dissipated_j: np.ndarray, entering_j: np.ndarray) -> np.ndarray:
-    """100 · (cumulative dissipated) / (cumulative entering), NaN where nothing has entered yet."""
+    """Cumulative dissipation share, 100 · dissipated / entering (the consistent counterpart of Eq. 24).
+
+    Parameters
+    ----------
+    dissipated_j : ndarray, (T,) or (T, m)
+        Cumulative energy dissipated (per NES), J.
+    entering_j : ndarray, (T,)
+        Cumulative energy entering through the clutch damper, J.
+
+    Returns
+    -------
+    ndarray, shape of ``dissipated_j``
+        Share, %; NaN where nothing has entered yet (entering ≤ 0).
+    """
     entering = np.asarray(entering_j, dtype=float)
     dissipated = np.asarray(dissipated_j, dtype=float)
     if dissipated.ndim > entering.ndim:

@@ -60,6 +60,16 @@ class NESDissipation:
 
 @dataclass
 class EnergyAnalysis:
+    """Section 4 of the paper on one design and manoeuvre (see ``analyze``).
+
+    Every series is sampled at ``time_s`` (T,), s: ``models`` holds the
+    locked and active ModelEnergy, ``nes`` one NESDissipation per NES
+    (active model); ``entering_j`` and ``structural_j`` (T,) are cumulative
+    energies, J, from the start of ``window_s`` (t0, t1), s, the window where
+    the NESs are effective; ``flywheel_mean_speed_rad_s`` φ̇ (T,), rad/s, and
+    ``order_frequency_hz`` (T,), Hz, the scored order's frequency.
+    """
+
     study: str
     design: str
     manoeuvre: str
@@ -141,7 +151,22 @@ def _number(x: float):
 
 
 def order_window(time_s: np.ndarray, order_frequency_hz: np.ndarray, bands_hz) -> tuple[float, float]:
-    """Time span (s) from the lowest to the highest band edge (Hz), through a rising order frequency."""
+    """Time window where the NESs act: the effective bands mapped to time through the order frequency.
+
+    Parameters
+    ----------
+    time_s : ndarray, (T,)
+        Sample times, s.
+    order_frequency_hz : ndarray, (T,)
+        The scored order's frequency at those times, Hz; must rise strictly.
+    bands_hz : list of (float, float)
+        Effective bands (lo, hi), Hz; at least one.
+
+    Returns
+    -------
+    (float, float)
+        (t0, t1), s: the times of the lowest and the highest band edge.
+    """
     if not bands_hz:
         raise ValueError("the design has no effective band on this manoeuvre: pass --window T0,T1")
     lo = min(b[0] for b in bands_hz)
@@ -155,7 +180,30 @@ def order_window(time_s: np.ndarray, order_frequency_hz: np.ndarray, bands_hz) -
 def analyze(simulator: Simulator, result: SimulationResult, settings: ScoringSettings,
             window_s: tuple[float, float] | None = None, remove_windup: bool = True, study: str = "",
             design_index: int = 0) -> EnergyAnalysis:
-    """Section 4 of the paper for design ``design_index`` of a run kept with ``keep_states=True``."""
+    """Section 4 of the paper (Eq. 20-24) for design ``design_index`` of a run kept with ``keep_states=True``.
+
+    Parameters
+    ----------
+    simulator : Simulator
+        The simulator that ran ``result`` (its drivetrain and inputs u (T, 3)).
+    result : SimulationResult
+        Both models, with states (D, T, 2n) on ``result.time_s`` (T,), s.
+    settings : ScoringSettings
+        The scored order and the bands that give the default window.
+    window_s : (float, float), optional
+        Window (t0, t1), s, inside the run; default from the effective bands (``order_window``).
+    remove_windup : bool
+        Subtract the quasi-static windup before the modal projection.
+    study : str
+        The study's name, for the report.
+    design_index : int
+        Which of the D designs, 0-based.
+
+    Returns
+    -------
+    EnergyAnalysis
+        Per model modal arrays (T, 7), per NES series (T,), all on ``result.time_s``.
+    """
     for model in MODELS:
         response = result.responses.get(model)
         if response is None or response.states is None:

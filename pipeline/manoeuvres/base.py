@@ -10,7 +10,10 @@ import numpy as np
 
 @dataclass(frozen=True)
 class FlywheelMotion:
-    """Flywheel rotation split into mean rotation φ and oscillation θ1 − φ, SI units."""
+    """Flywheel rotation split into mean rotation φ and oscillation θ1 − φ, SI units.
+
+    Every field is an ndarray of shape (T,) at the sample times ``time_s`` (s).
+    """
 
     time_s: np.ndarray
     mean_angle_rad: np.ndarray  # φ
@@ -28,17 +31,53 @@ class Manoeuvre(ABC):
 
     @abstractmethod
     def flywheel(self, time_s: np.ndarray) -> FlywheelMotion:
-        """The flywheel motion at the given times (0 ≤ t ≤ duration_s)."""
+        """The flywheel motion θ1(t) = φ(t) + oscillation at the given times.
+
+        Parameters
+        ----------
+        time_s : ndarray, (T,)
+            Sample times, s, with 0 ≤ t ≤ duration_s.
+
+        Returns
+        -------
+        FlywheelMotion
+            φ (rad), φ̇ (rad/s), φ̈ (rad/s²), θ1 − φ (rad) and θ̇1 − φ̇ (rad/s), each (T,).
+        """
 
     def scaled(self, factor: float) -> "Manoeuvre":
         """This manoeuvre with its excitation (the oscillation θ1 − φ) times ``factor``; itself for 1."""
         return self if factor == 1.0 else ScaledExcitation(self, factor)
 
     def engine_speed_rad_s(self, time_s: np.ndarray) -> np.ndarray:
+        """Mean engine (flywheel) speed φ̇.
+
+        Parameters
+        ----------
+        time_s : array_like, (T,)
+            Sample times, s.
+
+        Returns
+        -------
+        ndarray, (T,)
+            φ̇, rad/s.
+        """
         return self.flywheel(np.asarray(time_s, dtype=float)).mean_speed_rad_s
 
     def order_frequency_hz(self, time_s: np.ndarray, order: float) -> np.ndarray:
-        """Frequency of engine order ``order`` (multiples of crankshaft speed), Hz."""
+        """Frequency o·φ̇/(2π) of engine order ``order`` (multiples of crankshaft speed).
+
+        Parameters
+        ----------
+        time_s : array_like, (T,)
+            Sample times, s.
+        order : float
+            Engine order o.
+
+        Returns
+        -------
+        ndarray, (T,)
+            Order frequency, Hz.
+        """
         return order * self.engine_speed_rad_s(time_s) / (2.0 * np.pi)
 
 
@@ -54,6 +93,18 @@ class ScaledExcitation(Manoeuvre):
         self.name, self.duration_s = base.name, base.duration_s
 
     def flywheel(self, time_s: np.ndarray) -> FlywheelMotion:
+        """The base manoeuvre's motion with θ1 − φ and θ̇1 − φ̇ times ``factor``.
+
+        Parameters
+        ----------
+        time_s : ndarray, (T,)
+            Sample times, s.
+
+        Returns
+        -------
+        FlywheelMotion
+            Each field (T,), SI units.
+        """
         m = self.base.flywheel(time_s)
         return FlywheelMotion(m.time_s, m.mean_angle_rad, m.mean_speed_rad_s, m.mean_accel_rad_s2,
                               self.factor * m.oscillation_rad, self.factor * m.oscillation_rate_rad_s)
@@ -68,6 +119,20 @@ def fade_in(time_s: np.ndarray, fade_s: float) -> tuple[np.ndarray, np.ndarray]:
     The oscillation is faded in so that the start does not ring the lightly
     damped 1-2 Hz modes for the rest of the run-up; the ramp is infinitely
     smooth so that it costs the integrator no order of accuracy.
+
+    Parameters
+    ----------
+    time_s : array_like, (T,)
+        Sample times, s.
+    fade_s : float
+        Length of the ramp, s; ≤ 0 gives no fade (ramp 1).
+
+    Returns
+    -------
+    w : ndarray, (T,)
+        The ramp, dimensionless, in [0, 1].
+    dw : ndarray, (T,)
+        Its time derivative, 1/s.
     """
     t = np.asarray(time_s, dtype=float)
     if fade_s <= 0:

@@ -128,6 +128,23 @@ class MeasuredRecord(Manoeuvre):
         return make_interp_spline(grid, trend(grid) + mean, k=SPLINE_DEGREE)
 
     def flywheel(self, time_s: np.ndarray) -> FlywheelMotion:
+        """The record's flywheel motion, split into φ and the faded-in oscillation (class docstring).
+
+        Parameters
+        ----------
+        time_s : array_like, (T,)
+            Sample times, s, inside [0, duration_s] (to within 1e-6 s); any spacing.
+
+        Returns
+        -------
+        FlywheelMotion
+            φ (rad), φ̇ (rad/s), φ̈ (rad/s²), θ1 − φ (rad) and θ̇1 − φ̇ (rad/s), each (T,).
+
+        Raises
+        ------
+        ValueError
+            If a time lies outside the record.
+        """
         t = np.asarray(time_s, dtype=float)
         if t.size and (t.min() < -TIME_TOLERANCE_S or t.max() > self.duration_s + TIME_TOLERANCE_S):
             raise ValueError(f"record {self.name!r} spans [0, {self.duration_s:g}] s, "

@@ -65,6 +65,20 @@ class RunUp(Manoeuvre):
         return (self.end_rpm - self.start_rpm) * RPM / self.duration_s
 
     def flywheel(self, time_s: np.ndarray) -> FlywheelMotion:
+        """The run-up's flywheel motion: φ = ω0 t + ½ a t² plus the faded-in engine orders.
+
+        Parameters
+        ----------
+        time_s : array_like, (T,)
+            Sample times, s.
+
+        Returns
+        -------
+        FlywheelMotion
+            φ (rad), φ̇ (rad/s), φ̈ = a (rad/s², constant), θ1 − φ =
+            Σ_o ramp·throttle·a_o/(o φ̇)²·sin(o φ + ψ_o) (rad) and its rate
+            (rad/s), each (T,).
+        """
         t = np.asarray(time_s, dtype=float)
         w0, a = self.start_rpm * RPM, self.accel_rad_s2
         phi = w0 * t + 0.5 * a * t**2

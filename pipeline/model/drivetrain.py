@@ -69,7 +69,18 @@ class Drivetrain:
 
     # -- Eq. 5 -------------------------------------------------------------
     def inertia_matrix(self, extra_clutch_inertia: float = 0.0) -> np.ndarray:
-        """Eq. 5 (Eq. 16 with the NES inertias as ``extra_clutch_inertia``), kg·m²."""
+        """Inertia matrix J of Eq. 5 (Ĵ of Eq. 16 with the NES inertias as ``extra_clutch_inertia``).
+
+        Parameters
+        ----------
+        extra_clutch_inertia : float
+            Inertia added to the clutch disc J2, kg·m².
+
+        Returns
+        -------
+        ndarray, (7, 7)
+            Diagonal, kg·m², DOFs in ``DOF_NAMES`` order.
+        """
         return np.diag(
             [
                 self.J2 + extra_clutch_inertia,
@@ -84,7 +95,13 @@ class Drivetrain:
 
     # -- Eq. 6 -------------------------------------------------------------
     def stiffness_matrix(self) -> np.ndarray:
-        """Eq. 6, N·m/rad.  k1 grounds the clutch on the prescribed flywheel."""
+        """Stiffness matrix K of Eq. 6; k1 grounds the clutch on the prescribed flywheel.
+
+        Returns
+        -------
+        ndarray, (7, 7)
+            Symmetric, positive definite, N·m/rad, DOFs in ``DOF_NAMES`` order.
+        """
         k1, k2, k3, k4, k5, k6, k7 = (self.k1, self.k2, self.k3, self.k4, self.k5, self.k6, self.k7)
         e1, e2 = self.eta1, self.eta2
         return np.array(
@@ -105,6 +122,11 @@ class Drivetrain:
 
         K·r = k1·e_clutch, so the rigid rotation strains only the clutch damper
         against the flywheel, which turns with it.
+
+        Returns
+        -------
+        ndarray, (7,)
+            r, rad per rad of flywheel rotation (dimensionless).
         """
         g = 1.0 / self.eta1
         w = g / self.eta2
@@ -115,11 +137,34 @@ class Drivetrain:
         return self.eta1
 
     def modes(self, extra_clutch_inertia: float = 0.0) -> "Modes":
-        """Mass-normalised modes of (J, K): ω² and V with Vᵀ J V = I."""
+        """Mass-normalised undamped modes of (J, K) (Ĵ with ``extra_clutch_inertia``), Vᵀ J V = I.
+
+        Parameters
+        ----------
+        extra_clutch_inertia : float
+            Inertia added to the clutch disc, kg·m².
+
+        Returns
+        -------
+        Modes
+            ``omega`` (7,), rad/s, ascending; ``shapes`` V (7, 7); ``zeta``
+            (7,) the Eq. 8 ratios; ``inertia`` J (7, 7), kg·m².
+        """
         return Modes.of(self.inertia_matrix(extra_clutch_inertia), self.stiffness_matrix(), self.zeta)
 
     def caughey_damping(self, extra_clutch_inertia: float = 0.0) -> np.ndarray:
-        """Eq. 7-8 (Eq. 17 for the locked system): C = J V Z Vᵀ J, N·m·s/rad."""
+        """Caughey damping matrix of Eq. 7-8 (Eq. 17 for the locked system): C = J V Z Vᵀ J.
+
+        Parameters
+        ----------
+        extra_clutch_inertia : float
+            Inertia added to the clutch disc, kg·m².
+
+        Returns
+        -------
+        ndarray, (7, 7)
+            Symmetric, N·m·s/rad.
+        """
         return self.modes(extra_clutch_inertia).caughey_damping()
 
     def parameters(self) -> dict[str, float]:
@@ -141,6 +186,22 @@ class Modes:
 
     @classmethod
     def of(cls, inertia: np.ndarray, stiffness: np.ndarray, zeta) -> "Modes":
+        """Undamped modes from the generalised eigenproblem K v = ω² J v.
+
+        Parameters
+        ----------
+        inertia : ndarray, (n, n)
+            Inertia matrix J, kg·m².
+        stiffness : ndarray, (n, n)
+            Stiffness matrix K, N·m/rad; must be positive definite.
+        zeta : array_like, (n,)
+            Modal damping ratios (dimensionless), kept as given.
+
+        Returns
+        -------
+        Modes
+            ``omega`` (n,), rad/s, ascending; ``shapes`` (n, n), columns with Vᵀ J V = I.
+        """
         w2, V = eigh(stiffness, inertia)
         if np.any(w2 <= 0):
             raise ValueError("the stiffness matrix is not positive definite: the drivetrain has a free rigid-body mode")
@@ -148,10 +209,17 @@ class Modes:
 
     @property
     def frequency_hz(self) -> np.ndarray:
+        """Undamped natural frequencies ω/(2π), (n,), Hz."""
         return self.omega / (2 * np.pi)
 
     def caughey_damping(self) -> np.ndarray:
-        """Eq. 7 with Eq. 8's Z = diag(2 ζi ωi): gives Vᵀ C V = Z exactly."""
+        """Caughey damping of Eq. 7 with Eq. 8's Z = diag(2 ζi ωi): gives Vᵀ C V = Z exactly.
+
+        Returns
+        -------
+        ndarray, (n, n)
+            C, N·m·s/rad.
+        """
         J, V = self.inertia, self.shapes
         Z = np.diag(2.0 * self.zeta * self.omega)
         return J @ V @ Z @ V.T @ J

@@ -9,10 +9,28 @@ from pipeline.model.drivetrain import DOF_NAMES, Modes
 
 
 def modal_table(inertia: np.ndarray, damping: np.ndarray, stiffness: np.ndarray, dof_names=DOF_NAMES) -> list[dict]:
-    """Per mode: undamped natural frequency (Hz), damping ratio and dominant DOFs.
+    """Per mode: undamped natural frequency, damping ratio and dominant DOFs.
 
     The damping ratio is read off the eigenvalues λ of the first-order system,
     ζ = −Re λ / |λ|, so it checks Caughey's construction rather than repeating it.
+
+    Parameters
+    ----------
+    inertia : ndarray, (n, n)
+        Inertia matrix, kg·m².
+    damping : ndarray, (n, n)
+        Damping matrix, N·m·s/rad.
+    stiffness : ndarray, (n, n)
+        Stiffness matrix, N·m/rad.
+    dof_names : sequence of n str
+        Names of the DOFs.
+
+    Returns
+    -------
+    list of n dict
+        In ascending |λ|: ``frequency_hz`` |λ|/(2π), Hz; ``damping_ratio``
+        (dimensionless); ``dominant_dofs`` the names with the largest share
+        of the mode's kinetic energy.
     """
     n = inertia.shape[0]
     inv = np.linalg.inv(inertia)

@@ -45,6 +45,23 @@ class Design:
 
     @classmethod
     def from_arrays(cls, kn, Jn_percent, cn, name: str = "design") -> "Design":
+        """A design of m NESs from per-NES arrays.
+
+        Parameters
+        ----------
+        kn : array_like, (m,)
+            Cubic stiffnesses, N·m/rad³.
+        Jn_percent : array_like, (m,)
+            Inertias, % of J3.
+        cn : array_like, (m,)
+            Dampers, N·m·s/rad.
+        name : str
+            The design's name.
+
+        Returns
+        -------
+        Design
+        """
         return cls(tuple(NES(float(k), float(j), float(c)) for k, j, c in zip(kn, Jn_percent, cn)), name)
 
     @property

@@ -44,23 +44,54 @@ class RoadLoad:
                 raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")
 
     def drag_force(self, speed_m_s):
-        """Eq. 2: F_D = ½ ρ V² C_D A_f, N."""
+        """Aerodynamic drag of Eq. 2: F_D = ½ ρ V² C_D A_f.
+
+        Parameters
+        ----------
+        speed_m_s : float or array_like
+            Vehicle speed V, m/s.
+
+        Returns
+        -------
+        float or ndarray, shape of ``speed_m_s``
+            F_D, N (≥ 0).
+        """
         return 0.5 * self.rho * np.square(speed_m_s) * self.CD * self.Af
 
     def rolling_resistance_torque(self, speed_m_s):
-        """Eq. 3: T_R = 4 P^α N^β (A + B V + C V²) r_w, N·m (all four tyres).
+        """Rolling-resistance torque of Eq. 3: T_R = 4 P^α N^β (A + B V + C V²) r_w (all four tyres).
 
         The empirical law takes the pressure in kPa, as the paper states it
         (P = 250 kPa); the config key P is in Pa and converted here.
+
+        Parameters
+        ----------
+        speed_m_s : float or array_like
+            Vehicle speed V, m/s (its magnitude is used).
+
+        Returns
+        -------
+        float or ndarray, shape of ``speed_m_s``
+            T_R, N·m (≥ 0).
         """
         v = np.abs(speed_m_s)
         return 4.0 * (self.P / 1e3) ** self.alpha * self.N**self.beta * (self.A + self.B * v + self.C * v**2) * self.rw
 
     def tyre_torque(self, speed_m_s):
-        """Eq. 1: torque on each driven tyre, N·m, signed against the motion.
+        """Road torque of Eq. 1 on each driven tyre, signed against the motion.
 
         The paper writes τ = ½(F_D r_w + T_R) as a load on the right-hand
         side; here it is the torque the road applies, hence the minus sign.
+
+        Parameters
+        ----------
+        speed_m_s : float or array_like
+            Vehicle speed V, m/s.
+
+        Returns
+        -------
+        float or ndarray, shape of ``speed_m_s``
+            τ, N·m; opposite in sign to V, zero at rest.
         """
         magnitude = 0.5 * (self.drag_force(speed_m_s) * self.rw + self.rolling_resistance_torque(speed_m_s))
         return -np.sign(speed_m_s) * magnitude

@@ -64,7 +64,13 @@ class VibrationSystem:
         return self.mass.size
 
     def nonlinear_matrix(self) -> np.ndarray:
-        """(n, m): column b_n = −e_clutch + e_NES; s_n = kn (x_clutch − x_NES)³."""
+        """Matrix B placing the NES spring forces: column b_n = −e_clutch + e_NES.
+
+        Returns
+        -------
+        ndarray, (n, m)
+            Entries −1, 0, 1 (dimensionless); the force term is B·s, s from ``nes_forces``.
+        """
         b = np.zeros((self.n_dof, self.kn.size))
         for j, dof in enumerate(self.nes_dofs):
             b[CLUTCH, j] = -1.0
@@ -72,7 +78,18 @@ class VibrationSystem:
         return b
 
     def nes_forces(self, x: np.ndarray) -> np.ndarray:
-        """s_n = kn (x_clutch − x_NES)³ for states x of shape (..., n)."""
+        """Cubic NES spring forces s_n = kn (x_clutch − x_NES)³.
+
+        Parameters
+        ----------
+        x : ndarray, (..., n)
+            Angles about the rigid rotation, rad.
+
+        Returns
+        -------
+        ndarray, (..., m)
+            s_n, N·m.
+        """
         rel = x[..., CLUTCH, None] - x[..., self.nes_dofs]
         return self.kn * rel**3
 
@@ -81,6 +98,20 @@ class VibrationSystem:
 
         Each NES sits at the offset where its cubic spring carries its own
         inertial load: kn·(x_NES − x_clutch)³ = −Jn·φ̈.
+
+        Parameters
+        ----------
+        u : ndarray, (3,)
+            Inputs [f1 (N·m), φ̈ (rad/s²), τ (N·m)] at the start.
+        du : ndarray, (3,)
+            Their time derivatives (N·m/s, rad/s³, N·m/s).
+
+        Returns
+        -------
+        x0 : ndarray, (n,)
+            Angles, rad.
+        v0 : ndarray, (n,)
+            Rates, rad/s.
         """
         nd = self._static_stiffness.shape[0]
         x0 = np.zeros(self.n_dof)
@@ -93,16 +124,50 @@ class VibrationSystem:
         return x0, v0
 
     def potential_energy(self, x: np.ndarray) -> np.ndarray:
-        """½ xᵀKx + Σ ¼ kn Δ⁴, J (Δ the NES-clutch relative angle)."""
+        """Potential energy ½ xᵀKx + Σ ¼ kn Δ⁴ (Δ the NES-clutch relative angle).
+
+        Parameters
+        ----------
+        x : ndarray, (..., n)
+            Angles about the rigid rotation, rad.
+
+        Returns
+        -------
+        ndarray, (...)
+            Energy, J.
+        """
         linear = 0.5 * np.einsum("...i,ij,...j->...", x, self.stiffness, x)
         rel = x[..., CLUTCH, None] - x[..., self.nes_dofs]
         return linear + 0.25 * np.sum(self.kn * rel**4, axis=-1)
 
     def kinetic_energy(self, v: np.ndarray) -> np.ndarray:
+        """Kinetic energy ½ Σ M_i v_i² about the rigid rotation.
+
+        Parameters
+        ----------
+        v : ndarray, (..., n)
+            Rates about the rigid rotation, rad/s.
+
+        Returns
+        -------
+        ndarray, (...)
+            Energy, J.
+        """
         return 0.5 * np.sum(self.mass * v**2, axis=-1)
 
     def dissipation_power(self, v: np.ndarray) -> np.ndarray:
-        """vᵀ C v, W: structural plus NES damping."""
+        """Power dissipated vᵀ C v: structural plus NES damping.
+
+        Parameters
+        ----------
+        v : ndarray, (..., n)
+            Rates about the rigid rotation, rad/s.
+
+        Returns
+        -------
+        ndarray, (...)
+            Power, W.
+        """
         return np.einsum("...i,ij,...j->...", v, self.damping, v)
 
 
@@ -115,7 +180,21 @@ def _forcing_matrix(mass: np.ndarray, rigid: np.ndarray) -> np.ndarray:
 
 
 def locked_system(drivetrain: Drivetrain, design: Design) -> VibrationSystem:
-    """Eq. 15-17: the NES inertias added to the clutch, Caughey damping C_x."""
+    """The locked system of Eq. 15-17: the NES inertias added to the clutch, Caughey damping C_x.
+
+    Parameters
+    ----------
+    drivetrain : Drivetrain
+        The drivetrain's parameters.
+    design : Design
+        The NESs whose inertia rides on the clutch.
+
+    Returns
+    -------
+    VibrationSystem
+        n = 7: ``mass`` Ĵ (7,), kg·m²; ``damping`` C_x (7, 7), N·m·s/rad;
+        ``stiffness`` K (7, 7), N·m/rad; ``forcing`` Ĝ (7, 3); no NES (m = 0).
+    """
     J3 = drivetrain.J3
     Jhat = np.diag(drivetrain.inertia_matrix(design.total_inertia(J3)))
     K = drivetrain.stiffness_matrix()
@@ -129,7 +208,23 @@ def locked_system(drivetrain: Drivetrain, design: Design) -> VibrationSystem:
 
 
 def active_system(drivetrain: Drivetrain, design: Design) -> VibrationSystem:
-    """Eq. 9-14: NESs as extra DOFs on the clutch, drivetrain damping C_x (Eq. 12)."""
+    """The active system of Eq. 9-14: NESs as extra DOFs on the clutch, drivetrain damping C_x (Eq. 12).
+
+    Parameters
+    ----------
+    drivetrain : Drivetrain
+        The drivetrain's parameters.
+    design : Design
+        The m NESs.
+
+    Returns
+    -------
+    VibrationSystem
+        n = 7 + m: ``mass`` (n,), kg·m²; ``damping`` (n, n) with the NES
+        dampers cn, N·m·s/rad; ``stiffness`` (n, n), N·m/rad (the NES rows
+        zero: their cubic springs act through ``nes_forces``); ``forcing``
+        (n, 3); ``kn``, ``cn``, ``nes_dofs`` (m,).
+    """
     locked = locked_system(drivetrain, design)
     m = len(design.nes)
     n = locked.n_dof + m

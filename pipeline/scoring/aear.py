@@ -12,10 +12,31 @@ import numpy as np
 
 
 def band_curves(frequency_hz, locked, active, band_hz=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(f (F',), locked (D, F'), active (D, F')) inside the band, ends interpolated.
+    """Locked and active curves restricted to a band, ends interpolated: the AEAR's domain (Fig. 5).
 
-    frequency_hz must rise strictly (a run-up); locked and active are (F,)
-    or (D, F).  A band that does not overlap the curves is refused.
+    Parameters
+    ----------
+    frequency_hz : array_like, (F,)
+        Order frequency of the curves, Hz; must rise strictly (a run-up), F ≥ 2.
+    locked, active : array_like, (F,) or (D, F)
+        Order amplitudes of the locked and active models for D designs, in
+        the estimator's units (rad/s²).
+    band_hz : (float, float), optional
+        Band (lo, hi), Hz, clipped to the curves' range; None keeps the whole range.
+
+    Returns
+    -------
+    f : ndarray, (F',)
+        The band's ends and the grid points strictly inside it, Hz
+        (``frequency_hz`` itself when ``band_hz`` is None).
+    locked, active : ndarray, (D, F')
+        The curves on ``f``, always 2-D, linearly interpolated at the ends.
+
+    Raises
+    ------
+    ValueError
+        Shapes that disagree, a frequency that does not rise strictly, or a
+        band that does not overlap the curves.
     """
     f = np.asarray(frequency_hz, dtype=float)
     locked = np.atleast_2d(np.asarray(locked, dtype=float))
@@ -41,10 +62,24 @@ def band_curves(frequency_hz, locked, active, band_hz=None) -> tuple[np.ndarray,
 
 
 def aear(frequency_hz, locked, active, band_hz=None) -> np.ndarray:
-    """AEAR = ∫ (A_locked − A_active) df over the band (Fig. 5), trapezoid rule; (D,) or a float.
+    """AEAR = ∫ (A_locked − A_active) df over the band (Fig. 5), trapezoid rule.
 
-    Units: the amplitude's times Hz (rad/s²·Hz for order amplitudes).  Where
-    the active curve lies above the locked one the area counts negative.
+    Where the active curve lies above the locked one the area counts negative.
+
+    Parameters
+    ----------
+    frequency_hz : array_like, (F,)
+        Order frequency, Hz, strictly rising.
+    locked, active : array_like, (F,) or (D, F)
+        Order amplitudes of the locked and active models (rad/s²).
+    band_hz : (float, float), optional
+        Band of integration (lo, hi), Hz; default the curves' whole range.
+
+    Returns
+    -------
+    float or ndarray, (D,)
+        Area in the amplitude's units times Hz (rad/s²·Hz for order
+        amplitudes); a float for 1-D curves.
     """
     f, L, A = band_curves(frequency_hz, locked, active, band_hz)
     area = np.trapezoid(L - A, f, axis=-1)
@@ -52,12 +87,27 @@ def aear(frequency_hz, locked, active, band_hz=None) -> np.ndarray:
 
 
 def effective_bands(frequency_hz, locked, active, margin: float = 0.1, band_hz=None) -> list:
-    """Bands (lo, hi) in Hz where A_active < (1 − margin)·A_locked, inside the band.
+    """Frequency bands where the NESs act: A_active < (1 − margin)·A_locked, inside the band.
 
     Band edges are the crossings of the two sides, interpolated linearly
     between grid points; a band touching the band's end stops there.
-    Returns a list of (lo, hi) tuples for 1-D curves, one list per design
-    for 2-D curves.
+
+    Parameters
+    ----------
+    frequency_hz : array_like, (F,)
+        Order frequency, Hz, strictly rising.
+    locked, active : array_like, (F,) or (D, F)
+        Order amplitudes of the locked and active models (rad/s²).
+    margin : float
+        Fraction in [0, 1) by which the active curve must lie below the locked one.
+    band_hz : (float, float), optional
+        Band (lo, hi), Hz, searched; default the curves' whole range.
+
+    Returns
+    -------
+    list of (float, float), or list of D such lists
+        The bands (lo, hi), Hz, rising: one list for 1-D curves, one list
+        per design for 2-D curves.
     """
     if not 0 <= margin < 1:
         raise ValueError(f"margin must lie in [0, 1), got {margin!r}")

@@ -47,10 +47,28 @@ def amplitude_units(settings: ScoringSettings) -> str:
 class ManoeuvreScore:
     """One design on one manoeuvre: AEAR (Fig. 5), effective bands, peaks, and the curves.
 
-    aear in rad/s²·Hz over band_hz (Hz); effective_bands_hz where the active
-    amplitude is below (1 − margin) of the locked one; peaks are the curves'
-    maxima inside the band and where they occur (Hz).  A failed simulation
-    has ok False, the reason, NaN figures and no curves.
+    A failed simulation has ok False, the reason, NaN figures and no curves.
+
+    Attributes
+    ----------
+    manoeuvre : str
+        The manoeuvre's name.
+    ok : bool
+        Both models simulated without failure; ``reason`` says why not.
+    aear : float
+        AEAR over ``band_hz``, rad/s²·Hz.
+    band_hz : (float, float) or None
+        The band scored, Hz.
+    effective_bands_hz : list of (float, float)
+        Bands (Hz) where the active amplitude is below (1 − margin) of the locked one.
+    peak_locked, peak_active : float
+        The curves' maxima inside the band, rad/s².
+    peak_locked_hz, peak_active_hz : float
+        Where those maxima occur, Hz.
+    frequency_hz : ndarray, (F,), or None
+        The band's order-frequency grid, Hz.
+    locked, active : ndarray, (F,), or None
+        Order amplitudes on that grid, rad/s².
     """
 
     manoeuvre: str
@@ -81,7 +99,19 @@ class ManoeuvreScore:
 
 @dataclass
 class DesignScore:
-    """A design's scores on the study's manoeuvres and its inertia against the study's limit."""
+    """A design's scores on the study's manoeuvres and its inertia against the study's limit.
+
+    Attributes
+    ----------
+    design : Design
+        The NES design scored.
+    inertia_percent : float
+        Total NES inertia, % of the gearbox input shaft inertia J3.
+    inertia_limit_percent : float
+        The study's limit on it, %.
+    manoeuvres : list of ManoeuvreScore
+        One per manoeuvre, in the study's order.
+    """
 
     design: Design
     inertia_percent: float  # total NES inertia, % of J3
@@ -109,7 +139,25 @@ class DesignScore:
 
 def score_simulation(result: SimulationResult, settings: ScoringSettings,
                      estimator: OrderAmplitude | None = None) -> list[ManoeuvreScore]:
-    """Score every design of a simulated batch (both models) in one call; one ManoeuvreScore each."""
+    """Score every design of a simulated batch (both models) in one call: AEAR (Fig. 5), bands, peaks.
+
+    Parameters
+    ----------
+    result : SimulationResult
+        A batch of D designs with both models simulated; ``result.accel(model)``
+        is the gearbox input acceleration θ̈3, (D, T), rad/s², on a uniform
+        time base ``result.time_s`` (T,), s.
+    settings : ScoringSettings
+        The [scoring] table: order, estimator, band_hz (Hz) and margin.
+    estimator : OrderAmplitude, optional
+        Reused to keep its cached operator; default built from ``settings``.
+
+    Returns
+    -------
+    list of ManoeuvreScore, length D
+        One per design, in order; curves on the band's grid (F,), Hz.  A
+        design that failed in either model gets ok False and the reason.
+    """
     estimator = estimator or estimator_for(settings)
     missing = [m for m in MODELS if m not in result.responses]
     if missing:

@@ -69,9 +69,25 @@ class OrderAmplitude(ABC):
         self._cache: OrderedDict[int, tuple[FlywheelMotion, _Operator]] = OrderedDict()
 
     def curves(self, accel, motion: FlywheelMotion) -> tuple[np.ndarray, np.ndarray]:
-        """(frequency_hz (F,), amplitude (D, F)) of ``accel`` (D, T) sampled at ``motion.time_s``.
+        """Amplitude of the engine order against its frequency for a batch of signals (Eq. 18 or tracking).
 
-        A 1-D ``accel`` gives a 1-D amplitude.  Rows that are not finite give NaN.
+        Parameters
+        ----------
+        accel : array_like, (D, T) or (T,)
+            Signals sampled uniformly at ``motion.time_s``, e.g. the gearbox
+            input acceleration θ̈3, rad/s².
+        motion : FlywheelMotion
+            The run's flywheel motion (T samples): the order's phase o·φ and
+            frequency o·φ̇/(2π).
+
+        Returns
+        -------
+        frequency_hz : ndarray, (F,)
+            Order frequency of each grid point, Hz, shared by every signal
+            of the manoeuvre.
+        amplitude : ndarray, (D, F) or (F,)
+            In ``units`` (rad/s² for an acceleration); 1-D for a 1-D
+            ``accel``.  Rows that are not finite give NaN.
         """
         a = np.asarray(accel, dtype=float)
         single = a.ndim == 1
@@ -96,7 +112,18 @@ class OrderAmplitude(ABC):
         return op
 
     def order_frequency_hz(self, motion: FlywheelMotion) -> np.ndarray:
-        """f(t) = o·φ̇(t)/(2π) at the motion's samples, Hz."""
+        """Order frequency f(t) = o·φ̇(t)/(2π) at the motion's samples.
+
+        Parameters
+        ----------
+        motion : FlywheelMotion
+            Its ``mean_speed_rad_s`` φ̇, (T,), rad/s.
+
+        Returns
+        -------
+        ndarray, (T,)
+            Order frequency, Hz.
+        """
         return self.order * motion.mean_speed_rad_s / (2.0 * np.pi)
 
     @abstractmethod
@@ -158,11 +185,35 @@ class Eq18Welch(OrderAmplitude):
         return window, max(1, int(round(window * (1.0 - self.overlap)))), segment
 
     def hann(self, fs_hz: float) -> np.ndarray:
-        """The sub-segment window, as scipy.signal.welch builds it (periodic Hann)."""
+        """The Welch sub-segment window of Eq. 18, as scipy.signal.welch builds it (periodic Hann).
+
+        Parameters
+        ----------
+        fs_hz : float
+            Sampling rate, Hz.
+
+        Returns
+        -------
+        ndarray, (S,), float
+            Window weights (dimensionless), S = round(segment_s·fs_hz) samples.
+        """
         return get_window("hann", self.samples(fs_hz)[2])
 
     def true_amplitude_factor(self, frequency_hz, fs_hz: float) -> np.ndarray:
-        """A/a = sqrt(f/(2·ENBW)): Eq. 18's value for a tone of unit amplitude at f (Hz)."""
+        """A/a = sqrt(f/(2·ENBW)): Eq. 18's value for a tone of unit amplitude at f.
+
+        Parameters
+        ----------
+        frequency_hz : array_like, any shape
+            Tone frequency f, Hz.
+        fs_hz : float
+            Sampling rate, Hz.
+
+        Returns
+        -------
+        ndarray, shape of ``frequency_hz``
+            Ratio of Eq. 18's A to the true amplitude a (dimensionless).
+        """
         w = self.hann(fs_hz)
         enbw_hz = fs_hz * np.sum(w**2) / np.sum(w) ** 2
         return np.sqrt(np.asarray(frequency_hz, dtype=float) / (2.0 * enbw_hz))
@@ -193,7 +244,22 @@ class Eq18Welch(OrderAmplitude):
         return _Operator(freq, matrix, None, per_window, scale=2.0 / (fs_hz * np.sum(w**2)))
 
     def psd(self, accel, motion: FlywheelMotion) -> tuple[np.ndarray, np.ndarray]:
-        """(f_i (F,), P_i (D, F)): the Welch PSD of each window at its order frequency, (rad/s²)²/Hz."""
+        """P_i of Eq. 18: the Welch PSD of each window of the run-up at its order frequency f_i.
+
+        Parameters
+        ----------
+        accel : array_like, (D, T) or (T,)
+            Signals sampled uniformly at ``motion.time_s``, rad/s².
+        motion : FlywheelMotion
+            The run's flywheel motion (T samples).
+
+        Returns
+        -------
+        f_i : ndarray, (F,)
+            Order frequency at each window's centre, Hz.
+        P_i : ndarray, (D, F)
+            One-sided PSD, (rad/s²)²/Hz for an acceleration; always 2-D.
+        """
         a = np.atleast_2d(np.asarray(accel, dtype=float))
         op = self._operator(motion)
         return op.frequency_hz.copy(), self._power(op, op.apply(a))
