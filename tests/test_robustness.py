@@ -282,3 +282,25 @@ def test_confirm_stage_extends_the_same_members(tmp_path):
     assert r["out_of_sample"]["value"][MANOEUVRE] == 4.5                   # mean of 1..8
     confirm = StudyRepository(f"sqlite:///{tmp_path}/c.db").stage(study.name, "confirm")
     assert confirm.state == "done" and len(confirm.payload["candidates"]) == 3
+
+
+def test_environment_recorded_with_the_study_and_its_trials(tmp_path, capsys):
+    """The creating process's fingerprint is the study's; each trial names its process's; another environment
+    is recorded beside it and warned about once, naming what differs."""
+    from pipeline.environment import environment_fingerprint, fingerprint_hash
+
+    url = f"sqlite:///{tmp_path}/e.db"
+    path = study_file(tmp_path, n_trials=16, batch_size=8)
+    study = OptimisationStudy.launch(path, url)
+    mine = fingerprint_hash(environment_fingerprint())
+    assert study.environment_hash == mine and study.environment_note is None
+    study.explore(FakeEvaluator())
+    assert {t.user_attrs["environment"] for t in study.optuna_study.get_trials()} == {mine}
+    other = dict(environment_fingerprint(), numpy="0.0.0")
+    study.optuna_study.set_user_attr("environment", fingerprint_hash(other))   # as if another machine made it
+    study.optuna_study.set_user_attr(f"environment:{fingerprint_hash(other)}", other)
+    again = OptimisationStudy.launch(path, url)
+    assert again.environment_note is not None and "numpy" in again.environment_note
+    assert again.environments()["processes"] == sorted([mine, fingerprint_hash(other)])
+    assert main(["study", "status", "fake_study", "--storage", url]) == 0
+    assert f"environment: {fingerprint_hash(other)}" in capsys.readouterr().out

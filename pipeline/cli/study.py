@@ -14,8 +14,8 @@ import sys
 from nes_text import one_line
 from pipeline.cli.common import ProgressBar, add_storage_argument, add_study_argument
 from pipeline.optimisation import ExploreCounts, ExploreError, OptimisationStudy, count_trials
-from pipeline.optimisation.export import to_markdown
-from pipeline.optimisation.lookup import manoeuvre_names, open_existing
+from pipeline.optimisation.export import environment_text, to_markdown
+from pipeline.optimisation.lookup import manoeuvre_names, open_existing, study_environments
 from pipeline.optimisation.service import Reporter
 from pipeline.optimisation.verify import VerifyError
 from pipeline.scoring import AEAR_UNITS
@@ -114,6 +114,7 @@ def run_launch(args) -> int:
 
     start = time.monotonic()
     study = OptimisationStudy.launch(args.study, args.storage, args.name, args.n_trials)
+    _warn_environment(study)
     if args.explore_only:
         return _explore(study, wait_for_others=True)
     bars = _StageBars(study.name)
@@ -134,7 +135,13 @@ def run_launch(args) -> int:
 
 def run_worker(args) -> int:
     study = OptimisationStudy.attach(args.name, args.storage)
+    _warn_environment(study)
     return _explore(study, wait_for_others=False)
+
+
+def _warn_environment(study: OptimisationStudy) -> None:
+    if study.environment_note:
+        print(f"nes study: warning: {study.environment_note}", file=sys.stderr, flush=True)
 
 
 def _duration(seconds: float) -> str:
@@ -154,6 +161,11 @@ def run_status(args) -> int:
     budget = (stage.payload.get("n_trials") if stage else None) or 0
     print(f"study {info.name} ({redact(repository.url)})")
     print(f"  config: {info.config_path} (sha256 {info.config_hash[:12]}), created {info.created_utc:%Y-%m-%d %H:%M} UTC")
+    env = study_environments(study)
+    if env["fingerprint"]:
+        others = [h for h in env["processes"] if h != env["hash"]]
+        print(f"  environment: {environment_text(env['hash'], env['fingerprint'])}"
+              + (f"; other environments that wrote trials: {', '.join(others)}" if others else ""))
     current = repository.stage(args.name)
     where = (f"{current.stage} {current.state}" + (f" (iteration {current.iteration})"
                                                     if current.stage not in ("explore", "export") else "")

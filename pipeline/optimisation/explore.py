@@ -13,7 +13,7 @@ stale) do not count: a copy with the same parameters is queued and
 evaluated by the next worker that asks.  Trials asked beyond the budget by
 concurrent workers are pruned before any simulation (user attribute
 ``note``).  User attributes of every trial: ``worker`` (host:pid),
-``stage`` ("explore") and those of ``pipeline.objectives.trial_record``
+``environment`` (the hash of its process's environment fingerprint), ``stage`` ("explore") and those of ``pipeline.objectives.trial_record``
 (``aear``: the nominal AEAR {manoeuvre: rad/s²·Hz}, ``inertia_percent``,
 the objective's own, ``failure`` when it failed).
 
@@ -138,14 +138,16 @@ class Explorer:
     """Runs the Explore stage of one study on one worker (any number may share the study)."""
 
     def __init__(self, study: optuna.Study, space: SearchSpace, budget: Budget, objective: Objective,
-                 worker: str | None = None, batched: bool = True):
-        """batched=False: Optuna's per-call path for every trial (the baseline of benchmarks/bench_explore.py)."""
+                 worker: str | None = None, batched: bool = True, environment: str | None = None):
+        """batched=False: Optuna's per-call path for every trial (the baseline of benchmarks/bench_explore.py);
+        environment: the hash of this process's environment fingerprint, recorded on its trials."""
         self.study = study
         self.space = space
         self.budget = budget
         self.objective = objective
         self.manoeuvres = objective.manoeuvres
         self.worker = worker or worker_id()
+        self.tags = {"worker": self.worker, "stage": STAGE, **({"environment": environment} if environment else {})}
         self._handle = study_storage(study)
         self._storage, self._heartbeat_s = self._handle.storage, self._handle.heartbeat_s
         self._batches = self._handle.batches if batched else None
@@ -269,8 +271,8 @@ class Explorer:
                                             f"concurrent worker; not simulated")
                 self.study.tell(trial, state=TrialState.PRUNED)
         for trial in keep:
-            trial.set_user_attr("worker", self.worker)
-            trial.set_user_attr("stage", STAGE)
+            for key, value in self.tags.items():
+                trial.set_user_attr(key, value)
         return keep
 
     def _create(self, n: int) -> list[_Pending]:
@@ -281,7 +283,7 @@ class Explorer:
         def make(number: int) -> NewTrial:
             point = point_trial(self._indexed, number)
             params = self.space.suggest(point)
-            spec = NewTrial(params, point.distributions, {"worker": self.worker, "stage": STAGE},
+            spec = NewTrial(params, point.distributions, self.tags,
                             {f"constraints:{CONSTRAINT_KEY}": self.space.constraint(params)})
             specs[number] = (params, spec)
             return spec

@@ -9,7 +9,8 @@
                 "search_value", "confirmed", "out_of_sample": {"draws", "value", "stderr"}} | null,
      "inertia_percent", "inertia_limit_percent", "source": {"trial", "stage", "iteration"},
      "predicted": {...} | null, "best_explored": {...}, "surrogate": {"cv_r2", "cv_rmse", "n_train",
-     "iteration", "min_r2", "accepted"} | null, "verify_error": {"n", "rmse", "bias"}, "compromise": str | null}
+     "iteration", "min_r2", "accepted"} | null, "verify_error": {"n", "rmse", "bias"}, "compromise": str | null,
+     "environment": {"hash", "fingerprint", "processes"}}
 
 kn in N·m/rad³, Jn in % of the gearbox input-shaft inertia J3, cn in
 N·m·s/rad.  ``to_markdown``, ``to_csv`` (one row per NES, the study-level
@@ -101,7 +102,19 @@ def to_markdown(table: dict) -> str:
                      f"mean (predicted − simulated) {_fmt(e['bias'], '.4g')} {units}")
     if table.get("compromise"):
         lines.append(f"- compromise: {table['compromise']}")
+    env = table.get("environment") or {}
+    if env.get("fingerprint"):
+        lines.append(f"- environment: {environment_text(env['hash'], env['fingerprint'])}"
+                     + (f"; {len(env['processes'])} environments wrote trials: {', '.join(env['processes'])}"
+                        if len(env.get("processes", [])) > 1 else ""))
     return "\n".join(lines) + "\n"
+
+
+def environment_text(digest: str, env: dict) -> str:
+    """An environment fingerprint in one line: its hash, the numerical packages, the CPU."""
+    packages = ", ".join(f"{k} {env[k]}" for k in ("python", "numpy", "scipy", "numba", "scikit-learn", "optuna")
+                         if env.get(k))
+    return f"{digest} ({packages}; {env.get('cpu_model')}, {env.get('llvm_cpu')})"
 
 
 def to_csv(table: dict) -> str:
@@ -154,4 +167,4 @@ def from_csv(text: str) -> dict:
 
 RENDER = {"md": to_markdown, "csv": to_csv, "json": to_json}
 
-__all__ = ["COMPROMISE", "FORMATS", "RENDER", "STAGE", "from_csv", "from_json", "to_csv", "to_json", "to_markdown"]
+__all__ = ["COMPROMISE", "environment_text", "FORMATS", "RENDER", "STAGE", "from_csv", "from_json", "to_csv", "to_json", "to_markdown"]

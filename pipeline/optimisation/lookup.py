@@ -14,6 +14,15 @@ from pipeline.optimisation.fingerprint import config_fingerprint
 from storage import StorageError, StudyRepository, optuna_storage, redact, resolve_url
 
 
+def study_environments(optuna_study) -> dict:
+    """A study's environment — the hash and fingerprint its creator recorded (pipeline.environment) — and the
+    hashes of every process's environment that recorded one."""
+    attrs = optuna_study.user_attrs
+    first = attrs.get("environment")
+    return {"hash": first, "fingerprint": attrs.get(f"environment:{first}"),
+            "processes": sorted(k.split(":", 1)[1] for k in attrs if k.startswith("environment:"))}
+
+
 def launch_config(info) -> Study:
     """The configuration a stored study was launched with: its file, where and as it was then."""
     path = Path(info.config_path)
@@ -63,4 +72,4 @@ def manoeuvre_names(info) -> list[str]:
     return [str(m.get("name")) for m in raw.get("manoeuvre", [])]
 
 
-__all__ = ["exported_optimum", "launch_config", "manoeuvre_names", "open_existing"]
+__all__ = ["exported_optimum", "launch_config", "manoeuvre_names", "open_existing", "study_environments"]

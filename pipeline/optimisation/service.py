@@ -22,6 +22,7 @@ import numpy as np
 import optuna
 
 from pipeline.config import Study, load_study
+from pipeline.environment import differences, environment_fingerprint, fingerprint_hash
 from pipeline.objectives import Objective, make_objective
 from pipeline.optimisation.explore import STAGE, Explorer, ExploreResult, worker_id
 from pipeline.optimisation.fingerprint import config_fingerprint
@@ -33,7 +34,7 @@ from pipeline.optimisation.samplers import make_sampler
 from pipeline.optimisation.settings import Budget
 from pipeline.optimisation import confirm  # noqa: F401  (registers the Confirm stage)
 from pipeline.optimisation.stages import FINAL, ITERATION, STAGES
-from pipeline.optimisation.lookup import launch_config
+from pipeline.optimisation.lookup import launch_config, study_environments
 from storage import StorageError, StudyRepository, optuna_storage, resolve_url
 from storage.optuna_storage import GRACE_PERIOD_S, HEARTBEAT_INTERVAL_S
 
@@ -62,6 +63,30 @@ class OptimisationStudy:
         self.stages = config.stages
         self.manoeuvres = list(config.manoeuvre_names)
         self._objective: Objective | None = None
+        self.environment_hash, self.environment_note = self._record_environment()
+
+    def _record_environment(self) -> tuple[str, str | None]:
+        """Record this process's environment fingerprint with the study (study user attribute
+        ``environment:<hash>``; ``environment`` names the creator's); returns its hash and, when it differs
+        from the study's, a one-line note naming what differs."""
+        env = environment_fingerprint()
+        mine = fingerprint_hash(env)
+        attrs = self.optuna_study.user_attrs
+        if f"environment:{mine}" not in attrs:
+            self.optuna_study.set_user_attr(f"environment:{mine}", env)
+        first = attrs.get("environment")
+        if first is None:
+            self.optuna_study.set_user_attr("environment", mine)
+            return mine, None
+        if first == mine:
+            return mine, None
+        differ = differences(attrs.get(f"environment:{first}", {}), env)
+        return mine, (f"this process's environment ({mine}) differs from the study's ({first}) in "
+                      f"{', '.join(differ) or 'its fingerprint'}: results may differ in the last bits")
+
+    def environments(self) -> dict:
+        """The study's environment and those of every process that wrote to it (``study_environments``)."""
+        return study_environments(self.optuna_study)
 
     def objective(self, evaluator=None) -> Objective:
         """The study's objective ([robustness]) around ``evaluator`` (default: pipeline.scoring.Evaluator,
@@ -125,7 +150,8 @@ class OptimisationStudy:
 
     def explorer(self, evaluator=None) -> Explorer:
         """The Explore stage's worker, on the study's objective (see ``objective``)."""
-        return Explorer(self.optuna_study, self.space, self.budget, self.objective(evaluator), self.worker)
+        return Explorer(self.optuna_study, self.space, self.budget, self.objective(evaluator), self.worker,
+                        environment=self.environment_hash)
 
     def explore(self, evaluator=None, progress=None, wait_for_others: bool = True,
                 n_trials: int | None = None) -> ExploreResult:

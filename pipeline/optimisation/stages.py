@@ -193,7 +193,8 @@ class Verify(Stage):
                                                              and t.user_attrs.get("iteration") == iteration)])
         study.repository.set_stage(study.name, self.name, "running",
                                    {"best_before": before, "n_candidates": len(candidates)}, iteration)
-        verifier = Verifier(study.optuna_study, study.space, objective, study.worker)
+        verifier = Verifier(study.optuna_study, study.space, objective, study.worker,
+                            environment=study.environment_hash)
         result = verifier.run(candidates, iteration, lambda k, n: reporter.step(self.name, iteration, k, n),
                               batch_size=study.budget.batch_size)
         after = study.best_score(study.optuna_study.get_trials(deepcopy=False))
@@ -234,7 +235,8 @@ class Refine(Stage):
         iteration_before = carry["best_before"]
         steps = list(stage.payload.get("steps", [])) if stage is not None else []
         region = trust_region.TrustRegion(study.space, s)
-        verifier = Verifier(study.optuna_study, study.space, objective, study.worker, stage=name)
+        verifier = Verifier(study.optuna_study, study.space, objective, study.worker, stage=name,
+                            environment=study.environment_hash)
         radius = s.trust_radius
         for k in range(s.refine_steps):
             if radius < s.trust_min_radius:  # the region has collapsed: start again around the best design
@@ -359,6 +361,7 @@ class Export(Stage):
                 "hidden_layers": list(study.stages.hidden_layers)},
             "verify_error": prediction_error(verify, manoeuvres),
             "compromise": export_format.COMPROMISE if len(manoeuvres) > 1 else None,
+            "environment": study.environments(),
         }
 
 

@@ -55,10 +55,11 @@ class Verifier:
     """Simulates candidates not simulated yet and records them as trials of ``stage`` (verify or refine)."""
 
     def __init__(self, study: optuna.Study, space: SearchSpace, objective: Objective, worker: str = "",
-                 stage: str = STAGE):
+                 stage: str = STAGE, environment: str | None = None):
         self.study, self.space, self.objective = study, space, objective
         self.manoeuvres = objective.manoeuvres
         self.worker = worker
+        self.environment = environment
         self.stage = stage
 
     def prepare(self, candidate: Candidate) -> StandInTrial:
@@ -109,6 +110,8 @@ class Verifier:
                       "predicted": dict(zip(self.manoeuvres, map(float, candidate.predicted)))}
         if step is not None:
             user_attrs["step"] = int(step)
+        if self.environment:
+            user_attrs["environment"] = self.environment
         values = {} if not record.ok else (
             {"values": record.values} if len(record.values) > 1 else {"value": record.values[0]})
         with warnings.catch_warnings():
