@@ -42,6 +42,7 @@ _USER = models.TrialUserAttributeModel.__table__
 _SYSTEM = models.TrialSystemAttributeModel.__table__
 _BEATS = models.TrialHeartbeatModel.__table__
 _STUDIES = models.StudyModel.__table__
+RETRY_KEY = "failed_trial"  # system attribute of Optuna's RetryFailedTrialCallback copies: the trial they retry
 
 
 @dataclass
@@ -143,14 +144,19 @@ class TrialBatches:
                 ~exists().where(_BEATS.c.trial_id == _T.c.trial_id))))
 
     def create(self, make: "callable", n: int, budget: int) -> list[CreatedTrial]:
-        """Create up to ``n`` RUNNING trials, no more than the budget's free slots; ``make(number)`` gives
-        each trial's NewTrial (its parameters may depend on its number)."""
+        """Create up to ``n`` RUNNING trials, no more than the budget's free slots; ``make(index)`` gives each
+        trial's NewTrial, ``index`` its place among the study's new designs: its number less the retry
+        copies (system attribute ``failed_trial``) numbered before it, so that a design's place does not
+        depend on how many workers died before it was asked."""
         with self.engine.begin() as c:
             self._lock(c)
             n = min(n, budget - self.holding(c))
             if n <= 0:
                 return []
             base = c.scalar(select(func.count()).select_from(_T).where(_T.c.study_id == self.study_id))
+            copies = c.scalar(select(func.count()).select_from(_T).where(
+                _T.c.study_id == self.study_id,
+                exists().where(_SYSTEM.c.trial_id == _T.c.trial_id, _SYSTEM.c.key == RETRY_KEY)))
             now = _utc_now()
             c.execute(insert(_T), [{"study_id": self.study_id, "number": base + k, "state": TrialState.RUNNING,
                                     "datetime_start": now} for k in range(n)])
@@ -158,9 +164,9 @@ class TrialBatches:
             created = [CreatedTrial(int(i), int(number)) for i, number in c.execute(
                 select(_T.c.trial_id, _T.c.number).where(_T.c.study_id == self.study_id, _T.c.number >= base)
                 .order_by(_T.c.number))]
-            specs = [make(t.number) for t in created]
+            specs = {t.number: make(t.number - int(copies or 0)) for t in created}
             params, user, system = [], [], []
-            for t, spec in zip(created, specs):
+            for t, spec in ((t, specs[t.number]) for t in created):
                 for name, value in spec.params.items():
                     distribution = spec.distributions[name]
                     params.append({"trial_id": t.trial_id, "param_name": name,

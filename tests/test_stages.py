@@ -391,11 +391,11 @@ elif {slow!r} in ("verify", "refine"):
         return frozen(self, *a, **k)
     verify.Verifier._frozen = slow_frozen
 study = OptimisationStudy.launch({config!r}, {url!r}, heartbeat_interval_s=1, grace_period_s=2)
-study.run(FakeEvaluator(log={log!r}))
+study.run(FakeEvaluator(log={log!r}, sleep_s=0.3 if {slow!r} == "explore" else 0.0))
 """
 
 
-@pytest.mark.parametrize("stage", ["surrogate", "genetic", "verify", "refine"])
+@pytest.mark.parametrize("stage", ["explore", "surrogate", "genetic", "verify", "refine"])
 def test_sigkill_mid_stage_and_resume(tmp_path, stage):
     url = f"sqlite:///{tmp_path}/k.db"
     config = study_file(tmp_path, n_trials=96, batch_size=32, extra=FAST_STAGES)
@@ -453,7 +453,14 @@ def test_sigkill_mid_stage_and_resume(tmp_path, stage):
     trials, simulated = recorded()
     assert len(simulated) == len(set(simulated)) == len(done_before) + len(again)
     assert not [t for t in trials if t.state == TrialState.RUNNING]
-    assert sum(t.user_attrs.get("stage") == "explore" for t in trials) == 96
+    assert sum(t.user_attrs.get("stage") == "explore" and (t.state == TrialState.COMPLETE or "failure" in t.user_attrs)
+               for t in trials) == 96
+    # the export is what an uninterrupted run exports (the trial numbers aside: retries renumber them)
+    reference = OptimisationStudy.launch(config, f"sqlite:///{tmp_path}/reference.db").run(FakeEvaluator())
+    resumed = from_json(repo.export("fake_study", "json").content)
+    for table in (reference, resumed):
+        table["source"].pop("trial")
+    assert resumed == reference
     if stage == "refine":  # the killed step went on with the designs it had recorded, not new ones
         step = repo.stage("fake_study", "refine", 0).payload["steps"][0]
         simulated_step = [params_key(t.params) for t in trials if t.user_attrs.get("stage") == "refine"

@@ -221,12 +221,13 @@ class Explorer:
                 time.sleep(poll_s)
                 continue
             n = min(self.budget.batch_size, slots)
-            if self._batches is not None and self._indexed is not None and counts.waiting == 0:
+            fast = self._batches is not None and self._indexed is not None
+            if fast and counts.waiting == 0:
                 trials = self._create(n)  # one transaction; never beyond the budget
                 if not trials:
                     continue
-            else:
-                asked = self._ask(n, queued=counts.waiting > 0)
+            else:  # on the fast path, only the queued retries (their own parameters); new designs above
+                asked = self._ask(min(n, counts.waiting) if fast else n, queued=counts.waiting > 0)
                 if not asked:
                     continue
                 trials = self._suggest(asked)
@@ -278,18 +279,17 @@ class Explorer:
     def _create(self, n: int) -> list[_Pending]:
         """A batch of new trials in one transaction: parameters (point n of the indexed sampler, through
         SearchSpace: what trial.suggest would give), constraint, worker, stage, heartbeat."""
-        specs: dict[int, tuple[dict, NewTrial]] = {}
+        specs: dict[int, dict] = {}
 
-        def make(number: int) -> NewTrial:
-            point = point_trial(self._indexed, number)
+        def make(index: int) -> NewTrial:
+            point = point_trial(self._indexed, index)
             params = self.space.suggest(point)
-            spec = NewTrial(params, point.distributions, self.tags,
+            specs[index] = params
+            return NewTrial(params, point.distributions, self.tags,
                             {f"constraints:{CONSTRAINT_KEY}": self.space.constraint(params)})
-            specs[number] = (params, spec)
-            return spec
 
         created = self._batches.create(make, n, self.budget.n_trials)
-        return [_Pending(t.trial_id, t.number, specs[t.number][0]) for t in created]
+        return [_Pending(t.trial_id, t.number, params) for t, params in zip(created, specs.values())]
 
     def _suggest(self, trials: list[optuna.trial.Trial]) -> list[_Pending]:
         """Optuna's path (TPE, queued retries): suggest on each trial, record its constraint."""

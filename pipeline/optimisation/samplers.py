@@ -1,10 +1,13 @@
 """Samplers of the exploration stage, safe for any number of workers sharing a study.
 
-``IndexedSampler`` gives trial number n the n-th point of a fixed sequence
-(scrambled Sobol for "qmc", a counter-based random stream for "random"),
-seeded by the study's [budget] seed.  Trial numbers are unique in a study
-(Optuna's RDBStorage assigns them under a lock), so two workers can never get
-the same point, and a relaunch continues the sequence.  (Optuna's own
+``IndexedSampler`` gives the n-th new design of the exploration the n-th
+point of a fixed sequence (scrambled Sobol for "qmc", a counter-based random
+stream for "random"), seeded by the study's [budget] seed.  On the fast path
+(``TrialBatches.create``) n is the trial's number less the retry copies
+numbered before it — assigned under the study's lock, so two workers can never
+get the same point, a relaunch continues the sequence, and workers that died
+do not shift it; on Optuna's own path (TPE, storages without SQL) n is the
+trial number.  (Optuna's own
 QMCSampler keeps its position in a study attribute that it reads and
 rewrites without a transaction, so concurrent workers can draw the same
 point, and it samples the first trial at random; hence this sampler.)
@@ -35,7 +38,7 @@ BLOCK = 256  # Sobol points generated at a time (a power of 2 keeps scipy's bala
 
 
 class IndexedSampler(BaseSampler):
-    """Trial n gets point n of a seeded sequence over the named parameters (one coordinate each)."""
+    """Design n gets point n of a seeded sequence over the named parameters (one coordinate each)."""
 
     def __init__(self, names, kind: str = "qmc", seed: int = 0):
         if kind not in ("qmc", "random"):
@@ -46,7 +49,7 @@ class IndexedSampler(BaseSampler):
         self._fallback = RandomSampler(seed=seed)
 
     def point(self, number: int) -> np.ndarray:
-        """The unit-cube point of trial ``number`` (one coordinate per name, in [0, 1))."""
+        """The unit-cube point ``number`` (one coordinate per name, in [0, 1))."""
         if self.kind == "random":
             return np.random.default_rng([self.seed, int(number)]).random(len(self.names))
         block, offset = divmod(int(number), BLOCK)
@@ -76,7 +79,7 @@ class IndexedSampler(BaseSampler):
 
 def point_trial(sampler: IndexedSampler, number: int) -> StandInTrial:
     """A stand-in trial answering from point ``number`` of ``sampler``: ``space.suggest(point_trial(sampler,
-    n))`` gives exactly the parameters exploration trial n gets from that sampler, without a storage (``nes
+    n))`` gives exactly the parameters the exploration's n-th new design gets from that sampler, without a storage (``nes
     sweep`` and the Explore stage's batched trials use it)."""
     return StandInTrial(lambda name, low, high, log: sampler.value(number, name, low, high, log))
 

@@ -217,9 +217,12 @@ class OptimisationStudy:
 
     def training_data(self) -> tuple[np.ndarray, np.ndarray, list]:
         """Every completed design with a finite objective: X (n, d) in the space's order, Y (n, manoeuvres),
-        and the trials."""
+        and the trials, sorted by the designs' parameters — not by trial number, which depends on how the
+        study ran (retries of killed workers, several workers), so that what the stages fit and choose
+        does not."""
         trials = [t for t in self.optuna_study.get_trials(deepcopy=False)
                   if t.state.name == "COMPLETE" and all(n in t.params for n in self.space.names)]
+        trials.sort(key=lambda t: self.space.key(t.params))
         X = np.array([self.space.key(t.params) for t in trials], dtype=float).reshape(len(trials), -1)
         Y = np.array([t.values for t in trials], dtype=float).reshape(len(trials), -1)
         ok = np.all(np.isfinite(Y), axis=1)

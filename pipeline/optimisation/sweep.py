@@ -2,7 +2,7 @@
 
 Row i is point i of the scrambled Sobol sequence of ``IndexedSampler`` (seed
 [budget] seed unless given), mapped onto the space by ``SearchSpace.suggest`` — so it
-is exactly the design that exploration trial i gets, and the total-inertia
+is exactly the exploration's i-th new design, and the total-inertia
 limit holds by construction.  Designs go through the study's objective
 (``pipeline.objectives``) a batch at a time; each batch's rows are appended and flushed to disk before the next
 batch is simulated, so an interrupted sweep keeps every finished row, and
@@ -43,7 +43,7 @@ def sweep_columns(space: SearchSpace, manoeuvres: Sequence[str], robust: bool = 
 
 
 def sweep_params(space: SearchSpace, seed: int, start: int, stop: int) -> list[dict[str, float]]:
-    """The parameters of sweep rows start..stop-1 (= exploration trials of those numbers, qmc sampler)."""
+    """The parameters of sweep rows start..stop-1 (= the exploration's new designs of those places, qmc sampler)."""
     sampler = IndexedSampler(space.names, "qmc", seed)
     return [space.suggest(point_trial(sampler, i)) for i in range(start, stop)]
 
