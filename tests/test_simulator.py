@@ -230,6 +230,34 @@ def test_batch_equals_single(drivetrain, design, run_up):
     assert rel_l2(batch.accel("active")[1], batch.accel("active")[0]) > 1e-3
 
 
+def test_result_does_not_depend_on_group_lane_or_batch(drivetrain, design, run_up):
+    """Bitwise: a design alone, in lockstep groups of every width at every lane, on 1 or 2 threads, and as an
+    excitation member of an ensemble, gives the same gearbox acceleration."""
+    import numba
+
+    b = Design((NES(2e5, 4.0, 0.01), NES(3e6, 7.0, 0.002)), "b")
+    c = Design((NES(5e3, 2.0, 0.0), NES(1e7, 12.0, 0.05)), "c")
+    sim = Simulator.from_options(drivetrain, dt_s=DT, fs_hz=FS)
+    alone = sim.run(design, run_up)
+    batches = [[b, design, c], [c, b, b, design], [b] * 5 + [design] + [c] * 3, [c] * 8 + [design]]
+    threads = numba.get_num_threads()
+    try:
+        for n_threads in sorted({1, threads}):
+            numba.set_num_threads(n_threads)
+            for batch in batches:
+                result = sim.run(batch, run_up)
+                for model in MODELS:
+                    assert np.array_equal(result.accel(model)[batch.index(design)], alone.accel(model)[0])
+    finally:
+        numba.set_num_threads(threads)
+    scaled_alone = sim.run(design, run_up.scaled(1.15))
+    members = sim.run_ensemble([b, design, design, c], run_up, [0.9, 1.15, 1.0, 1.2])
+    for model in MODELS:
+        assert np.array_equal(members.accel(model)[1], scaled_alone.accel(model)[0])
+        assert np.array_equal(members.accel(model)[2], alone.accel(model)[0])
+    assert not np.array_equal(members.accel("active")[1], members.accel("active")[2])
+
+
 def test_blow_up_is_flagged_without_poisoning_valid_samples(drivetrain, design, run_up):
     absurd = Design((NES(1e14, 0.01, 0.001), NES(1e14, 0.01, 0.001)), "absurd")
     sim = Simulator.from_options(drivetrain, dt_s=DT, fs_hz=FS)

@@ -144,21 +144,6 @@ def _modal_basis(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return lam, reconstruct, project
 
 
-#: The kept modes are padded with inert ones (no input, no output) to a
-#: multiple of this, so that the compiled loops over modes run as whole SIMD vectors.
-MODE_PADDING = 8
-
-
-def _pad(lam, reconstruct, project):
-    q = lam.size
-    extra = -q % MODE_PADDING
-    if extra == 0:
-        return lam, reconstruct, project
-    return (np.concatenate([lam, np.zeros(extra, dtype=lam.dtype)]),
-            np.hstack([reconstruct, np.zeros((reconstruct.shape[0], extra), dtype=reconstruct.dtype)]),
-            np.vstack([project, np.zeros((extra, project.shape[1]), dtype=project.dtype)]))
-
-
 @lru_cache(maxsize=None)
 def _adams_tables(order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The mode-independent parts of the weights, for 1 … ``order`` predictor points: the predictor's Lagrange
@@ -179,8 +164,7 @@ def _adams_tables(order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def discretise(system: VibrationSystem, dt_s: float, order: int) -> ModalDiscretisation:
     A, B = first_order(system)
-    lam, reconstruct, project = _modal_basis(A)
-    lam, reconstruct, project = _pad(lam, reconstruct, project)
+    lam, reconstruct, project = _modal_basis(A)  # no padding: the kernel's vectors run over systems
     z = dt_s * lam
     if np.max(np.abs(z)) > 20.0:
         raise DiscretisationError(f"step {dt_s:g} s is too long for the fastest mode (|hλ| = {np.max(np.abs(z)):.1f})")

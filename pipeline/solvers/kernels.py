@@ -1,4 +1,4 @@
-"""Compiled exponential Adams (PECE) time stepping of a batch of systems (numba).
+"""Compiled exponential Adams (PECE) time stepping of a batch of systems in lockstep (numba).
 
 Per step: predict with the k-point exponential Adams-Bashforth formula,
 evaluate the NES forces there, correct with the (k+1)-point exponential
@@ -6,178 +6,229 @@ Adams-Moulton formula (from the prediction and the inputs' surprise, see
 discretise.py), evaluate again (PECE).  The order grows from 1 to k
 over the first steps, which start from the quasi-static windup.
 
-Complex modal quantities are stored as separate real and imaginary arrays
-(last axis: modes) so that the loops over modes vectorise.  Three rules keep
-the step fast (the README's "Accuracy and speed" has the figures): every loop
-over modes is innermost and over contiguous memory; it reads its operands
-into locals before it writes (no reloads for possible aliasing); and the
-helpers are inlined into the step rather than called.
+One step of one system is a chain (modal state → NES angle → cubic force →
+corrector) too short to fill the vector units, so a group of ``lanes``
+systems is stepped together: every modal array holds the group's systems
+innermost, index [mode · lanes + lane] on its last axis, and every loop runs
+over that axis or over the lanes, so that each vector instruction advances
+several independent systems.  Complex quantities are separate real and
+imaginary arrays.  No fast-math: without reassociation or FMA contraction a
+lane's arithmetic is the same sequence of IEEE operations in a vector or a
+scalar loop, so a system's result does not depend on its group, lane or batch.
 """
 
 from __future__ import annotations
+
+from functools import lru_cache
 
 import numpy as np
 from numba import njit, prange
 
 OK, NON_FINITE, DIVERGED = 0, 1, 2
-FASTMATH = {"reassoc", "contract", "nsz", "arcp"}
 
 #: Rows of the linear history buffer beyond the order: its last rows are
 #: moved back to the start once per this many steps, instead of ring-index
 #: arithmetic at every step.
-HISTORY_ROWS = 1024
+HISTORY_ROWS = 256
 
 
-@njit(cache=True, fastmath=FASTMATH, inline="always")
-def _real_dot(a_re, a_im, b_re, b_im):
-    """Re(a · b) over the modes."""
-    acc = 0.0
-    for i in range(a_re.size):
-        acc += a_re[i] * b_re[i] - a_im[i] * b_im[i]
-    return acc
+@njit(cache=True, inline="always")
+def _lane_dot(a_re, a_im, b_re, b_im, lanes, t, out, first):
+    """out[first + l] = Re(a · b) over the modes, for each lane l (a_*, b_*: (q·lanes,)).
+
+    The products go to the scratch t (q·lanes + lanes,) first, then the running sums t[x + lanes] += t[x]:
+    a recurrence of distance ``lanes`` within one array, which vectorises over the lanes."""
+    n = b_re.size
+    for x in range(lanes):
+        t[x] = 0.0
+    for x in range(n):
+        t[x + lanes] = a_re[x] * b_re[x] - a_im[x] * b_im[x]
+    for x in range(n):
+        t[x + lanes] += t[x]
+    for x in range(lanes):
+        out[first + x] = t[n + x]
 
 
-@njit(cache=True, fastmath=FASTMATH, inline="always")
-def _nes_forces(e_re, e_im, rows_re, rows_im, kn, s):
-    """s_j = kn_j · Δ_j³ with Δ_j = x_clutch − x_NES_j; returns max |Δ_j|."""
-    worst = 0.0
-    for j in range(kn.size):  # _real_dot on rows_*[j] written out: row views would slow the step
-        rel = 0.0
-        for i in range(e_re.size):
-            rel += rows_re[j, i] * e_re[i] - rows_im[j, i] * e_im[i]
-        s[j] = kn[j] * rel * rel * rel
-        worst = max(worst, abs(rel))
-    return worst
+@njit(cache=True, inline="always")
+def _tile(values, first, lanes, out):
+    """out[i·lanes + l] = values[first + l] for every mode i: each lane's value spread over its modes."""
+    for x in range(lanes):
+        out[x] = values[first + x]
+    for x in range(lanes, out.size):
+        out[x] = out[x - lanes]
 
 
-@njit(cache=True, fastmath=FASTMATH, inline="always")
-def _add_inputs(in_re, in_im, first, values, out_re, out_im):
-    """out += W⁻¹B[:, first:first+len(values)] · values (in_*: (p, q))."""
-    for k in range(values.size):
-        v = values[k]
-        for i in range(out_re.size):
-            out_re[i] += in_re[first + k, i] * v
-            out_im[i] += in_im[first + k, i] * v
+@njit(cache=True, inline="always")
+def _nes_forces(e_re, e_im, rows_re, rows_im, kn, lanes, t, rel, s):
+    """Eq. 9-14's cubic forces s_j = kn_j · Δ_j³ with Δ_j = x_clutch − x_NES_j = Re(row_j · η), per lane
+    (rel, s, kn: (m·lanes,), NES-major)."""
+    for j in range(rows_re.shape[0]):
+        _lane_dot(rows_re[j], rows_im[j], e_re, e_im, lanes, t, rel, j * lanes)
+    for x in range(s.size):
+        r = rel[x]
+        s[x] = kn[x] * r * r * r
 
 
-@njit(cache=True, fastmath=FASTMATH, inline="always")
-def _add_history(w_re, w_im, o, h_re, h_im, first, newest, out_re, out_im):
-    """out += Σ_{j=first}^{o} w[o, j] · h[newest − j] (complex, per mode; w at order o + 1)."""
-    for j in range(first, o + 1):
-        r = newest - j
-        for i in range(out_re.size):
-            a, b, x, y = w_re[o, j, i], w_im[o, j, i], h_re[r, i], h_im[r, i]
-            out_re[i] += a * x - b * y
-            out_im[i] += a * y + b * x
-
-
-@njit(cache=True, fastmath=FASTMATH, inline="always")
-def _push_history(in_re, in_im, u_row, s, h_re, h_im, sh, top):
-    """Row ``top`` of the history: the modal input F = W⁻¹B [u, s] and the NES forces s."""
+@njit(cache=True, inline="always")
+def _add_inputs(in_re, in_im, u_row, scale_t, s, lanes, spread, out_re, out_im):
+    """out += W⁻¹B [u · scale, s]: the inputs u shared by the group (scaled per lane, scale_t tiled over the
+    modes) and each lane's NES forces s (m·lanes,), in this order."""
     nu = u_row.size
-    for i in range(h_re.shape[1]):
-        h_re[top, i] = 0.0
-        h_im[top, i] = 0.0
-    for k in range(nu + s.size):
-        v = u_row[k] if k < nu else s[k - nu]
-        for i in range(h_re.shape[1]):
-            h_re[top, i] += in_re[k, i] * v
-            h_im[top, i] += in_im[k, i] * v
-    for k in range(s.size):
-        sh[k, top] = s[k]
+    for k in range(nu):
+        v = u_row[k]
+        for x in range(out_re.size):
+            w = v * scale_t[k, x]
+            out_re[x] += in_re[k, x] * w
+            out_im[x] += in_im[k, x] * w
+    for j in range(s.size // lanes):
+        _tile(s, j * lanes, lanes, spread)
+        for x in range(out_re.size):
+            w = spread[x]
+            out_re[x] += in_re[nu + j, x] * w
+            out_im[x] += in_im[nu + j, x] * w
 
 
-@njit(cache=True, fastmath=FASTMATH)
-def _integrate_one(prop_re, prop_im, pred_re, pred_im, gam_re, gam_im, extra, in_re, in_im, rows_re, rows_im, kn,
-                   acc_re, acc_im, acc_input, rec_re, rec_im, eta_re0, eta_im0, u, du, decimation, limit,
-                   acc_out, states_out, keep_states):
-    q = eta_re0.size
+@njit(cache=True, inline="always")
+def _add_history(w_re, w_im, o, h_re, h_im, newest, out_re, out_im):
+    """Exponential Adams-Bashforth sum: out += Σ_{j=0}^{o} w[o, j] · h[newest − j] (complex, elementwise)."""
+    for j in range(o + 1):
+        r = newest - j
+        for x in range(out_re.size):
+            a, b, c, d = w_re[o, j, x], w_im[o, j, x], h_re[r, x], h_im[r, x]
+            out_re[x] += a * c - b * d
+            out_im[x] += a * d + b * c
+
+
+@njit(cache=True, inline="always")
+def _integrate_group(lanes, prop_re, prop_im, pred_re, pred_im, gam_re, gam_im, extra, in_re, in_im,
+                     rows_re, rows_im, kn, acc_re, acc_im, acc_input, rec_re, rec_im, eta_re0, eta_im0, u, du,
+                     scale, decimation, limit, acc_out, states_out, keep_states, status, stop_index):
+    """Integrate one group of ``lanes`` systems over the inputs u (scaled per lane by ``scale``) in lockstep.
+    A lane that fails is flagged in status and stop_index, its remaining output set to NaN; its arithmetic
+    goes on (the others do not read it) until every lane has failed."""
+    QL = eta_re0.size
     K = pred_re.shape[0]
-    n_out = acc_out.size
+    n_out = acc_out.shape[1]
     nu = u.shape[1]
-    m = kn.size
+    ml = kn.size  # NES · lanes
     e_re = eta_re0.copy()
     e_im = eta_im0.copy()
-    p_re = np.empty(q)
-    p_im = np.empty(q)
-    d_re = np.empty(q)
-    d_im = np.empty(q)
-    surprise = np.empty(nu + m)
+    p_re = np.empty(QL)
+    p_im = np.empty(QL)
+    d_re = np.empty(QL)
+    d_im = np.empty(QL)
+    t = np.empty(QL + lanes)
+    spread = np.empty(QL)
+    scale_t = np.empty((nu, QL))
+    for k in range(nu):
+        _tile(scale[k], 0, lanes, scale_t[k])
     rows = K + HISTORY_ROWS
-    h_re = np.zeros((rows, q))  # modal input F: row `top` at step n, row top − j at step n − j
-    h_im = np.zeros((rows, q))
-    sh = np.zeros((m, rows))  # NES forces s, columns as the rows of h
-    s = np.zeros(m)
-    s_pred = np.zeros(m)
+    h_re = np.zeros((rows, QL))  # modal input F: row `top` at step n, row top − j at step n − j
+    h_im = np.zeros((rows, QL))
+    sh = np.zeros((rows, ml))  # NES forces s, rows as those of h
+    s = np.zeros(ml)
+    s_pred = np.zeros(ml)
+    rel = np.zeros(ml)
+    rel_pred = np.zeros(ml)
+    surprise = np.empty(ml)
+    acc = np.empty(lanes)
+    state = np.empty(lanes)
+    alive = np.ones(lanes, dtype=np.bool_)
+    n_alive = lanes
+    status[:] = OK
+    stop_index[:] = n_out
     top = K - 1
-    worst = _nes_forces(e_re, e_im, rows_re, rows_im, kn, s)
-    _push_history(in_re, in_im, u[0], s, h_re, h_im, sh, top)
+    _nes_forces(e_re, e_im, rows_re, rows_im, kn, lanes, t, rel, s)
+    h_re[top, :] = 0.0
+    h_im[top, :] = 0.0
+    _add_inputs(in_re, in_im, u[0], scale_t, s, lanes, spread, h_re[top], h_im[top])
+    sh[top, :] = s
     n_steps = (n_out - 1) * decimation
     next_out = 0
     for n in range(n_steps + 1):
-        if n == next_out:
+        if n == next_out:  # output: ẍ4 = Re(row · η) + accel_input · [u, s]; failures
             k_out = n // decimation
             next_out += decimation
-            acc = _real_dot(acc_re, acc_im, e_re, e_im)
-            for k in range(nu):
-                acc += acc_input[k] * u[n, k]
-            for j in range(m):
-                acc += acc_input[nu + j] * s[j]
-            acc_out[k_out] = acc
+            _lane_dot(acc_re, acc_im, e_re, e_im, lanes, t, acc, 0)
             if keep_states:
                 for r in range(rec_re.shape[0]):
-                    states_out[k_out, r] = _real_dot(rec_re[r], rec_im[r], e_re, e_im)
-            if not np.isfinite(acc):
-                acc_out[k_out:] = np.nan
-                return NON_FINITE, k_out
-            if worst > limit:
-                acc_out[k_out:] = np.nan
-                return DIVERGED, k_out
+                    _lane_dot(rec_re[r], rec_im[r], e_re, e_im, lanes, t, state, 0)
+                    for l in range(lanes):
+                        if alive[l]:
+                            states_out[l, k_out, r] = state[l]
+            for l in range(lanes):
+                if not alive[l]:
+                    continue
+                a = acc[l]
+                for k in range(nu):
+                    a += acc_input[k, l] * (u[n, k] * scale[k, l])
+                worst = 0.0
+                for j in range(ml // lanes):
+                    a += acc_input[nu + j, l] * s[j * lanes + l]
+                    worst = max(worst, abs(rel[j * lanes + l]))
+                acc_out[l, k_out] = a
+                failed = NON_FINITE if not np.isfinite(a) else DIVERGED if worst > limit else OK
+                if failed != OK:
+                    acc_out[l, k_out:] = np.nan
+                    status[l] = failed
+                    stop_index[l] = k_out
+                    alive[l] = False
+                    n_alive -= 1
+            if n_alive == 0:
+                return
         if n == n_steps:
             break
         o = min(n + 1, K) - 1  # points of the predictor − 1
-        for i in range(q):
-            p_re[i] = prop_re[i] * e_re[i] - prop_im[i] * e_im[i]
-            p_im[i] = prop_re[i] * e_im[i] + prop_im[i] * e_re[i]
-        _add_history(pred_re, pred_im, o, h_re, h_im, 0, top, p_re, p_im)
-        _nes_forces(p_re, p_im, rows_re, rows_im, kn, s_pred)
+        for x in range(QL):  # predictor: η^P = e^{hλ} η + Σj w_j F_{n−j}
+            p_re[x] = prop_re[x] * e_re[x] - prop_im[x] * e_im[x]
+            p_im[x] = prop_re[x] * e_im[x] + prop_im[x] * e_re[x]
+        _add_history(pred_re, pred_im, o, h_re, h_im, top, p_re, p_im)
+        _nes_forces(p_re, p_im, rows_re, rows_im, kn, lanes, t, rel_pred, s_pred)
         # corrector: η^C = η^P + γ ⊙ W⁻¹B (w_{n+1} − Σj αj w_{n−j}), inputs w = [u, s]; u's part is du[n]
-        for k in range(nu):
-            surprise[k] = du[n, k]
-        for k in range(m):
-            v = s_pred[k]
-            for j in range(o + 1):
-                v -= extra[o, j] * sh[k, top - j]
-            surprise[nu + k] = v
-        for i in range(q):
-            d_re[i] = 0.0
-            d_im[i] = 0.0
-        _add_inputs(in_re, in_im, 0, surprise, d_re, d_im)
-        for i in range(q):
-            a, b, x, y = gam_re[o, i], gam_im[o, i], d_re[i], d_im[i]
-            e_re[i] = p_re[i] + a * x - b * y
-            e_im[i] = p_im[i] + a * y + b * x
-        worst = _nes_forces(e_re, e_im, rows_re, rows_im, kn, s)
+        for x in range(ml):
+            surprise[x] = s_pred[x]
+        for j in range(o + 1):
+            a = extra[o, j]
+            for x in range(ml):
+                surprise[x] -= a * sh[top - j, x]
+        d_re[:] = 0.0
+        d_im[:] = 0.0
+        _add_inputs(in_re, in_im, du[n], scale_t, surprise, lanes, spread, d_re, d_im)
+        for x in range(QL):
+            a, b, c, d = gam_re[o, x], gam_im[o, x], d_re[x], d_im[x]
+            e_re[x] = p_re[x] + (a * c - b * d)
+            e_im[x] = p_im[x] + (a * d + b * c)
+        _nes_forces(e_re, e_im, rows_re, rows_im, kn, lanes, t, rel, s)
         if top + 1 == rows:  # keep the newest K − 1 rows, at the start
             h_re[: K - 1] = h_re[top - K + 2: top + 1]
             h_im[: K - 1] = h_im[top - K + 2: top + 1]
-            sh[:, : K - 1] = sh[:, top - K + 2: top + 1]
+            sh[: K - 1] = sh[top - K + 2: top + 1]
             top = K - 2
         top += 1
-        _push_history(in_re, in_im, u[n + 1], s, h_re, h_im, sh, top)
-    return OK, n_out
+        h_re[top, :] = 0.0
+        h_im[top, :] = 0.0
+        _add_inputs(in_re, in_im, u[n + 1], scale_t, s, lanes, spread, h_re[top], h_im[top])
+        sh[top, :] = s
 
 
-@njit(parallel=True, cache=True)
-def integrate_batch(prop_re, prop_im, pred_re, pred_im, gam_re, gam_im, extra, in_re, in_im, rows_re, rows_im, kn,
-                    acc_re, acc_im, acc_input, rec_re, rec_im, eta_re0, eta_im0, u, du, decimation, limit,
-                    acc_out, states_out, keep_states, status, stop_index):
-    """Integrate D systems over the same inputs u (one row per step; du: their surprises, see
-    simulator.input_surprise); one design per thread."""
-    for d in prange(prop_re.shape[0]):
-        st, k = _integrate_one(prop_re[d], prop_im[d], pred_re[d], pred_im[d], gam_re[d], gam_im[d], extra[d],
-                               in_re[d], in_im[d], rows_re[d], rows_im[d], kn[d], acc_re[d], acc_im[d],
-                               acc_input[d], rec_re[d], rec_im[d], eta_re0[d], eta_im0[d], u, du, decimation, limit,
-                               acc_out[d], states_out[d], keep_states)
-        status[d] = st
-        stop_index[d] = k
+@lru_cache(maxsize=None)
+def batch_kernel(lanes: int):
+    """integrate_batch(...) for groups of ``lanes`` systems, compiled for that width (a constant, so that the
+    loops over the lanes unroll into whole vectors).
+
+    Arguments: per group g (leading axis) the modal tables with the lanes innermost (see the module's
+    docstring), the shared Adams extrapolation weights ``extra`` (K, K) and inputs u (steps, nu) with their
+    surprises du (simulator.input_surprise), ``scale`` (G, nu, lanes) the factor on each lane's inputs, and the
+    outputs acc_out (G, lanes, T), states_out (G, lanes, T, 2n), status and stop_index (G, lanes); kn (G, m·lanes)."""
+
+    @njit(parallel=True, cache=True)
+    def integrate_batch(prop_re, prop_im, pred_re, pred_im, gam_re, gam_im, extra, in_re, in_im, rows_re,
+                        rows_im, kn, acc_re, acc_im, acc_input, rec_re, rec_im, eta_re0, eta_im0, u, du, scale,
+                        decimation, limit, acc_out, states_out, keep_states, status, stop_index):
+        for g in prange(prop_re.shape[0]):
+            _integrate_group(lanes, prop_re[g], prop_im[g], pred_re[g], pred_im[g], gam_re[g], gam_im[g], extra,
+                             in_re[g], in_im[g], rows_re[g], rows_im[g], kn[g], acc_re[g], acc_im[g],
+                             acc_input[g], rec_re[g], rec_im[g], eta_re0[g], eta_im0[g], u, du, scale[g],
+                             decimation, limit, acc_out[g], states_out[g], keep_states, status[g], stop_index[g])
+
+    return integrate_batch

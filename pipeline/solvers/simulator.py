@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
-from pipeline.manoeuvres.base import FlywheelMotion, Manoeuvre
+from pipeline.manoeuvres.base import FlywheelMotion, Manoeuvre, ScaledExcitation
 from pipeline.model.drivetrain import Drivetrain
 from pipeline.model.nes import Design
 from pipeline.model.systems import VibrationSystem, active_system, locked_system
@@ -16,6 +18,7 @@ from pipeline.solvers.settings import SolverSettings
 
 MODELS = ("locked", "active")
 INPUT_CACHE_SIZE = 64  # manoeuvres whose step inputs a simulator keeps (a robust study's excitation members)
+LANE_WIDTHS = (1, 4, 8)  # systems stepped together in one lockstep group (kernels.py)
 STATUS_TEXT = {kernels.OK: "ok", kernels.NON_FINITE: "non-finite state", kernels.DIVERGED: "NES travel limit exceeded"}
 
 
@@ -140,21 +143,43 @@ class Simulator:
     def run(self, designs, manoeuvre: Manoeuvre, models=MODELS, keep_states: bool = False) -> SimulationResult:
         """Simulate each design (a Design or a list of them) with each model."""
         designs = [designs] if isinstance(designs, Design) else list(designs)
+        base, factor = _excitation(manoeuvre)
+        return self._run(designs, manoeuvre, base, [factor] * len(designs), models, keep_states)
+
+    def run_ensemble(self, designs, manoeuvre: Manoeuvre, excitations, models=MODELS) -> SimulationResult:
+        """Simulate design i under ``manoeuvre`` with its excitation scaled by excitations[i], all in one batch
+        (a robust objective's members); design i's response is bitwise that of run(designs[i],
+        manoeuvre.scaled(excitations[i])).  The result's manoeuvre and flywheel are the unscaled ones."""
+        designs = [designs] if isinstance(designs, Design) else list(designs)
+        if len(excitations) != len(designs):
+            raise SimulationError(f"{len(excitations)} excitation factors for {len(designs)} designs")
+        base, factor = _excitation(manoeuvre)
+        return self._run(designs, base, base, [factor * float(f) for f in excitations], models, False)
+
+    def _run(self, designs, manoeuvre, base, factors, models, keep_states) -> SimulationResult:
+        """Simulate designs[i] under ``base`` with its oscillation θ1 − φ scaled by factors[i] (u's first
+        column, f1, is linear in it); the result reports ``manoeuvre``."""
         if not designs:
             raise SimulationError("no design to simulate")
-        n_out = int(np.floor(manoeuvre.duration_s * self.fs_hz + 1e-9)) + 1
-        flywheel, grids = self._step_inputs(manoeuvre, n_out)
-        loads0 = self.initial_loads(manoeuvre)
+        n_out = int(np.floor(base.duration_s * self.fs_hz + 1e-9)) + 1
+        flywheel, grids = self._step_inputs(base, n_out)
+        if manoeuvre is not base:
+            f = manoeuvre.factor
+            flywheel = dataclasses.replace(flywheel, oscillation_rad=f * flywheel.oscillation_rad,
+                                           oscillation_rate_rad_s=f * flywheel.oscillation_rate_rad_s)
+        u0, du0 = self.initial_loads(base)
+        scales = [np.array([f, 1.0, 1.0]) for f in factors]
+        loads = [(u0 * sc, du0 * sc) for sc in scales]
         result = SimulationResult(designs, manoeuvre, flywheel)
         for model in models:
             if model not in MODELS:
                 raise SimulationError(f"unknown model {model!r}: expected one of {', '.join(MODELS)}")
             build = locked_system if model == "locked" else active_system
             systems = [build(self.drivetrain, d) for d in designs]
-            result.responses[model] = self._integrate(systems, *grids[model], loads0, flywheel, keep_states)
+            result.responses[model] = self._integrate(systems, *grids[model], loads, scales, flywheel, keep_states)
         return result
 
-    def _integrate(self, systems, u, du, step_s, decimation, loads0, flywheel, keep_states) -> ModelResponse:
+    def _integrate(self, systems, u, du, step_s, decimation, loads, scales, flywheel, keep_states) -> ModelResponse:
         n_nes = {s.kn.size for s in systems}
         if len(n_nes) != 1:
             raise SimulationError("all designs of a batch must have the same number of NESs")
@@ -170,30 +195,52 @@ class Simulator:
             discs.append(cache[key])
         if len({d.propagator.size for d in discs}) != 1:
             raise SimulationError("the designs of a batch have different modal structures; simulate them apart")
-        def stacked(name, transpose=False):
-            arrays = [getattr(d, name).T if transpose else getattr(d, name) for d in discs]
-            return np.ascontiguousarray(np.stack(arrays))
+        D = len(systems)
+        lanes = group_width(D, numba.get_num_threads())
+        groups = -(-D // lanes)
+        slot = list(range(D)) + [D - 1] * (groups * lanes - D)  # the last group is filled with the last system
+
+        def grouped(arrays, modal=False):
+            """(G, ..., lanes) from one array per system, the lanes innermost; modal: (G, ..., q·lanes)."""
+            a = np.stack([arrays[i] for i in slot])
+            a = np.moveaxis(a.reshape(groups, lanes, *a.shape[1:]), 1, -1)
+            return np.ascontiguousarray(a.reshape(*a.shape[:-2], a.shape[-2] * lanes) if modal else a)
 
         def split(name, transpose=False):
-            a = stacked(name, transpose)
+            a = grouped([getattr(d, name).T if transpose else getattr(d, name) for d in discs], modal=True)
             return np.ascontiguousarray(a.real), np.ascontiguousarray(a.imag)
 
-        D = len(systems)
-        eta0 = np.stack([d.project @ np.concatenate(s.quasi_static(*loads0)) for s, d in zip(systems, discs)])
-        kn = np.ascontiguousarray(np.stack([s.kn for s in systems]))
+        eta0 = grouped([d.project @ np.concatenate(s.quasi_static(*ld)) for s, d, ld in zip(systems, discs, loads)],
+                       modal=True)
         n_out = flywheel.time_s.size
         s2 = 2 * systems[0].n_dof
-        acc = np.empty((D, n_out))
-        states = np.empty((D, n_out, s2) if keep_states else (D, 1, 1))
-        status = np.empty(D, dtype=np.int64)
-        stop = np.empty(D, dtype=np.int64)
-        kernels.integrate_batch(*split("propagator"), *split("predictor"), *split("corrector"),
-                                stacked("extrapolation"),
-                                *split("input_modal", transpose=True), *split("nes_rows"), kn,
-                                *split("accel_row"), stacked("accel_input"), *split("reconstruct"),
-                                np.ascontiguousarray(eta0.real), np.ascontiguousarray(eta0.imag), u, du,
-                                decimation, self.nes_travel_limit_rad, acc, states, keep_states, status, stop)
+        acc = np.empty((groups, lanes, n_out))
+        states = np.empty((groups, lanes, n_out, s2) if keep_states else (groups, lanes, 1, 1))
+        status = np.empty((groups, lanes), dtype=np.int64)
+        stop = np.empty((groups, lanes), dtype=np.int64)
+        kernels.batch_kernel(lanes)(
+            *split("propagator"), *split("predictor"), *split("corrector"), discs[0].extrapolation,
+            *split("input_modal", transpose=True), *split("nes_rows"), grouped([s.kn for s in systems], modal=True),
+            *split("accel_row"), grouped([d.accel_input for d in discs]), *split("reconstruct"),
+            np.ascontiguousarray(eta0.real), np.ascontiguousarray(eta0.imag), u, du, grouped(scales),
+            decimation, self.nes_travel_limit_rad, acc, states, keep_states, status, stop)
+        acc, status, stop = acc.reshape(-1, n_out)[:D], status.reshape(-1)[:D], stop.reshape(-1)[:D]
         eta1 = systems[0].eta1
         gearbox = eta1 * acc + flywheel.mean_accel_rad_s2  # θ̈3 = η1·ẍ4 + φ̈ (η1·r4 = 1)
         stop_time = flywheel.time_s[np.clip(stop, 0, n_out - 1)]  # where the failure was seen
-        return ModelResponse(systems, gearbox, status, stop_time, states if keep_states else None)
+        return ModelResponse(systems, gearbox, status, stop_time, states.reshape(-1, n_out, s2)[:D] if keep_states
+                             else None)
+
+
+def _excitation(manoeuvre: Manoeuvre) -> tuple[Manoeuvre, float]:
+    """The unscaled manoeuvre and the factor on its excitation (1 for an unscaled one)."""
+    if isinstance(manoeuvre, ScaledExcitation):
+        return manoeuvre.base, manoeuvre.factor
+    return manoeuvre, 1.0
+
+
+def group_width(n_systems: int, threads: int) -> int:
+    """Systems per lockstep group: the narrowest of LANE_WIDTHS that gives every thread one group (a group
+    costs far less than its systems apart, see kernels.py; each width is a kernel compiled apart)."""
+    per_thread = -(-n_systems // max(threads, 1))
+    return next((w for w in LANE_WIDTHS if w >= per_thread), LANE_WIDTHS[-1])
