@@ -1,6 +1,6 @@
 """The paper's DoE campaign size (section 3: 140,000 designs) through ``nes sweep``, measured and extrapolated.
 
-    .venv/bin/python benchmarks/bench_sweep.py [--n 1024] [--batch-size 64] [--json]
+    .venv/bin/python benchmarks/bench_sweep.py [--n 1024] [--batch-size 64] [--json] [--study FILE] [--nes EXE]
 
 Times ``nes sweep`` of N designs of the 1st-gear study (the 8-s manoeuvre,
 locked and active, scored) in a subprocess, as a user runs it, and
@@ -34,12 +34,15 @@ def main(argv=None) -> int:
     parser.add_argument("--n", type=int, default=1024, help="designs to time (default 1024)")
     parser.add_argument("--batch-size", type=int, default=64)
     parser.add_argument("--json", action="store_true")
+    parser.add_argument("--study", default=str(STUDY), help="study file (e.g. one whose [robustness] draws = 0)")
+    parser.add_argument("--nes", default=os.path.join(os.path.dirname(sys.executable), "nes"),
+                        help="the nes to time (another revision's, for a baseline in the same run)")
     args = parser.parse_args(argv)
-    nes = os.path.join(os.path.dirname(sys.executable), "nes")
+    nes = args.nes
     with tempfile.TemporaryDirectory(prefix="nes-bench-sweep-") as tmp:
         out = Path(tmp) / "sweep.csv"
         t0 = time.perf_counter()
-        proc = subprocess.run([nes, "sweep", str(STUDY), "--n", str(args.n), "--out", str(out), "--batch-size",
+        proc = subprocess.run([nes, "sweep", args.study, "--n", str(args.n), "--out", str(out), "--batch-size",
                                str(args.batch_size)], capture_output=True, text=True)
         wall = time.perf_counter() - t0
         if proc.returncode:

@@ -8,6 +8,7 @@ against DOP853 at rtol 1e-10, and a batch of designs on one core against two.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 import tracemalloc
 from pathlib import Path
@@ -85,6 +86,7 @@ def run(repeats: int = 5, reference: bool = True, batch: int = 64, progress=prin
             dop = reference_gearbox_accel(system, simulator, manoeuvre, result.time_s, method="DOP853", rtol=1e-10)
             out["rel_error"] = float(np.linalg.norm(accel - dop) / np.linalg.norm(dop))
             out["scipy_rk45_rel_error"] = float(np.linalg.norm(rk45 - dop) / np.linalg.norm(dop))
+        out.update(ensemble_figures(simulator, study, design, manoeuvre, repeats, progress))
         designs = random_designs(batch)
         progress(f"batch of {batch} designs on 1 and {threads} threads ...")
         simulator.run(designs[:2], manoeuvre, models=("active",))
@@ -107,6 +109,27 @@ def run(repeats: int = 5, reference: bool = True, batch: int = 64, progress=prin
     out["batch64_34s_peak_mib"] = peak / 2**20
     out.update(scoring_figures(repeats, batch, progress, simulator, spec, design, designs))
     return out
+
+
+def ensemble_figures(simulator, study, design, manoeuvre, repeats: int = 5, progress=print) -> dict:
+    """A robust evaluation's simulations on the current thread count (one core in run()): the design and its
+    [robustness] members (draws 16 if the study has none), each with its own excitation factor, in one
+    lockstep batch (Simulator.run_ensemble), against the design alone; both models.  Times in ms; the
+    ratio is the per-member cost over the lone design's (target ≤ 0.5)."""
+    from pipeline.objectives.robust import RobustAEAR
+
+    settings = study.robustness if study.robustness.draws >= 2 else dataclasses.replace(study.robustness, draws=16)
+    members = [(design, 1.0), *RobustAEAR(None, settings).members(design)]
+    designs, factors = [d for d, _ in members], [f for _, f in members]
+    progress(f"a robust evaluation: {len(members)} members in lockstep against the design alone ...")
+    simulator.run_ensemble(designs, manoeuvre, factors)
+    lone = ensemble = np.inf
+    for _ in range(repeats):  # alternated, so that both see the same load
+        lone = min(lone, _best_time(lambda: simulator.run(design, manoeuvre), 1))
+        ensemble = min(ensemble, _best_time(lambda: simulator.run_ensemble(designs, manoeuvre, factors), 1))
+    per_member = ensemble / len(members)
+    return {"ensemble_members": len(members), "ensemble_lone_ms": 1e3 * lone, "ensemble_ms": 1e3 * ensemble,
+            "ensemble_ms_per_member": 1e3 * per_member, "ensemble_member_ratio": per_member / lone}
 
 
 def scoring_figures(repeats: int = 5, batch: int = 64, progress=print, simulator=None, spec=None,
