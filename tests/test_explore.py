@@ -211,17 +211,19 @@ def test_design_space_never_breaks_the_limit():
 
 
 def test_launch_real_study_end_to_end(tmp_path):
-    """`nes study launch` on the shipped 1st-gear study, real simulator, 64 trials; Optuna's CLI sees it."""
+    """`nes study launch` on the shipped (robust) 1st-gear study, real simulator, 32 trials of 17 runs each;
+    Optuna's CLI sees it."""
     url = f"sqlite:///{tmp_path}/real.db"
     nes = os.path.join(os.path.dirname(sys.executable), "nes")
     proc = subprocess.run([nes, "study", "launch", f"{REPO}/study_configs/first_gear_25_throttle.toml",
-                           "--storage", url, "--n-trials", "64", "--explore-only"], capture_output=True, text=True,
-                          timeout=120)
+                           "--storage", url, "--n-trials", "32", "--explore-only"], capture_output=True, text=True,
+                          timeout=600)  # a hang guard, not a speed check
     assert proc.returncode == 0, proc.stderr
-    assert "explore done: 64/64 trials" in proc.stdout
+    assert "explore done: 32/32 trials" in proc.stdout
     trials = _trials(url, "first_gear_25_throttle")
-    complete = _check_explored(trials, 64)
-    assert sum(t.state == TrialState.COMPLETE for t in complete) > 32
+    complete = _check_explored(trials, 32)
+    assert sum(t.state == TrialState.COMPLETE for t in complete) > 16
+    assert all("robust" in t.user_attrs and t.user_attrs["aear"] for t in complete if t.state == TrialState.COMPLETE)
     optuna_cli = os.path.join(os.path.dirname(sys.executable), "optuna")
     listed = subprocess.run([optuna_cli, "studies", "--storage", url, "-f", "json"], capture_output=True,
                             text=True, timeout=60)
@@ -229,7 +231,7 @@ def test_launch_real_study_end_to_end(tmp_path):
     assert [s["name"] for s in json.loads(listed.stdout)] == ["first_gear_25_throttle"]
     status = subprocess.run([nes, "study", "status", "first_gear_25_throttle", "--storage", url],
                             capture_output=True, text=True, timeout=60)
-    assert status.returncode == 0 and "64/64 done" in status.stdout and "best verified design: none yet" in status.stdout
+    assert status.returncode == 0 and "32/32 done" in status.stdout and "best verified design: none yet" in status.stdout
     query = subprocess.run([nes, "query", "first_gear_25_throttle", "--storage", url, "--top", "3",
                             "--format", "csv", "--where", "state == 'COMPLETE'"], capture_output=True, text=True,
                            timeout=60)

@@ -442,7 +442,7 @@ def test_sigkill_mid_stage_and_resume(tmp_path, stage):
                         if t.state == TrialState.COMPLETE or "failure" in t.user_attrs]
 
     _trials, done_before = recorded()
-    first = len(log.read_text().splitlines())
+    first = len(log.read_text().splitlines()) if log.exists() else 0  # killed before any batch was logged
     if stage in ("verify", "refine"):  # killed while recording the batch: some of its trials stored, not all
         verified = [t for t in _trials if t.user_attrs.get("stage") == stage]
         assert 0 < len(verified) < 4
