@@ -7,7 +7,7 @@ samples many designs near the best).  This stage takes the
 ``confirm_candidates`` best distinct designs and re-scores each on
 ``confirm_draws`` members of the same scrambled Sobol sequence (its first
 ``draws`` members are the search's own), so the export chooses among them on
-a sample four times larger and reports its statistic there.  The record
+a larger sample and reports its statistic there.  The record
 (the stage's payload) holds each candidate's trial, parameters, value and
 ensemble figures; a killed stage is simply rerun (it is deterministic).
 """
