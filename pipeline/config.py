@@ -204,9 +204,8 @@ def manoeuvre_from_table(table: dict, where: str, base: Path, default_drivetrain
     for key in ("name", "kind"):
         if key not in table:
             raise ConfigError(f"{where}: missing key {key!r}")
-    kind, name = table["kind"], table["name"]
-    if not isinstance(name, str):
-        raise ConfigError(f"{where}: key 'name' must be a string, got {shown(name)}")
+    text(table, "name", where)
+    kind = table["kind"]
     if not isinstance(kind, str) or kind not in MANOEUVRE_KINDS:
         raise ConfigError(f"{where}: unknown manoeuvre kind {shown(kind)} (expected one of {', '.join(MANOEUVRE_KINDS)})")
     manoeuvre = MANOEUVRE_KINDS[kind](table, where, base)
@@ -241,9 +240,7 @@ def load_study(path: str | Path) -> Study:
     check_keys(raw, STUDY_SECTIONS, where, ("study", "drivetrain", "manoeuvre"))
     head = table_of(raw["study"], f"{where} [study]")
     check_keys(head, ("name", "description", "design"), f"{where} [study]", ("name",))
-    for key in ("name", "description"):
-        if key in head and not isinstance(head[key], str):
-            raise ConfigError(f"{where} [study]: key {key!r} must be a string, got {shown(head[key])}")
+    metadata(head, f"{where} [study]")
     dt_table = raw["drivetrain"]
     dt_table = {"file": dt_table} if isinstance(dt_table, str) else dt_table
     if not isinstance(dt_table, dict):

@@ -151,7 +151,7 @@ class RobustAEAR(Objective):
         values = {m: float(statistic(a, s.statistic, s.quantile)) for m, a in A.items()}
         attrs = {"robust": {"mean": {m: float(a.mean()) for m, a in A.items()},
                             "std": {m: float(a.std(ddof=1)) for m, a in A.items()},
-                            "p10": {m: float(np.quantile(a, 0.1)) for m, a in A.items()},
+                            "p10": {m: float(statistic(a, "quantile", 0.1)) for m, a in A.items()},
                             "positive_share": {m: float(np.mean(a > 0)) for m, a in A.items()}}}
         return ObjectiveScore(design, nominal.inertia_percent, values, aear, attrs=attrs, nominal=nominal, members=A,
                               member_scores=kept)

@@ -17,7 +17,6 @@ from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 
-from pipeline.manoeuvres.base import Manoeuvre
 from pipeline.model.nes import Design
 from pipeline.scoring.aear import aear, band_curves, effective_bands
 from pipeline.scoring.order_amplitude import Eq18Welch, OrderAmplitude, OrderTracking
@@ -197,19 +196,10 @@ class Evaluator:
         self.estimator = estimator_for(self.settings)
         self.specs = [study.manoeuvre(n) for n in manoeuvres] if manoeuvres else list(study.manoeuvres)
         self.simulators = [Simulator(spec.drivetrain, study.solver) for spec in self.specs]
-        self._scaled: dict[tuple[int, float], Manoeuvre] = {}
 
     @property
     def manoeuvre_names(self) -> tuple[str, ...]:
         return tuple(spec.manoeuvre.name for spec in self.specs)
-
-    def _manoeuvre(self, k: int, excitation: float) -> Manoeuvre:
-        """Manoeuvre k with its excitation scaled, the same object for the same factor (the simulator
-        caches its inputs per manoeuvre)."""
-        key = (k, float(excitation))
-        if key not in self._scaled:
-            self._scaled[key] = self.specs[k].manoeuvre.scaled(excitation)
-        return self._scaled[key]
 
     def evaluate(self, designs: Design | Sequence[Design], progress: Callable[[str], None] | None = None,
                  excitation: float = 1.0) -> list[DesignScore]:
@@ -220,8 +210,8 @@ class Evaluator:
         for i, design in enumerate(designs):
             groups.setdefault(len(design.nes), []).append(i)
         per_design: list[list[ManoeuvreScore]] = [[] for _ in designs]
-        for k, (spec, simulator) in enumerate(zip(self.specs, self.simulators)):
-            manoeuvre = self._manoeuvre(k, excitation)
+        for spec, simulator in zip(self.specs, self.simulators):
+            manoeuvre = spec.manoeuvre.scaled(excitation)  # the simulator steps its base's inputs, scaled
             for indices in groups.values():
                 batch = [designs[i] for i in indices]
                 if progress:

@@ -17,7 +17,6 @@ from pipeline.solvers.discretise import DiscretisationError, ModalDiscretisation
 from pipeline.solvers.settings import SolverSettings
 
 MODELS = ("locked", "active")
-INPUT_CACHE_SIZE = 64  # manoeuvres whose step inputs a simulator keeps (a robust study's excitation members)
 LANE_WIDTHS = (1, 4, 8)  # systems stepped together in one lockstep group (kernels.py)
 STATUS_TEXT = {kernels.OK: "ok", kernels.NON_FINITE: "non-finite state", kernels.DIVERGED: "NES travel limit exceeded"}
 
@@ -100,7 +99,7 @@ class Simulator:
         self.decimation = settings.decimation
         self.fs_hz = settings.fs_hz
         self.nes_travel_limit_rad = settings.nes_travel_limit_rad
-        self._inputs_cache: dict[int, tuple[Manoeuvre, FlywheelMotion, dict]] = {}
+        self._inputs_cache: tuple[Manoeuvre, FlywheelMotion, dict] | None = None
 
     @classmethod
     def from_options(cls, drivetrain: Drivetrain, **options) -> "Simulator":
@@ -124,9 +123,8 @@ class Simulator:
     def _step_inputs(self, manoeuvre: Manoeuvre, n_out: int) -> tuple[FlywheelMotion, dict]:
         """The flywheel motion at the output samples and, per model, the inputs at its steps, their
         surprises (input_surprise) and its step (s); cached per manoeuvre."""
-        cached = self._inputs_cache.get(id(manoeuvre))
-        if cached is not None and cached[0] is manoeuvre:
-            return cached[1], cached[2]
+        if self._inputs_cache is not None and self._inputs_cache[0] is manoeuvre:
+            return self._inputs_cache[1], self._inputs_cache[2]
         n_steps = (n_out - 1) * self.decimation
         at_steps = manoeuvre.flywheel(np.arange(n_steps + 1) * self.dt_s)
         u = np.ascontiguousarray(self.inputs(at_steps))
@@ -135,9 +133,7 @@ class Simulator:
         locked = np.ascontiguousarray(u[:: self.decimation])  # linear: stepped exactly at the output interval
         grids = {"active": (u, input_surprise(u, self.order), self.dt_s, self.decimation),
                  "locked": (locked, input_surprise(locked, self.order), 1.0 / self.fs_hz, 1)}
-        if len(self._inputs_cache) >= INPUT_CACHE_SIZE:
-            self._inputs_cache.pop(next(iter(self._inputs_cache)))
-        self._inputs_cache[id(manoeuvre)] = (manoeuvre, flywheel, grids)
+        self._inputs_cache = (manoeuvre, flywheel, grids)
         return flywheel, grids
 
     def run(self, designs, manoeuvre: Manoeuvre, models=MODELS, keep_states: bool = False) -> SimulationResult:
