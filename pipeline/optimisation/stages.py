@@ -157,7 +157,7 @@ class Genetic(Stage):
         study.repository.set_stage(study.name, self.name, "running",
                                    {"population_size": s.population_size, "generations": s.generations}, iteration)
         X, Y, trials = study.training_data()
-        reference = study.reference()
+        reference = Y.max(axis=0)  # study.reference() without reading the trials again
         order = np.argsort(-compromise(Y, reference))
         seeds = [trials[i].params for i in order[:max(s.population_size // 4, 1)]]
         exclude = [study.space.key(t.params) for t in study.optuna_study.get_trials(deepcopy=False)
