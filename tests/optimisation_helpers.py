@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import threading
 import time
 import uuid
 from pathlib import Path
@@ -34,13 +35,15 @@ def study_file(folder: Path, n_trials: int = 48, batch_size: int = 8, sampler: s
 class FakeEvaluator:
     """Analytic AEAR (peak at kn1 = 1e4, kn2 = 1e6, larger Jn better); cn1 < 3e-4 "fails its simulation".
 
-    sleep_s per batch makes it slow enough to be killed mid-batch; log (a file) gets one JSON line per
-    evaluated design, written when evaluate() returns.
+    sleep_s per batch paces it (two workers interleave); ``hold_at`` = N makes batch N write ``marker`` and
+    block until the process is killed, so a test kills it mid-batch without guessing a time; log (a file) gets
+    one JSON line per evaluated design, written when evaluate() returns.
     """
 
     def __init__(self, manoeuvre: str = "first_gear_25_throttle", sleep_s: float = 0.0, log: str | None = None,
-                 raise_on_batch: int | None = None):
+                 raise_on_batch: int | None = None, hold_at: int | None = None, marker: str | None = None):
         self.manoeuvre, self.sleep_s, self.log, self.raise_on_batch = manoeuvre, sleep_s, log, raise_on_batch
+        self.hold_at, self.marker = hold_at, marker
         self.batches = 0
 
     @property
@@ -52,6 +55,8 @@ class FakeEvaluator:
         self.batches += 1
         if self.raise_on_batch == self.batches:
             raise RuntimeError("synthetic evaluator crash")
+        if self.hold_at == self.batches:
+            hold(self.marker)
         if self.sleep_s:
             time.sleep(self.sleep_s)
         scores = []
@@ -71,6 +76,12 @@ class FakeEvaluator:
         return scores
 
 
+def hold(marker: str) -> None:
+    """Write ``marker`` (the test's signal that this process is inside the step) and block until killed."""
+    Path(marker).write_text(str(os.getpid()))
+    threading.Event().wait()
+
+
 def design_key(design) -> list:
     return [round(v, 9) for n in design.nes for v in (n.kn, n.Jn_percent, n.cn)]
 
@@ -86,13 +97,15 @@ sys.path.insert(0, {tests!r})
 from optimisation_helpers import FakeEvaluator
 from pipeline.optimisation import OptimisationStudy
 study = OptimisationStudy.launch({config!r}, {url!r}, name={name!r}, heartbeat_interval_s=1, grace_period_s=2)
-study.explore(FakeEvaluator(sleep_s={sleep_s!r}, log={log!r}))
+study.explore(FakeEvaluator(sleep_s={sleep_s!r}, log={log!r}, hold_at={hold_at!r}, marker={marker!r}))
 """
 
 
-def worker_script(config, url, name, sleep_s, log) -> str:
+def worker_script(config, url, name, sleep_s, log, hold_at=None, marker=None) -> str:
+    """A worker's script; with ``hold_at`` its batch of that number writes ``marker`` and blocks (see FakeEvaluator)."""
     return WORKER_SCRIPT.format(tests=str(Path(__file__).parent), config=str(config), url=url, name=name,
-                                sleep_s=sleep_s, log=str(log))
+                                sleep_s=sleep_s, log=str(log), hold_at=hold_at,
+                                marker=None if marker is None else str(marker))
 
 
 def pg_database():

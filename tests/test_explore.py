@@ -7,7 +7,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import optuna
 import pytest
@@ -148,21 +147,16 @@ def test_changed_config_is_refused(tmp_path, capsys):
 def test_kill_and_resume(tmp_path):
     url = f"sqlite:///{tmp_path}/k.db"
     config = study_file(tmp_path, n_trials=64, batch_size=8)
-    log = tmp_path / "evaluated.jsonl"
-    script = tmp_path / "worker.py"
-    script.write_text(worker_script(config, url, "fake_study", 0.3, log))
-    proc = subprocess.Popen([sys.executable, str(script)], cwd=REPO)
-
-    def complete():
-        try:
-            return [t for t in _trials(url, "fake_study") if t.state == TrialState.COMPLETE]
-        except KeyError:
-            return []
-
-    assert wait_for(lambda: len(complete()) >= 16, 60), "the worker made no progress"
-    time.sleep(0.15)  # mid-batch
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    log, marker = tmp_path / "evaluated.jsonl", tmp_path / "in_batch_3"
+    held, script = tmp_path / "held.py", tmp_path / "worker.py"
+    held.write_text(worker_script(config, url, "fake_study", 0.0, log, hold_at=3, marker=marker))
+    script.write_text(worker_script(config, url, "fake_study", 0.0, log))
+    proc = subprocess.Popen([sys.executable, str(held)], cwd=REPO)
+    try:
+        assert wait_for(marker.exists, 120), "the worker never reached its third batch"
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
     before = _trials(url, "fake_study")
     assert any(t.state == TrialState.RUNNING for t in before), "kill did not land mid-batch"
     done_before = {tuple(params_key(t.params)) for t in before if t.state == TrialState.COMPLETE}

@@ -7,7 +7,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -365,33 +364,33 @@ def test_two_manoeuvres_pareto_and_compromise(tmp_path):
 
 
 STAGE_SCRIPT = """
-import sys, time
+import sys
 sys.path.insert(0, {tests!r})
-from optimisation_helpers import FakeEvaluator
+from optimisation_helpers import FakeEvaluator, hold
 from pipeline.optimisation import OptimisationStudy, surrogate, genetic, verify
-if {slow!r} == "surrogate":
-    fit = surrogate.AEARSurrogate.fit
-    def slow_fit(self, X, y):
-        time.sleep(0.4)
-        return fit(self, X, y)
-    surrogate.AEARSurrogate.fit = slow_fit
-elif {slow!r} == "genetic":
+marker = {marker!r}
+if {stage!r} == "surrogate":
+    def held_fit(self, X, y):
+        hold(marker)
+    surrogate.AEARSurrogate.fit = held_fit
+elif {stage!r} == "genetic":
     init = genetic.GeneticSearch.__init__
-    def slow_init(self, space, predict, *a, **k):
-        def slow_predict(X):
-            time.sleep(0.1)
-            return predict(X)
-        init(self, space, slow_predict, *a, **k)
-    genetic.GeneticSearch.__init__ = slow_init
-elif {slow!r} in ("verify", "refine"):
-    frozen = verify.Verifier._frozen
-    def slow_frozen(self, *a, **k):
-        if self.stage == {slow!r}:
-            time.sleep(0.4)
+    def held_init(self, space, predict, *a, **k):
+        def held_predict(X):
+            hold(marker)
+        init(self, space, held_predict, *a, **k)
+    genetic.GeneticSearch.__init__ = held_init
+elif {stage!r} in ("verify", "refine"):
+    frozen, calls = verify.Verifier._frozen, []
+    def held_frozen(self, *a, **k):
+        if self.stage == {stage!r}:
+            calls.append(1)
+            if len(calls) == 2:  # the first verified trial is stored, the second is being recorded
+                hold(marker)
         return frozen(self, *a, **k)
-    verify.Verifier._frozen = slow_frozen
+    verify.Verifier._frozen = held_frozen
 study = OptimisationStudy.launch({config!r}, {url!r}, heartbeat_interval_s=1, grace_period_s=2)
-study.run(FakeEvaluator(log={log!r}, sleep_s=0.3 if {slow!r} == "explore" else 0.0))
+study.run(FakeEvaluator(log={log!r}, hold_at=2 if {stage!r} == "explore" else None, marker=marker))
 """
 
 
@@ -401,34 +400,17 @@ def test_sigkill_mid_stage_and_resume(tmp_path, stage):
     config = study_file(tmp_path, n_trials=96, batch_size=32, extra=FAST_STAGES)
     log = tmp_path / "evaluated.jsonl"
 
-    def script(slow):
-        path = tmp_path / f"run_{slow}.py"
-        path.write_text(STAGE_SCRIPT.format(tests=str(Path(__file__).parent), slow=slow, config=str(config),
-                                            url=url, log=str(log)))
+    marker = tmp_path / "inside"
+
+    def script(held):
+        path = tmp_path / f"run_{held}.py"
+        path.write_text(STAGE_SCRIPT.format(tests=str(Path(__file__).parent), stage=held, config=str(config),
+                                            url=url, log=str(log), marker=str(marker)))
         return path
 
     proc = subprocess.Popen([sys.executable, str(script(stage))], cwd=REPO)
-
-    def running():
-        try:
-            info = StudyRepository(url).stage("fake_study", stage, 0)
-        except Exception:
-            return False
-        return info is not None and info.state == "running"
-
-    def one_verified():
-        try:
-            trials = optuna.load_study(study_name="fake_study", storage=url).get_trials(deepcopy=False)
-        except KeyError:
-            return False
-        return any(t.user_attrs.get("stage") == stage for t in trials)
-
     try:
-        assert wait_for(running, 60), f"the {stage} stage never started"
-        if stage in ("verify", "refine"):
-            assert wait_for(one_verified, 30)
-        else:
-            time.sleep(0.3)  # inside the stage
+        assert wait_for(marker.exists, 120), f"the {stage} stage was never reached"
         assert proc.poll() is None
     finally:
         proc.send_signal(signal.SIGKILL)
@@ -442,7 +424,7 @@ def test_sigkill_mid_stage_and_resume(tmp_path, stage):
                         if t.state == TrialState.COMPLETE or "failure" in t.user_attrs]
 
     _trials, done_before = recorded()
-    first = len(log.read_text().splitlines()) if log.exists() else 0  # killed before any batch was logged
+    first = len(log.read_text().splitlines()) if log.exists() else 0
     if stage in ("verify", "refine"):  # killed while recording the batch: some of its trials stored, not all
         verified = [t for t in _trials if t.user_attrs.get("stage") == stage]
         assert 0 < len(verified) < 4
