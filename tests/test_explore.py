@@ -232,3 +232,24 @@ def test_launch_real_study_end_to_end(tmp_path):
     assert query.returncode == 0, query.stderr
     lines = query.stdout.strip().splitlines()
     assert len(lines) == 4 and lines[0].startswith("number,state,kn1,Jn1_percent,cn1,kn2")
+
+
+def test_tpe_study_is_reproducible_in_one_process(tmp_path):
+    """TPE's proposal for trial n is a function of the seed, n and the stored trials: two uninterrupted runs of a
+    seeded TPE study, in two processes, propose the same designs, bitwise; another seed proposes others."""
+    def proposals(name, seed, in_process=True):
+        config = study_file(tmp_path, n_trials=40, batch_size=8, sampler="tpe", name=name)
+        config.write_text(config.read_text().replace("seed = 0", f"seed = {seed}"))
+        url = f"sqlite:///{tmp_path}/{name}.db"
+        if in_process:
+            OptimisationStudy.launch(config, url).explore(FakeEvaluator())
+        else:
+            script = tmp_path / f"{name}.py"
+            script.write_text(worker_script(config, url, name, 0.0, tmp_path / f"{name}.jsonl"))
+            subprocess.run([sys.executable, str(script)], cwd=REPO, check=True, timeout=120)
+        return [tuple(sorted(t.params.items())) for t in sorted(_trials(url, name), key=lambda t: t.number)]
+
+    first, again, other = proposals("a", 0), proposals("b", 0, in_process=False), proposals("c", 1)
+    assert len(first) == 40 and len(set(first)) == 40
+    assert first == again
+    assert not set(first) & set(other)

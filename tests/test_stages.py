@@ -281,6 +281,10 @@ def test_full_launch_export_and_round_trips(tmp_path, capsys):
     complete = [t for t in trials if t.state == TrialState.COMPLETE]
     assert table["aear"][MANOEUVRE] == max(t.value for t in complete)
     assert table["inertia_percent"] <= 15.0 and len(table["nes"]) == 2
+    source = study.optuna_study.trials[table["source"]["trial"]]  # the exported design is that stored trial's
+    assert [(n["kn"], n["Jn_percent"], n["cn"]) for n in table["nes"]] == [
+        (source.params[f"kn{i}"], source.params[f"Jn{i}_percent"], source.params[f"cn{i}"]) for i in (1, 2)]
+    assert table["aear"][MANOEUVRE] == source.value and table["source"]["stage"] == source.user_attrs["stage"]
     surrogate = repo.surrogate("fake_study")
     assert table["surrogate"]["cv_r2"] == surrogate.cv_r2 and surrogate.n_train >= 64
     # round trips: JSON exactly, CSV the table's numbers exactly, Markdown shows them

@@ -18,13 +18,19 @@ SearchSpace are respected.  A trial retried after its worker died keeps its
 parameters (Optuna's fixed parameters bypass the sampler).
 
 "tpe" is Optuna's TPESampler with a constant liar (pending trials count as
-bad), seeded per worker so that workers do not propose the same points.
+bad) whose random state is a function of the study's seed and the trial's
+number (``TrialSeededTPE``): trial n's proposal depends only on the seed, n
+and the trials stored when it was asked, so one uninterrupted process
+reproduces a TPE study bitwise, and workers (distinct trial numbers) do not
+propose the same points.  A resume or several workers change which trials
+were stored when a trial was asked, so a TPE study is reproducible only in
+that one case (docs/environment.md); "qmc" and "random" are in every case.
 """
 
 from __future__ import annotations
 
 import math
-import zlib
+from collections import OrderedDict
 from functools import lru_cache
 
 import numpy as np
@@ -94,15 +100,53 @@ def _sobol_block(dimension: int, seed: int, block: int) -> np.ndarray:
     return points
 
 
-def make_sampler(kind: str, names, seed: int, worker: str = "") -> BaseSampler:
-    """The exploration sampler a [budget] sampler names; ``worker`` decorrelates TPE's workers."""
+class TrialSeededTPE(BaseSampler):
+    """Optuna's TPESampler, with a random state seeded by (seed, trial number) for each trial.
+
+    Each trial gets a TPESampler of its own (its options otherwise the same), so no process's history of draws
+    enters a proposal.  Independent TPE: the Jn bounds vary from trial to trial (see SearchSpace).
+    """
+
+    KEPT = 4096  # trials whose sampler is kept between ask and tell
+
+    def __init__(self, seed: int = 0):
+        self.seed = int(seed)
+        self._samplers: OrderedDict[int, TPESampler] = OrderedDict()
+
+    def _sampler(self, trial) -> TPESampler:
+        sampler = self._samplers.get(trial.number)
+        if sampler is None:
+            seed = int(np.random.SeedSequence([self.seed, int(trial.number)]).generate_state(1)[0])
+            sampler = TPESampler(seed=seed, constant_liar=True, multivariate=False, n_startup_trials=20)
+            self._samplers[trial.number] = sampler
+            while len(self._samplers) > self.KEPT:
+                self._samplers.popitem(last=False)
+        return sampler
+
+    def infer_relative_search_space(self, study, trial):
+        return self._sampler(trial).infer_relative_search_space(study, trial)
+
+    def sample_relative(self, study, trial, search_space):
+        return self._sampler(trial).sample_relative(study, trial, search_space)
+
+    def sample_independent(self, study, trial, param_name, param_distribution):
+        return self._sampler(trial).sample_independent(study, trial, param_name, param_distribution)
+
+    def before_trial(self, study, trial) -> None:
+        self._sampler(trial).before_trial(study, trial)
+
+    def after_trial(self, study, trial, state, values) -> None:
+        self._sampler(trial).after_trial(study, trial, state, values)
+        self._samplers.pop(trial.number, None)
+
+
+def make_sampler(kind: str, names, seed: int) -> BaseSampler:
+    """The exploration sampler a [budget] sampler names, seeded by the study's [budget] seed."""
     if kind in ("qmc", "random"):
         return IndexedSampler(names, kind, seed)
     if kind == "tpe":
-        worker_seed = zlib.crc32(f"{seed}:{worker}".encode())
-        # independent TPE: the Jn bounds vary from trial to trial (see SearchSpace)
-        return TPESampler(seed=worker_seed, constant_liar=True, multivariate=False, n_startup_trials=20)
+        return TrialSeededTPE(seed)
     raise ValueError(f"unknown sampler {kind!r} (expected 'qmc', 'random' or 'tpe')")
 
 
-__all__ = ["IndexedSampler", "make_sampler", "point_trial"]
+__all__ = ["IndexedSampler", "TrialSeededTPE", "make_sampler", "point_trial"]

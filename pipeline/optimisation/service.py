@@ -133,7 +133,7 @@ class OptimisationStudy:
         storage = optuna_storage(url, heartbeat_interval_s, grace_period_s)
         space = config.search_space()
         worker = worker_id()
-        sampler = make_sampler(budget.sampler, [p.name for p in space.parameters], budget.seed, worker)
+        sampler = make_sampler(budget.sampler, [p.name for p in space.parameters], budget.seed)
         directions = ["maximize"] * len(config.manoeuvres)
         optuna.logging.set_verbosity(optuna.logging.WARNING)
         with warnings.catch_warnings():

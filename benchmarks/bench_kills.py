@@ -1,0 +1,117 @@
+"""SIGKILL the real `nes study launch` at random moments, relaunch each time, and compare with an uninterrupted run.
+
+    .venv/bin/python benchmarks/bench_kills.py [--kills 20] [--seed 0] [--storage URL]
+
+The study is tests/test_reproducible.py's tiny real study (1-s run-up, 2 robust members, every stage) with a
+larger budget (128 trials, 2 iterations), so that the kills land in every stage.  Each launch is killed a
+delay drawn uniformly from [0, 1.5] s (seeded) after it first records something (a trial or a stage's
+progress), until ``--kills`` kills have landed or the study ends; then it runs to the end.  After each kill it checks that every trial recorded before it is
+still there (nothing lost) and that no design was recorded twice (nothing simulated twice), and at the end
+that the export equals the uninterrupted run's, number by number.
+"""
+
+from __future__ import annotations
+
+import argparse
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+
+from test_reproducible import NAME, NES, differences, exported, leaves, tiny_study  # noqa: E402
+
+
+def recorded(url: str) -> list[tuple]:
+    """The designs recorded as simulated (complete, or failed by their simulation), with their stage."""
+    import optuna
+    from optuna.trial import TrialState
+
+    try:
+        trials = optuna.load_study(study_name=NAME, storage=url).get_trials(deepcopy=False)
+    except KeyError:
+        return []
+    return [(t.user_attrs.get("stage"), tuple(sorted(t.params.items()))) for t in trials
+            if t.state == TrialState.COMPLETE or "failure" in t.user_attrs]
+
+
+def progress(url: str) -> tuple:
+    """What the storage holds of the study: its trials' states and its stages' states and payloads."""
+    import optuna
+
+    from storage import StudyRepository
+
+    try:
+        trials = optuna.load_study(study_name=NAME, storage=url).get_trials(deepcopy=False)
+        stages = StudyRepository(url).stages(NAME)
+    except Exception:  # not created yet
+        return ()
+    return (tuple(t.state for t in trials), tuple((s.stage, s.iteration, s.state, repr(s.payload)) for s in stages))
+
+
+def stage_of(url: str) -> str:
+    from storage import StudyRepository
+
+    try:
+        rows = [s for s in StudyRepository(url).stages(NAME) if s.state == "running"]
+    except Exception:
+        return "-"
+    return rows[-1].stage if rows else "-"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--kills", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    rng = random.Random(args.seed)
+    with tempfile.TemporaryDirectory() as folder:
+        config = tiny_study(Path(folder), n_trials=128, max_iterations=2)
+        reference_url, url = f"sqlite:///{folder}/reference.db", f"sqlite:///{folder}/killed.db"
+        t0 = time.perf_counter()
+        subprocess.run([NES, "study", "launch", str(config), "--storage", reference_url], check=True,
+                       capture_output=True)
+        print(f"uninterrupted run: {time.perf_counter() - t0:.1f} s, {len(recorded(reference_url))} simulated designs")
+        landed, launches, lost, twice = [], 0, 0, 0
+        while len(landed) < args.kills:
+            before, state = recorded(url), progress(url)
+            proc = subprocess.Popen([NES, "study", "launch", str(config), "--storage", url],
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            launches += 1
+            while proc.poll() is None and progress(url) == state:
+                time.sleep(0.05)
+            delay = rng.uniform(0.0, 1.5)
+            try:
+                proc.wait(timeout=delay)
+            except subprocess.TimeoutExpired:
+                stage = stage_of(url)
+                proc.send_signal(signal.SIGKILL)
+                proc.wait()
+                landed.append(stage)
+            else:
+                print(f"launch {launches} finished the study before its kill")
+                break
+            after = recorded(url)
+            lost += len(set(before) - set(after))
+            twice += len(after) - len(set(after))
+            print(f"kill {len(landed):2d}, {delay:4.2f} s after its first record, in stage {stage:<9} "
+                  f"{len(after):4d} designs recorded; lost so far {lost}, recorded twice {twice}", flush=True)
+        subprocess.run([NES, "study", "launch", str(config), "--storage", url], check=True, capture_output=True)
+        final = recorded(url)
+        twice += len(final) - len(set(final))
+        diff = differences(exported(reference_url), exported(url))
+        print(f"\n{len(landed)} kills landed in {launches} launches; stages hit: "
+              + ", ".join(f"{s} {landed.count(s)}" for s in sorted(set(landed))))
+        print(f"nothing lost: {lost == 0} ({lost}); nothing simulated twice: {twice == 0} ({twice}); "
+              f"export: {len(diff)} of {leaves(exported(reference_url))} values differ from the uninterrupted run")
+        for line in diff[:20]:
+            print("  " + line)
+
+
+if __name__ == "__main__":
+    main()
