@@ -4,8 +4,9 @@
 
 The study is tests/test_reproducible.py's tiny real study (1-s run-up, 2 robust members, every stage) with a
 larger budget (128 trials, 2 iterations), so that the kills land in every stage.  Each launch is killed a
-delay drawn uniformly from [0, 1.5] s (seeded) after it first records something (a trial or a stage's
-progress), until ``--kills`` kills have landed or the study ends; then it runs to the end.  After each kill it checks that every trial recorded before it is
+delay drawn uniformly from [0, 0.6] s (seeded) after it first records a simulated design (so every launch
+makes progress: a relaunch first waits out the heartbeat grace of the trials the kill left running), until
+``--kills`` kills have landed or the study ends; then it runs to the end.  After each kill it checks that every trial recorded before it is
 still there (nothing lost) and that no design was recorded twice (nothing simulated twice), and at the end
 that the export equals the uninterrupted run's, number by number.
 """
@@ -40,20 +41,6 @@ def recorded(url: str) -> list[tuple]:
             if t.state == TrialState.COMPLETE or "failure" in t.user_attrs]
 
 
-def progress(url: str) -> tuple:
-    """What the storage holds of the study: its trials' states and its stages' states and payloads."""
-    import optuna
-
-    from storage import StudyRepository
-
-    try:
-        trials = optuna.load_study(study_name=NAME, storage=url).get_trials(deepcopy=False)
-        stages = StudyRepository(url).stages(NAME)
-    except Exception:  # not created yet
-        return ()
-    return (tuple(t.state for t in trials), tuple((s.stage, s.iteration, s.state, repr(s.payload)) for s in stages))
-
-
 def stage_of(url: str) -> str:
     from storage import StudyRepository
 
@@ -79,13 +66,13 @@ def main() -> None:
         print(f"uninterrupted run: {time.perf_counter() - t0:.1f} s, {len(recorded(reference_url))} simulated designs")
         landed, launches, lost, twice = [], 0, 0, 0
         while len(landed) < args.kills:
-            before, state = recorded(url), progress(url)
+            before = recorded(url)
             proc = subprocess.Popen([NES, "study", "launch", str(config), "--storage", url],
                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             launches += 1
-            while proc.poll() is None and progress(url) == state:
+            while proc.poll() is None and len(recorded(url)) == len(before):
                 time.sleep(0.05)
-            delay = rng.uniform(0.0, 1.5)
+            delay = rng.uniform(0.0, 0.6)
             try:
                 proc.wait(timeout=delay)
             except subprocess.TimeoutExpired:
@@ -99,7 +86,7 @@ def main() -> None:
             after = recorded(url)
             lost += len(set(before) - set(after))
             twice += len(after) - len(set(after))
-            print(f"kill {len(landed):2d}, {delay:4.2f} s after its first record, in stage {stage:<9} "
+            print(f"kill {len(landed):2d}, {delay:4.2f} s after its first new design, in stage {stage:<9} "
                   f"{len(after):4d} designs recorded; lost so far {lost}, recorded twice {twice}", flush=True)
         subprocess.run([NES, "study", "launch", str(config), "--storage", url], check=True, capture_output=True)
         final = recorded(url)

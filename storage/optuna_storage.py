@@ -2,8 +2,8 @@
 
 A trial left RUNNING by a process that died (SIGKILL included) stops
 beating; after ``grace_period_s`` it is failed and a copy with the same
-parameters is queued (``RetryHeartbeatStaleTrialCallback``), so the design is
-evaluated by the next worker that asks.
+parameters is queued (``RetryHeartbeatStaleTrialCallback``, without a limit),
+so the design is evaluated by the next worker that asks.
 """
 
 from __future__ import annotations
@@ -22,7 +22,9 @@ from storage.urls import (StorageError, add_sqlite_pragmas, create_engine, descr
 HEARTBEAT_INTERVAL_S = 5
 GRACE_PERIOD_S = 20
 CREATE_ATTEMPTS = 5  # opening a new SQLite file concurrently (see optuna_storage)
-MAX_RETRY = 2  # a design whose evaluation kills its worker again and again is given up after this
+#: Retries of a trial whose process died: none is refused, since giving a design up (and so exploring another)
+#: would make the export depend on how often the study was killed (docs/reproducibility.md).
+MAX_RETRY = None
 
 
 def optuna_storage(url: str, heartbeat_interval_s: int = HEARTBEAT_INTERVAL_S,

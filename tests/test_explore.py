@@ -176,6 +176,36 @@ def test_kill_and_resume(tmp_path):
                for t in retried if by_number[t.system_attrs["failed_trial"]].params)
 
 
+def test_same_batch_killed_again_and_again(tmp_path):
+    """SIGKILLed three times while evaluating the same (retried) batch: its designs are retried every time, never
+    given up and replaced by others, so the explored designs are those of an uninterrupted run."""
+    url = f"sqlite:///{tmp_path}/again.db"
+    config = study_file(tmp_path, n_trials=24, batch_size=8)
+    log = tmp_path / "evaluated.jsonl"
+    for kill in range(3):
+        marker = tmp_path / f"held_{kill}"
+        script = tmp_path / f"held_{kill}.py"
+        script.write_text(worker_script(config, url, "fake_study", 0.0, log, hold_at=2 if kill == 0 else 1,
+                                        marker=marker))
+        proc = subprocess.Popen([sys.executable, str(script)], cwd=REPO)
+        try:
+            assert wait_for(marker.exists, 120), f"launch {kill} never reached the batch"
+        finally:
+            proc.send_signal(signal.SIGKILL)
+            proc.wait()
+    script = tmp_path / "worker.py"
+    script.write_text(worker_script(config, url, "fake_study", 0.0, log))
+    subprocess.run([sys.executable, str(script)], cwd=REPO, check=True, timeout=120)
+    trials = _trials(url, "fake_study")
+    explored = sorted(tuple(params_key(t.params)) for t in _check_explored(trials, 24))
+    assert max(sum(1 for u in trials if params_key(u.params) == params_key(t.params)) for t in trials) == 4  # 3 copies
+    reference = OptimisationStudy.launch(study_file(tmp_path, n_trials=24, batch_size=8, name="reference"),
+                                         f"sqlite:///{tmp_path}/reference.db")
+    reference.explore(FakeEvaluator())
+    assert explored == sorted(tuple(params_key(t.params)) for t in _trials(f"sqlite:///{tmp_path}/reference.db",
+                                                                           "reference"))
+
+
 def test_two_workers_on_postgresql(tmp_path, pg_url):  # noqa: F811
     config = study_file(tmp_path, n_trials=96, batch_size=8)
     log = tmp_path / "evaluated.jsonl"

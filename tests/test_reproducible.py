@@ -11,6 +11,7 @@ import os
 import signal
 import subprocess
 import sys
+from collections import Counter
 from pathlib import Path
 
 import optuna
@@ -171,19 +172,28 @@ def test_sigkill_three_times_then_resume(reference, tmp_path):
     check(reference, url, f"killed {sum(landed)} times, resumed")
 
 
-def test_worker_and_launcher_on_postgresql(reference, tmp_path, pg_url):  # noqa: F811
-    """`nes worker` explores from the start; the launcher joins once the worker's first batch is stored, helps
-    with what is left and runs the later stages."""
+def test_workers_and_launcher_on_postgresql(reference, tmp_path, pg_url):  # noqa: F811
+    """A `nes worker` explores from the start and is killed (SIGKILL) once its first batch is stored; a second
+    worker and the launcher then share what is left (the dead worker's trials are retried after the heartbeat
+    grace), and the launcher runs the later stages."""
     from pipeline.optimisation import OptimisationStudy
 
     config = tiny_study(tmp_path)
     OptimisationStudy.launch(config, pg_url)  # the study exists; nothing is explored yet
-    worker = nes("worker", NAME, "--storage", pg_url)
     url = parse_url(pg_url).render_as_string(hide_password=False)
-    assert wait_for(lambda: _counted(url) >= 8 or worker.poll() is not None, 900)
-    launcher = nes("study", "launch", config, "--storage", pg_url)
-    finish(worker), finish(launcher)
-    workers = {t.user_attrs["worker"] for t in optuna.load_study(study_name=NAME, storage=url).get_trials()
-               if t.user_attrs.get("stage") == "explore"}
-    print(f"\nexplored by {len(workers)} process(es)")
-    check(reference, pg_url, "nes worker + launcher, PostgreSQL")
+    first = nes("worker", NAME, "--storage", pg_url)
+    try:
+        assert wait_for(lambda: _counted(url) >= 8 or first.poll() is not None, 900)
+        killed = first.poll() is None
+    finally:
+        first.send_signal(signal.SIGKILL)
+        first.communicate()
+    second, launcher = nes("worker", NAME, "--storage", pg_url), nes("study", "launch", config, "--storage", pg_url)
+    finish(second), finish(launcher)
+    trials = optuna.load_study(study_name=NAME, storage=url).get_trials()
+    explored = Counter(t.user_attrs["worker"] for t in trials if t.user_attrs.get("stage") == "explore"
+                       and (t.state == TrialState.COMPLETE or "failure" in t.user_attrs))
+    print(f"\nfirst worker killed mid-exploration: {killed}; explore trials by process: {dict(explored)}; "
+          f"{sum('failed_trial' in t.system_attrs for t in trials)} trials retried")
+    assert killed and len(explored) >= 2  # the first worker alone until it had 8, the others the rest
+    check(reference, pg_url, "nes worker killed, a second worker + the launcher, PostgreSQL")
