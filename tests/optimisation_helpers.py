@@ -65,15 +65,23 @@ class FakeEvaluator:
             if d.nes[0].cn < 3e-4:
                 m = ManoeuvreScore(self.manoeuvre, ok=False, reason="active model: NES travel limit at 1.2 s")
             else:
-                aear = 1000.0 - 100 * (math.log10(kn1) - 4) ** 2 - 100 * (math.log10(kn2) - 6) ** 2 \
-                    + 10 * d.inertia_percent
-                m = ManoeuvreScore(self.manoeuvre, aear=aear * excitation)
+                m = ManoeuvreScore(self.manoeuvre, aear=fake_aear(kn1, kn2, d.inertia_percent) * excitation)
             scores.append(DesignScore(d, d.inertia_percent, 15.0, [m]))
         if self.log:
             with open(self.log, "a") as fh:
                 for d in designs:
                     fh.write(json.dumps({"pid": os.getpid(), "design": design_key(d)}) + "\n")
         return scores
+
+
+def fake_aear(kn1: float, kn2: float, inertia_percent: float) -> float:
+    """FakeEvaluator's analytic AEAR (rad/s²·Hz) at excitation 1."""
+    return 1000.0 - 100 * (math.log10(kn1) - 4) ** 2 - 100 * (math.log10(kn2) - 6) ** 2 + 10 * inertia_percent
+
+
+def expected_aear(params: dict) -> float:
+    """The AEAR FakeEvaluator gives a trial, recomputed from its stored parameters (the known answer)."""
+    return fake_aear(params["kn1"], params["kn2"], params["Jn1_percent"] + params["Jn2_percent"])
 
 
 def hold(marker: str) -> None:

@@ -16,7 +16,7 @@ from pipeline.analysis import (analyze, clutch_input_power, cumulative_energy, d
 from pipeline.cli.main import main
 from pipeline.config import ScoringSettings, load_study
 from pipeline.manoeuvres import EngineOrder, RunUp
-from pipeline.model import Design, active_system, locked_system
+from pipeline.model import Design, locked_system
 from pipeline.solvers import Simulator
 from conftest import STUDY_TOML
 

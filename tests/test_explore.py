@@ -10,7 +10,7 @@ import sys
 
 import optuna
 import pytest
-from optimisation_helpers import (FakeEvaluator, params_key, pg_url, study_file, wait_for,  # noqa: F401  (fixture)
+from optimisation_helpers import (FakeEvaluator, expected_aear, params_key, pg_url, study_file, wait_for,  # noqa: F401  (fixture)
                                   worker_script)
 from optuna.trial import TrialState
 
@@ -96,8 +96,7 @@ def test_explore_records_everything(tmp_path):
     assert failed and all(t.params["cn1"] < 3e-4 for t in failed)
     assert all("NES travel limit" in t.user_attrs["failure"] for t in failed)
     complete = [t for t in trials if t.state == TrialState.COMPLETE]
-    assert all(t.value == pytest.approx(t.user_attrs["aear"]["first_gear_25_throttle"])
-               for t in complete)
+    assert all(t.value == pytest.approx(expected_aear(t.params), rel=1e-12) for t in complete)
     assert result.best[0].value == max(t.value for t in complete)
     assert study.repository.stage("fake_study", "explore").state == "done"
     # launched again: the budget is met, nothing is evaluated

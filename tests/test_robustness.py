@@ -18,7 +18,7 @@ from pipeline.config import ConfigError, load_study
 from pipeline.model.nes import Design
 from pipeline.objectives import NominalAEAR, Robustness, RobustAEAR, make_objective, statistic, trial_record
 from pipeline.optimisation import OptimisationStudy
-from pipeline.scoring import DesignScore, Evaluator, ManoeuvreScore
+from pipeline.scoring import DesignScore, ManoeuvreScore
 from storage import StudyRepository
 
 from conftest import CONFIGS

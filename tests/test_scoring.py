@@ -91,7 +91,7 @@ def test_batch_rows_equal_single_signals(sweep):
 def test_eq18_on_a_pure_tone_is_its_formula_evaluated_directly():
     """A_i = sqrt(P_i·f_i), P_i the Welch PSD at f_i, evaluated here by hand (and, on a bin, in closed form)."""
     estimator = Eq18Welch(ORDER, window_s=0.25, overlap=0.5, segment_s=0.125)
-    window, step, segment = 500, 250, 250
+    step, segment = 250, 250
     w = get_window("hann", segment)
     for f0 in (96.0, 97.3):  # on an FFT bin (8 Hz spacing) and between bins
         motion = constant_speed(f0)

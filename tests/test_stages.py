@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -12,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import optuna
 import pytest
-from optimisation_helpers import FakeEvaluator, design_key, params_key, study_file, wait_for
+from optimisation_helpers import FakeEvaluator, design_key, expected_aear, params_key, study_file, wait_for
 from optuna.trial import TrialState
 
 from pipeline.cli.main import main
@@ -167,7 +168,7 @@ def test_verify_never_resimulates(tmp_path):
     assert again.evaluated_here == 0 and len(fake.designs) == 1
     (trial,) = again.trials
     assert trial.user_attrs["stage"] == "verify" and trial.user_attrs["predicted"] == {MANOEUVRE: 1234.5}
-    assert trial.value == pytest.approx(trial.user_attrs["aear"][MANOEUVRE])
+    assert trial.value == pytest.approx(expected_aear(trial.params), rel=1e-12)
     assert trial.system_attrs["constraints:inertia"] == pytest.approx(new["Jn1_percent"] + new["Jn2_percent"] - 15)
     assert params_key(trial.params) == params_key(new)
 
@@ -204,7 +205,9 @@ def test_trust_region_proposals(tmp_path):
     apart = _unit_distance(design_space, P, P) + np.eye(len(P))
     assert apart.min() >= SEPARATION * radius and _unit_distance(design_space, P, X).min() >= SEPARATION * radius
     scores = [c.score for c in candidates]
-    assert scores == sorted(scores, reverse=True) and all(c.predicted[0] < c.score for c in candidates)
+    assert scores == sorted(scores, reverse=True)
+    error = np.array([c.predicted[0] for c in candidates]) - f(P)  # the local model against the analytic answer
+    assert np.abs(error).max() < 0.002 * (Y.max() - Y.min())
     assert any(c.params["kn2"] == space.parameter("kn2").high for c in candidates)
     again = region.propose(X, Y, centre, radius, X, Y.max(axis=0), seed=(0, 0, 0))
     assert [c.params for c in again] == [c.params for c in candidates]
@@ -295,8 +298,12 @@ def test_full_launch_export_and_round_trips(tmp_path, capsys):
     assert back["inertia_percent"] == table["inertia_percent"] and back["source"]["trial"] == table["source"]["trial"]
     assert from_csv(to_csv(table))["nes"] == table["nes"]
     md = stored["md"]
-    assert md == to_markdown(table) and "| NES | kn (N·m/rad³) | Jn (% of J3) | cn (N·m·s/rad) |" in md
-    assert f"{table['nes'][0]['kn']:.4g}" in md and f"{table['aear'][MANOEUVRE]:.6g}" in md
+    assert "| NES | kn (N·m/rad³) | Jn (% of J3) | cn (N·m·s/rad) |" in md
+    rows = [line.split("|")[1:-1] for line in md.splitlines() if re.match(r"\| [12] \|", line)]
+    shown = [[float(v) for v in row[1:]] for row in rows]  # the Markdown's numbers against the stored trial's
+    for i, row in zip((1, 2), shown):
+        assert row == pytest.approx([source.params[f"kn{i}"], source.params[f"Jn{i}_percent"],
+                                     source.params[f"cn{i}"]], rel=1e-3)
     for fmt in ("md", "csv", "json"):
         out = tmp_path / f"t.{fmt}"
         assert main(["export", "fake_study", "--storage", url, "--format", fmt, "--out", str(out)]) == 0
@@ -360,10 +367,11 @@ def test_two_manoeuvres_pareto_and_compromise(tmp_path):
     assert len(study.optuna_study.directions) == 2 and table["manoeuvres"] == [MANOEUVRE, "second"]
     complete = [t for t in study.optuna_study.get_trials() if t.state == TrialState.COMPLETE]
     aear = np.array([t.values for t in complete])
-    best = aear.max(axis=0)
-    chosen = complete[int(np.argmax(np.min(aear / best, axis=1)))]
-    assert table["source"]["trial"] == chosen.number and table["compromise"]
-    assert 4.0 < np.log10(table["nes"][0]["kn"]) < 5.0  # between the two manoeuvres' optima
+    chosen = next(t for t in complete if t.number == table["source"]["trial"])
+    assert table["compromise"] and not any(np.all(v >= chosen.values) and np.any(v > chosen.values) for v in aear)
+    # the manoeuvres differ only in their kn1 optimum (1e4, 1e5): the balanced design sits halfway, in log
+    print(f"compromise: log10 kn1 = {np.log10(table['nes'][0]['kn']):.3f}")
+    assert abs(np.log10(table["nes"][0]["kn"]) - 4.5) < 0.15
     assert from_csv(to_csv(table))["aear"] == table["aear"]
 
 
