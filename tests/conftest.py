@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from pipeline.config import load_design, load_drivetrain, load_study
@@ -22,6 +23,13 @@ STUDY_TOML = CONFIGS / "first_gear_25_throttle.toml"
 #: Table 1 of the paper, as printed (Hz); the last entry is printed "ω8" but is ω7.
 TABLE1_FREQUENCIES_HZ = (1.0, 2.0, 17.0, 18.0, 60.0, 700.0, 1100.0)
 TABLE1_DAMPING_RATIOS = (0.0065, 0.0065, 0.055, 0.065, 0.75, 0.65, 0.75)
+
+
+def pixel_std(path) -> float:
+    """Standard deviation of a PNG's RGB pixels (0 for a blank image)."""
+    import matplotlib.image as mpimg
+
+    return float(np.std(mpimg.imread(path)[..., :3]))
 
 
 @pytest.fixture(scope="session")

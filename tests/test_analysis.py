@@ -18,7 +18,7 @@ from pipeline.config import ScoringSettings, load_study
 from pipeline.manoeuvres import EngineOrder, RunUp
 from pipeline.model import Design, active_system, locked_system
 from pipeline.solvers import Simulator
-from conftest import STUDY_TOML
+from conftest import STUDY_TOML, pixel_std
 
 
 @pytest.fixture(scope="module")
@@ -146,12 +146,6 @@ def test_energy_balance_of_a_damped_run(drivetrain, design, run_up):
     assert 0 < summary["nes_total_cumulative_dissipation_percent"] < 100
 
 
-def _pixel_std(path) -> float:
-    import matplotlib.image as mpimg
-
-    return float(np.std(mpimg.imread(path)[..., :3]))
-
-
 def test_nes_analyze_writes_a_report_with_figures(tmp_path, capsys):
     out = tmp_path / "report"
     assert main(["analyze", str(STUDY_TOML), "--out", str(out), "--zoom", "3,5"]) == 0
@@ -167,7 +161,7 @@ def test_nes_analyze_writes_a_report_with_figures(tmp_path, capsys):
     pngs = sorted(out.glob("*.png"))
     assert len(pngs) == 6
     for png in pngs:
-        assert _pixel_std(png) > 0.05, png.name
+        assert pixel_std(png) > 0.05, png.name
     page = (out / "report.html").read_text()
     assert page.count("data:image/png;base64,") == 6
     assert "wrote" in capsys.readouterr().out
