@@ -79,21 +79,13 @@ def parse_url(url: str) -> URL:
         if not parsed.database:
             raise StorageError(f"storage URL {redact(parsed)!r} names no database (postgresql://user@host/DB)")
     if parsed.drivername == "postgresql":
-        parsed = parsed.set(drivername=f"postgresql+{_default_postgresql_driver()}")
+        # psycopg (3), as SQLAlchemy 2.1 and so Optuna's tools read a plain URL; psycopg2 only when named
+        parsed = parsed.set(drivername="postgresql+psycopg")
     try:
         parsed.get_dialect().import_dbapi()
     except (NoSuchModuleError, ImportError) as exc:
         raise StorageError(f"storage URL {redact(parsed)!r}: database driver not available: {one_line(exc)}") from None
     return parsed
-
-
-def _default_postgresql_driver() -> str:
-    """A plain postgresql:// URL: psycopg (3) if installed, else psycopg2 (SQLAlchemy 2.1 defaults to psycopg)."""
-    try:
-        import psycopg  # noqa: F401
-        return "psycopg"
-    except ImportError:
-        return "psycopg2"
 
 
 def is_sqlite(url: str | URL) -> bool:

@@ -24,7 +24,7 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 def _trials(url, name):
-    # parse_url: a plain postgresql:// URL names psycopg2 (SQLAlchemy 2.1 would look for psycopg 3)
+    # parse_url: a plain postgresql:// URL names psycopg (3) explicitly, whatever SQLAlchemy's default
     url = parse_url(url).render_as_string(hide_password=False)
     return optuna.load_study(study_name=name, storage=url).get_trials(deepcopy=False)
 

@@ -46,7 +46,7 @@ def test_bad_urls_are_one_line_errors(url, words):
 
 def test_unreachable_server_fails_fast_without_password(monkeypatch):
     """One StorageError line without the password; libpq is given a short connect timeout (no hang)."""
-    url = "postgresql://postgres:topsecret@127.0.0.1:1/x"
+    url = "postgresql+psycopg2://postgres:topsecret@127.0.0.1:1/x"
     assert parse_url(url).drivername == "postgresql+psycopg2"
     calls = []
 
