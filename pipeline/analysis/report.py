@@ -8,7 +8,6 @@ report.html is self-contained: every figure is embedded as a base64 PNG.
 
 from __future__ import annotations
 
-import base64
 import html
 import json
 from pathlib import Path
@@ -19,6 +18,7 @@ from matplotlib.figure import Figure
 from scipy.signal import spectrogram
 
 from pipeline.analysis.energy import EnergyAnalysis
+from pipeline.html_report import figure, head, table
 
 LOCKED = dict(ls="-", color="black", lw=0.8, label="locked")
 ACTIVE = dict(ls="--", color="0.5", lw=0.8, label="active")
@@ -258,19 +258,6 @@ def _overlay_orders(analysis: EnergyAnalysis, top_hz: float) -> list[float]:
     return sorted(orders)
 
 
-def _table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
-    head = "".join(f"<th>{html.escape(title)}</th>" for _, title, _ in columns)
-    body = []
-    for row in rows:
-        cells = []
-        for key, _, fmt in columns:
-            value = row.get(key)
-            text = "–" if value is None else (format(value, fmt) if fmt and not isinstance(value, str) else str(value))
-            cells.append(f"<td>{html.escape(text)}</td>")
-        body.append("<tr>" + "".join(cells) + "</tr>")
-    return f"<table><tr>{head}</tr>{''.join(body)}</table>"
-
-
 def write_html(analysis: EnergyAnalysis, summary: dict, figures: dict[str, Path], path: Path) -> Path:
     """report.html: the summary tables and every figure embedded as a base64 PNG."""
     mode_cols = [("mode", "mode", "d"), ("frequency_hz", "f (Hz)", ".1f"), ("zeta", "ζ", ".4g"),
@@ -287,11 +274,7 @@ def write_html(analysis: EnergyAnalysis, summary: dict, figures: dict[str, Path]
                 ("max_relative_angle_rad", "max |θn − θ2| (rad)", ".3g")]
     w = summary["window_s"]
     parts = [
-        "<!DOCTYPE html><html><head><meta charset='utf-8'>",
-        f"<title>Energy analysis: {html.escape(analysis.manoeuvre)}</title>",
-        "<style>body{font-family:sans-serif;max-width:1150px;margin:auto;padding:1em}"
-        "table{border-collapse:collapse;margin:0.5em 0}td,th{border:1px solid #bbb;padding:2px 6px;"
-        "font-size:0.9em;text-align:right}img{max-width:100%;border:1px solid #ddd}</style></head><body>",
+        head(f"Energy analysis: {analysis.manoeuvre}"),
         f"<h1>Energy analysis — {html.escape(analysis.study)}, {html.escape(analysis.manoeuvre)}, design "
         f"{html.escape(analysis.design)}</h1>",
         f"<p>Window where the NESs are effective: <b>{w[0]:.3f}–{w[1]:.3f} s</b> "
@@ -301,11 +284,11 @@ def write_html(analysis: EnergyAnalysis, summary: dict, figures: dict[str, Path]
         f"{' and the quasi-static windup' if analysis.windup_removed else ''}. "
         "Window means over that window.</p>",
         "<h2>Modes: energy (Eq. 22) and normalised effective damping (Eq. 23)</h2>",
-        _table(summary["modes"], mode_cols),
+        table(summary["modes"], mode_cols),
         "<p>λ_eff = −(d/dt⟨q̇²⟩)/(2⟨q̇²⟩) (the printed Eq. 23 without the minus sign and the ½ gives −2ζω for a "
         "free decay), λ = ζω of the locked system: &gt; 1 the mode exports energy, &lt; 1 it imports it.</p>",
         "<h2>NES dissipation (Eq. 24)</h2>",
-        _table(summary["nes"], nes_cols),
+        table(summary["nes"], nes_cols),
         f"<p>Energy entering the vibration through k1 and c1 over the window, ∫ f1·ẋ2 dt = "
         f"{summary['entering_energy_j']:.4g} J; dissipated by the drivetrain's structural damping "
         f"{_pct(summary['structural_dissipation_percent'])}, by the NES dampers together "
@@ -315,9 +298,7 @@ def write_html(analysis: EnergyAnalysis, summary: dict, figures: dict[str, Path]
     ]
     for name, caption in FIGURES.items():
         if name in figures:
-            data = base64.b64encode(figures[name].read_bytes()).decode("ascii")
-            parts.append(f"<h2>{html.escape(caption)}</h2><img alt='{html.escape(name)}' "
-                         f"src='data:image/png;base64,{data}'>")
+            parts.append(figure(figures[name], name, caption))
     parts.append("</body></html>")
     path.write_text("\n".join(parts), encoding="utf-8")
     return path

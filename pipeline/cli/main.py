@@ -11,6 +11,7 @@ from pipeline.cli import query, study
 from pipeline.cli import analyze
 from pipeline.cli import export
 from pipeline.cli import sweep
+from pipeline.cli import report
 from pipeline.cli.common import UsageError
 from pipeline.config import ConfigError
 from pipeline.solvers import SimulationError
@@ -21,6 +22,7 @@ COMMANDS += (study, query)
 COMMANDS += (analyze,)
 COMMANDS += (export,)
 COMMANDS += (sweep,)
+COMMANDS += (report,)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -9,6 +9,7 @@ trials, the surrogate's quality and the best verified AEAR.
 from __future__ import annotations
 
 import math
+import shlex
 import sys
 
 from nes_text import one_line
@@ -130,6 +131,8 @@ def run_launch(args) -> int:
     print(f"study {study.name} ({redact(study.url)}): all stages done ({time.monotonic() - start:.1f} s in this "
           f"launch); `nes export {study.name}` writes this table as md, csv or json\n")
     print(to_markdown(table), end="")
+    print(f"\nreport (convergence, surrogate, importances, designs, timings): nes report {study.name} "
+          f"--storage {shlex.quote(redact(study.url))} --out {study.name}-report")
     return 0
 
 

@@ -1,0 +1,29 @@
+"""``nes report NAME [--storage URL] --out DIR``: a stored study as a self-contained HTML report."""
+
+from __future__ import annotations
+
+from pipeline.cli.common import add_storage_argument, check_output_folder
+
+
+def register(sub) -> None:
+    p = sub.add_parser("report", help="a stored study as an HTML report: convergence, surrogate, importances, "
+                                      "designs, Pareto front, robust figures, configuration, timings",
+                       description="Writes DIR/report.html (every figure embedded), the figures as PNG and "
+                                   "summary.json for a study in the storage (finished or not).")
+    p.add_argument("name", metavar="NAME")
+    add_storage_argument(p)
+    p.add_argument("--out", metavar="DIR", required=True, help="folder to write (created if missing)")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    check_output_folder("--out", args.out)
+    from pipeline.optimisation.report import read_report
+    from pipeline.optimisation.report_figures import write_report  # matplotlib only here
+
+    paths = write_report(read_report(args.name, args.storage), args.out)
+    print(f"wrote {paths['report.html']} ({len(paths) - 2} figures, summary.json)")
+    return 0
+
+
+__all__ = ["register", "run"]

@@ -1,0 +1,177 @@
+"""What ``nes report`` shows of a stored study, read once: trials, stages, surrogate check, importances, export.
+
+``read_report(name, url)`` returns a ``StudyReport``; ``summary()`` is its summary.json.  The figures and
+report.html are in ``pipeline.optimisation.report_figures`` (matplotlib imported there only).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+import optuna
+import pandas as pd
+from optuna.trial import TrialState
+from sklearn.metrics import r2_score
+
+from nes_text import one_line
+from pipeline.optimisation import export as export_format
+from pipeline.optimisation.genetic import compromise
+from pipeline.optimisation.lookup import manoeuvre_names, open_existing, study_environments
+from pipeline.optimisation.query import trials_frame
+from storage import redact, resolve_url
+
+STAGE_ORDER = ("explore", "verify", "refine", "confirm")
+IMPORTANCE_SEED = 0
+
+
+@dataclass
+class StudyReport:
+    """A stored study as the report reads it; ``frame`` has one row per trial (``query.trials_frame``) plus
+    ``score`` (the objective, or the several manoeuvres' compromise) and ``start``/``complete`` times."""
+
+    name: str
+    storage: str  # redacted URL
+    manoeuvres: list[str]
+    frame: pd.DataFrame
+    export: dict | None
+    config_path: str
+    config_text: str
+    config_hash: str
+    status: str
+    environments: dict
+    confirmed: list[dict] = field(default_factory=list)
+    importances: dict = field(default_factory=dict)  # manoeuvre -> {param: importance}
+    importance_note: str = ""
+    pareto: list[int] = field(default_factory=list)  # trial numbers on the Pareto front (several manoeuvres)
+
+    @property
+    def complete(self) -> pd.DataFrame:
+        return self.frame[self.frame["state"] == "COMPLETE"]
+
+    def value_columns(self) -> list[str]:
+        return [c for c in self.frame.columns if c == "value" or c.startswith("value_")]
+
+    def best(self, stage: str | None = None) -> dict | None:
+        """The best completed trial by ``score`` (of one stage, else of all): number and score."""
+        done = self.complete if stage is None else self.complete[self.complete["stage"] == stage]
+        if done.empty:
+            return None
+        row = done.loc[done["score"].idxmax()]
+        return {"trial": int(row["number"]), "score": float(row["score"])}
+
+    def surrogate_check(self) -> dict:
+        """Predicted against simulated on the verified candidates (user attribute ``predicted``): n, R², bias
+        (mean predicted − simulated), RMSE, pooled over the manoeuvres."""
+        rows = self.complete[(self.complete["stage"] == "verify") & self.complete["predicted"].notna()]
+        if rows.empty:
+            return {"n": 0, "r2": None, "bias": None, "rmse": None}
+        pred = np.array([[p[m] for m in self.manoeuvres] for p in rows["predicted"]], dtype=float).ravel()
+        sim = rows[self.value_columns()].to_numpy(dtype=float).ravel()
+        err = pred - sim
+        return {"n": len(rows), "r2": float(r2_score(sim, pred)) if len(sim) > 1 else None,
+                "bias": float(err.mean()), "rmse": float(np.sqrt(np.mean(err ** 2)))}
+
+    def stage_counts(self) -> dict[str, dict[str, int]]:
+        """Trials per stage and state (confirm: the re-scored candidates)."""
+        out = {stage: {state: int(n) for state, n in group["state"].value_counts().items()}
+               for stage, group in self.frame.groupby("stage")}
+        if self.confirmed:
+            out["confirm"] = {"RESCORED": len(self.confirmed)}
+        return dict(sorted(out.items(), key=lambda kv: _stage_rank(kv[0])))
+
+    def timings(self) -> dict:
+        """Per stage: first start, last completion, wall span and summed trial durations (s); and the whole study."""
+        def span(rows):
+            start, end = rows["start"].dropna(), rows["complete"].dropna()
+            if start.empty or end.empty:
+                return {"trials": len(rows), "first_start": None, "last_complete": None, "wall_s": None,
+                        "trial_s": None}
+            return {"trials": len(rows), "first_start": start.min().isoformat(),
+                    "last_complete": end.max().isoformat(),
+                    "wall_s": (end.max() - start.min()).total_seconds(),
+                    "trial_s": float(np.nansum(rows["duration_s"].to_numpy(dtype=float)))}
+        stages = {stage: span(rows) for stage, rows in self.frame.groupby("stage")}
+        return {"study": span(self.frame), "stages": dict(sorted(stages.items(), key=lambda kv: _stage_rank(kv[0])))}
+
+    def summary(self) -> dict:
+        """summary.json: the numbers the report shows."""
+        best = self.best()
+        return {"study": self.name, "storage": self.storage, "status": self.status, "manoeuvres": self.manoeuvres,
+                "trials": len(self.frame), "stage_counts": self.stage_counts(),
+                "best": best, "best_explore": self.best("explore"),
+                "surrogate_check": self.surrogate_check(), "importances": self.importances,
+                "importance_note": self.importance_note or None, "pareto_trials": self.pareto,
+                "export": self.export, "confirmed": self.confirmed,
+                "config": {"path": self.config_path, "hash": self.config_hash},
+                "environment": self.environments, "timings": self.timings()}
+
+
+def _stage_rank(stage: str) -> int:
+    return STAGE_ORDER.index(stage) if stage in STAGE_ORDER else len(STAGE_ORDER)
+
+
+def read_report(name: str, url: str | None = None) -> StudyReport:
+    """A stored study's report data (UnknownStudyError / StorageError: one line)."""
+    url = resolve_url(url)
+    repository, info, study = open_existing(name, url)
+    manoeuvres = manoeuvre_names(info) or [f"objective{i}" for i in range(len(study.directions))]
+    trials = study.get_trials(deepcopy=False)
+    frame = trials_frame(study, manoeuvres)
+    by_number = {t.number: t for t in trials}
+    frame["predicted"] = [by_number[n].user_attrs.get("predicted") for n in frame["number"]]
+    frame["start"] = pd.to_datetime([by_number[n].datetime_start for n in frame["number"]])
+    frame["complete"] = pd.to_datetime([by_number[n].datetime_complete for n in frame["number"]])
+    values = frame[[c for c in frame.columns if c == "value" or c.startswith("value_")]].to_numpy(dtype=float)
+    frame["score"] = _scores(values)
+    stored = repository.export(name, "json")
+    confirm = repository.stage(name, "confirm")
+    report = StudyReport(name, redact(url), manoeuvres, frame,
+                         export_format.from_json(stored.content) if stored is not None else None,
+                         info.config_path, info.config_text, info.config_hash, info.status,
+                         study_environments(study),
+                         confirmed=list(confirm.payload.get("candidates", [])) if confirm is not None else [])
+    report.importances, report.importance_note = importances(study, manoeuvres)
+    if len(study.directions) > 1:
+        report.pareto = sorted(t.number for t in study.best_trials)
+    return report
+
+
+def _scores(values: np.ndarray) -> np.ndarray:
+    """One score per trial: the objective's value, or with several manoeuvres the export's compromise
+    (min over manoeuvres of value / best value); NaN where a trial has no finite value."""
+    out = np.full(len(values), np.nan)
+    ok = np.all(np.isfinite(values), axis=1) if values.size else np.zeros(len(values), bool)
+    if ok.any():
+        Y = values[ok]
+        out[ok] = Y[:, 0] if Y.shape[1] == 1 else compromise(Y, Y.max(axis=0))
+    return out
+
+
+def importances(study: optuna.Study, manoeuvres: list[str]) -> tuple[dict, str]:
+    """fANOVA parameter importances per manoeuvre (Optuna's evaluator, seeded), or a note why there are none."""
+    complete = [t for t in study.get_trials(deepcopy=False) if t.state == TrialState.COMPLETE]
+    if len(complete) < 2:
+        return {}, f"parameter importances need completed trials ({len(complete)} so far)"
+    out = {}
+    try:
+        for i, m in enumerate(manoeuvres):
+            evaluator = optuna.importance.FanovaImportanceEvaluator(seed=IMPORTANCE_SEED)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                found = optuna.importance.get_param_importances(
+                    study, evaluator=evaluator, target=lambda t, i=i: t.values[i] if t.values else math.nan)
+            out[m] = {k: float(v) for k, v in found.items()}
+    except Exception as exc:  # fANOVA refuses studies it cannot fit (one distinct value, changed spaces, ...)
+        return {}, f"parameter importances not available: {type(exc).__name__}: {one_line(exc)}"
+    ranked = {p for imp in out.values() for p in imp}
+    left = [p for p in dict.fromkeys(k for t in complete for k in t.params) if p not in ranked]
+    note = (f"not ranked: {', '.join(left)} (its range differs between trials — the last NES's inertia is "
+            f"capped by the inertia limit — and Optuna's importance evaluators take only fixed ranges)"
+            if left else "")
+    return out, note
+
+
+__all__ = ["StudyReport", "importances", "read_report"]

@@ -1,0 +1,244 @@
+"""Figures, summary.json and report.html of ``nes report`` (Figure API: no pyplot, no backend chosen)."""
+
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+
+import numpy as np
+from matplotlib.colors import LogNorm
+from matplotlib.figure import Figure
+
+from pipeline.html_report import figure, head, table
+from pipeline.optimisation.export import environment_text, to_markdown
+from pipeline.optimisation.report import STAGE_ORDER, StudyReport
+
+STAGE_COLOURS = {"explore": "#9ecae1", "verify": "#e6550d", "refine": "#31a354", "confirm": "#756bb1"}
+FIGURES = {
+    "convergence.png": "Convergence: every simulated design's score by trial number, coloured by stage",
+    "surrogate.png": "Surrogate check: predicted against simulated on the verified GA candidates",
+    "importances.png": "Parameter importances (fANOVA, Optuna)",
+    "designs.png": "Explored designs in the (kn1, kn2) and (Jn1, Jn2) planes, coloured by score",
+    "pareto.png": "Several manoeuvres: the objectives of every design and the Pareto front",
+    "robust.png": "The exported design's robust figures: nominal, members' mean ± std and P10, out of sample",
+}
+
+
+def _save(fig: Figure, path: Path, dpi: int) -> Path:
+    fig.savefig(path, dpi=dpi)
+    return path
+
+
+def plot_convergence(report: StudyReport, path: Path, dpi: int = 100) -> Path:
+    """Score against trial number by stage, the best so far, and the best of the exploration alone."""
+    fig = Figure(figsize=(9, 4.5), layout="constrained")
+    ax = fig.subplots()
+    done = report.complete.sort_values("number")
+    for stage in STAGE_ORDER:
+        rows = done[done["stage"] == stage]
+        if not rows.empty:
+            ax.scatter(rows["number"], rows["score"], s=10, color=STAGE_COLOURS[stage], label=stage, zorder=2)
+    ax.step(done["number"], np.fmax.accumulate(done["score"].to_numpy(dtype=float)), where="post", color="black",
+            lw=1.3, label="best so far")
+    explore = done[done["stage"] == "explore"]
+    if not explore.empty:
+        ax.axhline(explore["score"].max(), color="#3182bd", ls="--", lw=1.0, label="best of the exploration")
+    if report.confirmed and len(report.manoeuvres) == 1:
+        m = report.manoeuvres[0]
+        x0 = done["number"].max() + 1 if not done.empty else 0
+        pts = [(x0 + k, c["value"][m]) for k, c in enumerate(report.confirmed) if c.get("value", {}).get(m) is not None]
+        if pts:
+            ax.scatter(*zip(*pts), marker="D", s=22, color=STAGE_COLOURS["confirm"],
+                       label="confirm (re-scored on more members)", zorder=3)
+    ax.set_xlabel("trial number (simulated designs)")
+    ax.set_ylabel(_score_label(report))
+    ax.legend(fontsize=8, loc="lower right")
+    ax.set_title(f"{report.name}: convergence", fontsize=10)
+    return _save(fig, path, dpi)
+
+
+def _score_label(report: StudyReport) -> str:
+    if len(report.manoeuvres) > 1:
+        return "compromise: min over manoeuvres of value / best"
+    label = (report.export or {}).get("objective", {}).get("label", "objective")
+    units = (report.export or {}).get("aear_units", "")
+    return f"{label} ({units})" if units else label
+
+
+def plot_surrogate(report: StudyReport, path: Path, dpi: int = 100) -> Path:
+    """Predicted against simulated value of every verified candidate, with the y = x line, R² and bias."""
+    check = report.surrogate_check()
+    fig = Figure(figsize=(5.5, 5), layout="constrained")
+    ax = fig.subplots()
+    rows = report.complete[(report.complete["stage"] == "verify") & report.complete["predicted"].notna()]
+    for i, m in enumerate(report.manoeuvres):
+        column = report.value_columns()[i]
+        pred = [p[m] for p in rows["predicted"]]
+        ax.scatter(rows[column], pred, s=18, color=f"C{i}", label=m)
+    if not rows.empty:
+        lo, hi = ax.get_xlim()
+        ax.plot([lo, hi], [lo, hi], color="0.4", lw=0.9, ls="--", label="predicted = simulated")
+        r2 = "–" if check["r2"] is None else f"{check['r2']:.3f}"
+        ax.set_title(f"{check['n']} verified candidates: R² {r2}, bias {check['bias']:+.4g}", fontsize=9)
+        ax.legend(fontsize=8)
+    else:
+        ax.text(0.5, 0.5, "no verified candidates", ha="center", transform=ax.transAxes)
+    ax.set_xlabel("simulated")
+    ax.set_ylabel("surrogate prediction")
+    return _save(fig, path, dpi)
+
+
+def plot_importances(report: StudyReport, path: Path, dpi: int = 100) -> Path:
+    """Horizontal bars of the fANOVA importances per manoeuvre (or the note why there are none)."""
+    fig = Figure(figsize=(7, 3.8), layout="constrained")
+    ax = fig.subplots()
+    if report.importances:
+        names = sorted({p for imp in report.importances.values() for p in imp})
+        width = 0.8 / len(report.importances)
+        for i, (m, imp) in enumerate(report.importances.items()):
+            ax.barh(np.arange(len(names)) + i * width, [imp.get(p, 0.0) for p in names], height=width,
+                    color=f"C{i}", label=m)
+        ax.set_yticks(np.arange(len(names)) + 0.4 - width / 2, names)
+        ax.set_xlabel("importance (share of the variance, fANOVA)")
+        ax.legend(fontsize=8)
+    else:
+        ax.text(0.5, 0.5, report.importance_note, ha="center", va="center", wrap=True, transform=ax.transAxes)
+        ax.set_axis_off()
+    return _save(fig, path, dpi)
+
+
+def plot_designs(report: StudyReport, path: Path, dpi: int = 100) -> Path:
+    """The simulated designs in (kn1, kn2) (log) and (Jn1, Jn2) coloured by score, the exported optimum marked,
+    the inertia limit Jn1 + Jn2 = limit drawn."""
+    fig = Figure(figsize=(11, 4.8), layout="constrained")
+    axes = fig.subplots(1, 2)
+    done = report.complete.sort_values("score")
+    export = report.export
+    planes = (("kn1", "kn2", "kn (N·m/rad³)", "kn"), ("Jn1_percent", "Jn2_percent", "Jn (% of J3)", "Jn_percent"))
+    for ax, (x, y, unit, key) in zip(axes, planes):
+        points = ax.scatter(done[x], done[y], c=done["score"], s=12, cmap="viridis")
+        if export:
+            ax.scatter([export["nes"][0][key]], [export["nes"][1][key]], marker="*", s=260, color="#cb181d",
+                       edgecolors="black", zorder=3, label="exported optimum")
+        ax.set_xlabel(f"{x} — {unit}")
+        ax.set_ylabel(f"{y} — {unit}")
+    axes[0].set_xscale("log")
+    axes[0].set_yscale("log")
+    limit = (export or {}).get("inertia_limit_percent", 15.0)
+    axes[1].plot([0, limit], [limit, 0], color="black", ls="--", lw=1.0, label=f"Jn1 + Jn2 = {limit:g} %")
+    axes[1].set_xlim(0, limit * 1.02)
+    axes[1].set_ylim(0, limit * 1.02)
+    axes[1].legend(fontsize=8, loc="upper right")
+    fig.colorbar(points, ax=axes, label=_score_label(report))
+    return _save(fig, path, dpi)
+
+
+def plot_pareto(report: StudyReport, path: Path, dpi: int = 100) -> Path:
+    """The first two manoeuvres' values of every design, the Pareto front (Optuna's best_trials) joined."""
+    fig = Figure(figsize=(6, 5), layout="constrained")
+    ax = fig.subplots()
+    a, b = report.value_columns()[:2]
+    done = report.complete
+    ax.scatter(done[a], done[b], s=10, color="0.6", label="simulated designs")
+    front = done[done["number"].isin(report.pareto)].sort_values(a)
+    ax.plot(front[a], front[b], "o-", color="#cb181d", ms=5, label="Pareto front")
+    if report.export:
+        m = report.manoeuvres
+        ax.scatter([report.export["value"][m[0]]], [report.export["value"][m[1]]], marker="*", s=260,
+                   color="#cb181d", edgecolors="black", zorder=3, label="exported (compromise)")
+    ax.set_xlabel(report.manoeuvres[0])
+    ax.set_ylabel(report.manoeuvres[1])
+    ax.legend(fontsize=8)
+    return _save(fig, path, dpi)
+
+
+def plot_robust(report: StudyReport, path: Path, dpi: int = 100) -> Path:
+    """The export's robust figures per manoeuvre (the members' own values are not stored: ``nes evaluate``
+    with the design draws their histogram)."""
+    r, export = report.export["robust"], report.export
+    fig = Figure(figsize=(7, 1.2 + 1.1 * len(export["manoeuvres"])), layout="constrained")
+    ax = fig.subplots()
+    for k, m in enumerate(export["manoeuvres"]):
+        y = -k
+        ax.errorbar([r["mean"][m]], [y + 0.15], xerr=[r["std"][m]], fmt="o", color="#08519c", capsize=4,
+                    label="members' mean ± std" if k == 0 else None)
+        ax.plot([r["p10"][m]], [y], "v", color="#e6550d", label="P10" if k == 0 else None)
+        ax.plot([export["aear"][m]], [y], "ks", label="nominal AEAR" if k == 0 else None)
+        oos = r["out_of_sample"]["value"].get(m)
+        if oos is not None:
+            ax.errorbar([oos], [y - 0.15], xerr=[r["out_of_sample"]["stderr"].get(m) or 0.0], fmt="D",
+                        color="#756bb1", capsize=4, label="out of sample ± stderr" if k == 0 else None)
+    ax.set_yticks([-k for k in range(len(export["manoeuvres"]))], export["manoeuvres"])
+    ax.set_xlabel(f"AEAR ({export.get('aear_units', '')})")
+    ax.legend(fontsize=8, loc="best")
+    ax.set_title(f"{r['statistic']} on {r['draws']} members", fontsize=9)
+    return _save(fig, path, dpi)
+
+
+def write_report(report: StudyReport, out_dir: str | Path, dpi: int = 100) -> dict[str, Path]:
+    """DIR/report.html (figures embedded), the PNGs and summary.json; returns their paths."""
+    out = Path(out_dir)
+    out.mkdir(exist_ok=True)
+    figures = {"convergence.png": plot_convergence(report, out / "convergence.png", dpi),
+               "surrogate.png": plot_surrogate(report, out / "surrogate.png", dpi),
+               "importances.png": plot_importances(report, out / "importances.png", dpi),
+               "designs.png": plot_designs(report, out / "designs.png", dpi)}
+    if report.pareto and len(report.manoeuvres) > 1:
+        figures["pareto.png"] = plot_pareto(report, out / "pareto.png", dpi)
+    if report.export and report.export.get("robust"):
+        figures["robust.png"] = plot_robust(report, out / "robust.png", dpi)
+    summary = report.summary()
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str), encoding="utf-8")
+    paths = {**figures, "summary.json": out / "summary.json"}
+    paths["report.html"] = _write_html(report, summary, figures, out / "report.html")
+    return paths
+
+
+def _write_html(report: StudyReport, summary: dict, figures: dict[str, Path], path: Path) -> Path:
+    esc = html.escape
+    best, explore, check = summary["best"], summary["best_explore"], summary["surrogate_check"]
+    counts = [{"stage": stage, **states} for stage, states in summary["stage_counts"].items()]
+    states = sorted({s for c in summary["stage_counts"].values() for s in c})
+    timing = [{"stage": stage, **t} for stage, t in summary["timings"]["stages"].items()]
+    env = summary["environment"]
+    parts = [head(f"Study report: {report.name}"),
+             f"<h1>Study report — {esc(report.name)}</h1>",
+             f"<p>Storage {esc(report.storage)}; stage <b>{esc(report.status)}</b>; {summary['trials']} trials on "
+             f"{esc(', '.join(report.manoeuvres))}. Best score {_num(best and best['score'])} (trial "
+             f"{best['trial'] if best else '–'}); best of the exploration alone {_num(explore and explore['score'])}"
+             f". Surrogate on {check['n']} verified candidates: R² {_num(check['r2'], '.3f')}, bias (predicted − "
+             f"simulated) {_num(check['bias'])}, RMSE {_num(check['rmse'])}.</p>",
+             "<h2>Trials per stage</h2>", table(counts, [("stage", "stage", "")] + [(s, s, "d") for s in states])]
+    if report.export:
+        parts += ["<h2>Exported optimum (Table 2 form)</h2>", f"<pre>{esc(to_markdown(report.export))}</pre>"]
+    else:
+        parts.append("<p>No export yet: the study's stages are not done (`nes study launch` finishes them).</p>")
+    for name, caption in FIGURES.items():
+        if name in figures:
+            parts.append(figure(figures[name], name, caption))
+    if report.importance_note:
+        parts.append(f"<p>{esc(report.importance_note)}</p>")
+    if report.export and report.export.get("robust"):
+        parts.append("<p>The members' individual AEAR are not stored with the study; `nes evaluate` on the "
+                     "exported design with its --plot draws their histogram (docs/robustness.md).</p>")
+    parts += ["<h2>Timings</h2>",
+              table(timing, [("stage", "stage", ""), ("trials", "trials", "d"), ("first_start", "first start", ""),
+                             ("last_complete", "last complete", ""), ("wall_s", "wall (s)", ".1f"),
+                             ("trial_s", "summed trial durations (s)", ".1f")]),
+              "<h2>Environment</h2>",
+              f"<p>{esc(environment_text(env['hash'], env['fingerprint']) if env.get('fingerprint') else 'not recorded')}"
+              f"; environments that wrote trials: {esc(', '.join(env.get('processes', [])) or '–')}</p>",
+              "<h2>Configuration</h2>",
+              f"<p>{esc(report.config_path)} (fingerprint {esc(report.config_hash)})</p>",
+              f"<pre>{esc(report.config_text)}</pre>", "</body></html>"]
+    path.write_text("\n".join(parts), encoding="utf-8")
+    return path
+
+
+def _num(value, spec: str = ".5g") -> str:
+    return "–" if value is None else format(value, spec)
+
+
+__all__ = ["FIGURES", "plot_convergence", "plot_designs", "plot_importances", "plot_pareto", "plot_robust",
+           "plot_surrogate", "write_report"]

@@ -1,0 +1,94 @@
+"""`nes report`: a finished fake study's report against the storage read through Optuna directly."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from collections import Counter
+
+import numpy as np
+import optuna
+import pytest
+from optimisation_helpers import FakeEvaluator, study_file
+from optuna.trial import TrialState
+
+from conftest import pixel_std
+from pipeline.cli.main import main
+from pipeline.optimisation import OptimisationStudy
+from storage import StudyRepository
+from test_stages import FAST_STAGES, MANOEUVRE
+
+NAME = "report_study"
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory):
+    """A fake study run through every stage (explore, surrogate, GA, verify, refine, export)."""
+    folder = tmp_path_factory.mktemp("report")
+    url = f"sqlite:///{folder}/r.db"
+    config = study_file(folder, n_trials=64, batch_size=32, name=NAME,
+                        extra=FAST_STAGES.replace("max_iterations = 2", "max_iterations = 1"))
+    table = OptimisationStudy.launch(config, url).run(FakeEvaluator())
+    return folder, url, table
+
+
+def test_report_numbers_equal_the_storage(finished, capsys):
+    folder, url, table = finished
+    out = folder / "out"
+    assert main(["report", NAME, "--storage", url, "--out", str(out)]) == 0
+    assert "report.html" in capsys.readouterr().out
+    summary = json.loads((out / "summary.json").read_text())
+    trials = optuna.load_study(study_name=NAME, storage=url).get_trials()
+    complete = [t for t in trials if t.state == TrialState.COMPLETE]
+    best = max(complete, key=lambda t: t.value)
+    assert summary["best"] == {"trial": best.number, "score": best.value}
+    explored = [t for t in complete if t.user_attrs["stage"] == "explore"]
+    assert summary["best_explore"]["score"] == max(t.value for t in explored)
+    per_stage = Counter((t.user_attrs["stage"], t.state.name) for t in trials)
+    assert {(s, state): n for s, states in summary["stage_counts"].items() for state, n in states.items()} \
+        == dict(per_stage)
+    assert summary["trials"] == len(trials)
+    stored = json.loads(StudyRepository(url).export(NAME, "json").content)
+    assert summary["export"]["nes"] == stored["nes"] == table["nes"]
+    assert summary["export"]["source"]["trial"] == best.number
+    # the surrogate check: predicted (user attribute) against simulated of the completed verify trials
+    verify = [t for t in complete if t.user_attrs["stage"] == "verify"]
+    pred = np.array([t.user_attrs["predicted"][MANOEUVRE] for t in verify])
+    sim = np.array([t.value for t in verify])
+    check = summary["surrogate_check"]
+    assert check["n"] == len(verify) > 1
+    assert check["bias"] == pytest.approx(np.mean(pred - sim), rel=1e-12)
+    assert check["r2"] == pytest.approx(1 - np.sum((sim - pred) ** 2) / np.sum((sim - sim.mean()) ** 2), rel=1e-12)
+    # timings from the trials' own datetimes
+    study_span = max(t.datetime_complete for t in trials) - min(t.datetime_start for t in trials)
+    assert summary["timings"]["study"]["wall_s"] == pytest.approx(study_span.total_seconds())
+    # fANOVA: the fake AEAR's largest term is in kn1 and kn2 (quadratic in their log10), none in cn2
+    imp = summary["importances"][MANOEUVRE]
+    # ranked: the parameters whose distribution is the same in every completed trial (Jn2's range depends on Jn1)
+    fixed = {p for p in complete[0].params if len({t.distributions[p] for t in complete}) == 1}
+    assert set(imp) == fixed and "Jn2_percent" not in fixed and "Jn2_percent" in summary["importance_note"]
+    assert max(imp, key=imp.get) in ("kn1", "kn2")
+    assert summary["environment"]["hash"] == stored["environment"]["hash"]
+    pngs = sorted(out.glob("*.png"))
+    assert {p.name for p in pngs} == {"convergence.png", "surrogate.png", "importances.png", "designs.png"}
+    for png in pngs:
+        assert pixel_std(png) > 0.05, png.name
+    page = (out / "report.html").read_text()
+    assert page.count("data:image/png;base64,") == len(pngs)
+    assert f"{stored['nes'][0]['kn']:.4g}" in page
+
+
+@pytest.mark.parametrize("args, words", [
+    (["report", "no_such_study"], "no_such_study"),
+    (["report", NAME, "--storage", "postgresql://postgres:pw@127.0.0.1:1/x"], "cannot reach database"),
+])
+def test_missing_study_or_storage_is_one_line(finished, args, words):
+    folder, url, _ = finished
+    full = args + ([] if "--storage" in args else ["--storage", url]) + ["--out", str(folder / "bad")]
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli.main", *full], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("nes report: error:") and words in lines[0], proc.stderr
+    assert not (folder / "bad").exists()
