@@ -17,7 +17,7 @@ from conftest import pixel_std
 from pipeline.cli.main import main
 from pipeline.optimisation import OptimisationStudy
 from storage import StudyRepository
-from test_stages import FAST_STAGES, MANOEUVRE
+from test_stages import FAST_STAGES, MANOEUVRE, _TwoManoeuvres
 
 NAME = "report_study"
 
@@ -92,3 +92,27 @@ def test_missing_study_or_storage_is_one_line(finished, args, words):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("nes report: error:") and words in lines[0], proc.stderr
     assert not (folder / "bad").exists()
+
+
+def test_two_manoeuvres_robust_report_has_pareto_and_robust_figures(tmp_path):
+    """Several manoeuvres: the Pareto front is Optuna's best_trials; a robust export: its figures and the
+    Confirm stage's re-scored candidates."""
+    config = study_file(tmp_path, n_trials=64, batch_size=32, name="multi", extra=FAST_STAGES.replace(
+        "max_iterations = 2", "max_iterations = 1") + "[robustness]\ndraws = 4\nconfirm_candidates = 2\n"
+        "confirm_draws = 8\ncheck_draws = 8\n")
+    text = config.read_text()
+    block = text[text.index("[[manoeuvre]]"):text.index("[solver]")]
+    config.write_text(text.replace("[solver]", block.replace(f'name = "{MANOEUVRE}"', 'name = "second"', 1)
+                                   + "[solver]", 1))
+    url = f"sqlite:///{tmp_path}/m.db"
+    table = OptimisationStudy.launch(config, url).run(_TwoManoeuvres())
+    out = tmp_path / "out"
+    assert main(["report", "multi", "--storage", url, "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    study = optuna.load_study(study_name="multi", storage=url)
+    assert summary["pareto_trials"] == sorted(t.number for t in study.best_trials)
+    assert len(summary["confirmed"]) == 2 and summary["stage_counts"]["confirm"] == {"RESCORED": 2}
+    assert summary["export"]["robust"] == table["robust"]
+    for name in ("pareto.png", "robust.png"):
+        assert pixel_std(out / name) > 0.05, name
+    assert (out / "report.html").read_text().count("data:image/png;base64,") == 6
