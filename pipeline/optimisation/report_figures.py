@@ -130,7 +130,8 @@ def plot_designs(report: StudyReport, path: Path, dpi: int = 100) -> Path:
     axes[1].set_xlim(0, limit * 1.02)
     axes[1].set_ylim(0, limit * 1.02)
     axes[1].legend(fontsize=8, loc="upper right")
-    fig.colorbar(points, ax=axes, label=_score_label(report))
+    if not done.empty:
+        fig.colorbar(points, ax=axes, label=_score_label(report))
     return _save(fig, path, dpi)
 
 
