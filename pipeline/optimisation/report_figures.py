@@ -226,7 +226,7 @@ def _write_html(report: StudyReport, summary: dict, figures: dict[str, Path], pa
     parts += ["<h2>Timings</h2>",
               table(timing, [("stage", "stage", ""), ("trials", "trials", "d"), ("first_start", "first start", ""),
                              ("last_complete", "last complete", ""), ("wall_s", "wall (s)", ".1f"),
-                             ("trial_s", "summed trial durations (s)", ".1f")]),
+                             ("trial_s", "summed trial durations (s; the designs of a batch each count its time)", ".1f")]),
               "<h2>Environment</h2>",
               f"<p>{esc(environment_text(env['hash'], env['fingerprint']) if env.get('fingerprint') else 'not recorded')}"
               f"; environments that wrote trials: {esc(', '.join(env.get('processes', [])) or '–')}</p>",
