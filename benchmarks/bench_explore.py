@@ -52,7 +52,7 @@ class InstantEvaluator:
         self.manoeuvre = manoeuvre
         self.manoeuvre_names = (manoeuvre,)
 
-    def evaluate(self, designs, excitation: float = 1.0):
+    def evaluate(self, designs, excitation=1.0):
         return [DesignScore(d, d.inertia_percent, 15.0,
                             [ManoeuvreScore(self.manoeuvre, aear=1000.0 - sum(math.log10(n.kn) ** 2 for n in d.nes))])
                 for d in designs]

@@ -10,7 +10,7 @@ import time
 import uuid
 from pathlib import Path
 
-from pipeline.scoring import DesignScore, ManoeuvreScore
+from pipeline.scoring import DesignScore, ManoeuvreScore, excitation_factors
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = REPO_ROOT / "study_configs"
@@ -50,8 +50,9 @@ class FakeEvaluator:
     def manoeuvre_names(self) -> tuple[str, ...]:
         return (self.manoeuvre,)
 
-    def evaluate(self, designs, excitation: float = 1.0):
-        """The analytic AEAR times ``excitation`` (a factor on the excitation, as the robust objective asks)."""
+    def evaluate(self, designs, excitation=1.0):
+        """The analytic AEAR times the design's ``excitation`` factor (one for all or one per design, as the
+        robust objective asks)."""
         self.batches += 1
         if self.raise_on_batch == self.batches:
             raise RuntimeError("synthetic evaluator crash")
@@ -60,14 +61,14 @@ class FakeEvaluator:
         if self.sleep_s:
             time.sleep(self.sleep_s)
         scores = []
-        for d in designs:
+        for d, factor in zip(designs, excitation_factors(excitation, len(designs))):
             kn1, kn2 = d.nes[0].kn, d.nes[1].kn
             if d.nes[0].cn < 3e-4:
                 m = ManoeuvreScore(self.manoeuvre, ok=False, reason="active model: NES travel limit at 1.2 s")
             else:
                 aear = 1000.0 - 100 * (math.log10(kn1) - 4) ** 2 - 100 * (math.log10(kn2) - 6) ** 2 \
                     + 10 * d.inertia_percent
-                m = ManoeuvreScore(self.manoeuvre, aear=aear * excitation)
+                m = ManoeuvreScore(self.manoeuvre, aear=aear * factor)
             scores.append(DesignScore(d, d.inertia_percent, 15.0, [m]))
         if self.log:
             with open(self.log, "a") as fh:

@@ -18,7 +18,7 @@ from pipeline.config import ConfigError, load_study
 from pipeline.model.nes import Design
 from pipeline.objectives import NominalAEAR, Robustness, RobustAEAR, make_objective, statistic, trial_record
 from pipeline.optimisation import OptimisationStudy
-from pipeline.scoring import DesignScore, Evaluator, ManoeuvreScore
+from pipeline.scoring import DesignScore, Evaluator, ManoeuvreScore, excitation_factors
 from storage import StudyRepository
 
 from conftest import CONFIGS
@@ -46,7 +46,7 @@ class Recording(FakeEvaluator):
         self.calls = []
 
     def evaluate(self, designs, excitation=1.0):
-        self.calls += [(d, excitation) for d in designs]
+        self.calls += list(zip(designs, excitation_factors(excitation, len(designs))))
         return super().evaluate(designs, excitation)
 
 
@@ -142,6 +142,26 @@ def test_robust_score_is_bitwise_the_same_in_any_batch_and_process(tmp_path):
                                          check=True).stdout)
     assert math.isfinite(alone)
     assert alone == batched == other_process, f"alone {alone!r}, in a batch {batched!r}, other process {other_process!r}"
+
+
+def test_members_of_every_design_share_one_call_and_score_as_alone(tmp_path):
+    """The robust objective sends every design's members to the evaluator in one call with one factor each;
+    the real Evaluator scores a design at factor f in such a mixed batch bitwise as alone at f."""
+    recorder = Recording()
+    other = Design.from_arrays([1.0e5, 5.0e3], [2.0, 9.0], [1.0e-1, 5.0e-4], "another design")
+    RobustAEAR(recorder, Robustness(draws=8)).evaluate([DESIGN, other])
+    assert recorder.batches == 1 and len(recorder.calls) == 18
+    assert len({f for _, f in recorder.calls}) == 9                   # 1.0 and the 8 members' factors
+    evaluator = Evaluator(load_study(short_study(tmp_path, draws=0)))
+    designs = [DESIGN, other, DESIGN, other, DESIGN]
+    factors = [1.15, 0.85, 1.0, 1.2, 0.9]
+    mixed = evaluator.evaluate(designs, excitation=factors)
+    for d, f, score in zip(designs, factors, mixed):
+        alone = evaluator.evaluate([d], excitation=f)[0].manoeuvres[0]
+        got = score.manoeuvres[0]
+        assert got.ok and math.isfinite(got.aear)
+        assert (got.aear, got.peak_locked, got.peak_active) == (alone.aear, alone.peak_locked, alone.peak_active)
+    assert mixed[0].aear != mixed[2].aear                              # the factor matters
 
 
 PLATEAU = 1000.0

@@ -3,8 +3,10 @@
 An ``Objective`` turns designs into ``ObjectiveScore``s: the optimised value per
 manoeuvre (maximised), the design's nominal AEAR, and the attributes a trial
 records.  It wraps an *evaluator* (``pipeline.scoring.Evaluator``, or any
-object whose ``evaluate(designs, excitation=1.0)`` returns DesignScores),
-which simulates and scores single runs.  The study picks its objective from
+object whose ``evaluate(designs, excitation=1.0)`` returns DesignScores;
+``excitation`` is one factor for all designs or one per design, see
+``pipeline.scoring.excitation_factors``), which simulates and scores single
+runs.  The study picks its objective from
 its sections (``objective_name``); ``make_objective`` builds it.  A new
 objective is one module with a subclass and ``@register``.
 

@@ -31,7 +31,7 @@ from pipeline.model.nes import NES, Design
 from pipeline.objectives.base import Objective, ObjectiveScore, failure_reason, register
 from pipeline.objectives.settings import Robustness
 
-MAX_CALL = 128          # designs per evaluator call when members share an excitation factor
+MAX_CALL = 256          # members per evaluator call (bounds the memory of one batch's time series)
 BOOTSTRAP = 2000        # resamples of the standard error of a quantile or CVaR
 
 
@@ -119,19 +119,17 @@ class RobustAEAR(Objective):
 
     def evaluate(self, designs: Design | Sequence[Design]) -> list[ObjectiveScore]:
         designs = [designs] if isinstance(designs, Design) else list(designs)
-        members = [[(d, 1.0), *self.members(d)] for d in designs]
-        groups: dict[float, list[tuple[int, int]]] = {}
-        for i, row in enumerate(members):
-            for k, (_design, factor) in enumerate(row):
-                groups.setdefault(factor, []).append((i, k))
-        scores: list[list] = [[None] * len(row) for row in members]
-        for factor, slots in groups.items():
-            for start in range(0, len(slots), MAX_CALL):
-                part = slots[start:start + MAX_CALL]
-                batch = self.evaluator.evaluate([members[i][k][0] for i, k in part], excitation=factor)
-                for (i, k), score in zip(part, batch):
-                    scores[i][k] = score
-        return [self._score(design, row) for design, row in zip(designs, scores)]
+        rows = [[(d, 1.0), *self.members(d)] for d in designs]
+        flat = [member for row in rows for member in row]
+        scores = []
+        for start in range(0, len(flat), MAX_CALL):  # every design's members together, in lockstep
+            part = flat[start:start + MAX_CALL]
+            scores += self.evaluator.evaluate([d for d, _ in part], excitation=[f for _, f in part])
+        out, start = [], 0
+        for design, row in zip(designs, rows):
+            out.append(self._score(design, scores[start:start + len(row)]))
+            start += len(row)
+        return out
 
     def _score(self, design: Design, runs: list) -> ObjectiveScore:
         s = self.settings

@@ -202,22 +202,24 @@ class Evaluator:
         return tuple(spec.manoeuvre.name for spec in self.specs)
 
     def evaluate(self, designs: Design | Sequence[Design], progress: Callable[[str], None] | None = None,
-                 excitation: float = 1.0) -> list[DesignScore]:
+                 excitation: float | Sequence[float] = 1.0) -> list[DesignScore]:
         """One DesignScore per design, in order; manoeuvres in the study's order.  ``excitation``: a factor
-        on every manoeuvre's oscillation θ1 − φ (1: as configured)."""
+        on every manoeuvre's oscillation θ1 − φ (1: as configured), one for all designs or one per design.
+        Every batch runs in lockstep (Simulator.run_ensemble): a design's score is bitwise the same in any
+        batch and with any factors beside its own."""
         designs = [designs] if isinstance(designs, Design) else list(designs)
+        factors = excitation_factors(excitation, len(designs))
         groups: dict[int, list[int]] = {}
         for i, design in enumerate(designs):
             groups.setdefault(len(design.nes), []).append(i)
         per_design: list[list[ManoeuvreScore]] = [[] for _ in designs]
         for spec, simulator in zip(self.specs, self.simulators):
-            manoeuvre = spec.manoeuvre.scaled(excitation)  # the simulator steps its base's inputs, scaled
             for indices in groups.values():
                 batch = [designs[i] for i in indices]
                 if progress:
                     progress(f"simulating {spec.manoeuvre.name} ({spec.manoeuvre.duration_s:g} s) for "
                              f"{len(batch)} design{'s' * (len(batch) > 1)}, locked and active ...")
-                result = simulator.run(batch, manoeuvre)
+                result = simulator.run_ensemble(batch, spec.manoeuvre, [factors[i] for i in indices])
                 try:
                     scores = score_simulation(result, self.settings, self.estimator)
                 except ValueError as exc:  # the [scoring] settings do not fit this manoeuvre
@@ -227,6 +229,17 @@ class Evaluator:
                     per_design[i].append(score)
         limit = self.settings.inertia_limit_percent
         return [DesignScore(d, d.inertia_percent, limit, scores) for d, scores in zip(designs, per_design)]
+
+
+def excitation_factors(excitation: float | Sequence[float], n_designs: int) -> list[float]:
+    """The excitation factor of each of ``n_designs`` designs from one factor for all or one per design (the
+    evaluator protocol's ``excitation`` argument)."""
+    if np.ndim(excitation) == 0:
+        return [float(excitation)] * n_designs
+    factors = [float(f) for f in excitation]
+    if len(factors) != n_designs:
+        raise ValueError(f"{len(factors)} excitation factors for {n_designs} designs")
+    return factors
 
 
 def evaluate(study: Study, designs: Design | Sequence[Design], settings: ScoringSettings | None = None,
