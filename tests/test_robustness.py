@@ -164,6 +164,24 @@ def test_members_of_every_design_share_one_call_and_score_as_alone(tmp_path):
     assert mixed[0].aear != mixed[2].aear                              # the factor matters
 
 
+def test_members_keeping_jn_share_the_locked_model(tmp_path):
+    """[robustness] Jn_tolerance = 0: the members share their design's locked system, which the Evaluator then
+    simulates once and scales; the robust score equals the one with every member's locked model simulated
+    apart, to rounding."""
+    path = short_study(tmp_path, draws=4)
+    path.write_text(path.read_text() + "Jn_tolerance = 0.0\n")
+    study = load_study(path)
+    shared, apart = Evaluator(study), Evaluator(study, share_locked=False)
+    assert shared.share_locked and not Evaluator(load_study(short_study(tmp_path, draws=4))).share_locked
+    a = make_objective(study, shared, keep_members=True).evaluate([DESIGN])[0]
+    b = make_objective(study, apart, keep_members=True).evaluate([DESIGN])[0]
+    assert a.ok and b.ok
+    assert a.aear == b.aear                                            # member 0, factor 1: the same run
+    np.testing.assert_allclose(a.members[MANOEUVRE], b.members[MANOEUVRE], rtol=1e-9)
+    peaks = [[m.manoeuvres[0].peak_locked for m in s.member_scores] for s in (a, b)]
+    np.testing.assert_allclose(*peaks, rtol=1e-12)
+
+
 PLATEAU = 1000.0
 PEAK = 1500.0
 

@@ -257,6 +257,30 @@ def test_result_does_not_depend_on_group_lane_or_batch(drivetrain, design, run_u
     assert not np.array_equal(members.accel("active")[1], members.accel("active")[2])
 
 
+def test_shared_locked_model_is_the_direct_run_scaled_and_batch_independent(drivetrain, design, run_up):
+    """run_ensemble(share_locked=True): members differing in kn, cn or excitation share one locked system;
+    each member's locked response equals its own direct run to rounding (the locked model is linear in the
+    oscillation), is bitwise R1 at factor 1, and is bitwise the same whatever else is in the batch."""
+    kn_only = Design(tuple(NES(n.kn * 1.3, n.Jn_percent, n.cn * 0.7) for n in design.nes), "kn and cn")
+    other = Design((NES(2e5, 4.0, 0.01), NES(3e6, 7.0, 0.002)), "other inertia")
+    sim = Simulator.from_options(drivetrain, dt_s=DT, fs_hz=FS)
+    members = [design, kn_only, design, other, kn_only]
+    factors = [1.0, 0.8, 1.2, 1.1, 1.0]
+    shared = sim.run_ensemble(members, run_up, factors, share_locked=True)
+    direct = sim.run_ensemble(members, run_up, factors)
+    for i in range(len(members)):
+        a, b = shared.accel("locked")[i], direct.accel("locked")[i]
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * np.abs(b).max())
+        assert np.array_equal(shared.accel("active")[i], direct.accel("active")[i])
+    assert np.array_equal(shared.accel("locked")[0], direct.accel("locked")[0])       # f = 1: R1 itself
+    assert np.array_equal(shared.accel("locked")[4], shared.accel("locked")[0])       # kn, cn: same system
+    assert not np.array_equal(shared.accel("locked")[3], shared.accel("locked")[0])   # Jn: another system
+    for i, (d, f) in enumerate(zip(members, factors)):
+        alone = sim.run_ensemble([d], run_up, [f], models=("locked",), share_locked=True)
+        assert np.array_equal(alone.accel("locked")[0], shared.accel("locked")[i])
+    assert shared.responses["locked"].ok.all()
+
+
 def test_blow_up_is_flagged_without_poisoning_valid_samples(drivetrain, design, run_up):
     absurd = Design((NES(1e14, 0.01, 0.001), NES(1e14, 0.01, 0.001)), "absurd")
     sim = Simulator.from_options(drivetrain, dt_s=DT, fs_hz=FS)

@@ -187,11 +187,16 @@ def score_simulation(result: SimulationResult, settings: ScoringSettings,
 
 
 class Evaluator:
-    """Scores designs on a study's manoeuvres (all, or those named) with its [scoring] settings."""
+    """Scores designs on a study's manoeuvres (all, or those named) with its [scoring] settings.
+
+    share_locked (default: the study's robust members keep Jn, [robustness] Jn_tolerance = 0): simulate the
+    locked model once per distinct locked system and scale it (Simulator.run_ensemble)."""
 
     def __init__(self, study: Study, settings: ScoringSettings | None = None,
-                 manoeuvres: Sequence[str] | None = None):
+                 manoeuvres: Sequence[str] | None = None, share_locked: bool | None = None):
         self.study = study
+        robust = study.robustness
+        self.share_locked = robust.enabled and robust.Jn_tolerance == 0 if share_locked is None else share_locked
         self.settings = settings or study.scoring
         self.estimator = estimator_for(self.settings)
         self.specs = [study.manoeuvre(n) for n in manoeuvres] if manoeuvres else list(study.manoeuvres)
@@ -219,7 +224,8 @@ class Evaluator:
                 if progress:
                     progress(f"simulating {spec.manoeuvre.name} ({spec.manoeuvre.duration_s:g} s) for "
                              f"{len(batch)} design{'s' * (len(batch) > 1)}, locked and active ...")
-                result = simulator.run_ensemble(batch, spec.manoeuvre, [factors[i] for i in indices])
+                result = simulator.run_ensemble(batch, spec.manoeuvre, [factors[i] for i in indices],
+                                                share_locked=self.share_locked)
                 try:
                     scores = score_simulation(result, self.settings, self.estimator)
                 except ValueError as exc:  # the [scoring] settings do not fit this manoeuvre

@@ -142,17 +142,24 @@ class Simulator:
         base, factor = _excitation(manoeuvre)
         return self._run(designs, manoeuvre, base, [factor] * len(designs), models, keep_states)
 
-    def run_ensemble(self, designs, manoeuvre: Manoeuvre, excitations, models=MODELS) -> SimulationResult:
+    def run_ensemble(self, designs, manoeuvre: Manoeuvre, excitations, models=MODELS,
+                     share_locked: bool = False) -> SimulationResult:
         """Simulate design i under ``manoeuvre`` with its excitation scaled by excitations[i], all in one batch
         (a robust objective's members); design i's response is bitwise that of run(designs[i],
-        manoeuvre.scaled(excitations[i])).  The result's manoeuvre and flywheel are the unscaled ones."""
+        manoeuvre.scaled(excitations[i])).  The result's manoeuvre and flywheel are the unscaled ones.
+
+        share_locked: the locked model, linear, is simulated once per distinct locked system (members that
+        differ only in kn, cn or excitation share it) and scaled: a member at factor f gets R1 + (f − 1)·R_osc
+        (R1 at the manoeuvre's own excitation, R_osc the response to the oscillation alone), exactly R1 at
+        f = 1, and the same whatever else is in the batch; it equals the direct run to rounding."""
         designs = [designs] if isinstance(designs, Design) else list(designs)
         if len(excitations) != len(designs):
             raise SimulationError(f"{len(excitations)} excitation factors for {len(designs)} designs")
         base, factor = _excitation(manoeuvre)
-        return self._run(designs, base, base, [factor * float(f) for f in excitations], models, False)
+        return self._run(designs, base, base, [factor * float(f) for f in excitations], models, False,
+                         share_locked)
 
-    def _run(self, designs, manoeuvre, base, factors, models, keep_states) -> SimulationResult:
+    def _run(self, designs, manoeuvre, base, factors, models, keep_states, share_locked=False) -> SimulationResult:
         """Simulate designs[i] under ``base`` with its oscillation θ1 − φ scaled by factors[i] (u's first
         column, f1, is linear in it); the result reports ``manoeuvre``."""
         if not designs:
@@ -172,8 +179,46 @@ class Simulator:
                 raise SimulationError(f"unknown model {model!r}: expected one of {', '.join(MODELS)}")
             build = locked_system if model == "locked" else active_system
             systems = [build(self.drivetrain, d) for d in designs]
-            result.responses[model] = self._integrate(systems, *grids[model], loads, scales, flywheel, keep_states)
+            if model == "locked" and share_locked and not keep_states:
+                result.responses[model] = self._shared_locked(systems, grids[model], factors, u0, du0, flywheel)
+            else:
+                result.responses[model] = self._integrate(systems, *grids[model], loads, scales, flywheel,
+                                                          keep_states)
         return result
+
+    def _shared_locked(self, systems, grid, factors, u0, du0, flywheel) -> ModelResponse:
+        """The locked responses of run_ensemble(share_locked=True): each distinct system at factor 1 and, where
+        a member scales it, on the oscillation alone (u = [f1, 0, 0], no φ̈ in θ̈3); R1 + (f − 1)·R_osc."""
+        keys = [(s.mass.tobytes(), s.damping.tobytes()) for s in systems]
+        owner: dict[tuple, int] = {}  # each distinct system's first member
+        for i, k in enumerate(keys):
+            owner.setdefault(k, i)
+        first = list(owner.values())
+        row = {keys[i]: r for r, i in enumerate(first)}
+        scaled = [i for i in first if any(k == keys[i] and f != 1.0 for k, f in zip(keys, factors))]
+        osc_row = {keys[i]: r for r, i in enumerate(scaled)}
+
+        def runs(indices, scale, fly):
+            sc = np.asarray(scale, dtype=float)
+            return self._integrate([systems[i] for i in indices], *grid, [(u0 * sc, du0 * sc)] * len(indices),
+                                   [sc] * len(indices), fly, False)
+
+        unit = runs(first, [1.0, 1.0, 1.0], flywheel)
+        osc = runs(scaled, [1.0, 0.0, 0.0], dataclasses.replace(
+            flywheel, mean_accel_rad_s2=np.zeros_like(flywheel.mean_accel_rad_s2))) if scaled else None
+        accel, status, stop = [], [], []
+        for k, f in zip(keys, factors):
+            r = row[k]
+            a, st, t = unit.gearbox_input_accel_rad_s2[r], unit.status[r], unit.stop_time_s[r]
+            if f != 1.0:
+                o = osc_row[k]
+                a = a + (f - 1.0) * osc.gearbox_input_accel_rad_s2[o]
+                if st == kernels.OK and osc.status[o] != kernels.OK:
+                    st, t = osc.status[o], osc.stop_time_s[o]
+            accel.append(a)
+            status.append(st)
+            stop.append(t)
+        return ModelResponse(systems, np.array(accel), np.array(status), np.array(stop))
 
     def _integrate(self, systems, u, du, step_s, decimation, loads, scales, flywheel, keep_states) -> ModelResponse:
         n_nes = {s.kn.size for s in systems}
