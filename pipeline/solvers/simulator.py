@@ -17,7 +17,11 @@ from pipeline.solvers.discretise import DiscretisationError, ModalDiscretisation
 from pipeline.solvers.settings import SolverSettings
 
 MODELS = ("locked", "active")
-LANE_WIDTHS = (1, 4, 8)  # systems stepped together in one lockstep group (kernels.py)
+LANE_WIDTHS = (1, 4)  # systems stepped together in one lockstep group (kernels.py; 8 cost more per system)
+#: LLVM's vector loops step this many doubles at a time (4 × 4 interleaved): a group's modal arrays shorter
+#: than two such blocks are padded with zero modes to a whole block, else they would run scalar
+#: (docs/benchmarks.md, lockstep kernel).
+VECTOR_BLOCK = 16
 STATUS_TEXT = {kernels.OK: "ok", kernels.NON_FINITE: "non-finite state", kernels.DIVERGED: "NES travel limit exceeded"}
 
 
@@ -241,9 +245,16 @@ class Simulator:
         groups = -(-D // lanes)
         slot = list(range(D)) + [D - 1] * (groups * lanes - D)  # the last group is filled with the last system
 
-        def grouped(arrays, modal=False):
-            """(G, ..., lanes) from one array per system, the lanes innermost; modal: (G, ..., q·lanes)."""
+        q = discs[0].propagator.size
+        q_pad = q if q * lanes >= 2 * VECTOR_BLOCK else -(-q * lanes // VECTOR_BLOCK) * VECTOR_BLOCK // lanes
+
+        def grouped(arrays, modal=False, pad=True):
+            """(G, ..., lanes) from one array per system, the lanes innermost; modal: (G, ..., p·lanes), with
+            ``pad`` the modes (p = q) padded with zeros to q_pad (they stay zero, adding +0 to the kernel's sums
+            over the modes)."""
             a = np.stack([arrays[i] for i in slot])
+            if modal and pad and q_pad > q:
+                a = np.concatenate([a, np.zeros((*a.shape[:-1], q_pad - q), dtype=a.dtype)], axis=-1)
             a = np.moveaxis(a.reshape(groups, lanes, *a.shape[1:]), 1, -1)
             return np.ascontiguousarray(a.reshape(*a.shape[:-2], a.shape[-2] * lanes) if modal else a)
 
@@ -261,7 +272,7 @@ class Simulator:
         stop = np.empty((groups, lanes), dtype=np.int64)
         kernels.batch_kernel(lanes)(
             *split("propagator"), *split("predictor"), *split("corrector"), discs[0].extrapolation,
-            *split("input_modal", transpose=True), *split("nes_rows"), grouped([s.kn for s in systems], modal=True),
+            *split("input_modal", transpose=True), *split("nes_rows"), grouped([s.kn for s in systems], modal=True, pad=False),
             *split("accel_row"), grouped([d.accel_input for d in discs]), *split("reconstruct"),
             np.ascontiguousarray(eta0.real), np.ascontiguousarray(eta0.imag), u, du, grouped(scales),
             decimation, self.nes_travel_limit_rad, acc, states, keep_states, status, stop)
