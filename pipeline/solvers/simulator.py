@@ -17,7 +17,7 @@ from pipeline.solvers.discretise import DiscretisationError, ModalDiscretisation
 from pipeline.solvers.settings import SolverSettings
 
 MODELS = ("locked", "active")
-LANE_WIDTHS = (1, 4)  # systems stepped together in one lockstep group (kernels.py; 8 cost more per system)
+LANE_WIDTHS = (1, 4, 8)  # systems stepped together in one lockstep group (kernels.py)
 #: LLVM's vector loops step this many doubles at a time (4 × 4 interleaved): a group's modal arrays shorter
 #: than two such blocks are padded with zero modes to a whole block, else they would run scalar
 #: (docs/benchmarks.md, lockstep kernel).
