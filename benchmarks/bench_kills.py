@@ -3,8 +3,8 @@
     .venv/bin/python benchmarks/bench_kills.py [--kills 20] [--seed 0] [--storage URL]
 
 The study is tests/test_reproducible.py's tiny real study (1-s run-up, 2 robust members, every stage) with a
-larger budget (128 trials, 2 iterations), so that the kills land in every stage.  Each launch is killed a
-delay drawn uniformly from [0, 0.6] s (seeded) after it first records a simulated design (so every launch
+larger budget (192 trials, 3 iterations), so that the kills land in every stage.  Each launch is killed a
+delay drawn uniformly from [0, 0.4] s (seeded) after it first records a simulated design (so every launch
 makes progress: a relaunch first waits out the heartbeat grace of the trials the kill left running), until
 ``--kills`` kills have landed or the study ends; then it runs to the end.  After each kill it checks that every trial recorded before it is
 still there (nothing lost) and that no design was recorded twice (nothing simulated twice), and at the end
@@ -58,7 +58,7 @@ def main() -> None:
     args = parser.parse_args()
     rng = random.Random(args.seed)
     with tempfile.TemporaryDirectory() as folder:
-        config = tiny_study(Path(folder), n_trials=128, max_iterations=2)
+        config = tiny_study(Path(folder), n_trials=192, max_iterations=3)
         reference_url, url = f"sqlite:///{folder}/reference.db", f"sqlite:///{folder}/killed.db"
         t0 = time.perf_counter()
         subprocess.run([NES, "study", "launch", str(config), "--storage", reference_url], check=True,
@@ -72,7 +72,7 @@ def main() -> None:
             launches += 1
             while proc.poll() is None and len(recorded(url)) == len(before):
                 time.sleep(0.05)
-            delay = rng.uniform(0.0, 0.6)
+            delay = rng.uniform(0.0, 0.4)
             try:
                 proc.wait(timeout=delay)
             except subprocess.TimeoutExpired:

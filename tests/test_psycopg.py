@@ -45,7 +45,7 @@ def test_unreachable_server_through_psycopg3_is_one_line(monkeypatch):
     assert "topsecret" not in text and "\n" not in text
 
 
-def test_study_made_by_nes_on_a_plain_url_is_listed_by_optuna_cli(tmp_path, pg_url, capsys):
+def test_study_made_by_nes_on_a_plain_url_is_listed_by_optuna_cli(tmp_path, pg_url, capsys):  # noqa: F811
     """nes explores under postgresql://; `optuna studies` (SQLAlchemy's own reading of the URL) lists the study
     with the trial count that psycopg2 reads back; `nes studies` works under either URL."""
     config = study_file(tmp_path, n_trials=8, batch_size=8, name=NAME)

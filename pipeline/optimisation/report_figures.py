@@ -7,7 +7,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 
 from pipeline.html_report import figure, head, table
