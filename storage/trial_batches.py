@@ -75,7 +75,8 @@ class Outcome:
 class StudyStorage:
     """What the Explore stage uses of an Optuna study's storage, reached through Optuna's private attributes
     here only: the storage (its public API), the study's id, its heartbeat interval and grace period (s; None
-    without heartbeats), the stale-trial callback, and ``batches`` (None unless relational)."""
+    without heartbeats), the stale-trial callback, ``batches`` and the database's ``url`` (None unless
+    relational)."""
 
     storage: object
     study_id: int
@@ -83,6 +84,7 @@ class StudyStorage:
     grace_s: float | None
     stale_callback: object
     batches: "TrialBatches | None"
+    url: object = None
 
 
 def study_storage(study) -> StudyStorage:
@@ -93,7 +95,8 @@ def study_storage(study) -> StudyStorage:
     grace = (getattr(backend, "grace_period", None) or 2 * heartbeat) if heartbeat else None
     callback = storage.get_heartbeat_stale_trial_callback() if heartbeat else None
     batches = TrialBatches(storage, study._study_id) if hasattr(backend, "engine") else None
-    return StudyStorage(storage, study._study_id, heartbeat, grace, callback, batches)
+    url = backend.engine.url if batches is not None else None
+    return StudyStorage(storage, study._study_id, heartbeat, grace, callback, batches, url)
 
 
 def storage_id(trial) -> int:

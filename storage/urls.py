@@ -3,11 +3,13 @@
 A storage is a SQLAlchemy URL: SQLite by default (one file, local workers
 share it: WAL journal, busy timeout), PostgreSQL for many workers and
 machines.  Every problem is a one-line ``StorageError`` naming the URL with
-its password hidden.
+its password hidden.  ``sqlite:///FILE?timeout=S``: how long a SQLite writer
+waits for a lock another process holds (default 60 s) before giving up.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import re
 from pathlib import Path
@@ -75,6 +77,7 @@ def parse_url(url: str) -> URL:
             raise StorageError(f"storage URL {redact(parsed)!r}: folder {target.parent} does not exist")
         if is_folder:
             raise StorageError(f"storage URL {redact(parsed)!r}: {target} is a folder, not a database file")
+        sqlite_timeout_s(parsed)
     else:
         if not parsed.database:
             raise StorageError(f"storage URL {redact(parsed)!r} names no database (postgresql://user@host/DB)")
@@ -92,10 +95,23 @@ def is_sqlite(url: str | URL) -> bool:
     return make_url(url).get_backend_name() == "sqlite"
 
 
+def sqlite_timeout_s(url: URL) -> float:
+    """The busy timeout of a SQLite URL (s): its ``?timeout=S``, else SQLITE_BUSY_TIMEOUT_S."""
+    value = url.query.get("timeout", SQLITE_BUSY_TIMEOUT_S)
+    try:
+        timeout = float(value)
+    except (TypeError, ValueError):
+        timeout = math.nan
+    if not 0 < timeout < math.inf:
+        raise StorageError(f"storage URL {redact(url)!r}: timeout must be a positive number of seconds, got {value!r}")
+    return timeout
+
+
 def engine_kwargs(url: str | URL) -> dict:
-    """create_engine() keyword arguments for the backend (timeouts, pool pre-ping)."""
+    """create_engine() keyword arguments for the backend (timeouts, pool pre-ping); sqlite3's timeout is the
+    connection's busy timeout."""
     if is_sqlite(url):
-        return {"connect_args": {"timeout": SQLITE_BUSY_TIMEOUT_S}}
+        return {"connect_args": {"timeout": sqlite_timeout_s(make_url(url))}}
     return {"connect_args": {"connect_timeout": CONNECT_TIMEOUT_S}, "pool_pre_ping": True}
 
 
@@ -103,7 +119,6 @@ def _sqlite_pragmas(dbapi_connection, _record) -> None:
     cursor = dbapi_connection.cursor()
     try:
         cursor.execute("PRAGMA journal_mode=WAL")
-        cursor.execute(f"PRAGMA busy_timeout={int(SQLITE_BUSY_TIMEOUT_S * 1000)}")
         cursor.execute("PRAGMA synchronous=NORMAL")
         cursor.execute("PRAGMA foreign_keys=ON")
     finally:
@@ -111,7 +126,8 @@ def _sqlite_pragmas(dbapi_connection, _record) -> None:
 
 
 def add_sqlite_pragmas(engine: Engine) -> Engine:
-    """Set WAL journal, busy timeout and synchronous=NORMAL on every new connection of a SQLite engine."""
+    """Set WAL journal and synchronous=NORMAL on every new connection of a SQLite engine (the busy timeout is
+    the connection's, see ``engine_kwargs``)."""
     if engine.dialect.name == "sqlite" and not event.contains(engine, "connect", _sqlite_pragmas):
         event.listen(engine, "connect", _sqlite_pragmas)
     return engine
@@ -146,7 +162,7 @@ def describe(exc: BaseException, url: str | URL | None = None) -> str:
 
 
 __all__ = ["DEFAULT_URL", "ENV_VAR", "StorageError", "add_sqlite_pragmas", "check_connection", "create_engine",
-           "describe", "engine_kwargs", "is_sqlite", "parse_url", "redact", "resolve_url"]
+           "describe", "engine_kwargs", "is_sqlite", "parse_url", "redact", "resolve_url", "sqlite_timeout_s"]
 
 
 _SCHEMA_LOCK_KEY = 0x6E657331  # "nes1": PostgreSQL advisory lock serialising table creation

@@ -36,14 +36,16 @@ class FakeEvaluator:
     """Analytic AEAR (peak at kn1 = 1e4, kn2 = 1e6, larger Jn better); cn1 < 3e-4 "fails its simulation".
 
     sleep_s per batch paces it (two workers interleave); ``hold_at`` = N makes batch N write ``marker`` and
-    block until the process is killed, so a test kills it mid-batch without guessing a time; log (a file) gets
-    one JSON line per evaluated design, written when evaluate() returns.
+    block until the process is killed (or, with ``release``, until that file exists), so a test acts on it
+    mid-batch without guessing a time; log (a file) gets one JSON line per evaluated design, written when
+    evaluate() returns.
     """
 
     def __init__(self, manoeuvre: str = "first_gear_25_throttle", sleep_s: float = 0.0, log: str | None = None,
-                 raise_on_batch: int | None = None, hold_at: int | None = None, marker: str | None = None):
+                 raise_on_batch: int | None = None, hold_at: int | None = None, marker: str | None = None,
+                 release: str | None = None):
         self.manoeuvre, self.sleep_s, self.log, self.raise_on_batch = manoeuvre, sleep_s, log, raise_on_batch
-        self.hold_at, self.marker = hold_at, marker
+        self.hold_at, self.marker, self.release = hold_at, marker, release
         self.batches = 0
 
     @property
@@ -56,7 +58,7 @@ class FakeEvaluator:
         if self.raise_on_batch == self.batches:
             raise RuntimeError("synthetic evaluator crash")
         if self.hold_at == self.batches:
-            hold(self.marker)
+            hold(self.marker, self.release)
         if self.sleep_s:
             time.sleep(self.sleep_s)
         scores = []
@@ -84,10 +86,41 @@ def expected_aear(params: dict) -> float:
     return fake_aear(params["kn1"], params["kn2"], params["Jn1_percent"] + params["Jn2_percent"])
 
 
-def hold(marker: str) -> None:
-    """Write ``marker`` (the test's signal that this process is inside the step) and block until killed."""
+def hold(marker: str, release: str | None = None) -> None:
+    """Write ``marker`` (the test's signal that this process is inside the step) and block until killed, or
+    until the file ``release`` exists."""
     Path(marker).write_text(str(os.getpid()))
-    threading.Event().wait()
+    if release is None:
+        threading.Event().wait()
+    while not Path(release).exists():
+        time.sleep(0.02)
+
+
+def stored_trials(url: str, name: str) -> list:
+    """The study's trials, read back through Optuna itself."""
+    from storage import parse_url  # a plain postgresql:// URL names psycopg (3) explicitly
+    import optuna
+
+    url = parse_url(url).render_as_string(hide_password=False)
+    return optuna.load_study(study_name=name, storage=url).get_trials(deepcopy=False)
+
+
+def check_explored(trials, n_trials: int) -> list:
+    """Exactly n_trials counted, nothing left running, no design twice, constraint respected; the counted."""
+    from optuna.trial import TrialState
+
+    counted = [t for t in trials if t.state == TrialState.COMPLETE
+               or (t.state == TrialState.FAIL and "failure" in t.user_attrs)]
+    assert len(counted) == n_trials
+    assert not [t for t in trials if t.state in (TrialState.RUNNING, TrialState.WAITING)]
+    keys = [tuple(params_key(t.params)) for t in counted]
+    assert len(set(keys)) == len(keys), "a design was evaluated twice"
+    for t in counted:
+        assert t.params["Jn1_percent"] + t.params["Jn2_percent"] <= 15.0 + 1e-9
+        assert t.system_attrs["constraints:inertia"] == pytest.approx(
+            t.params["Jn1_percent"] + t.params["Jn2_percent"] - 15.0)
+        assert t.user_attrs["stage"] == "explore" and ":" in t.user_attrs["worker"]
+    return counted
 
 
 def design_key(design) -> list:
@@ -100,20 +133,56 @@ def params_key(params: dict) -> list:
 
 # A worker process: launch (or join) the study and explore with the fake evaluator.
 WORKER_SCRIPT = """
+import os
 import sys
+from pathlib import Path
 sys.path.insert(0, {tests!r})
-from optimisation_helpers import FakeEvaluator
+from optimisation_helpers import FakeEvaluator, wait_for
 from pipeline.optimisation import OptimisationStudy
 study = OptimisationStudy.launch({config!r}, {url!r}, name={name!r}, heartbeat_interval_s=1, grace_period_s=2)
-study.explore(FakeEvaluator(sleep_s={sleep_s!r}, log={log!r}, hold_at={hold_at!r}, marker={marker!r}))
+start = {start!r}
+if start is not None:  # ready: START.PID; then wait for the test's START
+    Path(start + "." + str(os.getpid())).touch()
+    assert wait_for(Path(start).exists, 120)
+study.explore(FakeEvaluator(sleep_s={sleep_s!r}, log={log!r}, hold_at={hold_at!r}, marker={marker!r},
+                            release={release!r}))
 """
 
 
-def worker_script(config, url, name, sleep_s, log, hold_at=None, marker=None) -> str:
-    """A worker's script; with ``hold_at`` its batch of that number writes ``marker`` and blocks (see FakeEvaluator)."""
+def worker_script(config, url, name, sleep_s, log, hold_at=None, marker=None, release=None, start=None) -> str:
+    """A worker's script; with ``hold_at`` its batch of that number writes ``marker`` and blocks (see FakeEvaluator);
+    with ``start``, it opens the study, then waits for that file before exploring."""
     return WORKER_SCRIPT.format(tests=str(Path(__file__).parent), config=str(config), url=url, name=name,
-                                sleep_s=sleep_s, log=str(log), hold_at=hold_at,
-                                marker=None if marker is None else str(marker))
+                                sleep_s=sleep_s, log=str(log), hold_at=hold_at, marker=_text(marker),
+                                release=_text(release), start=_text(start))
+
+
+def _text(path) -> str | None:
+    return None if path is None else str(path)
+
+
+# The `nes` command with the fake evaluator and a 1-s heartbeat (2-s grace), so that a fault test runs the CLI's
+# own error handling in seconds.
+CLI_SCRIPT = """
+import sys
+sys.path.insert(0, {tests!r})
+from optimisation_helpers import FakeEvaluator
+import pipeline.optimisation.service as service
+from pipeline.cli.main import main
+from storage import optuna_storage
+fake = FakeEvaluator(sleep_s={sleep_s!r}, log={log!r}, hold_at={hold_at!r}, marker={marker!r}, release={release!r})
+make_objective = service.make_objective
+service.make_objective = lambda config, evaluator=None, **options: make_objective(config, evaluator or fake, **options)
+service.optuna_storage = lambda url, *_: optuna_storage(url, heartbeat_interval_s=1, grace_period_s=2)
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def cli_script(sleep_s, log, hold_at=None, marker=None, release=None) -> str:
+    """A script that runs ``nes ARGS...`` on the fake evaluator (``hold_at``, ``marker``, ``release``: see
+    FakeEvaluator)."""
+    return CLI_SCRIPT.format(tests=str(Path(__file__).parent), sleep_s=sleep_s, log=str(log), hold_at=hold_at,
+                             marker=_text(marker), release=_text(release))
 
 
 def pg_database():

@@ -10,39 +10,17 @@ import sys
 
 import optuna
 import pytest
-from optimisation_helpers import (FakeEvaluator, expected_aear, params_key, pg_url, study_file, wait_for,  # noqa: F401  (fixture)
-                                  worker_script)
+from optimisation_helpers import (FakeEvaluator, check_explored, expected_aear, params_key, pg_url,  # noqa: F401
+                                  stored_trials, study_file, wait_for, worker_script)
 from optuna.trial import TrialState
 
 from pipeline.cli.main import main
 from pipeline.config import ConfigError, load_study
 from pipeline.optimisation import IndexedSampler, OptimisationStudy
 from pipeline.optimisation.query import FilterError, TrialFilter, trials_frame
-from storage import ConfigChangedError, parse_url
+from storage import ConfigChangedError
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-
-
-def _trials(url, name):
-    # parse_url: a plain postgresql:// URL names psycopg (3) explicitly, whatever SQLAlchemy's default
-    url = parse_url(url).render_as_string(hide_password=False)
-    return optuna.load_study(study_name=name, storage=url).get_trials(deepcopy=False)
-
-
-def _check_explored(trials, n_trials):
-    """Exactly n_trials counted, nothing left running, no design twice, constraint respected."""
-    counted = [t for t in trials if t.state == TrialState.COMPLETE
-               or (t.state == TrialState.FAIL and "failure" in t.user_attrs)]
-    assert len(counted) == n_trials
-    assert not [t for t in trials if t.state in (TrialState.RUNNING, TrialState.WAITING)]
-    keys = [tuple(params_key(t.params)) for t in counted]
-    assert len(set(keys)) == len(keys), "a design was evaluated twice"
-    for t in counted:
-        assert t.params["Jn1_percent"] + t.params["Jn2_percent"] <= 15.0 + 1e-9
-        assert t.system_attrs["constraints:inertia"] == pytest.approx(
-            t.params["Jn1_percent"] + t.params["Jn2_percent"] - 15.0)
-        assert t.user_attrs["stage"] == "explore" and ":" in t.user_attrs["worker"]
-    return counted
 
 
 def test_search_and_budget_sections(tmp_path):
@@ -91,7 +69,7 @@ def test_explore_records_everything(tmp_path):
     fake = FakeEvaluator()
     result = study.explore(fake)
     assert fake.batches == 5 and result.counts.done == 40 and result.evaluated_here == 40
-    trials = _check_explored(_trials(url, "fake_study"), 40)
+    trials = check_explored(stored_trials(url, "fake_study"), 40)
     failed = [t for t in trials if t.state == TrialState.FAIL]
     assert failed and all(t.params["cn1"] < 3e-4 for t in failed)
     assert all("NES travel limit" in t.user_attrs["failure"] for t in failed)
@@ -105,7 +83,7 @@ def test_explore_records_everything(tmp_path):
     # a larger --n-trials extends the same study
     more = OptimisationStudy.launch(config, url, n_trials=48).explore(FakeEvaluator())
     assert more.evaluated_here == 8
-    _check_explored(_trials(url, "fake_study"), 48)
+    check_explored(stored_trials(url, "fake_study"), 48)
     # the trials as a table, filtered safely
     frame = trials_frame(study.optuna_study, ["first_gear_25_throttle"])
     assert len(frame) == 48 and {"kn1", "aear", "constraint", "stage", "worker"} <= set(frame.columns)
@@ -121,10 +99,10 @@ def test_evaluator_crash_fails_the_batch_with_reason(tmp_path):
     url = f"sqlite:///{tmp_path}/c.db"
     study = OptimisationStudy.launch(study_file(tmp_path, n_trials=16, batch_size=8), url)
     study.explore(FakeEvaluator(raise_on_batch=1))
-    trials = _trials(url, "fake_study")
+    trials = stored_trials(url, "fake_study")
     crashed = [t for t in trials if "synthetic evaluator crash" in t.user_attrs.get("failure", "")]
     assert len(crashed) == 8 and all(t.state == TrialState.FAIL for t in crashed)
-    _check_explored(trials, 16)
+    check_explored(trials, 16)
 
 
 def test_changed_config_is_refused(tmp_path, capsys):
@@ -156,13 +134,13 @@ def test_kill_and_resume(tmp_path):
     finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait()
-    before = _trials(url, "fake_study")
+    before = stored_trials(url, "fake_study")
     assert any(t.state == TrialState.RUNNING for t in before), "kill did not land mid-batch"
     done_before = {tuple(params_key(t.params)) for t in before if t.state == TrialState.COMPLETE}
     first_pid = {json.loads(line)["pid"] for line in log.read_text().splitlines()}
     subprocess.run([sys.executable, str(script)], cwd=REPO, check=True, timeout=60)
-    trials = _trials(url, "fake_study")
-    _check_explored(trials, 64)
+    trials = stored_trials(url, "fake_study")
+    check_explored(trials, 64)
     evaluated_again = [tuple(e["design"]) for e in map(json.loads, log.read_text().splitlines())
                        if e["pid"] not in first_pid]
     assert not done_before & set(evaluated_again), "a completed design was simulated again"
@@ -195,13 +173,13 @@ def test_same_batch_killed_again_and_again(tmp_path):
     script = tmp_path / "worker.py"
     script.write_text(worker_script(config, url, "fake_study", 0.0, log))
     subprocess.run([sys.executable, str(script)], cwd=REPO, check=True, timeout=120)
-    trials = _trials(url, "fake_study")
-    explored = sorted(tuple(params_key(t.params)) for t in _check_explored(trials, 24))
+    trials = stored_trials(url, "fake_study")
+    explored = sorted(tuple(params_key(t.params)) for t in check_explored(trials, 24))
     assert max(sum(1 for u in trials if params_key(u.params) == params_key(t.params)) for t in trials) == 4  # 3 copies
     reference = OptimisationStudy.launch(study_file(tmp_path, n_trials=24, batch_size=8, name="reference"),
                                          f"sqlite:///{tmp_path}/reference.db")
     reference.explore(FakeEvaluator())
-    assert explored == sorted(tuple(params_key(t.params)) for t in _trials(f"sqlite:///{tmp_path}/reference.db",
+    assert explored == sorted(tuple(params_key(t.params)) for t in stored_trials(f"sqlite:///{tmp_path}/reference.db",
                                                                            "reference"))
 
 
@@ -212,8 +190,8 @@ def test_two_workers_on_postgresql(tmp_path, pg_url):  # noqa: F811
     script.write_text(worker_script(config, pg_url, "shared", 0.05, log))
     procs = [subprocess.Popen([sys.executable, str(script)], cwd=REPO) for _ in range(2)]
     assert [p.wait(timeout=80) for p in procs] == [0, 0]
-    trials = _trials(pg_url, "shared")
-    counted = _check_explored(trials, 96)
+    trials = stored_trials(pg_url, "shared")
+    counted = check_explored(trials, 96)
     assert len({t.user_attrs["worker"] for t in counted}) == 2  # both workers took part
     evaluated = [tuple(e["design"]) for e in map(json.loads, log.read_text().splitlines())]
     assert len(evaluated) == len(set(evaluated)) == 96  # none simulated twice, none lost
@@ -243,8 +221,8 @@ def test_launch_real_study_end_to_end(tmp_path):
                           timeout=600)  # a hang guard, not a speed check
     assert proc.returncode == 0, proc.stderr
     assert "explore done: 32/32 trials" in proc.stdout
-    trials = _trials(url, "first_gear_25_throttle")
-    complete = _check_explored(trials, 32)
+    trials = stored_trials(url, "first_gear_25_throttle")
+    complete = check_explored(trials, 32)
     assert sum(t.state == TrialState.COMPLETE for t in complete) > 16
     assert all("robust" in t.user_attrs and t.user_attrs["aear"] for t in complete if t.state == TrialState.COMPLETE)
     optuna_cli = os.path.join(os.path.dirname(sys.executable), "optuna")
@@ -276,7 +254,7 @@ def test_tpe_study_is_reproducible_in_one_process(tmp_path):
             script = tmp_path / f"{name}.py"
             script.write_text(worker_script(config, url, name, 0.0, tmp_path / f"{name}.jsonl"))
             subprocess.run([sys.executable, str(script)], cwd=REPO, check=True, timeout=120)
-        return [tuple(sorted(t.params.items())) for t in sorted(_trials(url, name), key=lambda t: t.number)]
+        return [tuple(sorted(t.params.items())) for t in sorted(stored_trials(url, name), key=lambda t: t.number)]
 
     first, again, other = proposals("a", 0), proposals("b", 0, in_process=False), proposals("c", 1)
     assert len(first) == 40 and len(set(first)) == 40

@@ -15,7 +15,8 @@ from pipeline.cli import report
 from pipeline.cli.common import UsageError
 from pipeline.config import ConfigError
 from pipeline.solvers import SimulationError
-from storage import StorageError  # ConfigChangedError, UnknownStudyError are StorageErrors
+from storage import StorageError, resolve_url  # ConfigChangedError, UnknownStudyError are StorageErrors
+from storage.faults import DATABASE_ERRORS, fault_text
 
 COMMANDS = (modes, simulate, calibrate, evaluate, bench)
 COMMANDS += (study, query)
@@ -40,6 +41,10 @@ def main(argv: list[str] | None = None) -> int:
         return int(args.func(args) or 0)
     except (ConfigError, SimulationError, UsageError, StorageError, ValueError, OSError) as exc:
         print(f"nes {args.command}: error: {one_line(exc)}", file=sys.stderr)
+        return 2
+    except DATABASE_ERRORS as exc:  # a database fault outside the storage's guarded calls (a locked SQLite file)
+        url = resolve_url(args.storage) if hasattr(args, "storage") else None
+        print(f"nes {args.command}: error: {fault_text(exc, url)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"nes {args.command}: interrupted", file=sys.stderr)

@@ -22,6 +22,12 @@ a batch's trials are created (parameters, constraint, heartbeat, ``worker``,
 ``stage``; never beyond the budget) in one transaction and finished in
 another (``storage.trial_batches``); retries of dead workers' trials and TPE
 go through Optuna's ask/suggest, and are finished in bulk as well.
+
+Faults: a lost database connection (PostgreSQL restarted) is ridden out —
+each storage step is retried with backoff (``storage.faults.Reconnect``, a
+status line on stderr) and a batch evaluated meanwhile is still recorded,
+unless its trials were retried elsewhere in between — and any other
+database error ends the run with one ``StorageError`` line.
 """
 
 from __future__ import annotations
@@ -44,6 +50,7 @@ from pipeline.objectives import Objective, trial_record
 from pipeline.optimisation.samplers import IndexedSampler, point_trial
 from pipeline.optimisation.settings import Budget
 from pipeline.optimisation.space import CONSTRAINT_KEY, SearchSpace
+from storage.faults import RECONNECT_S, Reconnect
 from storage.trial_batches import NewTrial, Outcome, storage_id, study_storage
 
 STAGE = "explore"
@@ -138,9 +145,11 @@ class Explorer:
     """Runs the Explore stage of one study on one worker (any number may share the study)."""
 
     def __init__(self, study: optuna.Study, space: SearchSpace, budget: Budget, objective: Objective,
-                 worker: str | None = None, batched: bool = True, environment: str | None = None):
+                 worker: str | None = None, batched: bool = True, environment: str | None = None,
+                 reconnect_s: float = RECONNECT_S):
         """batched=False: Optuna's per-call path for every trial (the baseline of benchmarks/bench_explore.py);
-        environment: the hash of this process's environment fingerprint, recorded on its trials."""
+        environment: the hash of this process's environment fingerprint, recorded on its trials;
+        reconnect_s: how long a lost database connection is retried before giving up."""
         self.study = study
         self.space = space
         self.budget = budget
@@ -151,6 +160,7 @@ class Explorer:
         self._handle = study_storage(study)
         self._storage, self._heartbeat_s = self._handle.storage, self._handle.heartbeat_s
         self._batches = self._handle.batches if batched else None
+        self._storage_call = Reconnect(self._handle.url, f"worker {self.worker}", reconnect_s)
         sampler = study.sampler
         self._indexed = sampler if isinstance(sampler, IndexedSampler) else None
 
@@ -208,8 +218,7 @@ class Explorer:
         errors = 0
         poll_s = poll_s if poll_s is not None else float(self._heartbeat_s or 1.0)
         while True:
-            self.fail_dead_workers()
-            counts = self.counts()
+            counts = self._storage_call(self._poll)
             if progress:
                 progress(counts)
             if counts.done >= self.budget.n_trials:
@@ -220,17 +229,9 @@ class Explorer:
                     break
                 time.sleep(poll_s)
                 continue
-            n = min(self.budget.batch_size, slots)
-            fast = self._batches is not None and self._indexed is not None
-            if fast and counts.waiting == 0:
-                trials = self._create(n)  # one transaction; never beyond the budget
-                if not trials:
-                    continue
-            else:  # on the fast path, only the queued retries (their own parameters); new designs above
-                asked = self._ask(min(n, counts.waiting) if fast else n, queued=counts.waiting > 0)
-                if not asked:
-                    continue
-                trials = self._suggest(asked)
+            trials = self._storage_call(self._take, min(self.budget.batch_size, slots), counts.waiting)
+            if not trials:
+                continue
             try:
                 self._evaluate(trials)
                 errors = 0
@@ -239,7 +240,23 @@ class Explorer:
                 if errors >= MAX_CONSECUTIVE_ERRORS:
                     raise
             evaluated += len(trials)
-        return ExploreResult(counts, evaluated, time.monotonic() - start, self._best() if counts.complete else [])
+        best = self._storage_call(self._best) if counts.complete else []
+        return ExploreResult(counts, evaluated, time.monotonic() - start, best)
+
+    def _poll(self) -> ExploreCounts:
+        self.fail_dead_workers()
+        return self.counts()
+
+    def _take(self, n: int, waiting: int) -> list[_Pending]:
+        """The next batch: new designs in one transaction, else (queued retries, TPE) through Optuna's ask.
+        Retried after a lost connection, a take that had created trials leaves them RUNNING without a worker:
+        their heartbeat goes stale and they are retried like a dead worker's."""
+        fast = self._batches is not None and self._indexed is not None
+        if fast and waiting == 0:
+            return self._create(n)  # never beyond the budget
+        # on the fast path, only the queued retries (their own parameters); new designs above
+        asked = self._ask(min(n, waiting) if fast else n, queued=waiting > 0)
+        return self._suggest(asked) if asked else []
 
     def _best(self) -> list[optuna.trial.FrozenTrial]:
         """The best trials (the Pareto front with several manoeuvres), best first, without deep copies."""
@@ -340,6 +357,9 @@ class Explorer:
 
     def _finish(self, outcomes: list[Outcome]) -> None:
         """Values, attributes and states of the batch: one transaction, or Optuna's calls without one."""
+        self._storage_call(self._finish_now, outcomes)
+
+    def _finish_now(self, outcomes: list[Outcome]) -> None:
         if self._batches is not None:
             self._batches.finish(outcomes)  # trials failed meanwhile as stale are left to their retry
             return
