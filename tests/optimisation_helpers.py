@@ -139,22 +139,26 @@ from pathlib import Path
 sys.path.insert(0, {tests!r})
 from optimisation_helpers import FakeEvaluator, wait_for
 from pipeline.optimisation import OptimisationStudy
-study = OptimisationStudy.launch({config!r}, {url!r}, name={name!r}, heartbeat_interval_s=1, grace_period_s=2)
+study = OptimisationStudy.launch({config!r}, {url!r}, name={name!r}, heartbeat_interval_s={heartbeat[0]!r},
+                                 grace_period_s={heartbeat[1]!r})
 start = {start!r}
 if start is not None:  # ready: START.PID; then wait for the test's START
     Path(start + "." + str(os.getpid())).touch()
     assert wait_for(Path(start).exists, 120)
-study.explore(FakeEvaluator(sleep_s={sleep_s!r}, log={log!r}, hold_at={hold_at!r}, marker={marker!r},
-                            release={release!r}))
+fake = FakeEvaluator(sleep_s={sleep_s!r}, log={log!r}, hold_at={hold_at!r}, marker={marker!r}, release={release!r})
+study.explore(None if {real!r} else fake)
 """
 
 
-def worker_script(config, url, name, sleep_s, log, hold_at=None, marker=None, release=None, start=None) -> str:
+def worker_script(config, url, name, sleep_s, log, hold_at=None, marker=None, release=None, start=None,
+                  real=False, heartbeat=(1, 2)) -> str:
     """A worker's script; with ``hold_at`` its batch of that number writes ``marker`` and blocks (see FakeEvaluator);
-    with ``start``, it opens the study, then waits for that file before exploring."""
+    with ``start``, it opens the study, then waits for that file before exploring; ``real``: the study's own
+    objective and simulator instead of the fake evaluator; ``heartbeat``: (interval, grace period) in s."""
     return WORKER_SCRIPT.format(tests=str(Path(__file__).parent), config=str(config), url=url, name=name,
                                 sleep_s=sleep_s, log=str(log), hold_at=hold_at, marker=_text(marker),
-                                release=_text(release), start=_text(start))
+                                release=_text(release), start=_text(start), real=real,
+                                heartbeat=heartbeat)
 
 
 def _text(path) -> str | None:

@@ -24,17 +24,22 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections import Counter
 from pathlib import Path
 
 import psycopg2
 import pytest
-from optimisation_helpers import (check_explored, cli_script, params_key, pg_url, stored_trials,  # noqa: F401
+from optimisation_helpers import (FakeEvaluator, check_explored, cli_script, params_key, pg_url, stored_trials,  # noqa: F401
                                   study_file, wait_for, worker_script)
 from optuna.trial import TrialState
 from sqlalchemy import create_engine
 
+from pipeline.config import load_study
+from pipeline.optimisation import OptimisationStudy
+from pipeline.scoring import Evaluator
 from storage import StorageError
 from storage.faults import Reconnect, database_error, is_transient
+from storage.optuna_storage import GRACE_PERIOD_S, HEARTBEAT_INTERVAL_S
 
 REPO = Path(__file__).resolve().parents[1]
 IN_CI = os.environ.get("CI", "").lower() == "true"
@@ -382,12 +387,12 @@ def _eight_workers(tmp_path: Path, url: str, name: str, worker: str, n_trials: i
             parent.kill()
             parent.wait()
     trials = stored_trials(url, name)
-    counted = check_explored(trials, n_trials)
-    per_worker = {}
-    for t in counted:
-        per_worker[t.user_attrs["worker"]] = per_worker.get(t.user_attrs["worker"], 0) + 1
-    print(f"\nload: {n_workers} workers, {n_trials} trials ({name}): {len(trials)} trials stored, {len(counted)} "
-          f"counted, none running; per worker {sorted(per_worker.values())}")
+    states = Counter(t.state.name for t in trials)
+    per_worker = Counter(t.user_attrs["worker"] for t in trials if t.state == TrialState.COMPLETE
+                         or "failure" in t.user_attrs)
+    print(f"\nload: {n_workers} workers, {n_trials} trials ({name}): {len(trials)} trials stored {dict(states)}; "
+          f"counted per worker {sorted(per_worker.values())}")
+    check_explored(trials, n_trials)
     assert len(per_worker) == n_workers and len(trials) == n_trials  # every worker took part; nothing pruned
     return trials
 
@@ -399,6 +404,39 @@ def test_eight_workers_on_postgresql(tmp_path, pg_url):  # noqa: F811
                                                             start=tmp_path / "start"), 256)
     evaluated = [tuple(e["design"]) for e in map(json.loads, log.read_text().splitlines())]
     assert len(evaluated) == len(set(evaluated)) == 256  # none simulated twice, none lost
+
+
+def test_eight_workers_with_the_real_evaluator(tmp_path, pg_url, monkeypatch):  # noqa: F811
+    """A very small run of the study's own simulations (nominal AEAR): 16 trials, two per worker; a stored value
+    is what the simulator gives for that design in this process."""
+    config = study_file(tmp_path, n_trials=16, batch_size=2)
+    # the shipped heartbeat (5 s, grace 20 s): the simulator holds the GIL, so a heartbeat thread may wait for a
+    # batch's kernel call; with the fake tests' 2-s grace, eight real workers on two cores lost trials as stale
+    worker = worker_script(config, pg_url, "eight_real", 0.0, tmp_path / "unused.jsonl", start=tmp_path / "start",
+                           real=True, heartbeat=(HEARTBEAT_INTERVAL_S, GRACE_PERIOD_S))
+    monkeypatch.setenv("NUMBA_NUM_THREADS", "1")  # eight processes on two cores
+    trials = _eight_workers(tmp_path, pg_url, "eight_real", worker, 16)
+    complete = [t for t in trials if t.state == TrialState.COMPLETE]
+    assert len(complete) > 8
+    study = load_study(config)
+    best = max(complete, key=lambda t: t.value)
+    [score] = Evaluator(study).evaluate([study.search_space().design(best.params)])
+    assert score.aear["first_gear_25_throttle"] == pytest.approx(best.value, rel=1e-9)
+    assert best.user_attrs["aear"]["first_gear_25_throttle"] == best.value
+
+
+def test_retries_queued_after_the_budget_are_pruned(tmp_path):
+    """A retry queued once concurrent workers had met the budget (seen with eight workers) is not left waiting."""
+    url = f"sqlite:///{tmp_path}/q.db"
+    study = OptimisationStudy.launch(study_file(tmp_path, n_trials=16, batch_size=8), url)
+    study.explore(FakeEvaluator())
+    first = stored_trials(url, "fake_study")[0]
+    study.optuna_study.enqueue_trial(first.params, skip_if_exists=False)  # WAITING, beyond the met budget
+    assert study.explore(FakeEvaluator()).evaluated_here == 0
+    trials = stored_trials(url, "fake_study")
+    check_explored(trials, 16)
+    [late] = [t for t in trials if t.number == 16]
+    assert late.state == TrialState.PRUNED and "after the budget of 16 was met" in late.user_attrs["note"]
 
 
 # -- the retry rule ------------------------------------------------------------------------------------------------

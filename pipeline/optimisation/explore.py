@@ -222,6 +222,8 @@ class Explorer:
             if progress:
                 progress(counts)
             if counts.done >= self.budget.n_trials:
+                if counts.waiting:
+                    self._storage_call(self._prune_queued)
                 break
             slots = self.budget.n_trials - counts.done - counts.running
             if slots <= 0:
@@ -246,6 +248,17 @@ class Explorer:
     def _poll(self) -> ExploreCounts:
         self.fail_dead_workers()
         return self.counts()
+
+    def _prune_queued(self) -> None:
+        """Retries still queued once the budget is met — queued after a concurrent worker had filled the slot
+        their stale trial freed — are pruned, so that nothing is left waiting."""
+        for trial in self.study.get_trials(deepcopy=False, states=(TrialState.WAITING,)):
+            try:
+                self._storage.set_trial_user_attr(storage_id(trial), "note", f"retry queued after the budget of "
+                                                  f"{self.budget.n_trials} was met; not simulated")
+                self._storage.set_trial_state_values(storage_id(trial), TrialState.PRUNED)
+            except optuna.exceptions.UpdateFinishedTrialError:  # taken and finished by another worker meanwhile
+                pass
 
     def _take(self, n: int, waiting: int) -> list[_Pending]:
         """The next batch: new designs in one transaction, else (queued retries, TPE) through Optuna's ask.
