@@ -33,6 +33,7 @@ from optimisation_helpers import (FakeEvaluator, check_explored, cli_script, par
                                   study_file, wait_for, worker_script)
 from optuna.trial import TrialState
 from sqlalchemy import create_engine
+from sqlalchemy.exc import OperationalError
 
 from pipeline.config import load_study
 from pipeline.optimisation import OptimisationStudy
@@ -503,7 +504,7 @@ def test_reconnect_comes_back_and_keeps_other_errors(tmp_path):
             c.exec_driver_sql("INSERT INTO t VALUES (1)")
 
     try:
-        with pytest.raises(Exception) as locked:
+        with pytest.raises(OperationalError) as locked:
             write()
         assert not is_transient(database_error(locked.value), f"sqlite:///{db}")
         stream = io.StringIO()
