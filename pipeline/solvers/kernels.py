@@ -221,7 +221,7 @@ def batch_kernel(lanes: int):
     surprises du (simulator.input_surprise), ``scale`` (G, nu, lanes) the factor on each lane's inputs, and the
     outputs acc_out (G, lanes, T), states_out (G, lanes, T, 2n), status and stop_index (G, lanes); kn (G, m·lanes)."""
 
-    @njit(parallel=True, cache=True)
+    @njit(parallel=True, cache=True, nogil=True)  # other threads (the heartbeat) run meanwhile
     def integrate_batch(prop_re, prop_im, pred_re, pred_im, gam_re, gam_im, extra, in_re, in_im, rows_re,
                         rows_im, kn, acc_re, acc_im, acc_input, rec_re, rec_im, eta_re0, eta_im0, u, du, scale,
                         decimation, limit, acc_out, states_out, keep_states, status, stop_index):
