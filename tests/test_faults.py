@@ -377,16 +377,18 @@ def _eight_workers(tmp_path: Path, url: str, name: str, worker: str, n_trials: i
     (tmp_path / "worker.py").write_text(worker)
     (tmp_path / "forked.py").write_text(FORKED.format(tests=str(Path(__file__).parent), n=n_workers, warm=warm,
                                                       worker=str(tmp_path / "worker.py")))
-    parent = subprocess.Popen([sys.executable, str(tmp_path / "forked.py")], cwd=REPO)
+    parent = subprocess.Popen([sys.executable, str(tmp_path / "forked.py")], cwd=REPO, start_new_session=True)
     try:
         assert wait_for(lambda: len(glob.glob(f"{start}.*")) == n_workers, 180), "not every worker opened the study"
         start.touch()  # all at once
-        assert parent.wait(timeout=300) == 0  # a hang guard, not a speed check
+        assert parent.wait(timeout=600) == 0  # a hang guard, not a speed check
     finally:
         start.touch()
-        if parent.poll() is None:
-            parent.kill()
-            parent.wait()
+        try:
+            os.killpg(parent.pid, signal.SIGKILL)  # the forked workers too, whatever happened
+        except ProcessLookupError:
+            pass
+        parent.wait()
     trials = stored_trials(url, name)
     states = Counter(t.state.name for t in trials)
     per_worker = Counter(t.user_attrs["worker"] for t in trials if t.state == TrialState.COMPLETE
@@ -411,8 +413,8 @@ def test_eight_workers_with_the_real_evaluator(tmp_path, pg_url, monkeypatch):  
     """A very small run of the study's own simulations (nominal AEAR): 16 trials, two per worker; a stored value
     is what the simulator gives for that design in this process."""
     config = study_file(tmp_path, n_trials=16, batch_size=2)
-    # the shipped heartbeat (5 s, grace 20 s): the simulator holds the GIL, so a heartbeat thread may wait for a
-    # batch's kernel call; with the fake tests' 2-s grace, eight real workers on two cores lost trials as stale
+    # the shipped heartbeat (5 s, grace 20 s): eight real workers share two cores, so a batch may take longer
+    # than the fake tests' 2-s grace
     worker = worker_script(config, pg_url, "eight_real", 0.0, tmp_path / "unused.jsonl", start=tmp_path / "start",
                            real=True, heartbeat=(HEARTBEAT_INTERVAL_S, GRACE_PERIOD_S))
     monkeypatch.setenv("NUMBA_NUM_THREADS", "1")  # eight processes on two cores
