@@ -14,6 +14,7 @@ that the export equals the uninterrupted run's, number by number.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import random
 import signal
 import subprocess
@@ -55,9 +56,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--kills", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--keep", metavar="DIR", help="work in DIR and keep the study files (default: a temporary folder)")
     args = parser.parse_args()
     rng = random.Random(args.seed)
-    with tempfile.TemporaryDirectory() as folder:
+    if args.keep:
+        Path(args.keep).mkdir(parents=True, exist_ok=True)
+    with (contextlib.nullcontext(args.keep) if args.keep else tempfile.TemporaryDirectory()) as folder:
         config = tiny_study(Path(folder), n_trials=192, max_iterations=3)
         reference_url, url = f"sqlite:///{folder}/reference.db", f"sqlite:///{folder}/killed.db"
         t0 = time.perf_counter()

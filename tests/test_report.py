@@ -71,7 +71,7 @@ def test_report_numbers_equal_the_storage(finished, capsys):
     assert max(imp, key=imp.get) in ("kn1", "kn2")
     assert summary["environment"]["hash"] == stored["environment"]["hash"]
     pngs = sorted(out.glob("*.png"))
-    assert {p.name for p in pngs} == {"convergence.png", "surrogate.png", "importances.png", "designs.png"}
+    assert {p.name for p in pngs} == {"convergence.png", "surrogate.png", "importances.png", "designs.png", "design.png"}
     for png in pngs:
         assert pixel_std(png) > 0.05, png.name
     page = (out / "report.html").read_text()
@@ -107,7 +107,7 @@ def test_two_manoeuvres_robust_report_has_pareto_and_robust_figures(tmp_path):
     url = f"sqlite:///{tmp_path}/m.db"
     table = OptimisationStudy.launch(config, url).run(_TwoManoeuvres())
     out = tmp_path / "out"
-    assert main(["report", "multi", "--storage", url, "--out", str(out)]) == 0
+    assert main(["report", "multi", "--storage", url, "--out", str(out), "--no-simulate"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     study = optuna.load_study(study_name="multi", storage=url)
     assert summary["pareto_trials"] == sorted(t.number for t in study.best_trials)
@@ -116,3 +116,19 @@ def test_two_manoeuvres_robust_report_has_pareto_and_robust_figures(tmp_path):
     for name in ("pareto.png", "robust.png"):
         assert pixel_std(out / name) > 0.05, name
     assert (out / "report.html").read_text().count("data:image/png;base64,") == 6
+
+
+def test_exported_design_simulated_again_is_the_export(tmp_path):
+    """A real (tiny, robust) study: the report simulates the exported design again on the Confirm stage's
+    members and gets the exported statistic and nominal AEAR bitwise; its spectra/histogram figure is drawn."""
+    from test_reproducible import NAME as TINY, tiny_study
+
+    url = f"sqlite:///{tmp_path}/tiny.db"
+    table = OptimisationStudy.launch(tiny_study(tmp_path), url).run()
+    out = tmp_path / "out"
+    assert main(["report", TINY, "--storage", url, "--out", str(out)]) == 0
+    again = json.loads((out / "summary.json").read_text())["simulated"]
+    assert again["members"] == table["robust"]["draws"] == 4
+    assert again["value"] == table["value"] and again["aear"] == table["aear"]
+    assert pixel_std(out / "design.png") > 0.05
+    assert "simulated again (4 members)" in (out / "report.html").read_text()

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from pipeline.cli.common import add_storage_argument, check_output_folder
+from pipeline.cli.common import DelayedProgress, add_storage_argument, check_output_folder
 
 
 def register(sub) -> None:
@@ -13,15 +13,23 @@ def register(sub) -> None:
     p.add_argument("name", metavar="NAME")
     add_storage_argument(p)
     p.add_argument("--out", metavar="DIR", required=True, help="folder to write (created if missing)")
+    p.add_argument("--no-simulate", action="store_true",
+                   help="do not simulate the exported design again (its spectra and members' histogram)")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     check_output_folder("--out", args.out)
-    from pipeline.optimisation.report import read_report
+    from pipeline.optimisation.report import read_report, simulate_export
     from pipeline.optimisation.report_figures import write_report  # matplotlib only here
 
-    paths = write_report(read_report(args.name, args.storage), args.out)
+    report = read_report(args.name, args.storage)
+    simulated = None
+    if report.export and not args.no_simulate:
+        with DelayedProgress() as progress:
+            progress("simulating the exported design again ...")
+            simulated = simulate_export(args.name, args.storage, report.export)
+    paths = write_report(report, args.out, simulated=simulated)
     print(f"wrote {paths['report.html']} ({len(paths) - 2} figures, summary.json)")
     return 0
 

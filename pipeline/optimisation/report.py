@@ -109,6 +109,25 @@ class StudyReport:
                 "environment": self.environments, "timings": self.timings()}
 
 
+def simulate_export(name: str, url: str | None, export: dict):
+    """The exported design simulated again under the study's objective, every member's curves kept: for a
+    robust export, on the Confirm stage's members (its draws and seed), so the statistic is the exported one,
+    bitwise.  Returns (ObjectiveScore, Objective); needs the launch's configuration files."""
+    from pipeline.model.nes import Design
+    from pipeline.objectives import make_objective
+    from pipeline.optimisation.lookup import launch_config
+
+    _repository, info, _study = open_existing(name, resolve_url(url))
+    objective = make_objective(launch_config(info), keep_members=True)
+    robust = export.get("robust")
+    if robust:
+        objective = objective.with_draws(int(robust["draws"]), int(robust["seed"]))
+    nes = export["nes"]
+    design = Design.from_arrays([n["kn"] for n in nes], [n["Jn_percent"] for n in nes], [n["cn"] for n in nes],
+                                "exported optimum")
+    return objective.evaluate([design])[0], objective
+
+
 def _stage_rank(stage: str) -> int:
     return STAGE_ORDER.index(stage) if stage in STAGE_ORDER else len(STAGE_ORDER)
 

@@ -21,7 +21,23 @@ FIGURES = {
     "designs.png": "Explored designs in the (kn1, kn2) and (Jn1, Jn2) planes, coloured by score",
     "pareto.png": "Several manoeuvres: the objectives of every design and the Pareto front",
     "robust.png": "The exported design's robust figures: nominal, members' mean ± std and P10, out of sample",
+    "design.png": "The exported design simulated again: its order spectra, locked against active (with a robust "
+                  "objective the members' median and P10–P90 band), and the histogram of its members' AEAR",
 }
+
+
+def plot_design(score, objective, path: Path, dpi: int = 100) -> Path:
+    """The exported design's spectra (and, robust, its members' band and AEAR histogram) from simulate_export."""
+    amplitude = "order amplitude"
+    if score.member_scores:
+        from pipeline.objectives.plots import plot_ensemble
+
+        return plot_ensemble(score, path, objective.label, amplitude, dpi=dpi,
+                             title=f"exported optimum: {objective.label} over {len(score.member_scores) - 1} members")
+    from pipeline.scoring.plots import plot_scores
+
+    return plot_scores([[(m.manoeuvre, m)] for m in score.nominal.manoeuvres], path, amplitude,
+                       title="exported optimum", dpi=dpi)
 
 
 def _save(fig: Figure, path: Path, dpi: int) -> Path:
@@ -176,8 +192,9 @@ def plot_robust(report: StudyReport, path: Path, dpi: int = 100) -> Path:
     return _save(fig, path, dpi)
 
 
-def write_report(report: StudyReport, out_dir: str | Path, dpi: int = 100) -> dict[str, Path]:
-    """DIR/report.html (figures embedded), the PNGs and summary.json; returns their paths."""
+def write_report(report: StudyReport, out_dir: str | Path, dpi: int = 100, simulated=None) -> dict[str, Path]:
+    """DIR/report.html (figures embedded), the PNGs and summary.json; returns their paths.  ``simulated``: the
+    (ObjectiveScore, Objective) of simulate_export, drawn as design.png and compared with the export."""
     out = Path(out_dir)
     out.mkdir(exist_ok=True)
     figures = {"convergence.png": plot_convergence(report, out / "convergence.png", dpi),
@@ -189,6 +206,11 @@ def write_report(report: StudyReport, out_dir: str | Path, dpi: int = 100) -> di
     if report.export and report.export.get("robust"):
         figures["robust.png"] = plot_robust(report, out / "robust.png", dpi)
     summary = report.summary()
+    if simulated is not None:
+        score, objective = simulated
+        figures["design.png"] = plot_design(score, objective, out / "design.png", dpi)
+        summary["simulated"] = {"value": score.values, "aear": score.aear, "ok": score.ok,
+                                "members": len(score.member_scores or [1]) - 1}
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str), encoding="utf-8")
     paths = {**figures, "summary.json": out / "summary.json"}
     paths["report.html"] = _write_html(report, summary, figures, out / "report.html")
@@ -219,9 +241,11 @@ def _write_html(report: StudyReport, summary: dict, figures: dict[str, Path], pa
             parts.append(figure(figures[name], name, caption))
     if report.importance_note:
         parts.append(f"<p>{esc(report.importance_note)}</p>")
-    if report.export and report.export.get("robust"):
-        parts.append("<p>The members' individual AEAR are not stored with the study; `nes evaluate` on the "
-                     "exported design with its --plot draws their histogram (docs/robustness.md).</p>")
+    if "simulated" in summary:
+        again = summary["simulated"]
+        parts.append(f"<p>The exported design simulated again ({again['members']} members): "
+                     + ", ".join(f"{esc(m)} {_num(v)} (exported {_num(report.export['value'].get(m))})"
+                                 for m, v in again["value"].items()) + ".</p>")
     parts += ["<h2>Timings</h2>",
               table(timing, [("stage", "stage", ""), ("trials", "trials", "d"), ("first_start", "first start", ""),
                              ("last_complete", "last complete", ""), ("wall_s", "wall (s)", ".1f"),
