@@ -1,7 +1,7 @@
 # nes-pipeline: the `nes` command (simulate, score, optimise) in a slim Python 3.11 image.
 #
 #   docker build -t nes-pipeline .                        # the `nes` image (last stage)
-#   docker build -t nes-dashboard --target dashboard .    # + optuna-dashboard, same Optuna version
+#   docker build -t nes-dashboard --target dashboard .    # + optuna-dashboard (the lock's), same Optuna
 #   docker run --rm nes-pipeline modes /app/study_configs/first_gear_25_throttle.toml
 #
 # Build-time downloads: the base image and pip packages from PyPI only (every dependency ships wheels:
@@ -40,9 +40,9 @@ RUN pip install -c requirements.lock . && python tools/check_lock.py --partial &
 
 
 FROM base AS dashboard
-# optuna-dashboard beside the Optuna the workers write with (one schema version): the lock keeps Optuna
-# and the shared dependencies at their locked versions (the dashboard's own are not in the lock)
-RUN pip install -c requirements.lock "optuna-dashboard>=0.15"
+# optuna-dashboard beside the Optuna the workers write with (one schema version), at the version the
+# lock pins for the `dashboard` extra (tests/test_dashboard.py checks that version on a project study)
+RUN pip install -c requirements.lock optuna-dashboard && python tools/check_lock.py --partial
 USER nes
 EXPOSE 8080
 ENTRYPOINT ["optuna-dashboard", "--host", "0.0.0.0", "--port", "8080"]
