@@ -49,6 +49,11 @@ def test_report_numbers_equal_the_storage(finished, capsys):
     assert {(s, state): n for s, states in summary["stage_counts"].items() for state, n in states.items()} \
         == dict(per_stage)
     assert summary["trials"] == len(trials)
+    # the surrogate cross-validated again on every completed design: the analytic AEAR is smooth, so it is learnt
+    again = summary["cross_validation"]
+    stored_r2 = StudyRepository(url).surrogate(NAME).cv_r2
+    print(f"\ncross-validated again on {again['n']} designs: R² {again['r2']:.4f} (stored fit: {stored_r2:.4f})")
+    assert again["n"] == len(complete) and again["r2"] > 0.9 and abs(again["r2"] - stored_r2) < 0.05
     stored = json.loads(StudyRepository(url).export(NAME, "json").content)
     assert summary["export"]["nes"] == stored["nes"] == table["nes"]
     assert summary["export"]["source"]["trial"] == best.number

@@ -20,16 +20,18 @@ def register(sub) -> None:
 
 def run(args) -> int:
     check_output_folder("--out", args.out)
-    from pipeline.optimisation.report import read_report, simulate_export
+    from pipeline.optimisation.report import cross_validated, read_report, simulate_export
     from pipeline.optimisation.report_figures import write_report  # matplotlib only here
 
     report = read_report(args.name, args.storage)
     simulated = None
-    if report.export and not args.no_simulate:
-        with DelayedProgress() as progress:
+    with DelayedProgress() as progress:
+        progress("cross-validating the surrogate again ...")
+        again = cross_validated(args.name, args.storage) if len(report.complete) >= 4 else None
+        if report.export and not args.no_simulate:
             progress("simulating the exported design again ...")
             simulated = simulate_export(args.name, args.storage, report.export)
-    paths = write_report(report, args.out, simulated=simulated)
+    paths = write_report(report, args.out, simulated=simulated, cross_validated=again)
     print(f"wrote {paths['report.html']} ({len(paths) - 2} figures, summary.json)")
     return 0
 

@@ -128,6 +128,21 @@ def simulate_export(name: str, url: str | None, export: dict):
     return objective.evaluate([design])[0], objective
 
 
+def cross_validated(name: str, url: str | None) -> tuple[np.ndarray, np.ndarray, float]:
+    """The study's surrogate cross-validated again ([stages] cv_folds, seed) on every simulated design now
+    stored: (simulated (n, manoeuvres), out-of-fold predicted (n, manoeuvres), R²).  Needs the launch's
+    configuration files."""
+    from pipeline.optimisation.service import OptimisationStudy
+    from pipeline.optimisation.stages import Surrogate
+    from pipeline.optimisation.surrogate import cross_validate
+
+    study = OptimisationStudy.attach(name, url)
+    X, Y, _trials = study.training_data()
+    y = Y[:, 0] if Y.shape[1] == 1 else Y
+    cv = cross_validate(Surrogate.estimator(study), X, y, study.stages.cv_folds, study.stages.seed)
+    return Y, np.asarray(cv.predicted, dtype=float).reshape(Y.shape), cv.r2
+
+
 def _stage_rank(stage: str) -> int:
     return STAGE_ORDER.index(stage) if stage in STAGE_ORDER else len(STAGE_ORDER)
 

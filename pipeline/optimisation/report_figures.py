@@ -16,7 +16,8 @@ from pipeline.optimisation.report import STAGE_ORDER, StudyReport
 STAGE_COLOURS = {"explore": "#9ecae1", "verify": "#e6550d", "refine": "#31a354", "confirm": "#756bb1"}
 FIGURES = {
     "convergence.png": "Convergence: every simulated design's score by trial number, coloured by stage",
-    "surrogate.png": "Surrogate check: predicted against simulated on the verified GA candidates",
+    "surrogate.png": "Surrogate check: out-of-fold predictions against every simulated design (cross-validated "
+                     "again on what is stored now) and predicted against simulated on the verified GA candidates",
     "importances.png": "Parameter importances (fANOVA, Optuna)",
     "designs.png": "Explored designs in the (kn1, kn2) and (Jn1, Jn2) planes, coloured by score",
     "pareto.png": "Several manoeuvres: the objectives of every design and the Pareto front",
@@ -81,27 +82,45 @@ def _score_label(report: StudyReport) -> str:
     return f"{label} ({units})" if units else label
 
 
-def plot_surrogate(report: StudyReport, path: Path, dpi: int = 100) -> Path:
-    """Predicted against simulated value of every verified candidate, with the y = x line, R² and bias."""
+def plot_surrogate(report: StudyReport, path: Path, dpi: int = 100, cross_validated=None) -> Path:
+    """Left (with ``cross_validated``, from report.cross_validated): the surrogate's out-of-fold predictions
+    against every simulated design; right: predicted against simulated value of every verified GA candidate.
+    Both with the y = x line, R² (and bias)."""
     check = report.surrogate_check()
-    fig = Figure(figsize=(5.5, 5), layout="constrained")
-    ax = fig.subplots()
+    panels = 2 if cross_validated is not None else 1
+    fig = Figure(figsize=(5.5 * panels, 5), layout="constrained")
+    axes = fig.subplots(1, panels, squeeze=False)[0]
+    if cross_validated is not None:
+        simulated, predicted, r2 = cross_validated
+        ax = axes[0]
+        for i, m in enumerate(report.manoeuvres[:simulated.shape[1]]):
+            ax.scatter(simulated[:, i], predicted[:, i], s=6, alpha=0.5, color=f"C{i}", label=m)
+        _diagonal(ax)
+        ax.set_title(f"cross-validated on {len(simulated)} simulated designs: R² {r2:.3f}", fontsize=9)
+        ax.set_xlabel("simulated")
+        ax.set_ylabel("out-of-fold prediction")
+        ax.legend(fontsize=8)
+    ax = axes[-1]
     rows = report.complete[(report.complete["stage"] == "verify") & report.complete["predicted"].notna()]
     for i, m in enumerate(report.manoeuvres):
         column = report.value_columns()[i]
         pred = [p[m] for p in rows["predicted"]]
         ax.scatter(rows[column], pred, s=18, color=f"C{i}", label=m)
     if not rows.empty:
-        lo, hi = ax.get_xlim()
-        ax.plot([lo, hi], [lo, hi], color="0.4", lw=0.9, ls="--", label="predicted = simulated")
+        _diagonal(ax)
         r2 = "–" if check["r2"] is None else f"{check['r2']:.3f}"
-        ax.set_title(f"{check['n']} verified candidates: R² {r2}, bias {check['bias']:+.4g}", fontsize=9)
+        ax.set_title(f"{check['n']} verified GA candidates: R² {r2}, bias {check['bias']:+.4g}", fontsize=9)
         ax.legend(fontsize=8)
     else:
         ax.text(0.5, 0.5, "no verified candidates", ha="center", transform=ax.transAxes)
     ax.set_xlabel("simulated")
     ax.set_ylabel("surrogate prediction")
     return _save(fig, path, dpi)
+
+
+def _diagonal(ax) -> None:
+    lo, hi = ax.get_xlim()
+    ax.plot([lo, hi], [lo, hi], color="0.4", lw=0.9, ls="--", label="predicted = simulated")
 
 
 def plot_importances(report: StudyReport, path: Path, dpi: int = 100) -> Path:
@@ -192,13 +211,15 @@ def plot_robust(report: StudyReport, path: Path, dpi: int = 100) -> Path:
     return _save(fig, path, dpi)
 
 
-def write_report(report: StudyReport, out_dir: str | Path, dpi: int = 100, simulated=None) -> dict[str, Path]:
+def write_report(report: StudyReport, out_dir: str | Path, dpi: int = 100, simulated=None,
+                 cross_validated=None) -> dict[str, Path]:
     """DIR/report.html (figures embedded), the PNGs and summary.json; returns their paths.  ``simulated``: the
-    (ObjectiveScore, Objective) of simulate_export, drawn as design.png and compared with the export."""
+    (ObjectiveScore, Objective) of simulate_export, drawn as design.png and compared with the export;
+    ``cross_validated``: report.cross_validated's arrays, the surrogate figure's left panel."""
     out = Path(out_dir)
     out.mkdir(exist_ok=True)
     figures = {"convergence.png": plot_convergence(report, out / "convergence.png", dpi),
-               "surrogate.png": plot_surrogate(report, out / "surrogate.png", dpi),
+               "surrogate.png": plot_surrogate(report, out / "surrogate.png", dpi, cross_validated),
                "importances.png": plot_importances(report, out / "importances.png", dpi),
                "designs.png": plot_designs(report, out / "designs.png", dpi)}
     if report.pareto and len(report.manoeuvres) > 1:
@@ -206,6 +227,8 @@ def write_report(report: StudyReport, out_dir: str | Path, dpi: int = 100, simul
     if report.export and report.export.get("robust"):
         figures["robust.png"] = plot_robust(report, out / "robust.png", dpi)
     summary = report.summary()
+    if cross_validated is not None:
+        summary["cross_validation"] = {"n": len(cross_validated[0]), "r2": cross_validated[2]}
     if simulated is not None:
         score, objective = simulated
         figures["design.png"] = plot_design(score, objective, out / "design.png", dpi)

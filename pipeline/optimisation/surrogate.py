@@ -17,7 +17,7 @@ biases, scalers: storage/surrogate_format.py), never as a pickle.
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
@@ -141,6 +141,7 @@ class CrossValidation:
     rmse: float     # out-of-fold RMSE over all outputs (units of y)
     folds: int
     n_train: int
+    predicted: np.ndarray | None = field(default=None, repr=False, compare=False)  # the out-of-fold predictions
 
 
 def cross_validate(estimator: AEARSurrogate, X, y, folds: int = 5, seed: int = 0,
@@ -159,7 +160,7 @@ def cross_validate(estimator: AEARSurrogate, X, y, folds: int = 5, seed: int = 0
     y2, p2 = y.reshape(len(y), -1), predicted.reshape(len(y), -1)
     r2 = float(r2_score(y2, p2, multioutput="uniform_average"))
     rmse = float(np.sqrt(np.mean((y2 - p2) ** 2)))
-    return CrossValidation(r2, rmse, folds, len(X))
+    return CrossValidation(r2, rmse, folds, len(X), predicted)
 
 
 __all__ = ["AEARSurrogate", "CrossValidation", "RefusedSurrogateError", "STAGE", "cross_validate", "one_blas_thread"]
