@@ -157,7 +157,7 @@ def test_same_batch_killed_again_and_again(tmp_path):
     """SIGKILLed three times while evaluating the same (retried) batch: its designs are retried every time, never
     given up and replaced by others, so the explored designs are those of an uninterrupted run."""
     url = f"sqlite:///{tmp_path}/again.db"
-    config = study_file(tmp_path, n_trials=24, batch_size=8)
+    config = study_file(tmp_path, n_trials=16, batch_size=8)  # batch 2 held: no free slot but its retries
     log = tmp_path / "evaluated.jsonl"
     for kill in range(3):
         marker = tmp_path / f"held_{kill}"
@@ -174,9 +174,9 @@ def test_same_batch_killed_again_and_again(tmp_path):
     script.write_text(worker_script(config, url, "fake_study", 0.0, log))
     subprocess.run([sys.executable, str(script)], cwd=REPO, check=True, timeout=120)
     trials = stored_trials(url, "fake_study")
-    explored = sorted(tuple(params_key(t.params)) for t in check_explored(trials, 24))
+    explored = sorted(tuple(params_key(t.params)) for t in check_explored(trials, 16))
     assert max(sum(1 for u in trials if params_key(u.params) == params_key(t.params)) for t in trials) == 4  # 3 copies
-    reference = OptimisationStudy.launch(study_file(tmp_path, n_trials=24, batch_size=8, name="reference"),
+    reference = OptimisationStudy.launch(study_file(tmp_path, n_trials=16, batch_size=8, name="reference"),
                                          f"sqlite:///{tmp_path}/reference.db")
     reference.explore(FakeEvaluator())
     assert explored == sorted(tuple(params_key(t.params)) for t in stored_trials(f"sqlite:///{tmp_path}/reference.db",
