@@ -183,33 +183,6 @@ def test_same_batch_killed_again_and_again(tmp_path):
                                                                            "reference"))
 
 
-def test_stale_trial_failed_but_never_retried_is_retried(tmp_path):
-    """A process killed between failing a dead worker's trial and queueing its copy leaves a failed trial with no
-    copy; the next worker queues it, so the design is explored, not replaced by another."""
-    url = f"sqlite:///{tmp_path}/lost.db"
-    config = study_file(tmp_path, n_trials=16, batch_size=8)
-    marker, script = tmp_path / "held", tmp_path / "held.py"
-    script.write_text(worker_script(config, url, "fake_study", 0.0, tmp_path / "log.jsonl", hold_at=2, marker=marker))
-    proc = subprocess.Popen([sys.executable, str(script)], cwd=REPO)
-    try:
-        assert wait_for(marker.exists, 120)
-    finally:
-        proc.send_signal(signal.SIGKILL)
-        proc.wait()
-    storage = optuna.storages.RDBStorage(url)
-    running = [t for t in stored_trials(url, "fake_study") if t.state == TrialState.RUNNING]
-    assert len(running) == 8
-    for t in running:  # what fail_stale_trials does before its callback queues the copy
-        storage.set_trial_state_values(t._trial_id, state=TrialState.FAIL)
-    OptimisationStudy.launch(config, url).explore(FakeEvaluator())
-    explored = sorted(tuple(params_key(t.params)) for t in check_explored(stored_trials(url, "fake_study"), 16))
-    reference = OptimisationStudy.launch(study_file(tmp_path, n_trials=16, batch_size=8, name="reference"),
-                                         f"sqlite:///{tmp_path}/reference.db")
-    reference.explore(FakeEvaluator())
-    assert explored == sorted(tuple(params_key(t.params)) for t in stored_trials(f"sqlite:///{tmp_path}/reference.db",
-                                                                           "reference"))
-
-
 def test_two_workers_on_postgresql(tmp_path, pg_url):  # noqa: F811
     config = study_file(tmp_path, n_trials=96, batch_size=8)
     log, go = tmp_path / "evaluated.jsonl", tmp_path / "go"

@@ -188,22 +188,6 @@ class Explorer:
             optuna.storages.fail_stale_trials(self.study)
         self._fail_orphans()
 
-    def requeue_interrupted(self) -> int:
-        """Queue the copy of every trial failed as stale whose copy was never queued — its process was killed
-        between Optuna's FAIL and the retry callback — or its design would be given up for another and the
-        export would depend on when a process was killed.  Run when a worker starts exploring; the number
-        queued."""
-        callback = self._handle.stale_callback
-        if callback is None or not self._heartbeat_s:
-            return 0
-        trials = self.study.get_trials(deepcopy=False)
-        retried = {n for t in trials for n in t.system_attrs.get("retry_history", ())}
-        lost = [t for t in trials if t.state == TrialState.FAIL and "failure" not in t.user_attrs and t.params
-                and t.number not in retried]
-        for t in lost:
-            callback(self.study, t)
-        return len(lost)
-
     def _fail_orphans(self) -> None:
         """RUNNING trials that never got a heartbeat (worker killed right after asking): one query."""
         handle = self._handle
@@ -233,7 +217,6 @@ class Explorer:
         evaluated = 0
         errors = 0
         poll_s = poll_s if poll_s is not None else float(self._heartbeat_s or 1.0)
-        self._storage_call(self.requeue_interrupted)
         while True:
             counts = self._storage_call(self._poll)
             if progress:
