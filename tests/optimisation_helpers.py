@@ -162,6 +162,24 @@ def worker_script(config, url, name, sleep_s, log, hold_at=None, marker=None, re
                                 heartbeat=heartbeat)
 
 
+def start_held_workers(folder: Path, config, url, name, log, n: int = 2) -> list:
+    """Start ``n`` fake-evaluator workers on one study, each holding its first batch until all are inside one
+    (a barrier, so every worker takes part whatever the load); returns their processes."""
+    import subprocess
+    import sys
+
+    go, procs = folder / "go", []
+    for k in range(n):
+        script = folder / f"worker{k}.py"
+        script.write_text(worker_script(config, url, name, 0.0, log, hold_at=1, marker=folder / f"in{k}", release=go))
+        procs.append(subprocess.Popen([sys.executable, str(script)], cwd=REPO_ROOT))
+    try:
+        assert wait_for(lambda: all((folder / f"in{k}").exists() for k in range(n)), 120), "a worker never started"
+    finally:
+        go.touch()
+    return procs
+
+
 def _text(path) -> str | None:
     return None if path is None else str(path)
 

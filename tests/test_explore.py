@@ -11,7 +11,7 @@ import sys
 import optuna
 import pytest
 from optimisation_helpers import (FakeEvaluator, check_explored, expected_aear, params_key, pg_url,  # noqa: F401
-                                  stored_trials, study_file, wait_for, worker_script)
+                                  start_held_workers, stored_trials, study_file, wait_for, worker_script)
 from optuna.trial import TrialState
 
 from pipeline.cli.main import main
@@ -185,17 +185,8 @@ def test_same_batch_killed_again_and_again(tmp_path):
 
 def test_two_workers_on_postgresql(tmp_path, pg_url):  # noqa: F811
     config = study_file(tmp_path, n_trials=96, batch_size=8)
-    log, go = tmp_path / "evaluated.jsonl", tmp_path / "go"
-    procs = []
-    for k in range(2):  # each holds its first batch until both are inside one: both take part
-        script = tmp_path / f"worker{k}.py"
-        script.write_text(worker_script(config, pg_url, "shared", 0.0, log, hold_at=1, marker=tmp_path / f"in{k}",
-                                        release=go))
-        procs.append(subprocess.Popen([sys.executable, str(script)], cwd=REPO))
-    try:
-        assert wait_for(lambda: all((tmp_path / f"in{k}").exists() for k in range(2)), 120)
-    finally:
-        go.touch()
+    log = tmp_path / "evaluated.jsonl"
+    procs = start_held_workers(tmp_path, config, pg_url, "shared", log)
     assert [p.wait(timeout=120) for p in procs] == [0, 0]
     trials = stored_trials(pg_url, "shared")
     counted = check_explored(trials, 96)

@@ -9,7 +9,7 @@ import sys
 
 import optuna
 import pytest
-from optimisation_helpers import params_key, study_file, wait_for, worker_script
+from optimisation_helpers import params_key, start_held_workers, study_file
 from optuna.distributions import FloatDistribution
 from optuna.trial import TrialState
 
@@ -77,16 +77,7 @@ def test_two_workers_on_sqlite(tmp_path):
     url = f"sqlite:///{tmp_path}/two.db"
     config = study_file(tmp_path, n_trials=120, batch_size=8)
     log = tmp_path / "evaluated.jsonl"
-    go, procs = tmp_path / "go", []
-    for k in range(2):  # each holds its first batch until both are inside one: both take part
-        script = tmp_path / f"worker{k}.py"
-        script.write_text(worker_script(config, url, "shared", 0.0, log, hold_at=1, marker=tmp_path / f"in{k}",
-                                        release=go))
-        procs.append(subprocess.Popen([sys.executable, str(script)], cwd=REPO))
-    try:
-        assert wait_for(lambda: all((tmp_path / f"in{k}").exists() for k in range(2)), 120)
-    finally:
-        go.touch()
+    procs = start_held_workers(tmp_path, config, url, "shared", log)
     assert [p.wait(timeout=120) for p in procs] == [0, 0]
     trials = optuna.load_study(study_name="shared", storage=url).get_trials()
     counted = [t for t in trials if t.state == TrialState.COMPLETE or "failure" in t.user_attrs]
