@@ -22,15 +22,19 @@ def run(args) -> int:
     check_output_folder("--out", args.out)
     from pipeline.optimisation.report import cross_validated, read_report, simulate_export
     from pipeline.optimisation.report_figures import write_report  # matplotlib only here
+    from pipeline.optimisation.service import OptimisationStudy
 
     report = read_report(args.name, args.storage)
-    simulated = None
-    with DelayedProgress() as progress:
-        progress("cross-validating the surrogate again ...")
-        again = cross_validated(args.name, args.storage) if len(report.complete) >= 4 else None
-        if report.export and not args.no_simulate:
-            progress("simulating the exported design again ...")
-            simulated = simulate_export(args.name, args.storage, report.export)
+    simulated = again = None
+    validate, simulate = len(report.complete) >= 4, bool(report.export) and not args.no_simulate
+    if validate or simulate:
+        study = OptimisationStudy.attach(args.name, args.storage)  # the launch's configuration files are needed
+        with DelayedProgress() as progress:
+            progress("cross-validating the surrogate again ...")
+            again = cross_validated(study) if validate else None
+            if simulate:
+                progress("simulating the exported design again ...")
+                simulated = simulate_export(study, report.export)
     paths = write_report(report, args.out, simulated=simulated, cross_validated=again)
     print(f"wrote {paths['report.html']} ({len(paths) - 2} figures, summary.json)")
     return 0

@@ -109,16 +109,14 @@ class StudyReport:
                 "environment": self.environments, "timings": self.timings()}
 
 
-def simulate_export(name: str, url: str | None, export: dict):
-    """The exported design simulated again under the study's objective, every member's curves kept: for a
-    robust export, on the Confirm stage's members (its draws and seed), so the statistic is the exported one,
-    bitwise.  Returns (ObjectiveScore, Objective); needs the launch's configuration files."""
+def simulate_export(study, export: dict):
+    """The exported design of ``study`` (an attached OptimisationStudy) simulated again under its objective,
+    every member's curves kept: for a robust export, on the Confirm stage's members (its draws and seed), so
+    the statistic is the exported one, bitwise.  Returns (ObjectiveScore, Objective)."""
     from pipeline.model.nes import Design
     from pipeline.objectives import make_objective
-    from pipeline.optimisation.lookup import launch_config
 
-    _repository, info, _study = open_existing(name, resolve_url(url))
-    objective = make_objective(launch_config(info), keep_members=True)
+    objective = make_objective(study.config, keep_members=True)
     robust = export.get("robust")
     if robust:
         objective = objective.with_draws(int(robust["draws"]), int(robust["seed"]))
@@ -128,15 +126,13 @@ def simulate_export(name: str, url: str | None, export: dict):
     return objective.evaluate([design])[0], objective
 
 
-def cross_validated(name: str, url: str | None) -> tuple[np.ndarray, np.ndarray, float]:
-    """The study's surrogate cross-validated again ([stages] cv_folds, seed) on every simulated design now
-    stored: (simulated (n, manoeuvres), out-of-fold predicted (n, manoeuvres), R²).  Needs the launch's
-    configuration files."""
-    from pipeline.optimisation.service import OptimisationStudy
+def cross_validated(study) -> tuple[np.ndarray, np.ndarray, float]:
+    """The surrogate of ``study`` (an attached OptimisationStudy) cross-validated again ([stages] cv_folds,
+    seed) on every simulated design now stored: (simulated (n, manoeuvres), out-of-fold predicted (n,
+    manoeuvres), R²)."""
     from pipeline.optimisation.stages import Surrogate
     from pipeline.optimisation.surrogate import cross_validate
 
-    study = OptimisationStudy.attach(name, url)
     X, Y, _trials = study.training_data()
     y = Y[:, 0] if Y.shape[1] == 1 else Y
     cv = cross_validate(Surrogate.estimator(study), X, y, study.stages.cv_folds, study.stages.seed)
