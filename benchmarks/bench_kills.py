@@ -32,14 +32,15 @@ from test_reproducible import NAME, NES, differences, exported, leaves, tiny_stu
 def recorded(url: str) -> list[tuple]:
     """The designs recorded as simulated (complete, or failed by their simulation), with their stage."""
     import optuna
-    from optuna.trial import TrialState
+
+    from pipeline.optimisation.verify import simulated
 
     try:
         trials = optuna.load_study(study_name=NAME, storage=url).get_trials(deepcopy=False)
     except KeyError:
         return []
     return [(t.user_attrs.get("stage"), tuple(sorted(t.params.items()))) for t in trials
-            if t.state == TrialState.COMPLETE or "failure" in t.user_attrs]
+            if simulated(t)]
 
 
 def stage_of(url: str) -> str:

@@ -19,6 +19,7 @@ import pytest
 from optimisation_helpers import CONFIGS, pg_url, wait_for  # noqa: F401  (fixture)
 from optuna.trial import TrialState
 
+from pipeline.optimisation.verify import simulated
 from storage import StudyRepository, parse_url
 
 NES = os.path.join(os.path.dirname(sys.executable), "nes")
@@ -149,7 +150,7 @@ def _counted(url: str) -> int:
         trials = optuna.load_study(study_name=NAME, storage=url).get_trials(deepcopy=False)
     except KeyError:
         return 0
-    return sum(t.state == TrialState.COMPLETE or "failure" in t.user_attrs for t in trials)
+    return sum(map(simulated, trials))
 
 
 def test_sigkill_three_times_then_resume(reference, tmp_path):
@@ -192,7 +193,7 @@ def test_workers_and_launcher_on_postgresql(reference, tmp_path, pg_url):  # noq
     finish(second), finish(launcher)
     trials = optuna.load_study(study_name=NAME, storage=url).get_trials()
     explored = Counter(t.user_attrs["worker"] for t in trials if t.user_attrs.get("stage") == "explore"
-                       and (t.state == TrialState.COMPLETE or "failure" in t.user_attrs))
+                       and simulated(t))
     print(f"\nfirst worker killed mid-exploration: {killed}; explore trials by process: {dict(explored)}; "
           f"{sum('failed_trial' in t.system_attrs for t in trials)} trials retried")
     assert killed and len(explored) >= 2  # the first worker alone until it had 8, the others the rest
