@@ -1,9 +1,9 @@
 """SIGKILL the real `nes study launch` at random moments, relaunch each time, and compare with an uninterrupted run.
 
-    .venv/bin/python benchmarks/bench_kills.py [--kills 20] [--seed 0] [--storage URL]
+    .venv/bin/python benchmarks/bench_kills.py [--kills 20] [--seed 0] [--n-trials 192] [--keep DIR]
 
 The study is tests/test_reproducible.py's tiny real study (1-s run-up, 2 robust members, every stage) with a
-larger budget (192 trials, 3 iterations), so that the kills land in every stage.  Each launch is killed a
+larger budget (``--n-trials``, 192 by default, 3 iterations), so that the kills land in every stage.  Each launch is killed a
 delay drawn uniformly from [0, 0.4] s (seeded) after it first records a simulated design (so every launch
 makes progress: a relaunch first waits out the heartbeat grace of the trials the kill left running), until
 ``--kills`` kills have landed or the study ends; then it runs to the end.  After each kill it checks that every trial recorded before it is
@@ -57,13 +57,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--kills", type=int, default=20)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--n-trials", type=int, default=192, help="the exploration's budget (more: more kills land)")
     parser.add_argument("--keep", metavar="DIR", help="work in DIR and keep the study files (default: a temporary folder)")
     args = parser.parse_args()
     rng = random.Random(args.seed)
     if args.keep:
         Path(args.keep).mkdir(parents=True, exist_ok=True)
     with (contextlib.nullcontext(args.keep) if args.keep else tempfile.TemporaryDirectory()) as folder:
-        config = tiny_study(Path(folder), n_trials=192, max_iterations=3)
+        config = tiny_study(Path(folder), n_trials=args.n_trials, max_iterations=3)
         reference_url, url = f"sqlite:///{folder}/reference.db", f"sqlite:///{folder}/killed.db"
         t0 = time.perf_counter()
         subprocess.run([NES, "study", "launch", str(config), "--storage", reference_url], check=True,

@@ -15,7 +15,13 @@ read them unchanged) a batch at a time:
 - ``finish``: values, user attributes and state of a batch of trials
   (trials no longer RUNNING — failed as stale by another worker — are
   left alone and reported);
-- ``beat``: the heartbeats of a batch in one statement.
+- ``beat``: the heartbeats of a batch in one statement;
+- ``fail_stale``: the trials of dead workers failed and each one's retry
+  copy queued (as Optuna's ``RetryHeartbeatStaleTrialCallback`` makes it)
+  in ONE transaction.  Optuna fails every stale trial first and queues the
+  copies after, so a process killed, or a connection lost, in between
+  leaves failed trials without a copy: their designs are given up and the
+  study explores others (docs/reproducibility.md).
 
 Every transaction starts with a write on the study's row, which takes the
 write lock at once (SQLite: no deferred-transaction upgrade, which WAL
@@ -27,7 +33,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import datetime, timedelta, timezone
 from typing import Mapping, Sequence
 
 from optuna.distributions import BaseDistribution, distribution_to_json
@@ -75,14 +81,12 @@ class Outcome:
 class StudyStorage:
     """What the Explore stage uses of an Optuna study's storage, reached through Optuna's private attributes
     here only: the storage (its public API), the study's id, its heartbeat interval and grace period (s; None
-    without heartbeats), the stale-trial callback, ``batches`` and the database's ``url`` (None unless
-    relational)."""
+    without heartbeats), ``batches`` and the database's ``url`` (None unless relational)."""
 
     storage: object
     study_id: int
     heartbeat_s: float | None
     grace_s: float | None
-    stale_callback: object
     batches: "TrialBatches | None"
     url: object = None
 
@@ -93,10 +97,9 @@ def study_storage(study) -> StudyStorage:
     backend = getattr(storage, "_backend", storage)
     heartbeat = storage.get_heartbeat_interval() if hasattr(storage, "get_heartbeat_interval") else None
     grace = (getattr(backend, "grace_period", None) or 2 * heartbeat) if heartbeat else None
-    callback = storage.get_heartbeat_stale_trial_callback() if heartbeat else None
     batches = TrialBatches(storage, study._study_id) if hasattr(backend, "engine") else None
     url = backend.engine.url if batches is not None else None
-    return StudyStorage(storage, study._study_id, heartbeat, grace, callback, batches, url)
+    return StudyStorage(storage, study._study_id, heartbeat, grace, batches, url)
 
 
 def storage_id(trial) -> int:
@@ -138,13 +141,59 @@ class TrialBatches:
                 exists().where(_USER.c.trial_id == _T.c.trial_id, _USER.c.key == "failure")))
         return per_state, int(failure or 0)
 
-    def orphans(self, started_before: datetime) -> list[int]:
-        """RUNNING trials that never got a heartbeat and started before the (naive UTC) time."""
-        with self.engine.connect() as c:
-            return list(c.scalars(select(_T.c.trial_id).where(
-                _T.c.study_id == self.study_id, _T.c.state == TrialState.RUNNING,
-                _T.c.datetime_start < started_before,
-                ~exists().where(_BEATS.c.trial_id == _T.c.trial_id))))
+    def fail_stale(self, grace_s: float, started_before: datetime) -> list[int]:
+        """Fail the RUNNING trials whose heartbeat is more than ``grace_s`` old (by the database's clock, as
+        Optuna judges it) or that never beat and started before ``started_before`` (naive UTC; a worker
+        killed right after creating them), and queue a WAITING copy of each, all in one transaction;
+        returns the ids failed."""
+        with self.engine.begin() as c:
+            self._lock(c)
+            running = c.execute(select(_T.c.trial_id, _T.c.number, _T.c.datetime_start).where(
+                _T.c.study_id == self.study_id, _T.c.state == TrialState.RUNNING).with_for_update()).all()
+            if not running:
+                return []
+            now = c.scalar(select(func.now())).replace(tzinfo=None)
+            beats = dict(c.execute(select(_BEATS.c.trial_id, _BEATS.c.heartbeat).where(
+                _BEATS.c.trial_id.in_([r.trial_id for r in running]))).all())
+            stale = [r for r in running if (now - beats[r.trial_id] > timedelta(seconds=grace_s)
+                                            if beats.get(r.trial_id) is not None
+                                            else r.datetime_start is not None and r.datetime_start < started_before)]
+            if not stale:
+                return []
+            ids = [r.trial_id for r in stale]
+            c.execute(update(_T).where(_T.c.trial_id.in_(ids)).values(state=TrialState.FAIL,
+                                                                       datetime_complete=_utc_now()))
+            self._queue_copies(c, stale)
+            return ids
+
+    def _queue_copies(self, c, failed) -> None:
+        """WAITING copies of the failed trials (rows ``trial_id``, ``number``): their parameters, user and
+        system attributes, with ``failed_trial`` (the first trial of the chain) and ``retry_history`` (every
+        trial of it) as Optuna's retry callback writes them."""
+        ids = [r.trial_id for r in failed]
+        params, user, system = ({} for _ in range(3))
+        for table, into, columns in ((_PARAMS, params, ("param_name", "param_value", "distribution_json")),
+                                     (_USER, user, ("key", "value_json")), (_SYSTEM, system, ("key", "value_json"))):
+            for row in c.execute(select(table.c.trial_id, *(table.c[k] for k in columns))
+                                 .where(table.c.trial_id.in_(ids))):
+                into.setdefault(row[0], []).append(tuple(row[1:]))
+        base = c.scalar(select(func.count()).select_from(_T).where(_T.c.study_id == self.study_id))
+        c.execute(insert(_T), [{"study_id": self.study_id, "number": base + k, "state": TrialState.WAITING}
+                               for k in range(len(failed))])
+        copies = c.scalars(select(_T.c.trial_id).where(_T.c.study_id == self.study_id, _T.c.number >= base)
+                           .order_by(_T.c.number)).all()
+        rows = {_PARAMS: [], _USER: [], _SYSTEM: []}
+        for original, copy in zip(failed, copies):
+            attrs = {k: json.loads(v) for k, v in system.get(original.trial_id, [])}
+            attrs = {"failed_trial": original.number, "retry_history": [], **attrs}
+            attrs["retry_history"] = [*attrs["retry_history"], original.number]
+            rows[_PARAMS] += [{"trial_id": copy, "param_name": n, "param_value": v, "distribution_json": d}
+                              for n, v, d in params.get(original.trial_id, [])]
+            rows[_USER] += [{"trial_id": copy, "key": k, "value_json": v} for k, v in user.get(original.trial_id, [])]
+            rows[_SYSTEM] += [{"trial_id": copy, "key": k, "value_json": json.dumps(v)} for k, v in attrs.items()]
+        for table, values in rows.items():
+            if values:
+                c.execute(insert(table), values)
 
     def create(self, make: "callable", n: int, budget: int) -> list[CreatedTrial]:
         """Create up to ``n`` RUNNING trials, no more than the budget's free slots; ``make(index)`` gives each
@@ -192,8 +241,10 @@ class TrialBatches:
         ids = [o.trial_id for o in outcomes]
         with self.engine.begin() as c:
             self._lock(c)
+            # the rows locked: another process's Optuna call failing one as stale (not under the study's
+            # lock) waits, so a trial is either finished here or failed and copied there, never both
             running = set(c.scalars(select(_T.c.trial_id).where(_T.c.trial_id.in_(ids),
-                                                                _T.c.state == TrialState.RUNNING)))
+                                                                _T.c.state == TrialState.RUNNING).with_for_update()))
             todo = [o for o in outcomes if o.trial_id in running]
             if not todo:
                 return []

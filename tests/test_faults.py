@@ -153,11 +153,7 @@ def private_server():
         shutil.rmtree(folder, ignore_errors=True)
 
 
-# a clean restart; a crash (WAL replay on start).  Either sometimes leaves a design counted twice (the crash in 2
-# of 3 clean-clone CI runs on 2026-12-15, the clean restart once in 8 runs here): a known bug of issue 15, not yet
-# understood, so the test is an expected failure until it is fixed (docs/deployment.md, Faults)
-@pytest.mark.xfail(reason="a PostgreSQL restart under running workers can leave a design counted twice "
-                          "(issue 15, under investigation)", strict=False)
+# a clean restart; a crash (WAL replay on start)
 @pytest.mark.parametrize("mode", ["fast", "immediate"])
 def test_postgresql_restart_under_a_launcher_and_a_worker(tmp_path, private_server, mode):
     """Both processes ride the restart out (status lines), a relaunch finds every trial kept, none twice."""

@@ -6,17 +6,20 @@ import json
 import os
 import subprocess
 import sys
+import threading
+from datetime import datetime
 
 import optuna
 import pytest
-from optimisation_helpers import params_key, start_held_workers, study_file
+from optimisation_helpers import params_key, pg_url, start_held_workers, study_file  # noqa: F401
 from optuna.distributions import FloatDistribution
-from optuna.trial import TrialState
+from optuna.trial import TrialState, create_trial
+from sqlalchemy import update
 
 from pipeline.config import load_study
 from pipeline.optimisation import IndexedSampler, OptimisationStudy
 from storage import optuna_storage
-from storage.trial_batches import NewTrial, Outcome, TrialBatches
+from storage.trial_batches import _BEATS, NewTrial, Outcome, TrialBatches
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -96,3 +99,113 @@ def test_new_sqlite_file_opened_by_many_workers_at_once(tmp_path):
              for _ in range(4)]
     results = [(p.wait(timeout=60), p.stderr.read()) for p in procs]
     assert all(rc == 0 for rc, _ in results), results
+
+
+LONG_AGO = datetime(2000, 1, 1)
+DIST = {"x": FloatDistribution(1e-3, 1.0, log=True)}
+
+
+def _running(study, n: int) -> list:
+    """n RUNNING trials whose worker died long ago (heartbeats of 2000-01-01): two asked by Optuna, one
+    a retry copy already (of trial 0, popped from the queue), the rest created in a batch."""
+    storage = study._storage
+    study.enqueue_trial({"x": 0.3})
+    first = study.ask(DIST)
+    first.set_user_attr("worker", "dead:1")
+    storage.set_trial_system_attr(first._trial_id, "constraints:inertia", [-2.0])
+    study.add_trial(create_trial(state=TrialState.WAITING, params=first.params, distributions=DIST,
+                                 user_attrs={"worker": "dead:1"},
+                                 system_attrs={"failed_trial": 0, "retry_history": [0]}))
+    popped = study.ask()
+    ids = [first._trial_id, popped._trial_id]
+    batches = TrialBatches(storage, study._study_id)
+    ids += [t.trial_id for t in batches.create(lambda k: NewTrial({"x": 0.01 * (k + 1)}, DIST, {"worker": "dead:2"},
+                                                                  {"constraints:inertia": [-1.0]}), n - 2, 100)]
+    for trial_id in ids[:2]:
+        storage.record_heartbeat(trial_id)
+    with batches.engine.begin() as c:
+        c.execute(update(_BEATS).where(_BEATS.c.trial_id.in_(ids)).values(heartbeat=LONG_AGO))
+    return ids
+
+
+def _shape(study) -> list:
+    return [(t.number, t.state, t.params, t.user_attrs, t.system_attrs) for t in study.get_trials()]
+
+
+@pytest.mark.filterwarnings("ignore:Heartbeat", "ignore::optuna.exceptions.ExperimentalWarning")
+def test_stale_trials_failed_and_copied_as_optunas_retry_callback_does(tmp_path):
+    """fail_stale gives the failed trials and the queued copies that Optuna's fail_stale_trials with
+    RetryHeartbeatStaleTrialCallback gives (the independent answer), and fails a trial that never beat."""
+    url = f"sqlite:///{tmp_path}/stale.db"
+    ours, optunas = _study(url, "ours"), _study(url, "optunas")
+    ids = _running(ours, 5)
+    _running(optunas, 5)
+    optuna.storages.fail_stale_trials(optunas)
+    batches = TrialBatches(ours._storage, ours._study_id)
+    assert batches.fail_stale(20.0, LONG_AGO) == ids
+    assert _shape(ours) == _shape(optunas)
+    copies = ours.get_trials(states=(TrialState.WAITING,))
+    assert [c.system_attrs["retry_history"] for c in copies] == [[0], [0, 1], [2], [3], [4]]
+    assert batches.fail_stale(20.0, LONG_AGO) == []  # nothing is copied twice
+    orphan = batches.create(lambda k: NewTrial({"x": 0.5}, DIST), 1, 100)[0]
+    with batches.engine.begin() as c:  # a worker killed between creating its batch and the first beat
+        c.execute(_BEATS.delete().where(_BEATS.c.trial_id == orphan.trial_id))
+    assert batches.fail_stale(20.0, datetime(2999, 1, 1)) == [orphan.trial_id]
+    assert ours.get_trials()[-1].system_attrs == {"failed_trial": orphan.number, "retry_history": [orphan.number]}
+
+
+@pytest.mark.filterwarnings("ignore:Heartbeat")
+def test_failing_and_copying_is_one_transaction(tmp_path, monkeypatch):
+    """Interrupted after the copies were written (a kill, a lost connection), nothing of it is kept: the
+    trials are still RUNNING, and the next call fails and copies each once."""
+    study = _study(f"sqlite:///{tmp_path}/atomic.db")
+    ids = _running(study, 4)
+    batches = TrialBatches(study._storage, study._study_id)
+    queue = TrialBatches._queue_copies
+
+    def interrupted(self, c, failed):
+        queue(self, c, failed)
+        raise ConnectionError("server closed the connection unexpectedly")
+
+    monkeypatch.setattr(TrialBatches, "_queue_copies", interrupted)
+    with pytest.raises(ConnectionError):
+        batches.fail_stale(20.0, LONG_AGO)
+    assert [t.state for t in study.get_trials()] == [TrialState.RUNNING] * 4
+    monkeypatch.setattr(TrialBatches, "_queue_copies", queue)
+    assert batches.fail_stale(20.0, LONG_AGO) == ids
+    assert [t.system_attrs["failed_trial"] for t in study.get_trials(states=(TrialState.WAITING,))] == [0, 0, 2, 3]
+
+
+@pytest.mark.filterwarnings("ignore:Heartbeat", "ignore::optuna.exceptions.ExperimentalWarning")
+def test_a_worker_finishing_while_another_fails_its_trials_as_stale(pg_url):  # noqa: F811
+    """PostgreSQL, the race a restart provokes (both come back at once, the worker's heartbeats stale): the
+    worker records its batch while two others fail its trials as stale, through this module and through
+    Optuna's own call.  Each trial ends either recorded by its worker (no copy) or failed and copied once
+    (no result of its worker kept), never both: a design counted twice otherwise."""
+    study = _study(pg_url, "race")
+    batches = TrialBatches(study._storage, study._study_id)
+    outcomes = []
+    for round_ in range(12):
+        made = batches.create(lambda k: NewTrial({"x": 0.001 + 1e-3 * k}, DIST), 8, 10_000)
+        with batches.engine.begin() as c:
+            c.execute(update(_BEATS).where(_BEATS.c.trial_id.in_([t.trial_id for t in made]))
+                      .values(heartbeat=LONG_AGO))
+        start = threading.Barrier(3)
+        calls = [lambda: batches.finish([Outcome(t.trial_id, TrialState.FAIL, None, {"failure": "travel limit"})
+                                         for t in made]),
+                 lambda: batches.fail_stale(2.0, LONG_AGO), lambda: optuna.storages.fail_stale_trials(study)]
+        threads = [threading.Thread(target=lambda call=call: (start.wait(), call())) for call in calls]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join()
+        outcomes.append(made)
+    trials = {t.number: t for t in study.get_trials()}
+    copied = {t.system_attrs["failed_trial"] for t in trials.values() if "failed_trial" in t.system_attrs}
+    recorded = {n for n, t in trials.items() if "failure" in t.user_attrs and "failed_trial" not in t.system_attrs}
+    originals = {t.number for made in outcomes for t in made}
+    waiting = {t.system_attrs["failed_trial"] for t in trials.values() if t.state == TrialState.WAITING}
+    print(f"\n12 rounds of 8 trials: {len(recorded)} recorded by their worker, {len(copied)} failed as stale "
+          f"and copied")
+    assert recorded.isdisjoint(copied) and recorded | copied == originals
+    assert waiting == copied and len(waiting) == len(copied)

@@ -180,28 +180,17 @@ class Explorer:
                              pruned=per_state.get(TrialState.PRUNED, 0))
 
     def fail_dead_workers(self) -> None:
-        """Fail trials whose worker stopped beating (they are queued again by the retry callback)."""
+        """Fail trials whose worker stopped beating, or died before its first beat, and queue their copies."""
         if not self._heartbeat_s:
+            return
+        handle = self._handle
+        if handle.batches is not None:  # failed and copied in one transaction (storage.trial_batches)
+            cutoff_utc = datetime.now(timezone.utc).replace(tzinfo=None) - timedelta(seconds=handle.grace_s)
+            handle.batches.fail_stale(handle.grace_s, cutoff_utc)
             return
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
             optuna.storages.fail_stale_trials(self.study)
-        self._fail_orphans()
-
-    def _fail_orphans(self) -> None:
-        """RUNNING trials that never got a heartbeat (worker killed right after asking): one query."""
-        handle = self._handle
-        if handle.batches is None:
-            return
-        cutoff_utc = datetime.now(timezone.utc).replace(tzinfo=None) - timedelta(seconds=handle.grace_s)
-        callback = handle.stale_callback
-        for trial_id in handle.batches.orphans(cutoff_utc):
-            try:
-                if self._storage.set_trial_state_values(trial_id, state=TrialState.FAIL):
-                    if callback is not None:
-                        callback(self.study, self._storage.get_trial(trial_id))
-            except optuna.exceptions.UpdateFinishedTrialError:
-                pass
 
     # -- the loop ----------------------------------------------------------
 
