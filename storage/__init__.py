@@ -12,10 +12,11 @@
 
 from storage.faults import Reconnect, fault_text
 from storage.optuna_storage import optuna_storage
-from storage.repository import ConfigChangedError, StageInfo, StudyInfo, StudyRepository, UnknownStudyError
+from storage.repository import (ConfigChangedError, StageInfo, StudyInfo, StudyRepository, UnknownStudyError,
+                                is_done)
 from storage.tables import SCHEMA_VERSION
 from storage.urls import DEFAULT_URL, ENV_VAR, StorageError, create_engine, parse_url, redact, resolve_url
 
 __all__ = ["ConfigChangedError", "DEFAULT_URL", "ENV_VAR", "Reconnect", "SCHEMA_VERSION", "StageInfo",
            "StorageError", "StudyInfo", "StudyRepository", "UnknownStudyError", "create_engine", "fault_text",
-           "optuna_storage", "parse_url", "redact", "resolve_url"]
+           "is_done", "optuna_storage", "parse_url", "redact", "resolve_url"]

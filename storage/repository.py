@@ -67,6 +67,11 @@ class StageInfo:
     finished_utc: datetime | None
 
 
+def is_done(stage: StageInfo | None) -> bool:
+    """Whether a stage's recorded progress says it is done (a done stage is never run again)."""
+    return stage is not None and stage.state == "done"
+
+
 def _utc(value: datetime | None) -> datetime | None:
     """SQLite returns naive datetimes: they were stored as UTC."""
     if value is not None and value.tzinfo is None:

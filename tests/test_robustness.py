@@ -16,7 +16,7 @@ from scipy import stats as scipy_stats
 from pipeline.cli.main import main
 from pipeline.config import ConfigError, load_study
 from pipeline.model.nes import Design
-from pipeline.objectives import NominalAEAR, Robustness, RobustAEAR, make_objective, statistic, trial_record
+from pipeline.objectives import OBJECTIVES, NominalAEAR, Robustness, RobustAEAR, make_objective, statistic, trial_record
 from pipeline.optimisation import OptimisationStudy
 from pipeline.scoring import DesignScore, Evaluator, ManoeuvreScore, excitation_factors
 from storage import StudyRepository
@@ -277,6 +277,24 @@ def test_nominal_objective_is_the_default_and_draws_zero():
     assert isinstance(objective, NominalAEAR)
     shipped = load_study(CONFIGS / "first_gear_25_throttle.toml")
     assert shipped.robustness.draws >= 8 and isinstance(make_objective(shipped, FakeEvaluator()), RobustAEAR)
+
+
+def test_a_registered_objective_is_chosen_by_its_own_rule(monkeypatch):
+    """A new objective is one subclass plus its registration: make_objective picks it when it says the study
+    asks for it, and the study's usual objective otherwise."""
+
+    class Sentinel(NominalAEAR):
+        name = "sentinel"
+
+        @classmethod
+        def asked_for(cls, study):
+            return study.name == "asks for the sentinel"
+
+    monkeypatch.setitem(OBJECTIVES, Sentinel.name, Sentinel)
+    shipped = load_study(CONFIGS / "first_gear_25_throttle.toml")
+    assert type(make_objective(shipped, FakeEvaluator())) is RobustAEAR
+    asking = dataclasses.replace(shipped, name="asks for the sentinel", robustness=Robustness(draws=0))
+    assert type(make_objective(asking, FakeEvaluator())) is Sentinel
 
 
 def test_excitation_scales_the_oscillation_only():

@@ -46,9 +46,9 @@ def run(args) -> int:
           f"{result.evaluated_here} evaluated in {result.elapsed_s:.1f} s ({result.rate:.1f} designs/s)")
     if result.best is not None:
         b = result.best
-        aear = ", ".join(f"{c} = {float(b[c]):.6g}" for c in result.columns if c.startswith(("aear", "value")))
+        figures = ", ".join(f"{c} = {float(b[c]):.6g}" for c in result.columns if c.startswith(("aear", "value")))
         params = ", ".join(f"{k}={float(b[k]):.4g}" for k in space.names)
-        print(f"best: design {b['index']}: {aear} {AEAR_UNITS}; {params} "
+        print(f"best: design {b['index']}: {figures} {AEAR_UNITS}; {params} "
               f"(Jn total {float(b['inertia_percent']):.3g} % of J3)")
     elif result.n:
         print("best: none (every design failed)")

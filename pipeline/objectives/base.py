@@ -6,9 +6,10 @@ records.  It wraps an *evaluator* (``pipeline.scoring.Evaluator``, or any
 object whose ``evaluate(designs, excitation=1.0)`` returns DesignScores;
 ``excitation`` is one factor for all designs or one per design, see
 ``pipeline.scoring.excitation_factors``), which simulates and scores single
-runs.  The study picks its objective from
-its sections (``objective_name``); ``make_objective`` builds it.  A new
-objective is one module with a subclass and ``@register``.
+runs.  The study picks its objective from its sections (``objective_name``:
+the registered objective whose ``asked_for`` says so, else "nominal");
+``make_objective`` builds it.  A new objective is one module with a subclass
+and ``@register``.
 
 ``trial_record`` is the one translation of a score into a trial's state,
 values and user attributes, used by every stage that records trials.
@@ -71,6 +72,16 @@ class Objective(ABC):
     def __init__(self, evaluator):
         self.evaluator = evaluator
 
+    @classmethod
+    def asked_for(cls, study: "Study") -> bool:
+        """Whether the study's sections ask for this objective (a study that asks for none gets "nominal")."""
+        return False
+
+    @classmethod
+    def from_study(cls, study: "Study", evaluator, **options) -> "Objective":
+        """The objective with the study's settings, around ``evaluator``."""
+        return cls(evaluator)
+
     @property
     def manoeuvres(self) -> tuple[str, ...]:
         return tuple(self.evaluator.manoeuvre_names)
@@ -105,8 +116,8 @@ def register(cls: type[Objective]) -> type[Objective]:
 
 
 def objective_name(study: "Study") -> str:
-    """The objective a study asks for: "robust" with [robustness] draws > 0, else the paper's "nominal"."""
-    return "robust" if study.robustness.enabled else "nominal"
+    """The objective a study asks for ("robust" with [robustness] draws > 0), else the paper's "nominal"."""
+    return next((name for name, cls in OBJECTIVES.items() if cls.asked_for(study)), "nominal")
 
 
 def make_objective(study: "Study", evaluator=None, **options) -> Objective:

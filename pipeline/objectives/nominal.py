@@ -14,10 +14,6 @@ class NominalAEAR(Objective):
 
     name = "nominal"
 
-    @classmethod
-    def from_study(cls, study, evaluator, **_options) -> "NominalAEAR":
-        return cls(evaluator)
-
     def evaluate(self, designs: Design | Sequence[Design]) -> list[ObjectiveScore]:
         designs = [designs] if isinstance(designs, Design) else list(designs)
         scores = []

@@ -85,6 +85,10 @@ class RobustAEAR(Objective):
         self.keep_members = keep_members
 
     @classmethod
+    def asked_for(cls, study) -> bool:
+        return study.robustness.enabled
+
+    @classmethod
     def from_study(cls, study, evaluator, keep_members: bool = False) -> "RobustAEAR":
         return cls(evaluator, study.robustness, keep_members)
 

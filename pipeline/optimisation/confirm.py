@@ -18,6 +18,7 @@ import numpy as np
 
 from pipeline.optimisation.genetic import compromise
 from pipeline.optimisation.stages import Stage, register_stage
+from storage import is_done
 
 STAGE = "confirm"
 
@@ -34,7 +35,7 @@ class Confirm(Stage):
 
     def run(self, study, iteration, carry, objective, reporter) -> dict:
         stage = study.repository.stage(study.name, self.name)
-        if stage is not None and stage.state == "done":
+        if is_done(stage):
             return {**carry, "confirmed": stage.payload["candidates"]}
         r = study.config.robustness
         _X, Y, trials = study.training_data()

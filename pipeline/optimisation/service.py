@@ -35,7 +35,7 @@ from pipeline.optimisation.settings import Budget
 from pipeline.optimisation import confirm  # noqa: F401  (registers the Confirm stage)
 from pipeline.optimisation.stages import FINAL, ITERATION, STAGES
 from pipeline.optimisation.lookup import launch_config, study_environments
-from storage import StorageError, StudyRepository, optuna_storage, resolve_url
+from storage import StorageError, StudyRepository, is_done, optuna_storage, resolve_url
 from storage.optuna_storage import GRACE_PERIOD_S, HEARTBEAT_INTERVAL_S
 
 
@@ -162,7 +162,7 @@ class OptimisationStudy:
         payload = {"n_trials": self.budget.n_trials, "batch_size": self.budget.batch_size,
                    "sampler": self.budget.sampler, "seed": self.budget.seed}
         stage = self.repository.stage(self.name, STAGE)
-        if stage is None or stage.state != "done" or stage.payload.get("n_trials") != self.budget.n_trials:
+        if not is_done(stage) or stage.payload.get("n_trials") != self.budget.n_trials:
             self.repository.set_stage(self.name, STAGE, "running", payload)
         result = self.explorer(evaluator).run(progress, wait_for_others)
         if result.counts.done >= self.budget.n_trials:
@@ -182,7 +182,7 @@ class OptimisationStudy:
         None after the exploration with ``explore_only``."""
         reporter = reporter or Reporter()
         done = self.repository.stage(self.name, EXPORT)
-        if done is not None and done.state == "done":
+        if is_done(done):
             stored = self.repository.export(self.name, "json")
             if stored is not None:
                 return export_format.from_json(stored.content)
@@ -194,7 +194,7 @@ class OptimisationStudy:
         last = loop[-1].name  # the stage that ends an iteration and records its stop
         for iteration in range(self.stages.max_iterations):
             ended = self.repository.stage(self.name, last, iteration)
-            if ended is not None and ended.state == "done":
+            if is_done(ended):
                 if ended.payload.get("stop"):
                     break
                 continue

@@ -30,6 +30,7 @@ from pipeline.optimisation import refine as trust_region
 from pipeline.optimisation.genetic import Candidate, GeneticSearch, compromise
 from pipeline.optimisation.surrogate import AEARSurrogate, cross_validate
 from pipeline.optimisation.verify import Verifier, prediction_error, simulated
+from storage import is_done
 
 if TYPE_CHECKING:
     from pipeline.optimisation.service import OptimisationStudy, Reporter
@@ -81,7 +82,7 @@ class Explore(Stage):
     def run(self, study, iteration, carry, objective, reporter) -> dict:
         target = study.explore_target()
         stage = study.repository.stage(study.name, self.name)
-        if not (stage is not None and stage.state == "done" and target == stage.payload.get("n_trials")):
+        if not (is_done(stage) and target == stage.payload.get("n_trials")):
             study.explore(objective, progress=lambda counts: reporter.explore(counts, target), n_trials=target)
         return carry
 
@@ -102,7 +103,7 @@ class Surrogate(Stage):
         repository, s = study.repository, study.stages
         stage = repository.stage(study.name, self.name, iteration)
         stored = repository.surrogate(study.name, iteration)
-        if stage is not None and stage.state == "done" and stored is not None:
+        if is_done(stage) and stored is not None:
             return {**carry, "model": AEARSurrogate.from_bytes(stored.model)}
         while True:
             X, Y, _trials = study.training_data()
@@ -151,7 +152,7 @@ class Genetic(Stage):
 
     def run(self, study, iteration, carry, objective, reporter) -> dict:
         stage = study.repository.stage(study.name, self.name, iteration)
-        if stage is not None and stage.state == "done":
+        if is_done(stage):
             return {**carry, "candidates": candidates_of(stage.payload["candidates"])}
         s = study.stages
         study.repository.set_stage(study.name, self.name, "running",
@@ -185,7 +186,7 @@ class Verify(Stage):
 
     def run(self, study, iteration, carry, objective, reporter) -> dict:
         stage = study.repository.stage(study.name, self.name, iteration)
-        if stage is not None and stage.state == "done":
+        if is_done(stage):
             return {**carry, **stage.payload}
         candidates = carry["candidates"]
         trials = study.optuna_study.get_trials(deepcopy=False)
@@ -230,7 +231,7 @@ class Refine(Stage):
     def run(self, study, iteration, carry, objective, reporter) -> dict:
         name, s, repository = self.name, study.stages, study.repository
         stage = repository.stage(study.name, name, iteration)
-        if stage is not None and stage.state == "done":
+        if is_done(stage):
             return {**carry, **stage.payload}
         iteration_before = carry["best_before"]
         steps = list(stage.payload.get("steps", [])) if stage is not None else []

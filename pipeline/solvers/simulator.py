@@ -87,8 +87,8 @@ class Simulator:
     The scheme (see discretise.py and kernels.py) is an exponential
     Adams predictor-corrector in the modal coordinates of each model's linear
     part: ``order`` points in the predictor, one more in the corrector, so
-    that it converges at order ``order`` + 1 (12.0 measured for the default
-    12).  dt_s: integration step of the active model (s); the locked model,
+    that it converges at order ``order`` + 1 (the measured order is in
+    docs/benchmarks.md).  dt_s: integration step of the active model (s); the locked model,
     linear, is stepped at the output interval 1/fs_hz, which must be a whole
     multiple of dt_s; nes_travel_limit_rad: a design whose NES-clutch
     relative angle exceeds it is stopped and flagged as diverged.
