@@ -49,6 +49,18 @@ class _Operator:
     scale: float = 1.0  # estimator-specific constant (Welch: the PSD's density scaling)
 
     def apply(self, accel: np.ndarray) -> np.ndarray:
+        """The K coefficients of each grid point, less ``offset``.
+
+        Parameters
+        ----------
+        accel : ndarray, (D, T)
+            Signals on the operator's time grid, rad/s² for an acceleration.
+
+        Returns
+        -------
+        ndarray, complex, (D, F, K)
+            In the units of ``accel``.
+        """
         coeffs = (self.matrix @ accel.T).T  # (D, F·K)
         if self.offset is not None:
             coeffs -= self.offset

@@ -59,7 +59,22 @@ def right_hand_side(system: VibrationSystem, simulator: Simulator, manoeuvre: Ma
 def reference_gearbox_accel(system: VibrationSystem, simulator: Simulator, manoeuvre: Manoeuvre,
                             time_s: np.ndarray, method: str = "DOP853", rtol: float = 1e-10,
                             atol: float | None = None, inputs: str = "exact") -> np.ndarray:
-    """Absolute gearbox-input acceleration θ̈3 at ``time_s`` from solve_ivp."""
+    """Absolute gearbox-input acceleration θ̈3 at ``time_s`` from solve_ivp.
+
+    Parameters
+    ----------
+    time_s : ndarray, (T,)
+        Output times, s, rising from 0.
+    method, rtol, atol
+        solve_ivp's method and tolerances (atol default: rtol·1e-3).
+    inputs : str
+        "exact": the manoeuvre's inputs evaluated at each t; "table": interpolated in a 10 µs table.
+
+    Returns
+    -------
+    ndarray, (T,)
+        θ̈3, rad/s².
+    """
     rhs = right_hand_side(system, simulator, manoeuvre, inputs)
     x0, v0 = system.quasi_static(*simulator.initial_loads(manoeuvre))
     z0 = np.concatenate([x0, v0])

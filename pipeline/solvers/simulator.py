@@ -71,7 +71,20 @@ class SimulationResult:
 
 def input_surprise(u: np.ndarray, order: int) -> np.ndarray:
     """du[n] = u[n+1] − Σj αj u[n−j]: each new input less its extrapolation from the last
-    min(n + 1, order) values (the corrector's input term, see discretise.py), for every step n."""
+    min(n + 1, order) values (the corrector's input term, see discretise.py), for every step n.
+
+    Parameters
+    ----------
+    u : ndarray, (N, 3)
+        Inputs [f1 (N·m), φ̈ (rad/s²), τ (N·m)] at the N steps.
+    order : int
+        Points of the extrapolation (the Adams order).
+
+    Returns
+    -------
+    ndarray, (N − 1, 3)
+        du, in the units of ``u``.
+    """
     du = u[1:].copy()
     for n in range(min(order - 1, len(du))):  # the first steps, while the order grows
         du[n] -= extrapolation_weights(n + 1) @ u[n::-1]
