@@ -71,7 +71,20 @@ class SimulationResult:
 
 def input_surprise(u: np.ndarray, order: int) -> np.ndarray:
     """du[n] = u[n+1] − Σj αj u[n−j]: each new input less its extrapolation from the last
-    min(n + 1, order) values (the corrector's input term, see discretise.py), for every step n."""
+    min(n + 1, order) values (the corrector's input term, see discretise.py), for every step n.
+
+    Parameters
+    ----------
+    u : ndarray, (N, 3)
+        Inputs [f1 (N·m), φ̈ (rad/s²), τ (N·m)] at the N steps.
+    order : int
+        Points of the extrapolation (the Adams order).
+
+    Returns
+    -------
+    ndarray, (N − 1, 3)
+        du, in the units of ``u``.
+    """
     du = u[1:].copy()
     for n in range(min(order - 1, len(du))):  # the first steps, while the order grows
         du[n] -= extrapolation_weights(n + 1) @ u[n::-1]
@@ -87,8 +100,8 @@ class Simulator:
     The scheme (see discretise.py and kernels.py) is an exponential
     Adams predictor-corrector in the modal coordinates of each model's linear
     part: ``order`` points in the predictor, one more in the corrector, so
-    that it converges at order ``order`` + 1 (12.0 measured for the default
-    12).  dt_s: integration step of the active model (s); the locked model,
+    that it converges at order ``order`` + 1 (the measured order is in
+    docs/benchmarks.md).  dt_s: integration step of the active model (s); the locked model,
     linear, is stepped at the output interval 1/fs_hz, which must be a whole
     multiple of dt_s; nes_travel_limit_rad: a design whose NES-clutch
     relative angle exceeds it is stopped and flagged as diverged.
