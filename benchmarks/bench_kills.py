@@ -4,8 +4,8 @@
 
 The study is tests/test_reproducible.py's tiny real study (1-s run-up, 2 robust members, every stage) with a
 larger budget (``--n-trials``, 192 by default, 3 iterations), so that the kills land in every stage.  Each launch is killed a
-delay drawn uniformly from [0, 0.4] s (seeded) after it first records a simulated design (so every launch
-makes progress: a relaunch first waits out the heartbeat grace of the trials the kill left running), until
+delay drawn uniformly from [0, 0.4] s (seeded) after it first records a simulated design or a stage's
+progress (so every launch makes progress: a relaunch first waits out the heartbeat grace of the trials the kill left running), until
 ``--kills`` kills have landed or the study ends; then it runs to the end.  After each kill it checks that every trial recorded before it is
 still there (nothing lost) and that no design was recorded twice (nothing simulated twice), and at the end
 that the export equals the uninterrupted run's, number by number.
@@ -53,6 +53,16 @@ def stage_of(url: str) -> str:
     return rows[-1].stage if rows else "-"
 
 
+def stages_of(url: str) -> list:
+    """The stages' recorded progress (a stage that records no design still records its state)."""
+    from storage import StudyRepository
+
+    try:
+        return [(s.stage, s.iteration, s.state) for s in StudyRepository(url).stages(NAME)]
+    except Exception:
+        return []
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--kills", type=int, default=20)
@@ -76,7 +86,8 @@ def main() -> None:
             proc = subprocess.Popen([NES, "study", "launch", str(config), "--storage", url],
                                     stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             launches += 1
-            while proc.poll() is None and len(recorded(url)) == len(before):
+            stages_before = stages_of(url)
+            while proc.poll() is None and len(recorded(url)) == len(before) and stages_of(url) == stages_before:
                 time.sleep(0.05)
             delay = rng.uniform(0.0, 0.4)
             try:
@@ -92,7 +103,7 @@ def main() -> None:
             after = recorded(url)
             lost += len(set(before) - set(after))
             twice += len(after) - len(set(after))
-            print(f"kill {len(landed):2d}, {delay:4.2f} s after its first new design, in stage {stage:<9} "
+            print(f"kill {len(landed):2d}, {delay:4.2f} s after its first progress, in stage {stage:<9} "
                   f"{len(after):4d} designs recorded; lost so far {lost}, recorded twice {twice}", flush=True)
         subprocess.run([NES, "study", "launch", str(config), "--storage", url], check=True, capture_output=True)
         final = recorded(url)
