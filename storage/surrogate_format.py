@@ -2,7 +2,7 @@
 
 A record is one JSON object: a format tag and version, the estimator's
 settings (log mask, hidden layers, max_iter, random_state, the target's
-dimension), the input and target scalers' mean, scale and var, and the MLP's
+dimension, the input permutations it is symmetrised over), the input and target scalers' mean, scale and var, and the MLP's
 activations, weights (``coefs``) and biases (``intercepts``).  Floats are
 written as Python's ``repr`` (what ``json`` does), which reads back as the
 same double, so a reloaded model predicts bitwise the same.
@@ -23,11 +23,12 @@ import numpy as np
 from nes_text import one_line
 
 FORMAT = "nes-aear-surrogate"
-VERSION = 1
+VERSION = 2
+READABLE = (1, 2)  # version 1: written before the permutations (none)
 ACTIVATIONS = ("identity", "logistic", "tanh", "relu")  # scikit-learn's MLP activations
 _SCALER_KEYS = ("mean", "scale", "var")
 _KEYS = ("format", "version", "log_mask", "hidden_layers", "max_iter", "random_state", "target_ndim",
-         "activation", "out_activation", "x_scaler", "y_scaler", "coefs", "intercepts")
+         "activation", "out_activation", "x_scaler", "y_scaler", "coefs", "intercepts", "permutations")
 
 
 class RefusedSurrogateError(ValueError):
@@ -58,6 +59,7 @@ class PlainSurrogate:
     y_scaler: Scaler
     coefs: tuple[np.ndarray, ...]    # layer k: (width k, width k+1)
     intercepts: tuple[np.ndarray, ...]
+    permutations: tuple[tuple[int, ...], ...] = ()  # input orders that leave the objective unchanged
 
 
 def encode(plain: PlainSurrogate) -> bytes:
@@ -72,6 +74,7 @@ def encode(plain: PlainSurrogate) -> bytes:
         "out_activation": plain.out_activation, "x_scaler": scaler(plain.x_scaler), "y_scaler": scaler(plain.y_scaler),
         "coefs": [np.asarray(c, dtype=float).tolist() for c in plain.coefs],
         "intercepts": [np.asarray(b, dtype=float).tolist() for b in plain.intercepts],
+        "permutations": [[int(i) for i in order] for order in plain.permutations],
     }
     try:
         data = json.dumps(document, allow_nan=False, separators=(",", ":")).encode()
@@ -103,11 +106,13 @@ def decode(data: bytes) -> PlainSurrogate:
         _refuse(f"not JSON ({one_line(exc)})")
     if not isinstance(document, dict):
         _refuse(f"a JSON {type(document).__name__}, not an object")
-    if document.get("format") != FORMAT or document.get("version") != VERSION:
-        _refuse(f"format {document.get('format')!r} version {document.get('version')!r}, "
-                f"expected {FORMAT!r} version {VERSION}")
-    if set(document) != set(_KEYS):
-        _refuse(f"fields {sorted(document)}, expected {sorted(_KEYS)}")
+    version = document.get("version")
+    if document.get("format") != FORMAT or type(version) is not int or version not in READABLE:
+        _refuse(f"format {document.get('format')!r} version {version!r}, "
+                f"expected {FORMAT!r} version {' or '.join(map(str, READABLE))}")
+    keys = _KEYS if version >= 2 else _KEYS[:-1]
+    if set(document) != set(keys):
+        _refuse(f"fields {sorted(document)}, expected {sorted(keys)}")
     log_mask = tuple(_list(document["log_mask"], "log_mask", bool))
     hidden = tuple(_list(document["hidden_layers"], "hidden_layers", int))
     if not log_mask or any(h < 1 for h in hidden):
@@ -127,11 +132,15 @@ def decode(data: bytes) -> PlainSurrogate:
     if not (isinstance(coefs, list) and isinstance(intercepts, list)
             and len(coefs) == len(intercepts) == len(widths) - 1):
         _refuse(f"coefs and intercepts must be lists of {len(widths) - 1} layers")
+    orders = _list(document.get("permutations", []), "permutations", list)
+    permutations = tuple(tuple(_list(order, "permutation", int)) for order in orders)
+    if any(sorted(order) != list(range(len(log_mask))) for order in permutations):
+        _refuse(f"a permutation that is not an order of the {len(log_mask)} inputs")
     return PlainSurrogate(
         log_mask, hidden, max_iter, random_state, target_ndim, activation, out_activation,
         _scaler(document["x_scaler"], widths[0], "x_scaler"), _scaler(document["y_scaler"], n_outputs, "y_scaler"),
         tuple(_array(c, (widths[k], widths[k + 1]), f"coefs[{k}]") for k, c in enumerate(coefs)),
-        tuple(_array(b, (widths[k + 1],), f"intercepts[{k}]") for k, b in enumerate(intercepts)))
+        tuple(_array(b, (widths[k + 1],), f"intercepts[{k}]") for k, b in enumerate(intercepts)), permutations)
 
 
 def _scalar(value, name: str, kind: type):

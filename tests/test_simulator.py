@@ -385,3 +385,17 @@ def test_stiff_nes_at_full_throttle_runs_or_is_flagged(design):
     assert not flagged.ok[0] and flagged.stop_time_s[0] < manoeuvre.duration_s
     robust_run = robust.run([x1e5], manoeuvre, models=("active",)).responses["active"]
     assert robust_run.ok[0], robust_run.reason(0)
+
+
+def test_exchanging_the_nes_leaves_the_response_unchanged(drivetrain, design, run_up):
+    """Both NESs sit on the clutch disc (Eq. 9-14): the design with its NESs exchanged is the same drivetrain, so
+    the gearbox input shaft's acceleration is the same (what lets the surrogate learn from each design twice)."""
+    exchanged = Design(tuple(reversed(design.nes)), "exchanged")
+    assert exchanged.nes[0] != design.nes[0]
+    sim = Simulator.from_options(drivetrain, dt_s=DT, fs_hz=FS)
+    first, second = design.nes
+    kn_only = Design((NES(second.kn, first.Jn_percent, first.cn), NES(first.kn, second.Jn_percent, second.cn)), "kn")
+    ours, theirs, other = (sim.run(d, run_up, models=("active",)).accel("active")[0]
+                           for d in (design, exchanged, kn_only))
+    assert rel_l2(theirs, ours) < 1e-8  # round-off (the sums run in another order), far below the solver's error
+    assert rel_l2(other, ours) > 1e-3   # exchanging the stiffnesses alone is another drivetrain

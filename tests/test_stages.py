@@ -471,3 +471,34 @@ def test_unknown_study_is_one_line(tmp_path, capsys):
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "Traceback" not in err[0]
         assert ("no study named 'nosuch'" in err[0]) or ("has no export yet" in err[0])
+
+
+def _symmetric(space):
+    """An objective of two interchangeable NESs: a peak per NES in log10 kn (at 4.5) and cn, plus a coupling that
+    rewards unequal stiffnesses — unchanged when the two NESs are exchanged."""
+    i = {n: space.names.index(n) for n in space.names}
+
+    def h(X, k):
+        return (-100 * (np.log10(X[:, i[f"kn{k}"]]) - 4.5) ** 2 + 10 * X[:, i[f"Jn{k}_percent"]]
+                - 20 * (np.log10(X[:, i[f"cn{k}"]]) + 2) ** 2)
+
+    return lambda X: 1000 + h(X, 1) + h(X, 2) + 15 * (np.log10(X[:, i["kn1"]]) - np.log10(X[:, i["kn2"]])) ** 2
+
+
+def test_surrogate_learns_the_nes_exchange(tmp_path):
+    """Trained on each design with its NESs exchanged as well (SearchSpace.nes_permutations), the MLP predicts
+    an objective that is symmetric in the NESs better from the same designs than without, and symmetrically."""
+    space = _space(tmp_path)
+    [order] = space.nes_permutations()
+    assert [space.names[k] for k in order] == ["kn2", "Jn2_percent", "cn2", "kn1", "Jn1_percent", "cn1"]
+    f = _symmetric(space)
+    X, fresh = _random_points(space, 120, seed=4), _random_points(space, 2000, seed=5)
+    assert np.allclose(f(fresh[:, order]), f(fresh))  # the test objective is symmetric
+    log = [p.log for p in space.parameters]
+    plain = AEARSurrogate(log, (32, 32)).fit(X, f(X))
+    symmetric = AEARSurrogate(log, (32, 32), permutations=[order]).fit(X, f(X))
+    error = {name: float(np.sqrt(np.mean((model.predict(fresh) - f(fresh)) ** 2)))
+             for name, model in (("plain", plain), ("symmetric", symmetric))}
+    print(f"\nRMSE on 2000 fresh designs, 120 trained: {error}")
+    assert error["symmetric"] < 0.8 * error["plain"]
+    assert np.allclose(symmetric.predict(fresh[:, order]), symmetric.predict(fresh), rtol=0, atol=1e-9)

@@ -80,7 +80,33 @@ REFUSED = {
     "unknown activation": (lambda: _edited(lambda r: r.update(activation="eval")), "activations 'eval'"),
     "mask of another width": (lambda: _edited(lambda r: r["log_mask"].append(True)), "x_scaler.mean is not of shape (4,)"),
     "old-style pickle": (lambda: pickle.dumps(_fitted("one"), protocol=pickle.HIGHEST_PROTOCOL), "pickle"),
+    "not a permutation": (lambda: _edited(lambda r: r.update(permutations=[[0, 0, 2]])), "not an order of the 3"),
+    "permutation of strings": (lambda: _edited(lambda r: r.update(permutations=[["2", "1", "0"]])), "must be an int"),
+    "version 1 with permutations": (lambda: _edited(lambda r: r.update(version=1)), "fields"),
 }
+
+
+def _two_nes_points(n: int, seed: int) -> np.ndarray:
+    """Designs of two NESs: kn1 Jn1 cn1 kn2 Jn2 cn2."""
+    return np.column_stack([_points(n, seed), _points(n, seed + 100)])
+
+
+def test_symmetrised_surrogate_round_trip_and_version_1_records():
+    """A surrogate fitted with the NES exchange stores it and predicts bitwise the same after a reload; a
+    record of format version 1 (no permutations, written before them) still loads, unsymmetrised."""
+    X = _two_nes_points(150, seed=0)
+    y = _targets(X[:, :3])[:, 0] + _targets(X[:, 3:])[:, 0]
+    fitted = AEARSurrogate(LOG_MASK * 2, (16, 8), random_state=3, permutations=[[3, 4, 5, 0, 1, 2]]).fit(X, y)
+    copy = AEARSurrogate.from_bytes(fitted.to_bytes())
+    fresh = _two_nes_points(200, seed=7)
+    assert copy.get_params() == fitted.get_params() and np.array_equal(copy.predict(fresh), fitted.predict(fresh))
+    record = json.loads(fitted.to_bytes())
+    assert record["version"] == 2 and record["permutations"] == [[3, 4, 5, 0, 1, 2]]
+    old = {k: v for k, v in record.items() if k != "permutations"}
+    old["version"] = 1
+    unsymmetrised = AEARSurrogate.from_bytes(json.dumps(old).encode())
+    assert unsymmetrised.permutations is None and np.array_equal(
+        unsymmetrised.predict(fresh), fitted.model_.predict(fresh))  # the network alone, no mean over orders
 
 
 @pytest.mark.parametrize("case", sorted(REFUSED))

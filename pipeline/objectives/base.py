@@ -87,6 +87,12 @@ class Objective(ABC):
         return tuple(self.evaluator.manoeuvre_names)
 
     @property
+    def exchangeable_nes(self) -> bool:
+        """Whether exchanging two NESs of a design leaves its score unchanged (its evaluator says so; the
+        study's evaluator does, an evaluator that does not say is taken to depend on the NESs' order)."""
+        return bool(getattr(self.evaluator, "exchangeable_nes", False))
+
+    @property
     def label(self) -> str:
         """The value as a user reads it (a table heading)."""
         return "AEAR"

@@ -129,13 +129,18 @@ def simulate_export(study, export: dict):
 def cross_validated(study) -> tuple[np.ndarray, np.ndarray, float]:
     """The surrogate of ``study`` (an attached OptimisationStudy) cross-validated again ([stages] cv_folds,
     seed) on every simulated design now stored: (simulated (n, manoeuvres), out-of-fold predicted (n,
-    manoeuvres), R²)."""
-    from pipeline.optimisation.stages import Surrogate
-    from pipeline.optimisation.surrogate import cross_validate
+    manoeuvres), R²).  The estimator is the study's last stored surrogate's (settings, symmetry), unfitted."""
+    from sklearn.base import clone
 
+    from pipeline.optimisation.stages import Surrogate
+    from pipeline.optimisation.surrogate import AEARSurrogate, cross_validate
+
+    stored = study.repository.surrogate(study.name)
+    estimator = (clone(AEARSurrogate.from_bytes(stored.model)) if stored is not None
+                 else Surrogate.estimator(study, study.objective()))
     X, Y, _trials = study.training_data()
     y = Y[:, 0] if Y.shape[1] == 1 else Y
-    cv = cross_validate(Surrogate.estimator(study), X, y, study.stages.cv_folds, study.stages.seed)
+    cv = cross_validate(estimator, X, y, study.stages.cv_folds, study.stages.seed)
     return Y, np.asarray(cv.predicted, dtype=float).reshape(Y.shape), cv.r2
 
 

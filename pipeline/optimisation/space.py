@@ -15,6 +15,7 @@ trust region of the Refine stage.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from typing import Callable, Mapping
 
@@ -138,6 +139,20 @@ class SearchSpace:
         V = low + np.clip(np.asarray(U, dtype=float), 0.0, 1.0) * (high - low)
         return np.clip(np.where(log, 10.0 ** V, V), [p.low for p in self.parameters],
                        [p.high for p in self.parameters])
+
+    def nes_permutations(self) -> list[list[int]]:
+        """Column orders (of the parameter order) that exchange whole NESs, identity excluded: the NESs all
+        sit on the clutch disc (Eq. 9-14), so a design with its NESs exchanged is the same drivetrain."""
+        blocks = [[self.names.index(parameter_name(symbol, i)) for symbol in SYMBOLS] for i in range(1, self.n_nes + 1)]
+        orders = []
+        for perm in itertools.permutations(range(self.n_nes)):
+            if list(perm) != list(range(self.n_nes)):
+                order = list(range(len(self.names)))
+                for block, source in zip(blocks, perm):
+                    for column, taken in zip(block, blocks[source]):
+                        order[column] = taken
+                orders.append(order)
+        return orders
 
     def feasible(self, X) -> np.ndarray:
         """Mask of the designs (n, d) in parameter order within the total-inertia limit."""

@@ -95,9 +95,11 @@ class Surrogate(Stage):
     name = "surrogate"
 
     @staticmethod
-    def estimator(study) -> AEARSurrogate:
+    def estimator(study, objective: Objective) -> AEARSurrogate:
+        """The study's MLP, symmetric in the NESs where the objective's score is."""
+        permutations = study.space.nes_permutations() if objective.exchangeable_nes else None
         return AEARSurrogate([p.log for p in study.space.parameters], study.stages.hidden_layers,
-                             random_state=study.stages.seed)
+                             random_state=study.stages.seed, permutations=permutations)
 
     def run(self, study, iteration, carry, objective, reporter) -> dict:
         repository, s = study.repository, study.stages
@@ -112,9 +114,9 @@ class Surrogate(Stage):
                                  f"on; raise [budget] n_trials")
             repository.set_stage(study.name, self.name, "running", {"n_train": len(X)}, iteration)
             y = Y[:, 0] if Y.shape[1] == 1 else Y
-            cv = cross_validate(self.estimator(study), X, y, s.cv_folds, s.seed,
+            cv = cross_validate(self.estimator(study, objective), X, y, s.cv_folds, s.seed,
                                 progress=lambda k, n: reporter.step(self.name, iteration, k, n + 1))
-            model = self.estimator(study).fit(X, y)
+            model = self.estimator(study, objective).fit(X, y)
             reporter.step(self.name, iteration, cv.folds + 1, cv.folds + 1)
             settings = {"hidden_layers": list(s.hidden_layers), "cv_folds": cv.folds,
                         "inputs": list(study.space.names), "outputs": study.manoeuvres,

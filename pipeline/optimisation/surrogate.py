@@ -5,7 +5,12 @@
 log-scaled ones (kn, cn), Jn linear, then a StandardScaler; the targets (one
 column per manoeuvre) standardised too; an ``MLPRegressor`` (L-BFGS, L2 penalty
 ``L2_PENALTY``, fixed random_state) in between.  Several manoeuvres make one multi-output
-network.  ``cross_validate`` gives the K-fold out-of-fold R² (averaged over
+network.  ``permutations`` are orders of the inputs under which the objective
+is unchanged — the NESs all sit on the clutch disc, so exchanging two NESs'
+(kn, Jn, cn) gives the same drivetrain (``SearchSpace.nes_permutations``): the
+network is trained on every design in each of these orders as well, and its
+prediction is the mean over them, so it is symmetric as the physics is and
+learns from each simulated design as from n! of them.  ``cross_validate`` gives the K-fold out-of-fold R² (averaged over
 the outputs) and RMSE (rad/s²·Hz, over all outputs) that the study stores
 with the model and checks against [stages] surrogate_min_r2.
 
@@ -63,11 +68,12 @@ class AEARSurrogate(RegressorMixin, BaseEstimator):
     """
 
     def __init__(self, log_mask: Sequence[bool] = (), hidden_layers: Sequence[int] = (64, 64),
-                 max_iter: int = 500, random_state: int = 0):
+                 max_iter: int = 500, random_state: int = 0, permutations: Sequence[Sequence[int]] | None = None):
         self.log_mask = log_mask
         self.hidden_layers = hidden_layers
         self.max_iter = max_iter
         self.random_state = random_state
+        self.permutations = permutations
 
     def _network(self):
         mask = np.asarray(self.log_mask, dtype=bool)
@@ -76,10 +82,16 @@ class AEARSurrogate(RegressorMixin, BaseEstimator):
                            max_iter=self.max_iter, random_state=self.random_state)
         return TransformedTargetRegressor(make_pipeline(inputs, StandardScaler(), mlp), transformer=StandardScaler())
 
+    def _orders(self) -> list[list[int]]:
+        return [list(order) for order in self.permutations or ()]
+
     def fit(self, X, y):
         X = np.asarray(X, dtype=float)
         y = np.asarray(y, dtype=float)
         self.n_outputs_ = 1 if y.ndim == 1 else y.shape[1]
+        orders = self._orders()
+        X = np.concatenate([X, *(X[:, order] for order in orders)])
+        y = np.concatenate([y] * (1 + len(orders)))
         with warnings.catch_warnings(), one_blas_thread():
             warnings.simplefilter("ignore", ConvergenceWarning)
             self.model_ = self._network().fit(X, y.reshape(len(y), -1) if y.ndim > 1 else y)
@@ -87,8 +99,12 @@ class AEARSurrogate(RegressorMixin, BaseEstimator):
 
     def predict(self, X) -> np.ndarray:
         """(n,) for one output, (n, outputs) for several."""
+        X = np.asarray(X, dtype=float)
         with one_blas_thread():
-            prediction = np.asarray(self.model_.predict(np.asarray(X, dtype=float)), dtype=float)
+            prediction = np.asarray(self.model_.predict(X), dtype=float)
+            for order in self._orders():
+                prediction += np.asarray(self.model_.predict(X[:, order]), dtype=float)
+        prediction /= 1 + len(self._orders())
         return prediction.reshape(len(prediction), -1) if self.n_outputs_ > 1 else prediction.reshape(-1)
 
     def to_bytes(self) -> bytes:
@@ -100,14 +116,15 @@ class AEARSurrogate(RegressorMixin, BaseEstimator):
             tuple(bool(b) for b in self.log_mask), tuple(int(h) for h in self.hidden_layers), int(self.max_iter),
             random_state, int(self.model_._training_dim), mlp.activation, mlp.out_activation_,
             _scaler_state(x_scaler), _scaler_state(self.model_.transformer_),
-            tuple(mlp.coefs_), tuple(mlp.intercepts_)))
+            tuple(mlp.coefs_), tuple(mlp.intercepts_), tuple(tuple(int(i) for i in o) for o in self._orders())))
 
     @staticmethod
     def from_bytes(data: bytes) -> "AEARSurrogate":
         """The model ``to_bytes`` wrote, rebuilt (bitwise the same predictions); anything else is refused with
         a one-line RefusedSurrogateError (a ValueError), never unpickled."""
         plain = surrogate_format.decode(data)
-        model = AEARSurrogate(list(plain.log_mask), plain.hidden_layers, plain.max_iter, plain.random_state)
+        model = AEARSurrogate(list(plain.log_mask), plain.hidden_layers, plain.max_iter, plain.random_state,
+                              [list(order) for order in plain.permutations] or None)
         network = model._network()
         regressor = clone(network.regressor)
         inputs, x_scaler, mlp = (step for _name, step in regressor.steps)

@@ -192,6 +192,10 @@ class Evaluator:
     share_locked (default: the study's robust members keep Jn, [robustness] Jn_tolerance = 0): simulate the
     locked model once per distinct locked system and scale it (Simulator.run_ensemble)."""
 
+    #: Every NES sits on the clutch disc (Eq. 9-14): a design with two NESs exchanged is the same drivetrain and
+    #: scores the same (the surrogate uses it, ``SearchSpace.nes_permutations``).
+    exchangeable_nes = True
+
     def __init__(self, study: Study, settings: ScoringSettings | None = None,
                  manoeuvres: Sequence[str] | None = None, share_locked: bool | None = None):
         self.study = study
