@@ -78,7 +78,10 @@ class AEARSurrogate(RegressorMixin, BaseEstimator):
     def _network(self):
         mask = np.asarray(self.log_mask, dtype=bool)
         inputs = FunctionTransformer(_log_columns, kw_args={"log_mask": mask})
-        mlp = MLPRegressor(hidden_layer_sizes=tuple(self.hidden_layers), solver="lbfgs", alpha=L2_PENALTY,
+        # scikit-learn divides the penalty by the number of samples: scaled by the copies of each design, it
+        # weighs on the network as it does without them
+        alpha = L2_PENALTY * (1 + len(self._orders()))
+        mlp = MLPRegressor(hidden_layer_sizes=tuple(self.hidden_layers), solver="lbfgs", alpha=alpha,
                            max_iter=self.max_iter, random_state=self.random_state)
         return TransformedTargetRegressor(make_pipeline(inputs, StandardScaler(), mlp), transformer=StandardScaler())
 
