@@ -238,7 +238,8 @@ def test_result_does_not_depend_on_group_lane_or_batch(drivetrain, design, run_u
     c = Design((NES(5e3, 2.0, 0.0), NES(1e7, 12.0, 0.05)), "c")
     sim = Simulator.from_options(drivetrain, dt_s=DT, fs_hz=FS)
     alone = sim.run(design, run_up)
-    batches = [[b, design, c], [c, b, b, design], [b] * 5 + [design] + [c] * 3, [c] * 8 + [design]]
+    batches = [[b, design, c], [c, b, b, design], [b] * 5 + [design] + [c] * 3, [c] * 8 + [design],
+               [b, c, c, b, design, c, b]]  # 9: a group of 8 and one of 1; 7: a filled group (of 8 or 4)
     threads = numba.get_num_threads()
     try:
         for n_threads in sorted({1, threads}):

@@ -18,6 +18,9 @@ from pipeline.solvers.settings import SolverSettings
 
 MODELS = ("locked", "active")
 LANE_WIDTHS = (1, 4, 8)  # systems stepped together in one lockstep group (kernels.py)
+#: Estimated kernel cost of one group of each width, in lanes of a group of 8 (a lone system costs 1.5-2 such
+#: lanes, a lane of a group of 4 about 1.1: docs/benchmarks.md, lockstep kernel).
+GROUP_COST = {1: 1.7, 4: 4.4, 8: 8.0}
 #: LLVM's vector loops step this many doubles at a time (4 × 4 interleaved): a group's modal arrays shorter
 #: than two such blocks are padded with zero modes to a whole block, else they would run scalar
 #: (docs/benchmarks.md, lockstep kernel).
@@ -253,11 +256,29 @@ class Simulator:
             discs.append(cache[key])
         if len({d.propagator.size for d in discs}) != 1:
             raise SimulationError("the designs of a batch have different modal structures; simulate them apart")
+        eta0 = [d.project @ np.concatenate(s.quasi_static(*ld)) for s, d, ld in zip(systems, discs, loads)]
         D = len(systems)
-        lanes = group_width(D, numba.get_num_threads())
-        groups = -(-D // lanes)
-        slot = list(range(D)) + [D - 1] * (groups * lanes - D)  # the last group is filled with the last system
+        n_out = flywheel.time_s.size
+        s2 = 2 * systems[0].n_dof
+        acc = np.empty((D, n_out))
+        states = np.empty((D, n_out, s2) if keep_states else (D, 1, 1))
+        status = np.empty(D, dtype=np.int64)
+        stop = np.empty(D, dtype=np.int64)
+        start = 0
+        for lanes, groups, count in group_plan(D, numba.get_num_threads()):
+            self._integrate_groups(lanes, groups, range(start, start + count), systems, discs, eta0, u, du,
+                                   decimation, scales, n_out, s2, keep_states, acc, states, status, stop)
+            start += count
+        eta1 = systems[0].eta1
+        gearbox = eta1 * acc + flywheel.mean_accel_rad_s2  # θ̈3 = η1·ẍ4 + φ̈ (η1·r4 = 1)
+        stop_time = flywheel.time_s[np.clip(stop, 0, n_out - 1)]  # where the failure was seen
+        return ModelResponse(systems, gearbox, status, stop_time, states if keep_states else None)
 
+    def _integrate_groups(self, lanes, groups, members, systems, discs, eta0, u, du, decimation, scales, n_out,
+                          s2, keep_states, acc_all, states_all, status_all, stop_all):
+        """One kernel call: the systems ``members`` (indices) in ``groups`` groups of ``lanes``, the last group
+        filled with copies of the last system; their outputs into the rows ``members`` of the *_all arrays."""
+        slot = list(members) + [members[-1]] * (groups * lanes - len(members))
         q = discs[0].propagator.size
         q_pad = q if q * lanes >= 2 * VECTOR_BLOCK else -(-q * lanes // VECTOR_BLOCK) * VECTOR_BLOCK // lanes
 
@@ -275,10 +296,7 @@ class Simulator:
             a = grouped([getattr(d, name).T if transpose else getattr(d, name) for d in discs], modal=True)
             return np.ascontiguousarray(a.real), np.ascontiguousarray(a.imag)
 
-        eta0 = grouped([d.project @ np.concatenate(s.quasi_static(*ld)) for s, d, ld in zip(systems, discs, loads)],
-                       modal=True)
-        n_out = flywheel.time_s.size
-        s2 = 2 * systems[0].n_dof
+        eta = grouped(eta0, modal=True)
         acc = np.empty((groups, lanes, n_out))
         states = np.empty((groups, lanes, n_out, s2) if keep_states else (groups, lanes, 1, 1))
         status = np.empty((groups, lanes), dtype=np.int64)
@@ -287,14 +305,15 @@ class Simulator:
             *split("propagator"), *split("predictor"), *split("corrector"), discs[0].extrapolation,
             *split("input_modal", transpose=True), *split("nes_rows"), grouped([s.kn for s in systems], modal=True, pad=False),
             *split("accel_row"), grouped([d.accel_input for d in discs]), *split("reconstruct"),
-            np.ascontiguousarray(eta0.real), np.ascontiguousarray(eta0.imag), u, du, grouped(scales),
+            np.ascontiguousarray(eta.real), np.ascontiguousarray(eta.imag), u, du, grouped(scales),
             decimation, self.nes_travel_limit_rad, acc, states, keep_states, status, stop)
-        acc, status, stop = acc.reshape(-1, n_out)[:D], status.reshape(-1)[:D], stop.reshape(-1)[:D]
-        eta1 = systems[0].eta1
-        gearbox = eta1 * acc + flywheel.mean_accel_rad_s2  # θ̈3 = η1·ẍ4 + φ̈ (η1·r4 = 1)
-        stop_time = flywheel.time_s[np.clip(stop, 0, n_out - 1)]  # where the failure was seen
-        return ModelResponse(systems, gearbox, status, stop_time, states.reshape(-1, n_out, s2)[:D] if keep_states
-                             else None)
+        rows = np.asarray(members)
+        n = len(members)
+        acc_all[rows] = acc.reshape(-1, n_out)[:n]
+        status_all[rows] = status.reshape(-1)[:n]
+        stop_all[rows] = stop.reshape(-1)[:n]
+        if keep_states:
+            states_all[rows] = states.reshape(-1, n_out, s2)[:n]
 
 
 def _excitation(manoeuvre: Manoeuvre) -> tuple[Manoeuvre, float]:
@@ -309,3 +328,22 @@ def group_width(n_systems: int, threads: int) -> int:
     costs far less than its systems apart, see kernels.py; each width is a kernel compiled apart)."""
     per_thread = -(-n_systems // max(threads, 1))
     return next((w for w in LANE_WIDTHS if w >= per_thread), LANE_WIDTHS[-1])
+
+
+def group_plan(n_systems: int, threads: int) -> list[tuple[int, int, int]]:
+    """(lanes, groups, systems) of each kernel call: whole groups of group_width's width, then the remainder in
+    the narrower groups of least GROUP_COST, instead of a whole group filled with copies (17 members on one
+    thread: 8 + 8 + 1, not 3 × 8).  Only a call's last group may be filled."""
+    lanes = group_width(n_systems, threads)
+    full = n_systems // lanes
+    plan = [(lanes, full, full * lanes)] if full else []
+    best: list[tuple[float, tuple[int, ...]]] = [(0.0, ())]  # best[r]: the cheapest widths for r systems
+    for r in range(1, n_systems - full * lanes + 1):
+        best.append(min((GROUP_COST[w] + best[max(r - w, 0)][0], (w, *best[max(r - w, 0)][1]))
+                        for w in LANE_WIDTHS if w <= lanes))
+    left = n_systems - full * lanes
+    for w in sorted(set(best[-1][1]), reverse=True):
+        groups = best[-1][1].count(w)
+        plan.append((w, groups, min(groups * w, left)))
+        left -= plan[-1][2]
+    return plan
