@@ -90,8 +90,20 @@ def _add_inputs(in_re, in_im, u_row, scale_t, s, lanes, spread, out_re, out_im):
 
 @njit(cache=True, inline="always")
 def _add_history(w_re, w_im, o, h_re, h_im, newest, out_re, out_im):
-    """Exponential Adams-Bashforth sum: out += Σ_{j=0}^{o} w[o, j] · h[newest − j] (complex, elementwise)."""
-    for j in range(o + 1):
+    """Exponential Adams-Bashforth sum: out += Σ_{j=0}^{o} w[o, j] · h[newest − j] (complex, elementwise).
+
+    Two terms per pass over out, added in the order of j as one at a time would: half the loads and stores of
+    out, the same rounding."""
+    j = 0
+    while j < o:
+        r = newest - j
+        for x in range(out_re.size):
+            a, b, c, d = w_re[o, j, x], w_im[o, j, x], h_re[r, x], h_im[r, x]
+            e, f, g, k = w_re[o, j + 1, x], w_im[o, j + 1, x], h_re[r - 1, x], h_im[r - 1, x]
+            out_re[x] = (out_re[x] + (a * c - b * d)) + (e * g - f * k)
+            out_im[x] = (out_im[x] + (a * d + b * c)) + (e * k + f * g)
+        j += 2
+    if j == o:
         r = newest - j
         for x in range(out_re.size):
             a, b, c, d = w_re[o, j, x], w_im[o, j, x], h_re[r, x], h_im[r, x]
