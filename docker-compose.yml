@@ -40,12 +40,12 @@ services:
       timeout: 3s
       retries: 30
 
-  launcher:                  # records the study, explores with the workers, runs the later stages
+  launcher:                  # records the study, runs the stages; the workers run their trials with it
     <<: *nes
     command: ["study", "launch", "/app/study_configs/${NES_STUDY:-first_gear_25_throttle}.toml"]
     restart: "no"
 
-  worker:                    # `--scale worker=N`; exits 0 when the stage's budget is met
+  worker:                    # `--scale worker=N`; runs every stage's trials, exits 0 when the study is done
     <<: *nes
     command: ["worker", "${NES_STUDY:-first_gear_25_throttle}"]
     # started before the launcher has recorded the study, a worker exits 2 ("no study named ..."): retry

@@ -16,6 +16,12 @@ read them unchanged) a batch at a time:
   (trials no longer RUNNING — failed as stale by another worker — are
   left alone and reported);
 - ``beat``: the heartbeats of a batch in one statement;
+- ``enqueue``: the designs of a later stage (verify, refine) as WAITING trials, in one transaction;
+- ``claim``: up to n WAITING trials of the given stages set RUNNING for one worker (heartbeat, ``worker``
+  attribute) in one transaction — on PostgreSQL with ``FOR UPDATE SKIP LOCKED``, so concurrent claims
+  never take the same trial and do not wait for each other;
+- ``requeue``: a batch failed (not by its simulation) and copied as WAITING trials, as ``fail_stale`` does
+  for a dead worker's;
 - ``fail_stale``: the trials of dead workers failed and each one's retry
   copy queued (as Optuna's ``RetryHeartbeatStaleTrialCallback`` makes it)
   in ONE transaction.  Optuna fails every stale trial first and queues the
@@ -36,7 +42,7 @@ from dataclasses import dataclass, field
 from datetime import datetime, timedelta, timezone
 from typing import Mapping, Sequence
 
-from optuna.distributions import BaseDistribution, distribution_to_json
+from optuna.distributions import BaseDistribution, distribution_to_json, json_to_distribution
 from optuna.storages._rdb import models  # Optuna's schema
 from optuna.trial import TrialState
 from sqlalchemy import and_, delete, exists, func, insert, or_, select, update
@@ -49,6 +55,17 @@ _SYSTEM = models.TrialSystemAttributeModel.__table__
 _BEATS = models.TrialHeartbeatModel.__table__
 _STUDIES = models.StudyModel.__table__
 RETRY_KEY = "failed_trial"  # system attribute of Optuna's RetryFailedTrialCallback copies: the trial they retry
+STAGE_KEY = "stage"        # user attribute: the stage that made the trial (none: the exploration's)
+EXPLORE = "explore"
+
+
+def in_stages(stages: Sequence[str]):
+    """SQL condition on the trials table: the trial belongs to one of ``stages`` (user attribute ``stage``;
+    a trial without one is the exploration's, as Optuna's own ask path makes it before tagging it)."""
+    tagged = exists().where(_USER.c.trial_id == _T.c.trial_id, _USER.c.key == STAGE_KEY)
+    member = exists().where(_USER.c.trial_id == _T.c.trial_id, _USER.c.key == STAGE_KEY,
+                            _USER.c.value_json.in_([json.dumps(s) for s in stages]))
+    return or_(member, ~tagged) if EXPLORE in stages else member
 
 
 @dataclass
@@ -65,6 +82,16 @@ class NewTrial:
 class CreatedTrial:
     trial_id: int
     number: int
+
+
+@dataclass(frozen=True)
+class ClaimedTrial:
+    """A WAITING trial taken to run: its parameters (external values) and user attributes."""
+
+    trial_id: int
+    number: int
+    params: dict
+    user_attrs: dict
 
 
 @dataclass
@@ -124,20 +151,22 @@ class TrialBatches:
                            .values(study_name=_STUDIES.c.study_name))
 
     def holding(self, connection) -> int:
-        """Trials holding a slot of the budget: running, queued, complete, or failed by their simulation."""
+        """Trials holding a slot of the exploration's budget: its running, queued, complete, or failed by
+        their simulation (the later stages' trials never count)."""
         failure = exists().where(_USER.c.trial_id == _T.c.trial_id, _USER.c.key == "failure")
         return connection.scalar(select(func.count()).select_from(_T).where(
-            _T.c.study_id == self.study_id,
+            _T.c.study_id == self.study_id, in_stages((EXPLORE,)),
             or_(_T.c.state.in_([TrialState.RUNNING, TrialState.WAITING, TrialState.COMPLETE]),
                 and_(_T.c.state == TrialState.FAIL, failure))))
 
-    def counts(self) -> tuple[dict[TrialState, int], int]:
-        """The study's trials per state, and how many FAIL ones carry a ``failure`` (one query each)."""
+    def counts(self, stages: Sequence[str] = (EXPLORE,)) -> tuple[dict[TrialState, int], int]:
+        """The trials of ``stages`` per state, and how many FAIL ones carry a ``failure`` (one query each)."""
+        mine = and_(_T.c.study_id == self.study_id, in_stages(stages))
         with self.engine.connect() as c:
             per_state = {TrialState[s] if isinstance(s, str) else s: n for s, n in c.execute(
-                select(_T.c.state, func.count()).where(_T.c.study_id == self.study_id).group_by(_T.c.state))}
+                select(_T.c.state, func.count()).where(mine).group_by(_T.c.state))}
             failure = c.scalar(select(func.count()).select_from(_T).where(
-                _T.c.study_id == self.study_id, _T.c.state == TrialState.FAIL,
+                mine, _T.c.state == TrialState.FAIL,
                 exists().where(_USER.c.trial_id == _T.c.trial_id, _USER.c.key == "failure")))
         return per_state, int(failure or 0)
 
@@ -160,11 +189,26 @@ class TrialBatches:
                                             else r.datetime_start is not None and r.datetime_start < started_before)]
             if not stale:
                 return []
-            ids = [r.trial_id for r in stale]
-            c.execute(update(_T).where(_T.c.trial_id.in_(ids)).values(state=TrialState.FAIL,
-                                                                       datetime_complete=_utc_now()))
-            self._queue_copies(c, stale)
-            return ids
+            return self._fail_and_copy(c, stale)
+
+    def requeue(self, trial_ids: Sequence[int]) -> list[int]:
+        """Fail those of the trials still RUNNING (without a ``failure``: not counted as simulated) and queue a
+        WAITING copy of each, in one transaction — a batch whose evaluator raised, for another try; returns
+        the ids failed."""
+        if not trial_ids:
+            return []
+        with self.engine.begin() as c:
+            self._lock(c)
+            running = c.execute(select(_T.c.trial_id, _T.c.number).where(
+                _T.c.trial_id.in_(list(trial_ids)), _T.c.state == TrialState.RUNNING).with_for_update()).all()
+            return self._fail_and_copy(c, running) if running else []
+
+    def _fail_and_copy(self, c, rows) -> list[int]:
+        ids = [r.trial_id for r in rows]
+        c.execute(update(_T).where(_T.c.trial_id.in_(ids)).values(state=TrialState.FAIL,
+                                                                   datetime_complete=_utc_now()))
+        self._queue_copies(c, rows)
+        return ids
 
     def _queue_copies(self, c, failed) -> None:
         """WAITING copies of the failed trials (rows ``trial_id``, ``number``): their parameters, user and
@@ -205,34 +249,84 @@ class TrialBatches:
             n = min(n, budget - self.holding(c))
             if n <= 0:
                 return []
-            base = c.scalar(select(func.count()).select_from(_T).where(_T.c.study_id == self.study_id))
             copies = c.scalar(select(func.count()).select_from(_T).where(
                 _T.c.study_id == self.study_id,
                 exists().where(_SYSTEM.c.trial_id == _T.c.trial_id, _SYSTEM.c.key == RETRY_KEY)))
-            now = _utc_now()
-            c.execute(insert(_T), [{"study_id": self.study_id, "number": base + k, "state": TrialState.RUNNING,
-                                    "datetime_start": now} for k in range(n)])
-            # numbers base.. are this transaction's: the study's lock is held since its first statement
-            created = [CreatedTrial(int(i), int(number)) for i, number in c.execute(
-                select(_T.c.trial_id, _T.c.number).where(_T.c.study_id == self.study_id, _T.c.number >= base)
-                .order_by(_T.c.number))]
-            specs = {t.number: make(t.number - int(copies or 0)) for t in created}
-            params, user, system = [], [], []
-            for t, spec in ((t, specs[t.number]) for t in created):
-                for name, value in spec.params.items():
-                    distribution = spec.distributions[name]
-                    params.append({"trial_id": t.trial_id, "param_name": name,
-                                   "param_value": distribution.to_internal_repr(value),
-                                   "distribution_json": distribution_to_json(distribution)})
-                user += [{"trial_id": t.trial_id, "key": k, "value_json": json.dumps(v)}
-                         for k, v in spec.user_attrs.items()]
-                system += [{"trial_id": t.trial_id, "key": k, "value_json": json.dumps(v)}
-                           for k, v in spec.system_attrs.items()]
+            created = self._insert(c, n, TrialState.RUNNING, _utc_now())
+            self._write(c, created, [make(t.number - int(copies or 0)) for t in created])
             c.execute(insert(_BEATS), [{"trial_id": t.trial_id} for t in created])  # beat: the database's now
-            for table, rows in ((_PARAMS, params), (_USER, user), (_SYSTEM, system)):
-                if rows:
-                    c.execute(insert(table), rows)
             return created
+
+    def enqueue(self, specs: Sequence[NewTrial]) -> list[CreatedTrial]:
+        """The designs ``specs`` as WAITING trials (numbered after the study's last), in one transaction."""
+        if not specs:
+            return []
+        with self.engine.begin() as c:
+            self._lock(c)
+            created = self._insert(c, len(specs), TrialState.WAITING, None)
+            self._write(c, created, specs)
+            return created
+
+    def _insert(self, c, n: int, state: TrialState, start: datetime | None) -> list[CreatedTrial]:
+        """n trial rows numbered as Optuna numbers them (the study's lock is held since the transaction's first
+        statement, so the numbers from the count on are this transaction's)."""
+        base = c.scalar(select(func.count()).select_from(_T).where(_T.c.study_id == self.study_id))
+        c.execute(insert(_T), [{"study_id": self.study_id, "number": base + k, "state": state,
+                                "datetime_start": start} for k in range(n)])
+        return [CreatedTrial(int(i), int(number)) for i, number in c.execute(
+            select(_T.c.trial_id, _T.c.number).where(_T.c.study_id == self.study_id, _T.c.number >= base)
+            .order_by(_T.c.number))]
+
+    def _write(self, c, created: Sequence[CreatedTrial], specs: Sequence[NewTrial]) -> None:
+        """Parameters, user and system attributes of the trials just inserted."""
+        params, user, system = [], [], []
+        for t, spec in zip(created, specs):
+            for name, value in spec.params.items():
+                distribution = spec.distributions[name]
+                params.append({"trial_id": t.trial_id, "param_name": name,
+                               "param_value": distribution.to_internal_repr(value),
+                               "distribution_json": distribution_to_json(distribution)})
+            user += [{"trial_id": t.trial_id, "key": k, "value_json": json.dumps(v)}
+                     for k, v in spec.user_attrs.items()]
+            system += [{"trial_id": t.trial_id, "key": k, "value_json": json.dumps(v)}
+                       for k, v in spec.system_attrs.items()]
+        for table, rows in ((_PARAMS, params), (_USER, user), (_SYSTEM, system)):
+            if rows:
+                c.execute(insert(table), rows)
+
+    def claim(self, n: int, user_attrs: Mapping[str, object], stages: Sequence[str]) -> list[ClaimedTrial]:
+        """Take up to ``n`` WAITING trials of ``stages``, lowest numbers first: RUNNING from now, with a
+        heartbeat and ``user_attrs`` (the worker's tags), in one transaction."""
+        with self.engine.begin() as c:
+            query = (select(_T.c.trial_id, _T.c.number).where(
+                _T.c.study_id == self.study_id, _T.c.state == TrialState.WAITING, in_stages(stages))
+                .order_by(_T.c.number).limit(n))
+            if self.engine.dialect.name == "postgresql":  # rows another claim holds are skipped, not waited for
+                query = query.with_for_update(skip_locked=True, of=_T)
+            else:  # SQLite: the write lock first (no deferred-transaction upgrade), claims one at a time
+                self._lock(c)
+            rows = c.execute(query).all()
+            if not rows:
+                return []
+            ids = [r.trial_id for r in rows]
+            c.execute(update(_T).where(_T.c.trial_id.in_(ids)).values(state=TrialState.RUNNING,
+                                                                       datetime_start=_utc_now()))
+            c.execute(delete(_BEATS).where(_BEATS.c.trial_id.in_(ids)))
+            c.execute(insert(_BEATS), [{"trial_id": i} for i in ids])
+            if user_attrs:
+                c.execute(delete(_USER).where(_USER.c.trial_id.in_(ids), _USER.c.key.in_(list(user_attrs))))
+                c.execute(insert(_USER), [{"trial_id": i, "key": k, "value_json": json.dumps(v)}
+                                          for i in ids for k, v in user_attrs.items()])
+            params, attrs = {i: {} for i in ids}, {i: {} for i in ids}
+            for trial_id, name, value, distribution in c.execute(select(
+                    _PARAMS.c.trial_id, _PARAMS.c.param_name, _PARAMS.c.param_value, _PARAMS.c.distribution_json)
+                    .where(_PARAMS.c.trial_id.in_(ids))):
+                params[trial_id][name] = json_to_distribution(distribution).to_external_repr(value)
+            for trial_id, key, value in c.execute(select(_USER.c.trial_id, _USER.c.key, _USER.c.value_json)
+                                                  .where(_USER.c.trial_id.in_(ids))):
+                attrs[trial_id][key] = json.loads(value)
+            return [ClaimedTrial(int(r.trial_id), int(r.number), params[r.trial_id], attrs[r.trial_id])
+                    for r in rows]
 
     def finish(self, outcomes: Sequence[Outcome]) -> list[int]:
         """Finish the trials that are still RUNNING (all in one transaction); returns the ids finished."""
@@ -278,4 +372,5 @@ class TrialBatches:
                           .values(heartbeat=func.now()))  # as Optuna: the database's clock
 
 
-__all__ = ["CreatedTrial", "NewTrial", "Outcome", "StudyStorage", "TrialBatches", "storage_id", "study_storage"]
+__all__ = ["EXPLORE", "STAGE_KEY", "ClaimedTrial", "CreatedTrial", "NewTrial", "Outcome", "StudyStorage",
+           "TrialBatches", "in_stages", "storage_id", "study_storage"]

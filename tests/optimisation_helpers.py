@@ -37,15 +37,18 @@ class FakeEvaluator:
 
     sleep_s per batch paces it (two workers interleave); ``hold_at`` = N makes batch N write ``marker`` and
     block until the process is killed (or, with ``release``, until that file exists), so a test acts on it
-    mid-batch without guessing a time; log (a file) gets one JSON line per evaluated design, written when
+    mid-batch without guessing a time; ``hold_names``: the first batch whose first design's name starts with
+    one of them ("trial" explored, "verify", "refine") holds so, once per name, with "{name}" in ``marker``
+    and ``release`` replaced by it; log (a file) gets one JSON line per evaluated design, written when
     evaluate() returns.
     """
 
     def __init__(self, manoeuvre: str = "first_gear_25_throttle", sleep_s: float = 0.0, log: str | None = None,
                  raise_on_batch: int | None = None, hold_at: int | None = None, marker: str | None = None,
-                 release: str | None = None):
+                 release: str | None = None, hold_names: tuple = ()):
         self.manoeuvre, self.sleep_s, self.log, self.raise_on_batch = manoeuvre, sleep_s, log, raise_on_batch
         self.hold_at, self.marker, self.release = hold_at, marker, release
+        self.hold_names = list(hold_names)
         self.batches = 0
 
     @property
@@ -60,6 +63,10 @@ class FakeEvaluator:
             raise RuntimeError("synthetic evaluator crash")
         if self.hold_at == self.batches:
             hold(self.marker, self.release)
+        name = next((n for n in self.hold_names if designs and designs[0].name.startswith(n)), None)
+        if name is not None:
+            self.hold_names.remove(name)
+            hold(self.marker.replace("{name}", name), self.release and self.release.replace("{name}", name))
         if self.sleep_s:
             time.sleep(self.sleep_s)
         scores = []
@@ -193,7 +200,8 @@ from optimisation_helpers import FakeEvaluator
 import pipeline.optimisation.service as service
 from pipeline.cli.main import main
 from storage import optuna_storage
-fake = FakeEvaluator(sleep_s={sleep_s!r}, log={log!r}, hold_at={hold_at!r}, marker={marker!r}, release={release!r})
+fake = FakeEvaluator(sleep_s={sleep_s!r}, log={log!r}, hold_at={hold_at!r}, marker={marker!r}, release={release!r},
+                     hold_names={hold_names!r})
 make_objective = service.make_objective
 service.make_objective = lambda config, evaluator=None, **options: make_objective(config, evaluator or fake, **options)
 service.optuna_storage = lambda url, *_: optuna_storage(url, heartbeat_interval_s=1, grace_period_s=2)
@@ -201,11 +209,11 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
-def cli_script(sleep_s, log, hold_at=None, marker=None, release=None) -> str:
-    """A script that runs ``nes ARGS...`` on the fake evaluator (``hold_at``, ``marker``, ``release``: see
-    FakeEvaluator)."""
+def cli_script(sleep_s, log, hold_at=None, marker=None, release=None, hold_names=()) -> str:
+    """A script that runs ``nes ARGS...`` on the fake evaluator (``hold_at``, ``marker``, ``release``,
+    ``hold_names``: see FakeEvaluator)."""
     return CLI_SCRIPT.format(tests=str(Path(__file__).parent), sleep_s=sleep_s, log=str(log), hold_at=hold_at,
-                             marker=_text(marker), release=_text(release))
+                             marker=_text(marker), release=_text(release), hold_names=tuple(hold_names))
 
 
 def pg_database():

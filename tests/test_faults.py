@@ -165,7 +165,8 @@ def test_postgresql_restart_under_a_launcher_and_a_worker(tmp_path, private_serv
     worker = None
     try:
         assert wait_for((tmp_path / "launcher.held").exists, 120), "the launcher never reached its third batch"
-        worker = _nes("worker", tmp_path, ["worker", "fake_study", "--storage", url], sleep_s=0.05, hold_at=3,
+        worker = _nes("worker", tmp_path, ["worker", "fake_study", "--storage", url, "--max-idle-s", "2"],
+                      sleep_s=0.05, hold_at=3,
                       release=release)
         assert wait_for((tmp_path / "worker.held").exists, 120), "the worker never reached its third batch"
         before = _finished(stored_trials(url, "fake_study"))

@@ -392,17 +392,9 @@ elif {stage!r} == "genetic":
             hold(marker)
         init(self, space, held_predict, *a, **k)
     genetic.GeneticSearch.__init__ = held_init
-elif {stage!r} in ("verify", "refine"):
-    frozen, calls = verify.Verifier._frozen, []
-    def held_frozen(self, *a, **k):
-        if self.stage == {stage!r}:
-            calls.append(1)
-            if len(calls) == 2:  # the first verified trial is stored, the second is being recorded
-                hold(marker)
-        return frozen(self, *a, **k)
-    verify.Verifier._frozen = held_frozen
 study = OptimisationStudy.launch({config!r}, {url!r}, heartbeat_interval_s=1, grace_period_s=2)
-study.run(FakeEvaluator(log={log!r}, hold_at=2 if {stage!r} == "explore" else None, marker=marker))
+study.run(FakeEvaluator(log={log!r}, hold_at=2 if {stage!r} == "explore" else None, marker=marker,
+                        hold_names=({stage!r},) if {stage!r} in ("verify", "refine") else ()))
 """
 
 
@@ -437,9 +429,9 @@ def test_sigkill_mid_stage_and_resume(tmp_path, stage):
 
     _trials, done_before = recorded()
     first = len(log.read_text().splitlines()) if log.exists() else 0
-    if stage in ("verify", "refine"):  # killed while recording the batch: some of its trials stored, not all
+    if stage in ("verify", "refine"):  # killed mid-batch: its designs enqueued and claimed, none simulated
         verified = [t for t in _trials if t.user_attrs.get("stage") == stage]
-        assert 0 < len(verified) < 4
+        assert verified and all(t.state == TrialState.RUNNING for t in verified)
     subprocess.run([sys.executable, str(script("none"))], cwd=REPO, check=True, timeout=60)
     again = [tuple(json.loads(line)["design"]) for line in log.read_text().splitlines()[first:]]
     assert again and not set(done_before) & set(again)  # no recorded simulation repeated; verification done
@@ -458,7 +450,8 @@ def test_sigkill_mid_stage_and_resume(tmp_path, stage):
     if stage == "refine":  # the killed step went on with the designs it had recorded, not new ones
         step = repo.stage("fake_study", "refine", 0).payload["steps"][0]
         simulated_step = [params_key(t.params) for t in trials if t.user_attrs.get("stage") == "refine"
-                          and t.user_attrs.get("iteration") == 0 and t.user_attrs.get("step") == 0]
+                          and t.user_attrs.get("iteration") == 0 and t.user_attrs.get("step") == 0
+                          and (t.state == TrialState.COMPLETE or "failure" in t.user_attrs)]
         assert sorted(simulated_step) == sorted(params_key(c["params"]) for c in step["candidates"])
 
 

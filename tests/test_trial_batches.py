@@ -209,3 +209,45 @@ def test_a_worker_finishing_while_another_fails_its_trials_as_stale(pg_url):  # 
           f"and copied")
     assert recorded.isdisjoint(copied) and recorded | copied == originals
     assert waiting == copied and len(waiting) == len(copied)
+
+
+@pytest.mark.filterwarnings("ignore:Heartbeat")
+def test_enqueued_trials_claimed_in_order_and_outside_the_explorations_budget(tmp_path):
+    study = _study(f"sqlite:///{tmp_path}/q.db")
+    batches = TrialBatches(study._storage, study._study_id)
+    dist = {"x": FloatDistribution(1e-3, 1.0, log=True)}
+    queued = batches.enqueue([NewTrial({"x": 0.1 * (k + 1)}, dist, {"stage": "verify", "index": k},
+                                       {"constraints:inertia": -1.0 * k}) for k in range(3)])
+    assert [t.number for t in queued] == [0, 1, 2]
+    waiting = study.get_trials(states=(TrialState.WAITING,))
+    assert [t.params for t in waiting] == [{"x": 0.1 * (k + 1)} for k in range(3)] and waiting[2].constraints == {"inertia": -2.0}
+    made = batches.create(lambda n: NewTrial({"x": 0.5}, dist, {"stage": "explore"}), n=5, budget=2)
+    assert [t.number for t in made] == [3, 4]  # the verify trials hold no slot of the exploration's budget
+    claimed = batches.claim(2, {"worker": "w"}, ("verify", "refine"))
+    assert [(t.number, t.params, t.user_attrs) for t in claimed] == [
+        (k, {"x": 0.1 * (k + 1)}, {"stage": "verify", "index": k, "worker": "w"}) for k in range(2)]
+    assert batches.claim(5, {"worker": "w"}, ("explore",)) == []  # no explore trial waits
+    trials = study.get_trials()
+    assert [t.state for t in trials[:3]] == [TrialState.RUNNING, TrialState.RUNNING, TrialState.WAITING]
+    assert trials[0].datetime_start is not None and trials[0].user_attrs["worker"] == "w"
+    # the evaluator raised on trial 0: failed (not by its simulation) and copied, the copy claimed after trial 2
+    assert batches.requeue([claimed[0].trial_id]) == [claimed[0].trial_id]
+    assert [t.number for t in batches.claim(5, {"worker": "v"}, ("verify",))] == [2, 5]
+    copy = study.get_trials()[5]
+    assert copy.params == {"x": 0.1} and copy.system_attrs["failed_trial"] == 0 and copy.user_attrs["worker"] == "v"
+    assert study.get_trials()[0].state == TrialState.FAIL and "failure" not in study.get_trials()[0].user_attrs
+
+
+def test_the_explorations_pruning_leaves_later_stages_waiting(tmp_path):
+    from optimisation_helpers import FakeEvaluator
+
+    study = OptimisationStudy.launch(study_file(tmp_path, n_trials=8, batch_size=8), f"sqlite:///{tmp_path}/p.db")
+    study.explore(FakeEvaluator())
+    batches = TrialBatches(study.optuna_study._storage, study.optuna_study._study_id)
+    dist = {"kn1": FloatDistribution(1.0, 1e6, log=True)}
+    batches.enqueue([NewTrial({"kn1": 10.0}, dist, {"stage": "explore"}), NewTrial({"kn1": 20.0}, dist,
+                                                                                     {"stage": "verify"})])
+    result = study.explore(FakeEvaluator())  # the budget is met: the exploration's retry left waiting is pruned
+    assert result.evaluated_here == 0
+    states = {t.user_attrs["stage"]: t.state for t in study.optuna_study.get_trials()[8:]}
+    assert states == {"explore": TrialState.PRUNED, "verify": TrialState.WAITING}

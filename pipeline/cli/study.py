@@ -47,9 +47,12 @@ def register(sub) -> None:
     p.set_defaults(func=run_studies)
 
     p = sub.add_parser("worker", help="an extra worker for a study's simulation stages",
-                       description="Join a launched study and evaluate trials until the stage's budget is met.")
+                       description="Join a launched study and run its trials — the exploration's, then whatever "
+                                   "the verify and refine stages enqueue — until its export is done.")
     p.add_argument("name", metavar="NAME")
     add_storage_argument(p)
+    p.add_argument("--max-idle-s", type=float, metavar="S",
+                   help="leave after S seconds without a trial to run (default: stay until the study is done)")
     p.set_defaults(func=run_worker)
 
 
@@ -137,9 +140,30 @@ def run_launch(args) -> int:
 
 
 def run_worker(args) -> int:
+    import time
+
+    from pipeline.optimisation.serve import serve_study
+
+    if args.max_idle_s is not None and not args.max_idle_s >= 0:
+        raise ValueError(f"--max-idle-s must be >= 0, not {args.max_idle_s:g}")
+    start = time.monotonic()
     study = OptimisationStudy.attach(args.name, args.storage)
     _warn_environment(study)
-    return _explore(study, wait_for_others=False)
+    done = study.repository.stage(study.name, "export")
+    if done is not None and done.state == "done":
+        print(f"study {study.name} ({redact(study.url)}) is done: nothing to run (`nes export {study.name}`)")
+        return 0
+    try:
+        why, server = serve_study(study, study.objective(), lambda line: print(line, file=sys.stderr, flush=True),
+                                  args.max_idle_s)
+    except (ExploreError, VerifyError) as exc:
+        print(f"nes worker: error: {one_line(exc)} (stored results are kept)", file=sys.stderr)
+        return 1
+    ran = ", ".join(f"{stage} {n}" for stage, n in server.served.items()) or "none"
+    print(f"worker {study.worker}: study {study.name} "
+          f"{'done' if why == 'done' else f'idle for {args.max_idle_s:g} s'}; trials run here: {ran} "
+          f"({time.monotonic() - start:.1f} s)")
+    return 0
 
 
 def _warn_environment(study: OptimisationStudy) -> None:
@@ -175,9 +199,12 @@ def run_status(args) -> int:
              if current else "not started")
     explore = "" if current and current.stage == "explore" else f"; explore {stage.state if stage else 'not started'}"
     print(f"  stage: {where}{explore}")
-    print(f"  trials: {counts.done}/{budget} done ({counts.complete} complete, {counts.failed} failed; the "
-          f"exploration's budget, verified candidates included), {counts.running} running, {counts.waiting} queued for retry, {counts.retried} lost "
-          f"to dead workers (retried), {counts.pruned} pruned over budget")
+    print(f"  trials: {counts.done}/{budget} done (the exploration: {counts.complete} complete, {counts.failed} "
+          f"failed), "
+          f"{counts.running} running, {counts.waiting} queued for retry, {counts.retried} lost to dead workers "
+          f"(retried), {counts.pruned} pruned over budget")
+    for line in _stage_lines(trials):
+        print(line)
     finished = sorted((t for t in trials if t.datetime_complete is not None and t.state.name in ("COMPLETE", "FAIL")
                        and t.user_attrs.get("stage") == "explore"), key=lambda t: t.datetime_complete)
     recent = finished[-256:]
@@ -221,6 +248,23 @@ def run_status(args) -> int:
     else:
         print("  best verified design: none yet")
     return 0
+
+
+def _stage_lines(trials) -> list[str]:
+    """Per stage that has trials: waiting, running, done, and the workers that ran them (trials each)."""
+    from collections import Counter
+
+    lines = []
+    for stage in ("explore", "verify", "refine"):
+        c = count_trials(trials, stage)
+        if not (c.done or c.running or c.waiting or c.retried):
+            continue
+        workers = Counter(t.user_attrs["worker"] for t in trials if t.user_attrs.get("stage", "explore") == stage
+                          and t.state.name in ("COMPLETE", "FAIL", "RUNNING") and t.user_attrs.get("worker"))
+        ran = ", ".join(f"{w} {n}" for w, n in sorted(workers.items())) or "none"
+        lines.append(f"  {stage}: {c.waiting} waiting, {c.running} running, {c.done} done "
+                     f"({c.failed} failed by their simulation, {c.retried} lost to dead workers); run by: {ran}")
+    return lines
 
 
 def run_studies(args) -> int:

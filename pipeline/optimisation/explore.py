@@ -32,25 +32,23 @@ database error ends the run with one ``StorageError`` line.
 
 from __future__ import annotations
 
-from contextlib import nullcontext
 import os
 import socket
-import threading
 import time
 import warnings
 from dataclasses import dataclass, field
-from datetime import datetime, timedelta, timezone
 from typing import Callable, Sequence
 
 import optuna
 from optuna.trial import TrialState
 
 from nes_text import one_line
-from pipeline.objectives import Objective, trial_record
+from pipeline.objectives import Objective
 from pipeline.optimisation.samplers import IndexedSampler, point_trial
 from pipeline.optimisation.settings import Budget
 from pipeline.optimisation.space import CONSTRAINT_KEY, SearchSpace
 from storage.faults import RECONNECT_S, Reconnect
+from pipeline.optimisation.serve import Pending, fail_dead_workers, outcome, simulate
 from storage.trial_batches import NewTrial, Outcome, storage_id, study_storage
 
 STAGE = "explore"
@@ -81,9 +79,12 @@ class ExploreCounts:
         return self.complete + self.failed
 
 
-def count_trials(trials: Sequence[optuna.trial.FrozenTrial]) -> ExploreCounts:
+def count_trials(trials: Sequence[optuna.trial.FrozenTrial], stage: str = STAGE) -> ExploreCounts:
+    """The trials of ``stage`` (user attribute ``stage``; none: the exploration's) by outcome."""
     counts = ExploreCounts()
     for t in trials:
+        if t.user_attrs.get("stage", STAGE) != stage:
+            continue
         if t.state == TrialState.COMPLETE:
             counts.complete += 1
         elif t.state == TrialState.FAIL:
@@ -106,39 +107,6 @@ class ExploreResult:
     evaluated_here: int = 0
     elapsed_s: float = 0.0
     best: list[optuna.trial.FrozenTrial] = field(default_factory=list)
-
-
-@dataclass
-class _Pending:
-    """A trial of the batch being evaluated: its storage id, number and parameters."""
-
-    trial_id: int
-    number: int
-    params: dict
-
-
-class _Heartbeat:
-    """Records the heartbeat of a batch's trials every interval while it is evaluated."""
-
-    def __init__(self, beat: Callable[[list[int]], None], trial_ids: list[int], interval_s: float):
-        self.beat, self.trial_ids, self.interval_s = beat, trial_ids, interval_s
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._beat, daemon=True)
-
-    def _beat(self) -> None:
-        while not self._stop.wait(self.interval_s):
-            try:
-                self.beat(self.trial_ids)
-            except Exception:  # a missed beat is harmless; the next one retries
-                pass
-
-    def __enter__(self):
-        self._thread.start()
-        return self
-
-    def __exit__(self, *exc):
-        self._stop.set()
-        self._thread.join()
 
 
 class Explorer:
@@ -172,7 +140,7 @@ class Explorer:
     def counts(self) -> ExploreCounts:
         if self._batches is None:
             return count_trials(self.trials())
-        per_state, failure = self._batches.counts()  # two aggregate queries instead of reading the trials
+        per_state, failure = self._batches.counts((STAGE,))  # two aggregate queries instead of reading the trials
         fail = per_state.get(TrialState.FAIL, 0)
         return ExploreCounts(complete=per_state.get(TrialState.COMPLETE, 0), failed=failure,
                              running=per_state.get(TrialState.RUNNING, 0),
@@ -181,16 +149,7 @@ class Explorer:
 
     def fail_dead_workers(self) -> None:
         """Fail trials whose worker stopped beating, or died before its first beat, and queue their copies."""
-        if not self._heartbeat_s:
-            return
-        handle = self._handle
-        if handle.batches is not None:  # failed and copied in one transaction (storage.trial_batches)
-            cutoff_utc = datetime.now(timezone.utc).replace(tzinfo=None) - timedelta(seconds=handle.grace_s)
-            handle.batches.fail_stale(handle.grace_s, cutoff_utc)
-            return
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-            optuna.storages.fail_stale_trials(self.study)
+        fail_dead_workers(self.study, self._handle)
 
     # -- the loop ----------------------------------------------------------
 
@@ -242,6 +201,8 @@ class Explorer:
         """Retries still queued once the budget is met — queued after a concurrent worker had filled the slot
         their stale trial freed — are pruned, so that nothing is left waiting."""
         for trial in self.study.get_trials(deepcopy=False, states=(TrialState.WAITING,)):
+            if trial.user_attrs.get("stage", STAGE) != STAGE:  # a later stage's design waiting to be run
+                continue
             try:
                 self._storage.set_trial_user_attr(storage_id(trial), "note", f"retry queued after the budget of "
                                                   f"{self.budget.n_trials} was met; not simulated")
@@ -249,15 +210,17 @@ class Explorer:
             except optuna.exceptions.UpdateFinishedTrialError:  # taken and finished by another worker meanwhile
                 pass
 
-    def _take(self, n: int, waiting: int) -> list[_Pending]:
-        """The next batch: new designs in one transaction, else (queued retries, TPE) through Optuna's ask.
-        Retried after a lost connection, a take that had created trials leaves them RUNNING without a worker:
-        their heartbeat goes stale and they are retried like a dead worker's."""
-        fast = self._batches is not None and self._indexed is not None
-        if fast and waiting == 0:
+    def _take(self, n: int, waiting: int) -> list[Pending]:
+        """The next batch: the exploration's queued retries (claimed in one transaction), else new designs in
+        one transaction, else (TPE, or no relational storage) through Optuna's ask.  Retried after a lost
+        connection, a take that had created trials leaves them RUNNING without a worker: their heartbeat goes
+        stale and they are retried like a dead worker's."""
+        if self._batches is not None and waiting:
+            return [Pending(t.trial_id, t.number, t.params)
+                    for t in self._batches.claim(min(n, waiting), self.tags, (STAGE,))]
+        if self._batches is not None and self._indexed is not None:
             return self._create(n)  # never beyond the budget
-        # on the fast path, only the queued retries (their own parameters); new designs above
-        asked = self._ask(min(n, waiting) if fast else n, queued=waiting > 0)
+        asked = self._ask(n, queued=waiting > 0)
         return self._suggest(asked) if asked else []
 
     def _best(self) -> list[optuna.trial.FrozenTrial]:
@@ -295,7 +258,7 @@ class Explorer:
                 trial.set_user_attr(key, value)
         return keep
 
-    def _create(self, n: int) -> list[_Pending]:
+    def _create(self, n: int) -> list[Pending]:
         """A batch of new trials in one transaction: parameters (point n of the indexed sampler, through
         SearchSpace: what trial.suggest would give), constraint, worker, stage, heartbeat."""
         specs: dict[int, dict] = {}
@@ -308,9 +271,9 @@ class Explorer:
                             {f"constraints:{CONSTRAINT_KEY}": self.space.constraint(params)})
 
         created = self._batches.create(make, n, self.budget.n_trials)
-        return [_Pending(t.trial_id, t.number, params) for t, params in zip(created, specs.values())]
+        return [Pending(t.trial_id, t.number, params) for t, params in zip(created, specs.values())]
 
-    def _suggest(self, trials: list[optuna.trial.Trial]) -> list[_Pending]:
+    def _suggest(self, trials: list[optuna.trial.Trial]) -> list[Pending]:
         """Optuna's path (TPE, queued retries): suggest on each trial, record its constraint."""
         pending = []
         for trial in trials:
@@ -318,7 +281,7 @@ class Explorer:
             with warnings.catch_warnings():  # a retried trial has its constraint already (Optuna warns)
                 warnings.simplefilter("ignore")
                 trial.set_constraint(CONSTRAINT_KEY, self.space.constraint(params))
-            pending.append(_Pending(storage_id(trial), trial.number, params))
+            pending.append(Pending(storage_id(trial), trial.number, params))
         return pending
 
     def _beat(self, trial_ids: list[int]) -> None:
@@ -330,32 +293,21 @@ class Explorer:
 
     def _within_budget(self, asked: list[optuna.trial.Trial]) -> list[optuna.trial.Trial]:
         """The asked trials that hold one of the budget's slots (retries first, then by number)."""
-        live = [t for t in self.trials()
-                if t.state in (TrialState.RUNNING, TrialState.WAITING, TrialState.COMPLETE)
-                or (t.state == TrialState.FAIL and "failure" in t.user_attrs)]
+        live = [t for t in self.trials() if t.user_attrs.get("stage", STAGE) == STAGE and (
+                t.state in (TrialState.RUNNING, TrialState.WAITING, TrialState.COMPLETE)
+                or (t.state == TrialState.FAIL and "failure" in t.user_attrs))]
         live.sort(key=lambda t: ("failed_trial" not in t.system_attrs, t.number))
         holding = {t.number for t in live[:self.budget.n_trials]}
         return [t for t in asked if t.number in holding]
 
-    def _evaluate(self, trials: list[_Pending]) -> None:
-        designs = [self.space.design(t.params, name=f"trial {t.number}") for t in trials]
+    def _evaluate(self, trials: list[Pending]) -> None:
         try:
-            beat = (_Heartbeat(self._beat, [t.trial_id for t in trials], self._heartbeat_s)
-                    if self._heartbeat_s else nullcontext())
-            with beat:
-                scores = list(self.objective.evaluate(designs))
-            if len(scores) != len(designs):
-                raise RuntimeError(f"the objective returned {len(scores)} scores for {len(designs)} designs")
+            scores = simulate(self.objective, self.space, trials, self._beat, self._heartbeat_s)
         except Exception as exc:  # the evaluator blew up: fail the batch with the reason, carry on
             reason = f"evaluator raised {type(exc).__name__}: {one_line(exc)}"
             self._finish([Outcome(t.trial_id, TrialState.FAIL, None, {"failure": reason}) for t in trials])
             raise ExploreError(reason) from exc
-        self._finish([self._outcome(t, score) for t, score in zip(trials, scores)])
-
-    def _outcome(self, trial: _Pending, score) -> Outcome:
-        record = trial_record(score, self.manoeuvres)
-        return Outcome(trial.trial_id, TrialState.COMPLETE if record.ok else TrialState.FAIL, record.values,
-                       record.user_attrs)
+        self._finish([outcome(t.trial_id, score, self.manoeuvres) for t, score in zip(trials, scores)])
 
     def _finish(self, outcomes: list[Outcome]) -> None:
         """Values, attributes and states of the batch: one transaction, or Optuna's calls without one."""

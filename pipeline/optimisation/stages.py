@@ -7,8 +7,10 @@ Each stage records its progress (``StudyRepository.set_stage``) with its
 iteration: a stage recorded "done" is never run again; an interrupted
 surrogate or genetic stage is rerun from scratch (cheap; the surrogate is
 seeded, the GA seeded by iteration); an interrupted verify skips the
-candidates already simulated; an interrupted refine goes on from its last
-recorded step (a step's designs are recorded before they are simulated).
+candidates already simulated and enqueues none twice; an interrupted refine
+goes on from its last recorded step (a step's designs are recorded before
+they are simulated).  Verify and refine hand their designs to the storage as
+waiting trials that the launcher and any ``nes worker`` run (serve.py).
 
 A stage's ``run(study, iteration, carry, objective, reporter)`` takes what the
 stages before it in the iteration left in ``carry`` (the surrogate, the
@@ -259,8 +261,8 @@ class Refine(Stage):
             repository.set_stage(study.name, name, "running", {"steps": steps}, iteration)
             radius = steps[k]["next_radius"]
         reporter.step(name, iteration, s.refine_steps, s.refine_steps)
-        refined = [t for t in study.optuna_study.get_trials(deepcopy=False)
-                   if t.user_attrs.get("stage") == name and t.user_attrs.get("iteration") == iteration]
+        refined = [t for t in study.optuna_study.get_trials(deepcopy=False) if simulated(t)
+                   and t.user_attrs.get("stage") == name and t.user_attrs.get("iteration") == iteration]
         before, after = study.best_split({t.number for t in refined})
         stop, reason, improvement = study.stop_rule(iteration, iteration_before, after)
         restarts = sum(1 for a, b in zip(steps, steps[1:]) if b["radius"] > a["radius"])

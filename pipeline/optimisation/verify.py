@@ -2,15 +2,18 @@
 
 ``Verifier(optuna_study, space, objective).run(candidates, iteration)``
 skips every candidate whose parameters some trial of the study was already
-simulated with (explored or verified; a failed simulation counts), scores
-the rest with ``objective.evaluate`` a batch at a time and adds each as a
-finished trial (``study.add_trial``: a trial appears only once its
-simulation is done, so a worker killed mid-batch leaves nothing
-half-recorded and its candidates are simulated on the relaunch).  User
-attributes: ``stage`` ("verify"), ``iteration``, ``worker``, ``predicted``
-(the surrogate's prediction of the objective, per manoeuvre) and those of
-``pipeline.objectives.trial_record``; the inertia constraint as on explored
-trials.
+simulated with (explored or verified; a failed simulation counts), hands the
+rest to the storage as WAITING trials in one transaction (user attributes
+``stage`` "verify", ``iteration``, ``predicted`` — the surrogate's
+prediction of the objective, per manoeuvre — and ``index``, the design's
+place among them; the inertia constraint as on explored trials), and serves
+them (``pipeline.optimisation.serve``) with whatever ``nes worker``
+processes serve the study, until none is waiting or running.  Whoever runs
+a trial adds ``worker``, ``environment`` and the attributes of
+``pipeline.objectives.trial_record``.  Resumed (the launcher killed), the
+stage recognises its trials by stage, iteration, step and parameters and
+enqueues none twice; the killed launcher's running trials are failed after
+the heartbeat grace and run again.
 
 The Refine stage records its trust-region designs the same way, with
 ``stage`` "refine" and the user attribute ``step`` (``Verifier(...,
@@ -19,7 +22,6 @@ stage="refine").run(candidates, iteration, step=k)``).
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
@@ -27,16 +29,13 @@ import numpy as np
 import optuna
 from optuna.trial import TrialState
 
-from nes_text import one_line
-from pipeline.objectives import Objective, trial_record
+from pipeline.objectives import Objective
 from pipeline.optimisation.genetic import Candidate
+from pipeline.optimisation.serve import Server, VerifyError
 from pipeline.optimisation.space import CONSTRAINT_KEY, SearchSpace, StandInTrial
+from storage.trial_batches import NewTrial
 
 STAGE = "verify"
-
-
-class VerifyError(RuntimeError):
-    """The evaluator raised on the candidates (nothing recorded; a relaunch tries again)."""
 
 
 def simulated(trial: optuna.trial.FrozenTrial) -> bool:
@@ -67,66 +66,53 @@ class Verifier:
         self.space.suggest(fixed)
         return fixed
 
+    def mine(self, trial: optuna.trial.FrozenTrial, iteration: int, step: int | None) -> bool:
+        """The trial is one of this stage's, iteration's and step's."""
+        a = trial.user_attrs
+        return a.get("stage") == self.stage and a.get("iteration") == iteration and a.get("step") == step
+
     def run(self, candidates: Sequence[Candidate], iteration: int,
             progress: Callable[[int, int], None] | None = None, batch_size: int = 64,
             step: int | None = None) -> VerifyResult:
-        done = {self.space.key(t.params) for t in self.study.get_trials(deepcopy=False) if simulated(t)}
-        todo, seen, skipped = [], set(), 0
+        trials = self.study.get_trials(deepcopy=False)
+        queued = {self.space.key(t.params) for t in trials if self.mine(t, iteration, step)}
+        done = {self.space.key(t.params) for t in trials if simulated(t) and not self.mine(t, iteration, step)}
+        new, seen, skipped, total = [], set(), 0, 0
         for c in candidates:
             fixed = self.prepare(c)
             key = self.space.key(fixed.params)
-            if key in done or key in seen:
+            if key in seen or (key in done and key not in queued):
                 skipped += 1
                 continue
             seen.add(key)
-            todo.append((c, fixed))
-        if progress:
-            progress(0, len(todo))
-        for start in range(0, len(todo), batch_size):
-            batch = todo[start:start + batch_size]
-            designs = [self.space.design(f.params, name=f"{self.stage} {iteration}.{start + k}")
-                       for k, (_c, f) in enumerate(batch)]
-            try:
-                scores = list(self.objective.evaluate(designs))
-            except Exception as exc:
-                reason = one_line(exc)
-                raise VerifyError(f"{self.stage}: evaluator raised {type(exc).__name__}: {reason}") from exc
-            if len(scores) != len(designs):
-                raise VerifyError(f"{self.stage}: the objective returned {len(scores)} scores for "
-                                  f"{len(designs)} designs")
-            for (c, fixed), score in zip(batch, scores):
-                self.study.add_trial(self._frozen(c, fixed, score, iteration, step))
-            if progress:
-                progress(min(start + batch_size, len(todo)), len(todo))
-        mine = [t for t in self.study.get_trials(deepcopy=False)
-                if t.user_attrs.get("stage") == self.stage and t.user_attrs.get("iteration") == iteration
-                and t.user_attrs.get("step") == step]
-        return VerifyResult(mine, len(todo), skipped)
+            if key not in queued:  # enqueued by an earlier, interrupted run otherwise
+                new.append(self._waiting(c, fixed, iteration, step, total))
+            total += 1
+        server = Server(self.study, self.space, self.objective, self.worker, self.environment)
+        server.batches.enqueue(new)
+        server.serve_until_done((self.stage,), batch_size,
+                                progress and (lambda left: progress(total - left, total)))
+        mine = [t for t in self.study.get_trials(deepcopy=False) if self.mine(t, iteration, step) and simulated(t)]
+        return VerifyResult(mine, server.served.get(self.stage, 0), skipped)
 
-    def _frozen(self, candidate: Candidate, fixed: StandInTrial, score, iteration: int,
-                step: int | None = None) -> optuna.trial.FrozenTrial:
-        record = trial_record(score, self.manoeuvres)
-        user_attrs = {**record.user_attrs, "stage": self.stage, "iteration": int(iteration), "worker": self.worker,
+    def _waiting(self, candidate: Candidate, fixed: StandInTrial, iteration: int, step: int | None,
+                 index: int) -> NewTrial:
+        """The candidate's trial, waiting to be run."""
+        user_attrs = {"stage": self.stage, "iteration": int(iteration), "index": int(index),
                       "predicted": dict(zip(self.manoeuvres, map(float, candidate.predicted)))}
         if step is not None:
             user_attrs["step"] = int(step)
-        if self.environment:
-            user_attrs["environment"] = self.environment
-        values = {} if not record.ok else (
-            {"values": record.values} if len(record.values) > 1 else {"value": record.values[0]})
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            return optuna.trial.create_trial(
-                state=TrialState.COMPLETE if record.ok else TrialState.FAIL, params=fixed.params,
-                distributions=fixed.distributions, user_attrs=user_attrs,
-                constraints={CONSTRAINT_KEY: self.space.constraint(fixed.params)}, **values)
+        return NewTrial(fixed.params, fixed.distributions, user_attrs,
+                        {f"constraints:{CONSTRAINT_KEY}": self.space.constraint(fixed.params)})
 
 
 def prediction_error(trials: Sequence[optuna.trial.FrozenTrial], manoeuvres: Sequence[str]) -> dict:
     """Prediction against simulation of the objective on verified trials: n, RMSE, mean (predicted −
-    simulated)."""
+    simulated); summed in the order the designs were proposed (not the trial numbers, which retries change),
+    so that the figures are bitwise those of a single uninterrupted process."""
+    order = sorted(trials, key=lambda t: tuple(t.user_attrs.get(k, -1) for k in ("iteration", "step", "index")))
     errors = [t.user_attrs["predicted"][m] - value
-              for t in trials if t.state == TrialState.COMPLETE and "predicted" in t.user_attrs
+              for t in order if t.state == TrialState.COMPLETE and "predicted" in t.user_attrs
               for m, value in zip(manoeuvres, t.values)]
     if not errors:
         return {"n": 0, "rmse": None, "bias": None}

@@ -1,0 +1,189 @@
+"""Every stage on every worker: the verify and refine designs are waiting trials that the launcher and any
+`nes worker` claim and run; the export is the single process's whatever ran where (fake evaluator)."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+from collections import Counter
+from pathlib import Path
+
+import optuna
+import pytest
+from optimisation_helpers import (REPO_ROOT, FakeEvaluator, cli_script, params_key, pg_url, stored_trials,  # noqa: F401
+                                  study_file, wait_for)
+from optuna.distributions import FloatDistribution
+from optuna.trial import TrialState
+
+from pipeline.cli.main import main
+from pipeline.optimisation import OptimisationStudy
+from pipeline.optimisation.verify import simulated
+from storage import StudyRepository, optuna_storage
+from storage.trial_batches import NewTrial, TrialBatches
+
+STAGES = """[stages]
+hidden_layers = [16, 16]
+cv_folds = 3
+surrogate_min_r2 = -10.0
+population_size = 16
+generations = 5
+n_candidates = 6
+refine_steps = 1
+refine_candidates = 6
+trust_neighbours = 16
+max_iterations = 1
+"""
+N_TRIALS, BATCH = 24, 2
+
+
+def _config(folder: Path, name: str) -> Path:
+    return study_file(folder, n_trials=N_TRIALS, batch_size=BATCH, extra=STAGES, name=name)
+
+
+def _exported(url: str, name: str) -> dict:
+    """The JSON export without what depends on where and how the study ran (its name, the source trial's
+    number, the processes that wrote trials), as tests/test_reproducible.py compares it."""
+    table = json.loads(StudyRepository(url).export(name, "json").content)
+    for key in ("study",):
+        table.pop(key)
+    table["source"].pop("trial")
+    table["environment"].pop("processes")
+    return table
+
+
+@pytest.fixture(scope="module")
+def single(tmp_path_factory):
+    """The same study run by one process alone."""
+    folder = tmp_path_factory.mktemp("single")
+    url = f"sqlite:///{folder}/single.db"
+    OptimisationStudy.launch(_config(folder, "single"), url).run(FakeEvaluator())
+    return _exported(url, "single")
+
+
+class _Cli:
+    """``nes ARGS`` on the fake evaluator (1-s heartbeat, 2-s grace) in the background; its designs' batches
+    named by ``hold_names`` hold once each (marker FOLDER/LABEL.NAME, released by FOLDER/go.NAME, or never)."""
+
+    def __init__(self, label: str, folder: Path, args: list, hold_names=(), release=True):
+        self.label = label
+        script = folder / f"{label}.py"
+        script.write_text(cli_script(0.0, folder / "evaluated.jsonl", marker=f"{folder}/{label}.{{name}}",
+                                     release=f"{folder}/go.{{name}}" if release else None, hold_names=hold_names))
+        self.proc = subprocess.Popen([sys.executable, str(script), *map(str, args)], cwd=REPO_ROOT,
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def finish(self) -> str:
+        out, err = self.proc.communicate(timeout=300)  # a hang guard, not a speed check
+        assert self.proc.returncode == 0, f"{self.label}: {err}"
+        return out + err
+
+
+def _held(folder: Path, name: str) -> int:
+    return len(list(folder.glob(f"*.{name}")))
+
+
+def _check(trials) -> dict:
+    """Nothing left waiting or running, no design counted twice; the processes that ran each stage's trials."""
+    assert not [t for t in trials if t.state in (TrialState.WAITING, TrialState.RUNNING)]
+    keys = [tuple(params_key(t.params)) for t in trials if simulated(t)]
+    assert len(keys) == len(set(keys)), "a design was simulated and counted twice"
+    assert sum(simulated(t) and t.user_attrs["stage"] == "explore" for t in trials) == N_TRIALS
+    return {stage: Counter(t.user_attrs["worker"] for t in trials if simulated(t) and t.user_attrs["stage"] == stage)
+            for stage in ("explore", "verify", "refine")}
+
+
+def test_launcher_and_two_workers_share_every_stage(tmp_path, pg_url, single, capsys):  # noqa: F811
+    """Each process holds its first batch of each stage until two (three for the exploration) are inside one,
+    so every stage is shared whatever the machine's load."""
+    name = "dist_three"
+    config = _config(tmp_path, name)
+    OptimisationStudy.launch(config, pg_url)  # the workers can join before the launcher starts
+    names = ("trial", "verify", "refine")
+    procs = [_Cli(f"worker{k}", tmp_path, ["worker", name, "--storage", pg_url], names) for k in range(2)]
+    procs.append(_Cli("launcher", tmp_path, ["study", "launch", config, "--storage", pg_url], names))
+    try:
+        for stage, n in zip(names, (3, 2, 2)):
+            assert wait_for(lambda: _held(tmp_path, stage) >= n, 120), f"{stage}: {_held(tmp_path, stage)} inside"
+            (tmp_path / f"go.{stage}").touch()
+        outputs = [p.finish() for p in procs]
+    finally:
+        for stage in names:
+            (tmp_path / f"go.{stage}").touch()
+        for p in procs:
+            p.proc.kill() if p.proc.poll() is None else None
+    ran = _check(stored_trials(pg_url, name))
+    print(f"\ntrials run per stage and process: {ran}")
+    assert all(len(ran[stage]) >= 2 for stage in ran), ran
+    assert all("done; trials run here" in out for out in outputs[:2])
+    assert main(["study", "status", name, "--storage", pg_url]) == 0
+    status = capsys.readouterr().out
+    assert "  verify: 0 waiting, 0 running" in status and "  refine: 0 waiting" in status, status
+    assert _exported(pg_url, name) == single
+
+
+def test_worker_killed_mid_verify_batch(tmp_path, pg_url, single):  # noqa: F811
+    """A worker SIGKILLed inside a verify batch: its trials are failed after the grace and run by the launcher."""
+    name = "dist_killed"
+    config = _config(tmp_path, name)
+    OptimisationStudy.launch(config, pg_url)
+    worker = _Cli("worker", tmp_path, ["worker", name, "--storage", pg_url], ("verify",), release=False)
+    launcher = _Cli("launcher", tmp_path, ["study", "launch", config, "--storage", pg_url], ("verify",))
+    try:
+        assert wait_for(lambda: _held(tmp_path, "verify") == 2, 120), "both processes never ran a verify batch"
+        worker.proc.send_signal(signal.SIGKILL)
+        worker.proc.communicate()
+        (tmp_path / "go.verify").touch()
+        launcher.finish()
+    finally:
+        (tmp_path / "go.verify").touch()
+        for p in (worker, launcher):
+            p.proc.kill() if p.proc.poll() is None else None
+    trials = stored_trials(pg_url, name)
+    ran = _check(trials)
+    dead = json.loads((tmp_path / "worker.verify").read_text())
+    lost = [t for t in trials if t.state == TrialState.FAIL and "failure" not in t.user_attrs]
+    print(f"\nworker {dead} killed mid-verify: {len(lost)} trials failed as stale and run again; per stage: {ran}")
+    assert lost and all(t.user_attrs["stage"] == "verify" and t.user_attrs["worker"].endswith(f":{dead}")
+                        for t in lost)
+    rerun = {tuple(params_key(t.params)) for t in trials if simulated(t) and t.user_attrs["stage"] == "verify"}
+    assert {tuple(params_key(t.params)) for t in lost} <= rerun  # nothing lost
+    assert _exported(pg_url, name) == single
+
+
+def test_concurrent_claims_never_take_the_same_trial(pg_url):  # noqa: F811
+    """Two claimers (threads, each with its own connections) take every waiting trial once between them."""
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    storage = optuna_storage(pg_url)
+    study = optuna.create_study(storage=storage, study_name="claim_race", directions=["maximize"])
+    batches = TrialBatches(storage, study._study_id)
+    dist = {"x": FloatDistribution(0.0, 1.0)}
+    n = 300
+    batches.enqueue([NewTrial({"x": k / n}, dist, {"stage": "verify", "index": k}) for k in range(n)])
+    batches.enqueue([NewTrial({"x": 0.5}, dist, {"stage": "explore"})])  # another stage: never claimed here
+    start, taken = threading.Barrier(2), {}
+
+    def claim(worker):
+        start.wait()
+        mine = taken.setdefault(worker, [])
+        while claimed := batches.claim(7, {"worker": worker}, ("verify", "refine")):
+            mine += [(t.trial_id, t.params["x"], t.user_attrs["index"]) for t in claimed]
+
+    threads = [threading.Thread(target=claim, args=(f"w{k}",)) for k in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    every = taken["w0"] + taken["w1"]
+    print(f"\nclaimed by each: {len(taken['w0'])}, {len(taken['w1'])}")
+    assert len(every) == len({t for t, _x, _i in every}) == n
+    assert sorted(i for _t, _x, i in every) == list(range(n)) and all(x == i / n for _t, x, i in every)
+    trials = study.get_trials()
+    owner = {t: w for w, rows in taken.items() for t, _x, _i in rows}
+    for t in trials:
+        if t.user_attrs["stage"] == "verify":
+            assert t.state == TrialState.RUNNING and t.user_attrs["worker"] == owner[t._trial_id]
+        else:
+            assert t.state == TrialState.WAITING and "worker" not in t.user_attrs
