@@ -20,6 +20,8 @@ read them unchanged) a batch at a time:
 - ``claim``: up to n WAITING trials of the given stages set RUNNING for one worker (heartbeat, ``worker``
   attribute) in one transaction — on PostgreSQL with ``FOR UPDATE SKIP LOCKED``, so concurrent claims
   never take the same trial and do not wait for each other;
+- ``take_launch``/``release_launch``: the study's launcher lock (a study system attribute with its
+  holder's last beat), so that one process runs the stages and another takes over after the grace;
 - ``requeue``: a batch failed (not by its simulation) and copied as WAITING trials, as ``fail_stale`` does
   for a dead worker's;
 - ``fail_stale``: the trials of dead workers failed and each one's retry
@@ -54,6 +56,8 @@ _USER = models.TrialUserAttributeModel.__table__
 _SYSTEM = models.TrialSystemAttributeModel.__table__
 _BEATS = models.TrialHeartbeatModel.__table__
 _STUDIES = models.StudyModel.__table__
+_STUDY_SYSTEM = models.StudySystemAttributeModel.__table__
+LAUNCHER_KEY = "nes:launcher"  # study system attribute: the process running the stages and its last beat
 RETRY_KEY = "failed_trial"  # system attribute of Optuna's RetryFailedTrialCallback copies: the trial they retry
 STAGE_KEY = "stage"        # user attribute: the stage that made the trial (none: the exploration's)
 EXPLORE = "explore"
@@ -66,6 +70,14 @@ def in_stages(stages: Sequence[str]):
     member = exists().where(_USER.c.trial_id == _T.c.trial_id, _USER.c.key == STAGE_KEY,
                             _USER.c.value_json.in_([json.dumps(s) for s in stages]))
     return or_(member, ~tagged) if EXPLORE in stages else member
+
+
+def _has(key: str, value: object):
+    """SQL condition: the trial's user attribute ``key`` is ``value`` (None: it has none)."""
+    if value is None:
+        return ~exists().where(_USER.c.trial_id == _T.c.trial_id, _USER.c.key == key)
+    return exists().where(_USER.c.trial_id == _T.c.trial_id, _USER.c.key == key,
+                          _USER.c.value_json == json.dumps(value))
 
 
 @dataclass
@@ -257,12 +269,17 @@ class TrialBatches:
             c.execute(insert(_BEATS), [{"trial_id": t.trial_id} for t in created])  # beat: the database's now
             return created
 
-    def enqueue(self, specs: Sequence[NewTrial]) -> list[CreatedTrial]:
-        """The designs ``specs`` as WAITING trials (numbered after the study's last), in one transaction."""
+    def enqueue(self, specs: Sequence[NewTrial], once: Mapping[str, object] | None = None) -> list[CreatedTrial]:
+        """The designs ``specs`` as WAITING trials (numbered after the study's last), in one transaction; none
+        if a trial of the study has the user attributes ``once`` already (a value None: the attribute
+        absent), so that two processes enqueueing one stage's step do it once."""
         if not specs:
             return []
         with self.engine.begin() as c:
             self._lock(c)
+            if once is not None and c.scalar(select(func.count()).select_from(_T).where(
+                    _T.c.study_id == self.study_id, *(_has(k, v) for k, v in once.items()))):
+                return []
             created = self._insert(c, len(specs), TrialState.WAITING, None)
             self._write(c, created, specs)
             return created
@@ -364,6 +381,36 @@ class TrialBatches:
                           .values(state=state, datetime_complete=now))
             return done_ids
 
+    def take_launch(self, holder: str, grace_s: float, dead: "callable" = lambda holder: False
+                    ) -> tuple[str, float] | None:
+        """Take, or renew, the study's launcher lock for ``holder`` (one transaction under the study's lock):
+        it is free, or ``holder``'s, or its holder's beat is more than ``grace_s`` old (the database's clock),
+        or ``dead(its holder)``; returns None when taken, else (the holder, the age of its beat in s)."""
+        where = and_(_STUDY_SYSTEM.c.study_id == self.study_id, _STUDY_SYSTEM.c.key == LAUNCHER_KEY)
+        with self.engine.begin() as c:
+            self._lock(c)
+            now = c.scalar(select(func.now())).replace(tzinfo=None)
+            held = c.scalar(select(_STUDY_SYSTEM.c.value_json).where(where))
+            if held is not None:
+                other = json.loads(held)
+                age = (now - datetime.fromisoformat(other["beat"])).total_seconds()
+                if other["holder"] != holder and age <= grace_s and not dead(other["holder"]):
+                    return other["holder"], age
+                c.execute(delete(_STUDY_SYSTEM).where(where))
+            c.execute(insert(_STUDY_SYSTEM).values(study_id=self.study_id, key=LAUNCHER_KEY,
+                                                   value_json=json.dumps({"holder": holder,
+                                                                          "beat": now.isoformat()})))
+            return None
+
+    def release_launch(self, holder: str) -> None:
+        """Free the launcher lock if ``holder`` holds it."""
+        where = and_(_STUDY_SYSTEM.c.study_id == self.study_id, _STUDY_SYSTEM.c.key == LAUNCHER_KEY)
+        with self.engine.begin() as c:
+            self._lock(c)
+            held = c.scalar(select(_STUDY_SYSTEM.c.value_json).where(where))
+            if held is not None and json.loads(held)["holder"] == holder:
+                c.execute(delete(_STUDY_SYSTEM).where(where))
+
     def beat(self, trial_ids: Sequence[int]) -> None:
         """Record the heartbeat of running trials (their rows exist: ``create`` or Optuna made them)."""
         if trial_ids:
@@ -372,5 +419,5 @@ class TrialBatches:
                           .values(heartbeat=func.now()))  # as Optuna: the database's clock
 
 
-__all__ = ["EXPLORE", "STAGE_KEY", "ClaimedTrial", "CreatedTrial", "NewTrial", "Outcome", "StudyStorage",
+__all__ = ["EXPLORE", "LAUNCHER_KEY", "STAGE_KEY", "ClaimedTrial", "CreatedTrial", "NewTrial", "Outcome", "StudyStorage",
            "TrialBatches", "in_stages", "storage_id", "study_storage"]

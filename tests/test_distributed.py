@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -187,3 +188,31 @@ def test_concurrent_claims_never_take_the_same_trial(pg_url):  # noqa: F811
             assert t.state == TrialState.RUNNING and t.user_attrs["worker"] == owner[t._trial_id]
         else:
             assert t.state == TrialState.WAITING and "worker" not in t.user_attrs
+
+
+def test_second_launcher_works_then_takes_over_from_a_killed_one(tmp_path, pg_url, single):  # noqa: F811
+    """A second `nes study launch` while the first runs its stages says who holds the study and runs trials as a
+    worker; the first SIGKILLed inside a verify batch (its process left unreaped: a live-looking holder, as on
+    another machine), the second takes the launcher's lock over after the grace and finishes the study."""
+    name = "dist_launchers"
+    config = _config(tmp_path, name)
+    first = _Cli("first", tmp_path, ["study", "launch", config, "--storage", pg_url], ("verify",), release=False)
+    try:
+        assert wait_for(lambda: (tmp_path / "first.verify").exists(), 120), "the first launcher never verified"
+        second = _Cli("second", tmp_path, ["study", "launch", config, "--storage", pg_url], ("verify",))
+        assert wait_for(lambda: (tmp_path / "second.verify").exists(), 120), "the second never ran a verify batch"
+        first.proc.send_signal(signal.SIGKILL)
+        (tmp_path / "go.verify").touch()
+        out = second.finish()
+    finally:
+        (tmp_path / "go.verify").touch()
+        for p in (first,):
+            p.proc.kill() if p.proc.poll() is None else None
+        first.proc.communicate()
+    dead = json.loads((tmp_path / "first.verify").read_text())
+    assert f"launcher {socket.gethostname()}:{dead} runs its stages" in out, out
+    trials = stored_trials(pg_url, name)
+    ran = _check(trials)
+    print(f"\nfirst launcher killed mid-verify, the second took over: per stage {ran}")
+    assert {w.rpartition(":")[2] for w in ran["verify"] | ran["refine"]} == {str(second.proc.pid)}
+    assert _exported(pg_url, name) == single

@@ -219,10 +219,14 @@ def test_enqueued_trials_claimed_in_order_and_outside_the_explorations_budget(tm
     queued = batches.enqueue([NewTrial({"x": 0.1 * (k + 1)}, dist, {"stage": "verify", "index": k},
                                        {"constraints:inertia": -1.0 * k}) for k in range(3)])
     assert [t.number for t in queued] == [0, 1, 2]
+    again = [NewTrial({"x": 0.5}, dist, {"stage": "verify"})]
+    assert batches.enqueue(again, once={"stage": "verify", "step": None}) == []  # this step is enqueued already
+    assert batches.enqueue(again, once={"stage": "verify", "step": 0}) != []  # another step
+    study._storage.set_trial_state_values(study.get_trials()[3]._trial_id, TrialState.FAIL)  # out of the way
     waiting = study.get_trials(states=(TrialState.WAITING,))
     assert [t.params for t in waiting] == [{"x": 0.1 * (k + 1)} for k in range(3)] and waiting[2].constraints == {"inertia": -2.0}
     made = batches.create(lambda n: NewTrial({"x": 0.5}, dist, {"stage": "explore"}), n=5, budget=2)
-    assert [t.number for t in made] == [3, 4]  # the verify trials hold no slot of the exploration's budget
+    assert [t.number for t in made] == [4, 5]  # the verify trials hold no slot of the exploration's budget
     claimed = batches.claim(2, {"worker": "w"}, ("verify", "refine"))
     assert [(t.number, t.params, t.user_attrs) for t in claimed] == [
         (k, {"x": 0.1 * (k + 1)}, {"stage": "verify", "index": k, "worker": "w"}) for k in range(2)]
@@ -232,8 +236,8 @@ def test_enqueued_trials_claimed_in_order_and_outside_the_explorations_budget(tm
     assert trials[0].datetime_start is not None and trials[0].user_attrs["worker"] == "w"
     # the evaluator raised on trial 0: failed (not by its simulation) and copied, the copy claimed after trial 2
     assert batches.requeue([claimed[0].trial_id]) == [claimed[0].trial_id]
-    assert [t.number for t in batches.claim(5, {"worker": "v"}, ("verify",))] == [2, 5]
-    copy = study.get_trials()[5]
+    assert [t.number for t in batches.claim(5, {"worker": "v"}, ("verify",))] == [2, 6]
+    copy = study.get_trials()[6]
     assert copy.params == {"x": 0.1} and copy.system_attrs["failed_trial"] == 0 and copy.user_attrs["worker"] == "v"
     assert study.get_trials()[0].state == TrialState.FAIL and "failure" not in study.get_trials()[0].user_attrs
 

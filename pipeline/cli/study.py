@@ -18,7 +18,7 @@ from pipeline.optimisation import ExploreCounts, ExploreError, OptimisationStudy
 from pipeline.optimisation.export import environment_text, to_markdown
 from pipeline.optimisation.lookup import manoeuvre_names, open_existing, study_environments
 from pipeline.optimisation.service import Reporter
-from pipeline.optimisation.verify import VerifyError
+from pipeline.optimisation.verify import VerifyError, simulated
 from pipeline.scoring import AEAR_UNITS
 from storage import StudyRepository, optuna_storage, redact, resolve_url
 
@@ -241,8 +241,8 @@ def run_status(args) -> int:
     else:
         print("  surrogate: not trained yet")
     if verified:
-        n_verify = len([t for t in trials if t.user_attrs.get("stage") == "verify"])
-        n_refine = len([t for t in trials if t.user_attrs.get("stage") == "refine"])
+        n_verify = len([t for t in trials if t.user_attrs.get("stage") == "verify" and simulated(t)])
+        n_refine = len([t for t in trials if t.user_attrs.get("stage") == "refine" and simulated(t)])
         print(best_line("verified", verified) + f" ({n_verify} candidates verified, {n_refine} trust-region "
                                                 f"designs simulated)")
     else:

@@ -20,8 +20,11 @@ the objective's own, ``failure`` when it failed).
 Storage cost: with the indexed samplers ("qmc", "random") and an RDBStorage,
 a batch's trials are created (parameters, constraint, heartbeat, ``worker``,
 ``stage``; never beyond the budget) in one transaction and finished in
-another (``storage.trial_batches``); retries of dead workers' trials and TPE
-go through Optuna's ask/suggest, and are finished in bulk as well.
+another (``storage.trial_batches``); retries of dead workers' trials are
+claimed in one transaction; TPE goes through Optuna's ask/suggest, and is
+finished in bulk as well.  Only the exploration's trials count here: the
+verify and refine trials (serve.py) neither hold a slot of the budget nor are
+pruned.
 
 Faults: a lost database connection (PostgreSQL restarted) is ridden out —
 each storage step is retried with backoff (``storage.faults.Reconnect``, a
@@ -48,7 +51,7 @@ from pipeline.optimisation.samplers import IndexedSampler, point_trial
 from pipeline.optimisation.settings import Budget
 from pipeline.optimisation.space import CONSTRAINT_KEY, SearchSpace
 from storage.faults import RECONNECT_S, Reconnect
-from pipeline.optimisation.serve import Pending, fail_dead_workers, outcome, simulate
+from pipeline.optimisation.serve import POLL_S, Pending, fail_dead_workers, outcome, simulate
 from storage.trial_batches import NewTrial, Outcome, storage_id, study_storage
 
 STAGE = "explore"
@@ -164,7 +167,7 @@ class Explorer:
         start = time.monotonic()
         evaluated = 0
         errors = 0
-        poll_s = poll_s if poll_s is not None else float(self._heartbeat_s or 1.0)
+        poll_s = poll_s if poll_s is not None else POLL_S
         while True:
             counts = self._storage_call(self._poll)
             if progress:

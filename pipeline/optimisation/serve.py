@@ -173,10 +173,11 @@ class Server:
 
 
 def serve_study(study, objective: Objective, say: Callable[[str], None], max_idle_s: float | None = None,
-                poll_s: float = POLL_S) -> tuple[str, Server]:
+                poll_s: float = POLL_S, take_over: Callable[[], bool] | None = None) -> tuple[str, Server]:
     """``nes worker``: explore while the exploration's budget is not met, then run the later stages' waiting
     trials; between them poll, saying (``say``) where the study stands whenever that changes.  Returns
-    ("done", ...) once the export is done, ("idle", ...) after ``max_idle_s`` s without work."""
+    ("done", ...) once the export is done, ("idle", ...) after ``max_idle_s`` s without work, ("launch", ...)
+    when ``take_over()`` (asked while nothing waits) took the launcher's lock."""
     from pipeline.optimisation.export import STAGE as EXPORT
     from pipeline.optimisation.explore import STAGE as EXPLORE
 
@@ -206,6 +207,8 @@ def serve_study(study, objective: Objective, say: Callable[[str], None], max_idl
             last = where
         if max_idle_s is not None and time.monotonic() - idle_since >= max_idle_s:
             return "idle", server
+        if take_over is not None and take_over():
+            return "launch", server
         time.sleep(poll_s)
 
 

@@ -15,6 +15,8 @@ the reads of its trials (``training_data``, ``best_score``, ``stop_rule``).
 from __future__ import annotations
 
 import dataclasses
+import os
+import socket
 import warnings
 from pathlib import Path
 
@@ -33,10 +35,26 @@ from pipeline.optimisation.refine import relative_improvement
 from pipeline.optimisation.samplers import make_sampler
 from pipeline.optimisation.settings import Budget
 from pipeline.optimisation import confirm  # noqa: F401  (registers the Confirm stage)
+from pipeline.optimisation.serve import Heartbeat, serve_study
 from pipeline.optimisation.stages import FINAL, ITERATION, STAGES
 from pipeline.optimisation.lookup import launch_config, study_environments
 from storage import StorageError, StudyRepository, optuna_storage, resolve_url
+from storage.trial_batches import study_storage
 from storage.optuna_storage import GRACE_PERIOD_S, HEARTBEAT_INTERVAL_S
+
+
+def dead_here(worker: str) -> bool:
+    """The process ``worker`` (host:pid) ran on this host and is gone (a zombie still counts as alive)."""
+    host, _, pid = worker.rpartition(":")
+    if host != socket.gethostname() or not pid.isdigit() or int(pid) == os.getpid():
+        return False
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:
+        return False
+    return False
 
 
 class Reporter:
@@ -181,15 +199,29 @@ class OptimisationStudy:
         """Run (or resume) every stage (see stages.py); returns the exported optimum table (see export.py), or
         None after the exploration with ``explore_only``."""
         reporter = reporter or Reporter()
-        done = self.repository.stage(self.name, EXPORT)
-        if done is not None and done.state == "done":
-            stored = self.repository.export(self.name, "json")
-            if stored is not None:
-                return export_format.from_json(stored.content)
+        stored = self._stored_export()
+        if stored is not None:
+            return stored
         objective = self.objective(evaluator)
-        STAGES[STAGE]().run(self, None, {}, objective, reporter)
         if explore_only:
+            STAGES[STAGE]().run(self, None, {}, objective, reporter)
             return None
+        while (held := self.take_launch()) is not None:
+            reporter.note(f"study {self.name}: launcher {held[0]} runs its stages (last beat {held[1]:.0f} s ago); "
+                          f"running their trials as a worker until it ends, or its beat is "
+                          f"{self._grace_s():g} s old and this process takes over")
+            why, _server = serve_study(self, objective, reporter.note, take_over=lambda: self.take_launch() is None)
+            if why == "done":
+                return self._stored_export()
+        try:
+            with Heartbeat(lambda _ids: self.take_launch(), [], float(study_storage(self.optuna_study).heartbeat_s
+                                                                      or HEARTBEAT_INTERVAL_S)):
+                return self._run_stages(objective, reporter)
+        finally:
+            self._batches().release_launch(self.worker)
+
+    def _run_stages(self, objective: Objective, reporter: Reporter) -> dict:
+        STAGES[STAGE]().run(self, None, {}, objective, reporter)
         loop = [stage for stage in (STAGES[name]() for name in ITERATION) if stage.enabled(self)]
         last = loop[-1].name  # the stage that ends an iteration and records its stop
         for iteration in range(self.stages.max_iterations):
@@ -204,6 +236,26 @@ class OptimisationStudy:
             if carry["stop"]:
                 break
         return self.export(objective, reporter)
+
+    def _stored_export(self) -> dict | None:
+        done = self.repository.stage(self.name, EXPORT)
+        if done is not None and done.state == "done":
+            stored = self.repository.export(self.name, "json")
+            if stored is not None:
+                return export_format.from_json(stored.content)
+        return None
+
+    def _batches(self):
+        return study_storage(self.optuna_study).batches
+
+    def _grace_s(self) -> float:
+        return float(study_storage(self.optuna_study).grace_s or GRACE_PERIOD_S)
+
+    def take_launch(self) -> tuple[str, float] | None:
+        """Take (or renew) the study's launcher lock for this process: None when it holds it, else (the
+        holder, the age of its last beat in s).  A holder on this host whose process is gone is dead at once;
+        elsewhere its beat must be older than the heartbeat grace."""
+        return self._batches().take_launch(self.worker, self._grace_s(), dead_here)
 
     def export(self, objective: Objective | None = None, reporter: Reporter | None = None) -> dict:
         """The stages after the loop (confirm, export): the optimum table, stored in every format; returns it."""
