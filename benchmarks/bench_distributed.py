@@ -1,11 +1,11 @@
 """Distribution overhead of a whole study, and the storage throughput of enqueued trials.
 
-    .venv/bin/python benchmarks/bench_distributed.py [--n-trials 24] [--batch-size 2] [--trials 2000] [--skip-real]
+    .venv/bin/python benchmarks/bench_distributed.py [--n-trials 24] [--batch-size 8] [--trials 2000] [--skip-real]
 
-1. The tiny real study of tests/test_reproducible.py (1-s run-up, 2 robust members, every stage; 4 verify
-   candidates and 4 designs per refine step so that batches of ``--batch-size`` split evenly), on the local
-   PostgreSQL: the launcher alone with NUMBA_NUM_THREADS=2, then the launcher + one `nes worker` with one
-   thread each, started together.  Prints both wall times (from the processes' start to the last exit),
+1. The tiny real study of tests/test_reproducible.py (1-s run-up, 2 robust members, every stage: 3 verify
+   candidates, 2 refine steps of 3 designs), on the local PostgreSQL: the launcher alone with
+   NUMBA_NUM_THREADS=2, then the launcher + one `nes worker` with one thread each, started together (each
+   claim takes its share of a stage's trials, so the 3 candidates are split 2 + 1).  Prints both wall times (from the processes' start to the last exit),
    their ratio (the issue's target: ≤ 1.15) and whether the exports are equal, with the trials each
    process ran per stage.
 2. ``--trials`` verify trials enqueued in one transaction, then claimed, simulated with an instant
@@ -39,8 +39,6 @@ def real(folder: Path, n_trials: int, batch_size: int) -> None:
     from storage import parse_url
 
     config = tiny_study(folder, batch_size=batch_size, n_trials=n_trials)
-    config.write_text(config.read_text().replace("n_candidates = 3", "n_candidates = 4")
-                      .replace("refine_candidates = 3", "refine_candidates = 4"))
     runs, drops = {}, []
     try:
         for label, processes, threads in (("launcher alone, 2 threads", ("launch",), "2"),
@@ -112,7 +110,7 @@ def throughput(folder: Path, n: int) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--n-trials", type=int, default=24)
-    parser.add_argument("--batch-size", type=int, default=2)
+    parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--trials", type=int, default=2000)
     parser.add_argument("--skip-real", action="store_true")
     args = parser.parse_args()

@@ -22,6 +22,8 @@ read them unchanged) a batch at a time:
   never take the same trial and do not wait for each other;
 - ``take_launch``/``release_launch``: the study's launcher lock (a study system attribute with its
   holder's last beat), so that one process runs the stages and another takes over after the grace;
+- ``present``/``absent``: the processes running the study's trials (study system attributes with their
+  last beat), so that a claim takes its share of a stage's trials rather than all of a small stage;
 - ``requeue``: a batch failed (not by its simulation) and copied as WAITING trials, as ``fail_stale`` does
   for a dead worker's;
 - ``fail_stale``: the trials of dead workers failed and each one's retry
@@ -58,6 +60,7 @@ _BEATS = models.TrialHeartbeatModel.__table__
 _STUDIES = models.StudyModel.__table__
 _STUDY_SYSTEM = models.StudySystemAttributeModel.__table__
 LAUNCHER_KEY = "nes:launcher"  # study system attribute: the process running the stages and its last beat
+SERVER_KEY = "nes:server:"     # study system attributes nes:server:HOST:PID: a process running trials, its last beat
 RETRY_KEY = "failed_trial"  # system attribute of Optuna's RetryFailedTrialCallback copies: the trial they retry
 STAGE_KEY = "stage"        # user attribute: the stage that made the trial (none: the exploration's)
 EXPLORE = "explore"
@@ -311,17 +314,24 @@ class TrialBatches:
             if rows:
                 c.execute(insert(table), rows)
 
-    def claim(self, n: int, user_attrs: Mapping[str, object], stages: Sequence[str]) -> list[ClaimedTrial]:
-        """Take up to ``n`` WAITING trials of ``stages``, lowest numbers first: RUNNING from now, with a
-        heartbeat and ``user_attrs`` (the worker's tags), in one transaction."""
+    def claim(self, n: int, user_attrs: Mapping[str, object], stages: Sequence[str], share: int = 1
+              ) -> list[ClaimedTrial]:
+        """Take up to ``n`` WAITING trials of ``stages``, lowest numbers first — no more than a ``share``-th of
+        the stages' trials waiting or running, so that ``share`` processes split them — RUNNING from now,
+        with a heartbeat and ``user_attrs`` (the worker's tags), in one transaction."""
         with self.engine.begin() as c:
+            if self.engine.dialect.name != "postgresql":  # SQLite: the write lock first (see the module)
+                self._lock(c)
+            if share > 1:
+                open_ = c.scalar(select(func.count()).select_from(_T).where(
+                    _T.c.study_id == self.study_id, _T.c.state.in_([TrialState.WAITING, TrialState.RUNNING]),
+                    in_stages(stages)))
+                n = min(n, max(1, -(-int(open_ or 0) // share)))
             query = (select(_T.c.trial_id, _T.c.number).where(
                 _T.c.study_id == self.study_id, _T.c.state == TrialState.WAITING, in_stages(stages))
                 .order_by(_T.c.number).limit(n))
             if self.engine.dialect.name == "postgresql":  # rows another claim holds are skipped, not waited for
                 query = query.with_for_update(skip_locked=True, of=_T)
-            else:  # SQLite: the write lock first (no deferred-transaction upgrade), claims one at a time
-                self._lock(c)
             rows = c.execute(query).all()
             if not rows:
                 return []
@@ -402,6 +412,30 @@ class TrialBatches:
                                                                           "beat": now.isoformat()})))
             return None
 
+    def present(self, worker: str, window_s: float, dead: "callable" = lambda worker: False) -> int:
+        """Record that ``worker`` runs the study's trials now (the database's clock) and forget those silent for
+        more than ``window_s`` or ``dead``; returns how many processes run them (this one included)."""
+        mine = SERVER_KEY + worker
+        with self.engine.begin() as c:
+            self._lock(c)
+            now = c.scalar(select(func.now())).replace(tzinfo=None)
+            rows = c.execute(select(_STUDY_SYSTEM.c.key, _STUDY_SYSTEM.c.value_json).where(
+                _STUDY_SYSTEM.c.study_id == self.study_id, _STUDY_SYSTEM.c.key.like(SERVER_KEY + "%"))).all()
+            gone = [k for k, v in rows if k == mine or dead(k[len(SERVER_KEY):])
+                    or (now - datetime.fromisoformat(json.loads(v))).total_seconds() > window_s]
+            if gone:
+                c.execute(delete(_STUDY_SYSTEM).where(_STUDY_SYSTEM.c.study_id == self.study_id,
+                                                      _STUDY_SYSTEM.c.key.in_(gone)))
+            c.execute(insert(_STUDY_SYSTEM).values(study_id=self.study_id, key=mine,
+                                                   value_json=json.dumps(now.isoformat())))
+            return len(rows) - len(gone) + 1
+
+    def absent(self, worker: str) -> None:
+        """``worker`` runs no more trials."""
+        with self.engine.begin() as c:
+            c.execute(delete(_STUDY_SYSTEM).where(_STUDY_SYSTEM.c.study_id == self.study_id,
+                                                  _STUDY_SYSTEM.c.key == SERVER_KEY + worker))
+
     def release_launch(self, holder: str) -> None:
         """Free the launcher lock if ``holder`` holds it."""
         where = and_(_STUDY_SYSTEM.c.study_id == self.study_id, _STUDY_SYSTEM.c.key == LAUNCHER_KEY)
@@ -419,5 +453,5 @@ class TrialBatches:
                           .values(heartbeat=func.now()))  # as Optuna: the database's clock
 
 
-__all__ = ["EXPLORE", "LAUNCHER_KEY", "STAGE_KEY", "ClaimedTrial", "CreatedTrial", "NewTrial", "Outcome", "StudyStorage",
+__all__ = ["EXPLORE", "LAUNCHER_KEY", "SERVER_KEY", "STAGE_KEY", "ClaimedTrial", "CreatedTrial", "NewTrial", "Outcome", "StudyStorage",
            "TrialBatches", "in_stages", "storage_id", "study_storage"]

@@ -122,6 +122,10 @@ def test_launcher_and_two_workers_share_every_stage(tmp_path, pg_url, single, ca
     assert main(["study", "status", name, "--storage", pg_url]) == 0
     status = capsys.readouterr().out
     assert "  verify: 0 waiting, 0 running" in status and "  refine: 0 waiting" in status, status
+    assert main(["worker", name, "--storage", pg_url]) == 0  # the study is done: one line
+    assert capsys.readouterr().out.strip().endswith(f"is done: nothing to run (`nes export {name}`)")
+    assert main(["worker", "nosuch", "--storage", pg_url]) == 2  # not launched: one line
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1
     assert _exported(pg_url, name) == single
 
 

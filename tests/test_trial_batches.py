@@ -255,3 +255,18 @@ def test_the_explorations_pruning_leaves_later_stages_waiting(tmp_path):
     assert result.evaluated_here == 0
     states = {t.user_attrs["stage"]: t.state for t in study.optuna_study.get_trials()[8:]}
     assert states == {"explore": TrialState.PRUNED, "verify": TrialState.WAITING}
+
+
+def test_processes_present_and_claims_take_their_share(tmp_path):
+    study = _study(f"sqlite:///{tmp_path}/share.db")
+    batches = TrialBatches(study._storage, study._study_id)
+    assert [batches.present(w, 60.0) for w in ("a:1", "b:2", "a:1")] == [1, 2, 2]
+    assert batches.present("a:1", 60.0, dead=lambda w: w == "b:2") == 1  # b's process is gone: forgotten
+    batches.present("b:2", 60.0)
+    assert batches.present("a:1", -1.0) == 1  # b silent for longer than the window
+    batches.absent("a:1")
+    assert batches.present("c:3", 60.0) == 1
+    dist = {"x": FloatDistribution(0.0, 1.0)}
+    batches.enqueue([NewTrial({"x": k / 8}, dist, {"stage": "refine"}) for k in range(8)])
+    # two processes share the stage's 8 trials: 4 each, though either may take 64 at once
+    assert [len(batches.claim(64, {"worker": w}, ("refine",), share=2)) for w in ("a", "b", "a")] == [4, 4, 0]

@@ -35,6 +35,7 @@ database error ends the run with one ``StorageError`` line.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import socket
 import time
@@ -51,7 +52,7 @@ from pipeline.optimisation.samplers import IndexedSampler, point_trial
 from pipeline.optimisation.settings import Budget
 from pipeline.optimisation.space import CONSTRAINT_KEY, SearchSpace
 from storage.faults import RECONNECT_S, Reconnect
-from pipeline.optimisation.serve import POLL_S, Pending, fail_dead_workers, outcome, simulate
+from pipeline.optimisation.serve import POLL_S, Pending, Presence, fail_dead_workers, outcome, simulate
 from storage.trial_batches import NewTrial, Outcome, storage_id, study_storage
 
 STAGE = "explore"
@@ -134,6 +135,9 @@ class Explorer:
         self._storage_call = Reconnect(self._handle.url, f"worker {self.worker}", reconnect_s)
         sampler = study.sampler
         self._indexed = sampler if isinstance(sampler, IndexedSampler) else None
+        self._presence = Presence(self._handle if batched else dataclasses.replace(self._handle, batches=None),
+                                  self.worker)
+        self._share = 1
 
     # -- bookkeeping -------------------------------------------------------
 
@@ -182,7 +186,8 @@ class Explorer:
                     break
                 time.sleep(poll_s)
                 continue
-            trials = self._storage_call(self._take, min(self.budget.batch_size, slots), counts.waiting)
+            fair = -(-(self.budget.n_trials - counts.done) // self._share)  # this process's share of what is left
+            trials = self._storage_call(self._take, min(self.budget.batch_size, slots, fair), counts.waiting)
             if not trials:
                 continue
             try:
@@ -198,6 +203,7 @@ class Explorer:
 
     def _poll(self) -> ExploreCounts:
         self.fail_dead_workers()
+        self._share = self._presence.share()
         return self.counts()
 
     def _prune_queued(self) -> None:

@@ -21,6 +21,8 @@ is done (or ``max_idle_s`` without work).
 
 from __future__ import annotations
 
+import os
+import socket
 import threading
 from contextlib import nullcontext
 import time
@@ -29,6 +31,7 @@ from dataclasses import dataclass
 from datetime import datetime, timedelta, timezone
 from typing import Callable, Sequence
 
+import numpy as np
 import optuna
 from optuna.trial import TrialState
 
@@ -41,6 +44,42 @@ from storage.trial_batches import Outcome, study_storage
 #: the stages whose trials are enqueued and served (the exploration creates its own, see explore.py)
 SERVED = ("verify", "refine")
 POLL_S = 0.25  # s between looks at the storage while other processes hold the work
+PRESENCE_S = 1.0  # s between a process's beats among the study's servers
+
+
+def dead_here(worker: str) -> bool:
+    """The process ``worker`` (host:pid) ran on this host and is gone (a zombie still counts as alive)."""
+    host, _, pid = worker.rpartition(":")
+    if host != socket.gethostname() or not pid.isdigit() or int(pid) == os.getpid():
+        return False
+    try:
+        os.kill(int(pid), 0)
+    except ProcessLookupError:
+        return True
+    except PermissionError:
+        return False
+    return False
+
+
+class Presence:
+    """This process among those running the study's trials (``TrialBatches.present``): its beat, at most every
+    ``PRESENCE_S``, and how many there are (silent for more than three heartbeat graces: gone)."""
+
+    def __init__(self, handle, worker: str):
+        self.batches, self.worker = handle.batches, worker
+        self.window_s = 3 * float(handle.grace_s or 20.0)
+        self._at, self._n = -np.inf, 1
+
+    def share(self) -> int:
+        if self.batches is None:
+            return 1
+        if time.monotonic() - self._at >= PRESENCE_S:
+            self._n, self._at = self.batches.present(self.worker, self.window_s, dead_here), time.monotonic()
+        return self._n
+
+    def leave(self) -> None:
+        if self.batches is not None:
+            self.batches.absent(self.worker)
 
 
 class VerifyError(RuntimeError):
@@ -124,6 +163,7 @@ class Server:
         self.batches = self.handle.batches
         self.tags = {"worker": worker, **({"environment": environment} if environment else {})}
         self._call = Reconnect(self.handle.url, f"worker {worker}", reconnect_s)
+        self.presence = Presence(self.handle, worker)
         self.served: dict[str, int] = {}
 
     def fail_dead_workers(self) -> None:
@@ -135,9 +175,10 @@ class Server:
         return per_state.get(TrialState.WAITING, 0) + per_state.get(TrialState.RUNNING, 0)
 
     def serve_batch(self, n: int, stages: Sequence[str] = SERVED) -> int:
-        """Claim up to ``n`` waiting trials of ``stages``, simulate and record them; returns how many (0: none
-        waited)."""
-        claimed = self._call(self.batches.claim, n, self.tags, stages)
+        """Claim up to ``n`` waiting trials of ``stages`` (a fair share of them among the processes running the
+        study's trials), simulate and record them; returns how many (0: none waited)."""
+        share = self._call(self.presence.share)
+        claimed = self._call(self.batches.claim, n, self.tags, stages, share)
         if not claimed:
             return 0
         trials = [Pending(t.trial_id, t.number, t.params, f"{t.user_attrs.get('stage', 'explore')} trial {t.number}")
@@ -212,5 +253,5 @@ def serve_study(study, objective: Objective, say: Callable[[str], None], max_idl
         time.sleep(poll_s)
 
 
-__all__ = ["Heartbeat", "POLL_S", "Pending", "SERVED", "Server", "VerifyError", "fail_dead_workers", "outcome",
-           "serve_study", "simulate"]
+__all__ = ["Heartbeat", "POLL_S", "Pending", "Presence", "SERVED", "Server", "VerifyError", "dead_here",
+           "fail_dead_workers", "outcome", "serve_study", "simulate"]

@@ -15,8 +15,6 @@ the reads of its trials (``training_data``, ``best_score``, ``stop_rule``).
 from __future__ import annotations
 
 import dataclasses
-import os
-import socket
 import warnings
 from pathlib import Path
 
@@ -35,26 +33,12 @@ from pipeline.optimisation.refine import relative_improvement
 from pipeline.optimisation.samplers import make_sampler
 from pipeline.optimisation.settings import Budget
 from pipeline.optimisation import confirm  # noqa: F401  (registers the Confirm stage)
-from pipeline.optimisation.serve import Heartbeat, serve_study
+from pipeline.optimisation.serve import Heartbeat, dead_here, serve_study
 from pipeline.optimisation.stages import FINAL, ITERATION, STAGES
 from pipeline.optimisation.lookup import launch_config, study_environments
 from storage import StorageError, StudyRepository, optuna_storage, resolve_url
 from storage.trial_batches import study_storage
 from storage.optuna_storage import GRACE_PERIOD_S, HEARTBEAT_INTERVAL_S
-
-
-def dead_here(worker: str) -> bool:
-    """The process ``worker`` (host:pid) ran on this host and is gone (a zombie still counts as alive)."""
-    host, _, pid = worker.rpartition(":")
-    if host != socket.gethostname() or not pid.isdigit() or int(pid) == os.getpid():
-        return False
-    try:
-        os.kill(int(pid), 0)
-    except ProcessLookupError:
-        return True
-    except PermissionError:
-        return False
-    return False
 
 
 class Reporter:
@@ -219,6 +203,7 @@ class OptimisationStudy:
                 return self._run_stages(objective, reporter)
         finally:
             self._batches().release_launch(self.worker)
+            self._batches().absent(self.worker)
 
     def _run_stages(self, objective: Objective, reporter: Reporter) -> dict:
         STAGES[STAGE]().run(self, None, {}, objective, reporter)
