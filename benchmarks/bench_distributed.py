@@ -1,13 +1,16 @@
 """Distribution overhead of a whole study, and the storage throughput of enqueued trials.
 
-    .venv/bin/python benchmarks/bench_distributed.py [--n-trials 24] [--batch-size 8] [--trials 2000] [--skip-real]
+    .venv/bin/python benchmarks/bench_distributed.py [--n-trials 256] [--batch-size 8] [--candidates 8]
+        [--duration-s 4] [--trials 2000] [--skip-real]
 
-1. The tiny real study of tests/test_reproducible.py (1-s run-up, 2 robust members, every stage: 3 verify
-   candidates, 2 refine steps of 3 designs), on the local PostgreSQL: the launcher alone with
-   NUMBA_NUM_THREADS=2, then the launcher + one `nes worker` with one thread each, started together (each
-   claim takes its share of a stage's trials, so the 3 candidates are split 2 + 1).  Prints both wall times (from the processes' start to the last exit),
-   their ratio (the issue's target: ≤ 1.15) and whether the exports are equal, with the trials each
-   process ran per stage.
+1. The tiny real study of tests/test_reproducible.py (2 robust members, every stage) with a larger budget,
+   ``--candidates`` verify candidates and designs per refine step (2 steps) and a ``--duration-s`` run-up
+   (its own 24 trials on a 1-s run-up take 5 s, mostly the start of a process: 4 s for `nes studies` on
+   this machine, twice that for two processes starting at once on a loaded one) on the local PostgreSQL: the
+   launcher alone with NUMBA_NUM_THREADS=2, then the launcher + one `nes worker` with one thread each,
+   started together (each claim takes its share of a stage's trials).  Prints both wall times (from the
+   processes' start to the last exit), their ratio (the issue's target: ≤ 1.15), the trials each process
+   ran per stage and whether the exports are equal.
 2. ``--trials`` verify trials enqueued in one transaction, then claimed, simulated with an instant
    evaluator (the tests' analytic FakeEvaluator) and finished by one server in batches of 64, on SQLite
    and on PostgreSQL: trials/s of the whole path (target ≥ 1000).
@@ -31,7 +34,7 @@ from optimisation_helpers import FakeEvaluator, pg_database, study_file  # noqa:
 from test_reproducible import NAME, NES, differences, exported, leaves, tiny_study  # noqa: E402
 
 
-def real(folder: Path, n_trials: int, batch_size: int) -> None:
+def real(folder: Path, n_trials: int, batch_size: int, candidates: int, duration_s: float) -> None:
     import optuna
 
     from pipeline.optimisation import OptimisationStudy
@@ -39,6 +42,9 @@ def real(folder: Path, n_trials: int, batch_size: int) -> None:
     from storage import parse_url
 
     config = tiny_study(folder, batch_size=batch_size, n_trials=n_trials)
+    config.write_text(config.read_text().replace("n_candidates = 3", f"n_candidates = {candidates}")
+                      .replace("refine_candidates = 3", f"refine_candidates = {candidates}")
+                      .replace("duration_s = 1.0", f"duration_s = {duration_s}"))
     runs, drops = {}, []
     try:
         for label, processes, threads in (("launcher alone, 2 threads", ("launch",), "2"),
@@ -109,15 +115,17 @@ def throughput(folder: Path, n: int) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--n-trials", type=int, default=24)
+    parser.add_argument("--n-trials", type=int, default=256)
     parser.add_argument("--batch-size", type=int, default=8)
+    parser.add_argument("--candidates", type=int, default=8)
+    parser.add_argument("--duration-s", type=float, default=4.0)
     parser.add_argument("--trials", type=int, default=2000)
     parser.add_argument("--skip-real", action="store_true")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         throughput(Path(tmp), args.trials)
         if not args.skip_real:
-            real(Path(tmp), args.n_trials, args.batch_size)
+            real(Path(tmp), args.n_trials, args.batch_size, args.candidates, args.duration_s)
 
 
 if __name__ == "__main__":

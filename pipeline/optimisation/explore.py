@@ -137,7 +137,7 @@ class Explorer:
         self._indexed = sampler if isinstance(sampler, IndexedSampler) else None
         self._presence = Presence(self._handle if batched else dataclasses.replace(self._handle, batches=None),
                                   self.worker)
-        self._share = 1
+        self._share, self._failed_at = 1, -float("inf")
 
     # -- bookkeeping -------------------------------------------------------
 
@@ -155,8 +155,11 @@ class Explorer:
                              pruned=per_state.get(TrialState.PRUNED, 0))
 
     def fail_dead_workers(self) -> None:
-        """Fail trials whose worker stopped beating, or died before its first beat, and queue their copies."""
-        fail_dead_workers(self.study, self._handle)
+        """Fail trials whose worker stopped beating, or died before its first beat, and queue their copies (at
+        most once a heartbeat interval: it takes the study's lock)."""
+        if time.monotonic() - self._failed_at >= float(self._heartbeat_s or 0.0):
+            fail_dead_workers(self.study, self._handle)
+            self._failed_at = time.monotonic()
 
     # -- the loop ----------------------------------------------------------
 

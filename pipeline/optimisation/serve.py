@@ -43,7 +43,7 @@ from storage.trial_batches import Outcome, study_storage
 
 #: the stages whose trials are enqueued and served (the exploration creates its own, see explore.py)
 SERVED = ("verify", "refine")
-POLL_S = 0.25  # s between looks at the storage while other processes hold the work
+POLL_S = 0.1  # s between looks at the storage while other processes hold the work
 PRESENCE_S = 1.0  # s between a process's beats among the study's servers
 
 
@@ -165,9 +165,13 @@ class Server:
         self._call = Reconnect(self.handle.url, f"worker {worker}", reconnect_s)
         self.presence = Presence(self.handle, worker)
         self.served: dict[str, int] = {}
+        self._failed_at = -np.inf
 
     def fail_dead_workers(self) -> None:
-        self._call(fail_dead_workers, self.study, self.handle)
+        """As ``fail_dead_workers``, at most once a heartbeat interval (it takes the study's lock)."""
+        if time.monotonic() - self._failed_at >= float(self.handle.heartbeat_s or 0.0):
+            self._call(fail_dead_workers, self.study, self.handle)
+            self._failed_at = time.monotonic()
 
     def in_flight(self, stages: Sequence[str]) -> int:
         """The trials of ``stages`` waiting or running."""
@@ -225,6 +229,9 @@ def serve_study(study, objective: Objective, say: Callable[[str], None], max_idl
     server = Server(study.optuna_study, study.space, objective, study.worker, study.environment_hash)
     repository, last, idle_since = study.repository, None, time.monotonic()
     while True:
+        if server.serve_batch(study.budget.batch_size):  # the later stages' trials first: the launcher waits
+            idle_since = time.monotonic()
+            continue
         export = repository.stage(study.name, EXPORT)
         if export is not None and export.state == "done":
             return "done", server
@@ -237,9 +244,6 @@ def serve_study(study, objective: Objective, say: Callable[[str], None], max_idl
                 idle_since = time.monotonic()
                 continue
         server.fail_dead_workers()
-        if server.serve_batch(study.budget.batch_size):
-            idle_since = time.monotonic()
-            continue
         current = repository.stage(study.name)
         where = ("not started" if current is None else f"{current.stage} {current.state}"
                  + ("" if current.iteration is None else f" (iteration {current.iteration})"))
