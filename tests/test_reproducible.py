@@ -173,8 +173,28 @@ def test_sigkill_three_times_then_resume(reference, tmp_path):
     check(reference, url, f"killed {sum(landed)} times, resumed")
 
 
+# `nes worker ARGS` whose second exploration batch writes the marker (argv[1]) and holds until the process is killed
+HELD_WORKER = """
+import sys
+import threading
+from pathlib import Path
+import pipeline.optimisation.explore as explore
+from pipeline.cli.main import main
+simulate, calls = explore.simulate, []
+def held(*args, **kwargs):
+    calls.append(1)
+    if len(calls) == 2:
+        Path(sys.argv[1]).write_text("held")
+        threading.Event().wait()
+    return simulate(*args, **kwargs)
+explore.simulate = held
+sys.exit(main(sys.argv[2:]))
+"""
+
+
 def test_workers_and_launcher_on_postgresql(reference, tmp_path, pg_url):  # noqa: F811
-    """A `nes worker` explores from the start and is killed (SIGKILL) once its first batch is stored; a second
+    """A `nes worker` explores from the start and is killed (SIGKILL) inside its second batch, the first one
+    stored; a second
     worker and the launcher then share what is left (the dead worker's trials are retried after the heartbeat
     grace), and the launcher runs the later stages."""
     from pipeline.optimisation import OptimisationStudy
@@ -182,9 +202,12 @@ def test_workers_and_launcher_on_postgresql(reference, tmp_path, pg_url):  # noq
     config = tiny_study(tmp_path)
     OptimisationStudy.launch(config, pg_url)  # the study exists; nothing is explored yet
     url = parse_url(pg_url).render_as_string(hide_password=False)
-    first = nes("worker", NAME, "--storage", pg_url)
+    script, marker = tmp_path / "held_worker.py", tmp_path / "held"
+    script.write_text(HELD_WORKER)
+    first = subprocess.Popen([sys.executable, str(script), str(marker), "worker", NAME, "--storage", pg_url],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        assert wait_for(lambda: _counted(url) >= 8 or first.poll() is not None, 900)
+        assert wait_for(lambda: marker.exists() or first.poll() is not None, 900)
         killed = first.poll() is None
     finally:
         first.send_signal(signal.SIGKILL)
