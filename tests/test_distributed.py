@@ -96,29 +96,46 @@ def _check(trials) -> dict:
             for stage in ("explore", "verify", "refine")}
 
 
-def test_launcher_and_two_workers_share_every_stage(tmp_path, pg_url, single, capsys):  # noqa: F811
-    """Each process holds its first batch of each stage until two (three for the exploration) are inside one,
-    so every stage is shared whatever the machine's load."""
+def test_launcher_and_two_workers_share_every_stage_one_killed(tmp_path, pg_url, single, capsys):  # noqa: F811
+    """The launcher and a worker hold their first batch of each stage until both are inside one, so every stage
+    is shared whatever the machine's load; a second worker, started after the exploration's barrier, is
+    SIGKILLed inside its verify batch (the third of the stage's 3 batches of 2, which the held two leave to
+    it): its trials are failed after the grace and run by the others."""
     name = "dist_three"
     config = _config(tmp_path, name)
     OptimisationStudy.launch(config, pg_url)  # the workers can join before the launcher starts
     names = ("trial", "verify", "refine")
-    procs = [_Cli(f"worker{k}", tmp_path, ["worker", name, "--storage", pg_url], names) for k in range(2)]
-    procs.append(_Cli("launcher", tmp_path, ["study", "launch", config, "--storage", pg_url], names))
+    procs = [_Cli("worker", tmp_path, ["worker", name, "--storage", pg_url], names),
+             _Cli("launcher", tmp_path, ["study", "launch", config, "--storage", pg_url], names)]
+    victim = None
     try:
-        for stage, n in zip(names, (3, 2, 2)):
+        for stage, n in zip(names, (2, 3, 2)):
             assert wait_for(lambda: _held(tmp_path, stage) >= n, 120), f"{stage}: {_held(tmp_path, stage)} inside"
+            if stage == "verify":
+                victim.proc.send_signal(signal.SIGKILL)
+                victim.proc.communicate()
             (tmp_path / f"go.{stage}").touch()
+            if stage == "trial":  # joins now: the verify stage's third batch waits for it
+                victim = _Cli("victim", tmp_path, ["worker", name, "--storage", pg_url], ("verify",), release=False)
         outputs = [p.finish() for p in procs]
     finally:
         for stage in names:
             (tmp_path / f"go.{stage}").touch()
-        for p in procs:
-            p.proc.kill() if p.proc.poll() is None else None
-    ran = _check(stored_trials(pg_url, name))
-    print(f"\ntrials run per stage and process: {ran}")
+        for p in (*procs, victim):
+            if p is not None and p.proc.poll() is None:
+                p.proc.kill()
+    trials = stored_trials(pg_url, name)
+    ran = _check(trials)
+    dead = json.loads((tmp_path / "victim.verify").read_text())
+    lost = [t for t in trials if t.state == TrialState.FAIL and "failure" not in t.user_attrs]
+    print(f"\nworker {dead} killed mid-verify, {len(lost)} of its trials failed as stale and run again; trials run "
+          f"per stage and process: {ran}")
     assert all(len(ran[stage]) >= 2 for stage in ran), ran
-    assert all("done; trials run here" in out for out in outputs[:2])
+    assert lost and all(t.user_attrs["stage"] == "verify" and t.user_attrs["worker"].endswith(f":{dead}")
+                        for t in lost)
+    rerun = {tuple(params_key(t.params)) for t in trials if simulated(t) and t.user_attrs["stage"] == "verify"}
+    assert {tuple(params_key(t.params)) for t in lost} <= rerun  # nothing lost
+    assert "done; trials run here" in outputs[0]
     assert main(["study", "status", name, "--storage", pg_url]) == 0
     status = capsys.readouterr().out
     assert "  verify: 0 waiting, 0 running" in status and "  refine: 0 waiting" in status, status
@@ -126,35 +143,6 @@ def test_launcher_and_two_workers_share_every_stage(tmp_path, pg_url, single, ca
     assert capsys.readouterr().out.strip().endswith(f"is done: nothing to run (`nes export {name}`)")
     assert main(["worker", "nosuch", "--storage", pg_url]) == 2  # not launched: one line
     assert len(capsys.readouterr().err.strip().splitlines()) == 1
-    assert _exported(pg_url, name) == single
-
-
-def test_worker_killed_mid_verify_batch(tmp_path, pg_url, single):  # noqa: F811
-    """A worker SIGKILLed inside a verify batch: its trials are failed after the grace and run by the launcher."""
-    name = "dist_killed"
-    config = _config(tmp_path, name)
-    OptimisationStudy.launch(config, pg_url)
-    worker = _Cli("worker", tmp_path, ["worker", name, "--storage", pg_url], ("verify",), release=False)
-    launcher = _Cli("launcher", tmp_path, ["study", "launch", config, "--storage", pg_url], ("verify",))
-    try:
-        assert wait_for(lambda: _held(tmp_path, "verify") == 2, 120), "both processes never ran a verify batch"
-        worker.proc.send_signal(signal.SIGKILL)
-        worker.proc.communicate()
-        (tmp_path / "go.verify").touch()
-        launcher.finish()
-    finally:
-        (tmp_path / "go.verify").touch()
-        for p in (worker, launcher):
-            p.proc.kill() if p.proc.poll() is None else None
-    trials = stored_trials(pg_url, name)
-    ran = _check(trials)
-    dead = json.loads((tmp_path / "worker.verify").read_text())
-    lost = [t for t in trials if t.state == TrialState.FAIL and "failure" not in t.user_attrs]
-    print(f"\nworker {dead} killed mid-verify: {len(lost)} trials failed as stale and run again; per stage: {ran}")
-    assert lost and all(t.user_attrs["stage"] == "verify" and t.user_attrs["worker"].endswith(f":{dead}")
-                        for t in lost)
-    rerun = {tuple(params_key(t.params)) for t in trials if simulated(t) and t.user_attrs["stage"] == "verify"}
-    assert {tuple(params_key(t.params)) for t in lost} <= rerun  # nothing lost
     assert _exported(pg_url, name) == single
 
 
