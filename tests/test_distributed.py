@@ -208,3 +208,26 @@ def test_second_launcher_works_then_takes_over_from_a_killed_one(tmp_path, pg_ur
     print(f"\nfirst launcher killed mid-verify, the second took over: per stage {ran}")
     assert {w.rpartition(":")[2] for w in ran["verify"] | ran["refine"]} == {str(second.proc.pid)}
     assert _exported(pg_url, name) == single
+
+
+def test_a_launcher_whose_lock_was_taken_over_stops_at_the_next_stage(tmp_path):
+    """A launcher that stopped beating (suspended beyond the grace) and finds another process holding the study
+    stops with one StorageError line before its next stage instead of running the stages twice."""
+    from storage import StorageError
+
+    study = OptimisationStudy.launch(_config(tmp_path, "lost"), f"sqlite:///{tmp_path}/lost.db",
+                                     heartbeat_interval_s=1, grace_period_s=2)
+    batches = TrialBatches(study.optuna_study._storage, study.optuna_study._study_id)
+
+    class Stealing(FakeEvaluator):
+        def evaluate(self, designs, excitation=1.0):
+            if designs[0].name.startswith("verify") and study._lost is None:
+                batches.release_launch(study.worker)
+                assert batches.take_launch("elsewhere:1", 2.0) is None
+                assert wait_for(lambda: study._lost is not None, 30)  # this launcher's next beat sees it
+            return super().evaluate(designs, excitation)
+
+    with pytest.raises(StorageError, match="launcher elsewhere:1 took the study over"):
+        study.run(Stealing())
+    assert study.repository.stage("lost", "verify", 0).state == "done"  # the stage under way was finished
+    assert study.repository.stage("lost", "refine", 0) is None

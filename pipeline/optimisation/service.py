@@ -65,6 +65,7 @@ class OptimisationStudy:
         self.stages = config.stages
         self.manoeuvres = list(config.manoeuvre_names)
         self._objective: Objective | None = None
+        self._lost: tuple[str, float] | None = None  # another launcher took the lock over (see run)
         self.environment_hash, self.environment_note = self._record_environment()
 
     def _record_environment(self) -> tuple[str, str | None]:
@@ -197,13 +198,25 @@ class OptimisationStudy:
             why, _server = serve_study(self, objective, reporter.note, take_over=lambda: self.take_launch() is None)
             if why == "done":
                 return self._stored_export()
+        self._lost = None
         try:
-            with Heartbeat(lambda _ids: self.take_launch(), [], float(study_storage(self.optuna_study).heartbeat_s
-                                                                      or HEARTBEAT_INTERVAL_S)):
+            with Heartbeat(self._renew_launch, [], float(study_storage(self.optuna_study).heartbeat_s
+                                                         or HEARTBEAT_INTERVAL_S)):
                 return self._run_stages(objective, reporter)
         finally:
             self._batches().release_launch(self.worker)
             self._batches().absent(self.worker)
+
+    def _renew_launch(self, _ids) -> None:
+        held = self.take_launch()
+        if held is not None:
+            self._lost = held
+
+    def _check_launch(self) -> None:
+        """Another process took the launcher's lock over (this one stalled beyond the grace): stop."""
+        if self._lost is not None:
+            raise StorageError(f"study {self.name!r}: launcher {self._lost[0]} took the study over while this "
+                               f"process had stopped beating; stopping here (that launcher goes on)")
 
     def _run_stages(self, objective: Objective, reporter: Reporter) -> dict:
         STAGES[STAGE]().run(self, None, {}, objective, reporter)
@@ -217,9 +230,11 @@ class OptimisationStudy:
                 continue
             carry = {"last": last}
             for stage in loop:
+                self._check_launch()
                 carry = stage.run(self, iteration, carry, objective, reporter)
             if carry["stop"]:
                 break
+        self._check_launch()
         return self.export(objective, reporter)
 
     def _stored_export(self) -> dict | None:
