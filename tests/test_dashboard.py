@@ -24,6 +24,7 @@ import pytest
 from optimisation_helpers import FakeEvaluator, expected_aear, pg_url, study_file, wait_for  # noqa: F401  (fixture)
 
 from pipeline.optimisation import OptimisationStudy
+from storage.trial_batches import NewTrial, study_storage
 
 CHROMIUM, CHROMEDRIVER = Path("/usr/bin/chromium"), Path("/usr/bin/chromedriver")
 DASHBOARD = Path(sys.executable).with_name("optuna-dashboard")  # the extra's console script in this venv
@@ -147,16 +148,25 @@ def screenshot(driver, backend: str, page: str) -> None:
 
 
 def test_dashboard_shows_a_project_study(storage_url, tmp_path, browser):
-    """Study name, trial count and states, the objective and the stage attribute, in the browser.
+    """Study name, trial count and states, the objective and the stage attribute, in the browser; verify trials
+    waiting for a worker are listed as Waiting with their stage.
 
     Known answers: the budget asked for (16 trials), FakeEvaluator's rule (cn1 < 3e-4 fails) and its
     analytic AEAR of the parameters the page shows; the REST API against the storage read by optuna.
     """
     config = study_file(tmp_path, n_trials=N_TRIALS, batch_size=8, name=NAME)
-    OptimisationStudy.launch(config, storage_url).explore(FakeEvaluator())
+    study = OptimisationStudy.launch(config, storage_url)
+    study.explore(FakeEvaluator())
+    # two verify candidates waiting for a worker, as the Verify stage hands them to the storage
+    explored = study.optuna_study.get_trials(deepcopy=False)[:2]
+    waiting = study_storage(study.optuna_study).batches.enqueue(
+        [NewTrial(t.params, t.distributions, {"stage": "verify", "iteration": 0, "index": k,
+                                              "predicted": {"first_gear_25_throttle": 1234.5}})
+         for k, t in enumerate(explored)])
     stored = optuna.load_study(study_name=NAME, storage=storage_url)
     trials = stored.get_trials(deepcopy=False)
-    failing = {t.number for t in trials if t.params["cn1"] < 3e-4}
+    assert [t.number for t in trials if t.state.name == "WAITING"] == [w.number for w in waiting] == [16, 17]
+    failing = {t.number for t in trials if t.params["cn1"] < 3e-4 and t.state.name != "WAITING"}
     names = list(trials[0].params)  # the search space: kn1, Jn1_percent, cn1, kn2, ...
     assert 0 < len(failing) < N_TRIALS  # the page has both states to show
     backend = storage_url.split(":", 1)[0]
@@ -167,7 +177,8 @@ def test_dashboard_shows_a_project_study(storage_url, tmp_path, browser):
         api = get_json(f"{base}/api/studies/{study_id}")["trials"]
         assert [(t["number"], t["state"], t.get("values")) for t in api] == [
             (t.number, t.state.name.capitalize(), t.values) for t in trials]
-        assert {a["value"] for t in api for a in t["user_attrs"] if a["key"] == "stage"} == {"explore"}
+        stages = {t["number"]: a["value"] for t in api for a in t["user_attrs"] if a["key"] == "stage"}
+        assert stages == {**{n: "explore" for n in range(N_TRIALS)}, 16: "verify", 17: "verify"}
 
         browser.get(f"{base}/dashboard/studies/{study_id}")
         text = page_text(browser, "Best Trial (number=")
@@ -180,10 +191,11 @@ def test_dashboard_shows_a_project_study(storage_url, tmp_path, browser):
         screenshot(browser, backend, "study")
 
         browser.get(f"{base}/dashboard/studies/{study_id}/trials")
-        text = page_text(browser, f"{N_TRIALS} Trials")
+        text = page_text(browser, f"{N_TRIALS + 2} Trials")
         listed = re.findall(r"^Trial (\d+)\n(Complete|Fail|Running|Waiting|Pruned)$", text, re.MULTILINE)
-        assert [int(n) for n, _ in listed] == list(range(N_TRIALS))
+        assert [int(n) for n, _ in listed] == list(range(N_TRIALS + 2))
         assert {int(n) for n, state in listed if state == "Fail"} == failing
+        assert {int(n) for n, state in listed if state == "Waiting"} == {16, 17}
 
         first_failed = min(failing)
         failed = trial_detail(select_trial(browser, first_failed), first_failed, names)
