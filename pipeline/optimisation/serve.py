@@ -168,6 +168,10 @@ class Server:
         self.served: dict[str, int] = {}
         self._failed_at = -np.inf
 
+    def enqueue(self, specs, once) -> None:
+        """``TrialBatches.enqueue``, a lost connection ridden out as every other storage step."""
+        self._call(self.batches.enqueue, specs, once)
+
     def fail_dead_workers(self) -> None:
         """As ``fail_dead_workers``, at most once a heartbeat interval (it takes the study's lock)."""
         if time.monotonic() - self._failed_at >= float(self.handle.heartbeat_s or 0.0):
@@ -237,7 +241,7 @@ def serve_study(study, objective: Objective, say: Callable[[str], None], max_idl
             return "done", server
         explore = repository.stage(study.name, EXPLORE)
         target = study.explore_target()
-        if explore is None or explore.state != "done" or explore.payload.get("n_trials") != target:
+        if not is_done(explore) or explore.payload.get("n_trials") != target:
             result = study.explore(objective, wait_for_others=False, n_trials=target)
             if result.evaluated_here:
                 server.served[EXPLORE] = server.served.get(EXPLORE, 0) + result.evaluated_here

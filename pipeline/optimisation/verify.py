@@ -89,7 +89,7 @@ class Verifier:
                 new.append(self._waiting(c, fixed, iteration, step, total))
             total += 1
         server = Server(self.study, self.space, self.objective, self.worker, self.environment)
-        server.batches.enqueue(new, once={"stage": self.stage, "iteration": int(iteration), "step": step})
+        server.enqueue(new, once={"stage": self.stage, "iteration": int(iteration), "step": step})
         server.serve_until_done((self.stage,), batch_size,
                                 progress and (lambda left: progress(total - left, total)))
         mine = [t for t in self.study.get_trials(deepcopy=False) if self.mine(t, iteration, step) and simulated(t)]
