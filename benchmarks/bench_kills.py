@@ -43,16 +43,6 @@ def recorded(url: str) -> list[tuple]:
             if simulated(t)]
 
 
-def stage_of(url: str) -> str:
-    from storage import StudyRepository
-
-    try:
-        rows = [s for s in StudyRepository(url).stages(NAME) if s.state == "running"]
-    except Exception:
-        return "-"
-    return rows[-1].stage if rows else "-"
-
-
 def stages_of(url: str) -> list:
     """The stages' recorded progress (a stage that records no design still records its state)."""
     from storage import StudyRepository
@@ -61,6 +51,12 @@ def stages_of(url: str) -> list:
         return [(s.stage, s.iteration, s.state) for s in StudyRepository(url).stages(NAME)]
     except Exception:
         return []
+
+
+def stage_of(url: str) -> str:
+    """The stage last recorded running ("-" if none)."""
+    running = [stage for stage, _iteration, state in stages_of(url) if state == "running"]
+    return running[-1] if running else "-"
 
 
 def main() -> None:
