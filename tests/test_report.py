@@ -137,3 +137,27 @@ def test_exported_design_simulated_again_is_the_export(tmp_path):
     assert again["value"] == table["value"] and again["aear"] == table["aear"]
     assert pixel_std(out / "design.png") > 0.05
     assert "simulated again (4 members)" in (out / "report.html").read_text()
+
+
+def test_report_without_simulating_reads_the_storage_only(tmp_path):
+    """--no-simulate: with the study's config file gone, the report is written from the storage alone, and
+    every row of the storage is as before."""
+    import sqlite3
+    from contextlib import closing
+
+    config = study_file(tmp_path, n_trials=16, batch_size=8, name="read_only")
+    url = f"sqlite:///{tmp_path}/ro.db"
+    OptimisationStudy.launch(config, url).explore(FakeEvaluator())
+    config.unlink()
+
+    def rows() -> list[str]:
+        with closing(sqlite3.connect(tmp_path / "ro.db")) as c:
+            return list(c.iterdump())
+
+    before = rows()
+    out = tmp_path / "out"
+    assert main(["report", "read_only", "--storage", url, "--out", str(out), "--no-simulate"]) == 0
+    assert rows() == before
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["trials"] == 16 and "cross_validation" not in summary and "simulated" not in summary
+    assert sum(r.startswith('INSERT INTO "trials"') for r in before) == 16  # the dump holds the study

@@ -14,7 +14,9 @@ def register(sub) -> None:
     add_storage_argument(p)
     p.add_argument("--out", metavar="DIR", required=True, help="folder to write (created if missing)")
     p.add_argument("--no-simulate", action="store_true",
-                   help="do not simulate the exported design again (its spectra and members' histogram)")
+                   help="read the storage only: neither simulate the exported design again (its spectra and "
+                        "members' histogram) nor cross-validate the surrogate again (its left panel); the "
+                        "launch's config files are not needed and nothing is written to the storage")
     p.set_defaults(func=run)
 
 
@@ -26,9 +28,10 @@ def run(args) -> int:
 
     report = read_report(args.name, args.storage)
     simulated = again = None
-    validate, simulate = len(report.complete) >= 4, bool(report.export) and not args.no_simulate
-    if validate or simulate:
-        study = OptimisationStudy.attach(args.name, args.storage)  # the launch's configuration files are needed
+    validate = len(report.complete) >= 4 and not args.no_simulate
+    simulate = bool(report.export) and not args.no_simulate
+    if validate or simulate:  # attaching needs the launch's config files and records this process's environment
+        study = OptimisationStudy.attach(args.name, args.storage)
         with DelayedProgress() as progress:
             progress("cross-validating the surrogate again ...")
             again = cross_validated(study) if validate else None
