@@ -24,6 +24,7 @@ read them unchanged) a batch at a time:
   holder's last beat), so that one process runs the stages and another takes over after the grace;
 - ``present``/``absent``: the processes running the study's trials (study system attributes with their
   last beat), so that a claim takes its share of a stage's trials rather than all of a small stage;
+- ``prune``: queued trials no longer needed pruned, those still WAITING only (not one claimed meanwhile);
 - ``requeue``: a batch failed (not by its simulation) and copied as WAITING trials, as ``fail_stale`` does
   for a dead worker's;
 - ``fail_stale``: the trials of dead workers failed and each one's retry
@@ -217,6 +218,27 @@ class TrialBatches:
             running = c.execute(select(_T.c.trial_id, _T.c.number).where(
                 _T.c.trial_id.in_(list(trial_ids)), _T.c.state == TrialState.RUNNING).with_for_update()).all()
             return self._fail_and_copy(c, running) if running else []
+
+    def prune(self, trial_ids: Sequence[int], user_attrs: Mapping[str, object]) -> list[int]:
+        """Prune those of the trials still WAITING, with ``user_attrs``, in one transaction — queued retries no
+        longer needed; one another process claimed meanwhile is left to it; returns the ids pruned."""
+        if not trial_ids:
+            return []
+        with self.engine.begin() as c:
+            self._lock(c)
+            # the rows locked: on PostgreSQL a claim holding one (FOR UPDATE, not under the study's lock) is
+            # waited for, and the row then read again is RUNNING
+            ids = list(c.scalars(select(_T.c.trial_id).where(_T.c.trial_id.in_(list(trial_ids)),
+                                                            _T.c.state == TrialState.WAITING).with_for_update()))
+            if not ids:
+                return []
+            c.execute(update(_T).where(_T.c.trial_id.in_(ids)).values(state=TrialState.PRUNED,
+                                                                       datetime_complete=_utc_now()))
+            if user_attrs:
+                c.execute(delete(_USER).where(_USER.c.trial_id.in_(ids), _USER.c.key.in_(list(user_attrs))))
+                c.execute(insert(_USER), [{"trial_id": i, "key": k, "value_json": json.dumps(v)}
+                                          for i in ids for k, v in user_attrs.items()])
+            return ids
 
     def _fail_and_copy(self, c, rows) -> list[int]:
         ids = [r.trial_id for r in rows]

@@ -270,3 +270,44 @@ def test_processes_present_and_claims_take_their_share(tmp_path):
     batches.enqueue([NewTrial({"x": k / 8}, dist, {"stage": "refine"}) for k in range(8)])
     # two processes share the stage's 8 trials: 4 each, though either may take 64 at once
     assert [len(batches.claim(64, {"worker": w}, ("refine",), share=2)) for w in ("a", "b", "a")] == [4, 4, 0]
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def any_url(request, tmp_path):
+    """A SQLite file, and the throwaway PostgreSQL database (see pg_url)."""
+    return f"sqlite:///{tmp_path}/any.db" if request.param == "sqlite" else request.getfixturevalue("pg_url")
+
+
+def test_pruning_queued_retries_leaves_one_claimed_meanwhile_to_its_worker(any_url, tmp_path, monkeypatch):
+    """Once the budget is met the exploration prunes its retries still queued: one another worker claimed
+    between the listing and the pruning stays RUNNING and is recorded by that worker; the other is pruned."""
+    from optimisation_helpers import FakeEvaluator
+
+    study = OptimisationStudy.launch(study_file(tmp_path, n_trials=8, batch_size=8, name="prune"), any_url)
+    study.explore(FakeEvaluator())
+    optuna_study = study.optuna_study
+    batches = TrialBatches(optuna_study._storage, optuna_study._study_id)
+    dist = {"kn1": FloatDistribution(1.0, 1e6, log=True)}
+    queued = batches.enqueue([NewTrial({"kn1": 10.0 * (k + 1)}, dist, {"stage": "explore"}) for k in range(2)])
+    listing, claimed = optuna_study.get_trials, []
+
+    def listed_then_claimed(*args, **kwargs):
+        trials = listing(*args, **kwargs)
+        if kwargs.get("states") == (TrialState.WAITING,) and not claimed:
+            claimed.extend(batches.claim(1, {"worker": "other:2"}, ("explore",)))
+        return trials
+
+    monkeypatch.setattr(optuna_study, "get_trials", listed_then_claimed)
+    assert study.explore(FakeEvaluator()).evaluated_here == 0
+    monkeypatch.undo()
+    assert [t.number for t in claimed] == [queued[0].number]
+    assert optuna_study.get_trials()[queued[0].number].state == TrialState.RUNNING  # left to its worker
+    done = batches.finish([Outcome(claimed[0].trial_id, TrialState.COMPLETE, [1.5], {"aear": {"m": 1.5}})])
+    assert done == [claimed[0].trial_id]
+    trials = {t.number: t for t in optuna_study.get_trials()}
+    ran, pruned = trials[queued[0].number], trials[queued[1].number]
+    assert ran.state == TrialState.COMPLETE and ran.value == 1.5
+    assert ran.user_attrs == {"stage": "explore", "worker": "other:2", "aear": {"m": 1.5}}  # no note
+    assert pruned.state == TrialState.PRUNED and pruned.datetime_complete is not None
+    assert pruned.user_attrs == {"stage": "explore", "note": "retry queued after the budget of 8 was met; "
+                                                             "not simulated"}

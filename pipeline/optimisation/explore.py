@@ -211,14 +211,18 @@ class Explorer:
 
     def _prune_queued(self) -> None:
         """Retries still queued once the budget is met — queued after a concurrent worker had filled the slot
-        their stale trial freed — are pruned, so that nothing is left waiting."""
-        for trial in self.study.get_trials(deepcopy=False, states=(TrialState.WAITING,)):
-            if trial.user_attrs.get("stage", STAGE) != STAGE:  # a later stage's design waiting to be run
-                continue
+        their stale trial freed — are pruned, so that nothing is left waiting (with a relational storage, one
+        another worker claimed meanwhile is left to it)."""
+        queued = [storage_id(t) for t in self.study.get_trials(deepcopy=False, states=(TrialState.WAITING,))
+                  if t.user_attrs.get("stage", STAGE) == STAGE]  # not a later stage's design waiting to be run
+        note = {"note": f"retry queued after the budget of {self.budget.n_trials} was met; not simulated"}
+        if self._handle.batches is not None:
+            self._handle.batches.prune(queued, note)
+            return
+        for trial_id in queued:
             try:
-                self._storage.set_trial_user_attr(storage_id(trial), "note", f"retry queued after the budget of "
-                                                  f"{self.budget.n_trials} was met; not simulated")
-                self._storage.set_trial_state_values(storage_id(trial), TrialState.PRUNED)
+                self._storage.set_trial_user_attr(trial_id, "note", note["note"])
+                self._storage.set_trial_state_values(trial_id, TrialState.PRUNED)
             except optuna.exceptions.UpdateFinishedTrialError:  # taken and finished by another worker meanwhile
                 pass
 
