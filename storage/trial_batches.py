@@ -340,7 +340,12 @@ class TrialBatches:
               ) -> list[ClaimedTrial]:
         """Take up to ``n`` WAITING trials of ``stages``, lowest numbers first — no more than a ``share``-th of
         the stages' trials waiting or running, so that ``share`` processes split them — RUNNING from now,
-        with a heartbeat and ``user_attrs`` (the worker's tags), in one transaction."""
+        with a heartbeat and ``user_attrs`` (the worker's tags), in one transaction.  A plain read first, so that
+        a poll finding none waiting (an idle process's) takes no lock."""
+        waiting = and_(_T.c.study_id == self.study_id, _T.c.state == TrialState.WAITING, in_stages(stages))
+        with self.engine.connect() as c:
+            if c.scalar(select(_T.c.trial_id).where(waiting).limit(1)) is None:
+                return []
         with self.engine.begin() as c:
             if self.engine.dialect.name != "postgresql":  # SQLite: the write lock first (see the module)
                 self._lock(c)
@@ -349,9 +354,7 @@ class TrialBatches:
                     _T.c.study_id == self.study_id, _T.c.state.in_([TrialState.WAITING, TrialState.RUNNING]),
                     in_stages(stages)))
                 n = min(n, max(1, -(-int(open_ or 0) // share)))
-            query = (select(_T.c.trial_id, _T.c.number).where(
-                _T.c.study_id == self.study_id, _T.c.state == TrialState.WAITING, in_stages(stages))
-                .order_by(_T.c.number).limit(n))
+            query = select(_T.c.trial_id, _T.c.number).where(waiting).order_by(_T.c.number).limit(n)
             if self.engine.dialect.name == "postgresql":  # rows another claim holds are skipped, not waited for
                 query = query.with_for_update(skip_locked=True, of=_T)
             rows = c.execute(query).all()

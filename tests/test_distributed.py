@@ -9,6 +9,7 @@ import socket
 import subprocess
 import sys
 import threading
+from datetime import datetime
 from collections import Counter
 from pathlib import Path
 
@@ -231,3 +232,53 @@ def test_a_launcher_whose_lock_was_taken_over_stops_at_the_next_stage(tmp_path):
         study.run(Stealing())
     assert study.repository.stage("lost", "verify", 0).state == "done"  # the stage under way was finished
     assert study.repository.stage("lost", "refine", 0) is None
+
+
+def test_an_idle_worker_fails_stale_trials_once_a_heartbeat_and_writes_nothing_else(tmp_path, monkeypatch):
+    """`nes worker` at the end of an exploration whose last slots another process holds polls the study (a new
+    Explorer each time); over 40 polls 0.5 s apart on the test's clock it fails stale trials once a heartbeat
+    interval (5 s: at 0, 5, 10, 15 s), beats among the servers once a second, and a poll when neither is due
+    writes nothing (SQLite: takes no write lock)."""
+    from sqlalchemy import event, update
+    from sqlalchemy.engine import Engine
+
+    from pipeline.optimisation.serve import DeadWorkers, Presence, serve_study
+    from storage.trial_batches import _BEATS, study_storage
+
+    study = OptimisationStudy.launch(_config(tmp_path, "idle"), f"sqlite:///{tmp_path}/idle.db")
+    batches = TrialBatches(study.optuna_study._storage, study.optuna_study._study_id)
+    dist = {"kn1": FloatDistribution(1.0, 1e6, log=True)}
+    held = batches.create(lambda k: NewTrial({"kn1": 10.0 + k}, dist, {"worker": "other:1", "stage": "explore"}),
+                          N_TRIALS, N_TRIALS)  # another process holds every slot, its heartbeats never stale
+    with batches.engine.begin() as c:
+        c.execute(update(_BEATS).where(_BEATS.c.trial_id.in_([t.trial_id for t in held])).values(
+            heartbeat=datetime(2999, 1, 1)))
+    now = [0.0]
+    study.presence = Presence(study_storage(study.optuna_study), study.worker, clock=lambda: now[0])
+    study.dead_workers = DeadWorkers(study.optuna_study, clock=lambda: now[0])
+    stale, present = [], []
+    fail_stale, beat = TrialBatches.fail_stale, TrialBatches.present
+    monkeypatch.setattr(TrialBatches, "fail_stale", lambda self, *a: (stale.append(now[0]), fail_stale(self, *a))[1])
+    monkeypatch.setattr(TrialBatches, "present", lambda self, *a: (present.append(now[0]), beat(self, *a))[1])
+    writes, per_poll = [], []
+
+    def written(_connection, _cursor, statement, *_args):
+        if statement.lstrip().upper().startswith(("INSERT", "UPDATE", "DELETE")):
+            writes.append(statement)
+
+    def poll() -> bool:  # asked once a poll while nothing waits: the test's clock moves on
+        per_poll.append((now[0], len(writes)))
+        now[0] += 0.5
+        return len(per_poll) == 40
+
+    event.listen(Engine, "before_cursor_execute", written)
+    try:
+        why, server = serve_study(study, study.objective(FakeEvaluator()), lambda line: None, poll_s=0.0,
+                                  take_over=poll)
+    finally:
+        event.remove(Engine, "before_cursor_execute", written)
+    assert why == "launch" and server.served == {}
+    assert stale == [0.0, 5.0, 10.0, 15.0]
+    assert present == [float(s) for s in range(20)]
+    quiet = [(t, n - before) for (_, before), (t, n) in zip(per_poll, per_poll[1:]) if t % 1]
+    assert len(quiet) == 20 and all(n == 0 for _, n in quiet), (quiet, writes)

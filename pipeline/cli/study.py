@@ -142,8 +142,7 @@ def run_launch(args) -> int:
 def run_worker(args) -> int:
     import time
 
-    from pipeline.optimisation.serve import Presence, serve_study
-    from storage.trial_batches import study_storage
+    from pipeline.optimisation.serve import serve_study
 
     if args.max_idle_s is not None and not args.max_idle_s >= 0:
         raise ValueError(f"--max-idle-s must be >= 0, not {args.max_idle_s:g}")
@@ -160,7 +159,7 @@ def run_worker(args) -> int:
         print(f"nes worker: error: {one_line(exc)} (stored results are kept)", file=sys.stderr)
         return 1
     finally:
-        Presence(study_storage(study.optuna_study), study.worker).leave()
+        study.presence.leave()
     ran = ", ".join(f"{stage} {n}" for stage, n in server.served.items()) or "none"
     print(f"worker {study.worker}: study {study.name} "
           f"{'done' if why == 'done' else f'idle for {args.max_idle_s:g} s'}; trials run here: {ran} "

@@ -52,7 +52,7 @@ from pipeline.optimisation.samplers import IndexedSampler, point_trial
 from pipeline.optimisation.settings import Budget
 from pipeline.optimisation.space import CONSTRAINT_KEY, SearchSpace
 from storage.faults import RECONNECT_S, Reconnect
-from pipeline.optimisation.serve import POLL_S, Pending, Presence, fail_dead_workers, outcome, simulate
+from pipeline.optimisation.serve import POLL_S, DeadWorkers, Pending, Presence, outcome, simulate
 from storage.trial_batches import NewTrial, Outcome, storage_id, study_storage
 
 STAGE = "explore"
@@ -118,10 +118,13 @@ class Explorer:
 
     def __init__(self, study: optuna.Study, space: SearchSpace, budget: Budget, objective: Objective,
                  worker: str | None = None, batched: bool = True, environment: str | None = None,
-                 reconnect_s: float = RECONNECT_S):
+                 reconnect_s: float = RECONNECT_S, presence: Presence | None = None,
+                 dead_workers: DeadWorkers | None = None):
         """batched=False: Optuna's per-call path for every trial (the baseline of benchmarks/bench_explore.py);
         environment: the hash of this process's environment fingerprint, recorded on its trials;
-        reconnect_s: how long a lost database connection is retried before giving up."""
+        reconnect_s: how long a lost database connection is retried before giving up;
+        presence, dead_workers: the process's (serve.py), so that its Explorers beat and fail stale trials
+        at most as often as one."""
         self.study = study
         self.space = space
         self.budget = budget
@@ -135,9 +138,11 @@ class Explorer:
         self._storage_call = Reconnect(self._handle.url, f"worker {self.worker}", reconnect_s)
         sampler = study.sampler
         self._indexed = sampler if isinstance(sampler, IndexedSampler) else None
-        self._presence = Presence(self._handle if batched else dataclasses.replace(self._handle, batches=None),
-                                  self.worker)
-        self._share, self._failed_at = 1, -float("inf")
+        self._presence = (presence if batched and presence is not None else
+                          Presence(self._handle if batched else dataclasses.replace(self._handle, batches=None),
+                                   self.worker))
+        self._dead_workers = dead_workers or DeadWorkers(study)
+        self._share = 1
 
     # -- bookkeeping -------------------------------------------------------
 
@@ -153,13 +158,6 @@ class Explorer:
                              running=per_state.get(TrialState.RUNNING, 0),
                              waiting=per_state.get(TrialState.WAITING, 0), retried=fail - failure,
                              pruned=per_state.get(TrialState.PRUNED, 0))
-
-    def fail_dead_workers(self) -> None:
-        """Fail trials whose worker stopped beating, or died before its first beat, and queue their copies (at
-        most once a heartbeat interval: it takes the study's lock)."""
-        if time.monotonic() - self._failed_at >= float(self._heartbeat_s or 0.0):
-            fail_dead_workers(self.study, self._handle)
-            self._failed_at = time.monotonic()
 
     # -- the loop ----------------------------------------------------------
 
@@ -205,7 +203,7 @@ class Explorer:
         return ExploreResult(counts, evaluated, time.monotonic() - start, best)
 
     def _poll(self) -> ExploreCounts:
-        self.fail_dead_workers()
+        self._dead_workers.fail()
         self._share = self._presence.share()
         return self.counts()
 

@@ -66,16 +66,16 @@ class Presence:
     """This process among those running the study's trials (``TrialBatches.present``): its beat, at most every
     ``PRESENCE_S``, and how many there are (silent for more than three heartbeat graces: gone)."""
 
-    def __init__(self, handle, worker: str):
-        self.batches, self.worker = handle.batches, worker
+    def __init__(self, handle, worker: str, clock: Callable[[], float] = time.monotonic):
+        self.batches, self.worker, self.clock = handle.batches, worker, clock
         self.window_s = 3 * float(handle.grace_s or 20.0)
         self._at, self._n = -np.inf, 1
 
     def share(self) -> int:
         if self.batches is None:
             return 1
-        if time.monotonic() - self._at >= PRESENCE_S:
-            self._n, self._at = self.batches.present(self.worker, self.window_s, dead_here), time.monotonic()
+        if self.clock() - self._at >= PRESENCE_S:
+            self._n, self._at = self.batches.present(self.worker, self.window_s, dead_here), self.clock()
         return self._n
 
     def leave(self) -> None:
@@ -152,11 +152,28 @@ def fail_dead_workers(study: optuna.Study, handle) -> None:
         optuna.storages.fail_stale_trials(study)
 
 
+class DeadWorkers:
+    """``fail_dead_workers`` at most once a heartbeat interval, as it takes the study's lock: one per process,
+    shared by its Server and every Explorer it makes (``nes worker`` makes an Explorer at each look)."""
+
+    def __init__(self, study: optuna.Study, clock: Callable[[], float] = time.monotonic):
+        self.study, self.handle, self.clock = study, study_storage(study), clock
+        self.interval_s = float(self.handle.heartbeat_s or 0.0)
+        self._failed_at = -np.inf
+
+    def fail(self) -> None:
+        if self.clock() - self._failed_at >= self.interval_s:
+            fail_dead_workers(self.study, self.handle)
+            self._failed_at = self.clock()
+
+
 class Server:
-    """Claims, simulates and records the WAITING trials of the served stages (one process)."""
+    """Claims, simulates and records the WAITING trials of the served stages (one process; ``presence`` and
+    ``dead_workers``: the process's, when it has them already)."""
 
     def __init__(self, study: optuna.Study, space: SearchSpace, objective: Objective, worker: str,
-                 environment: str | None = None, reconnect_s: float = RECONNECT_S):
+                 environment: str | None = None, reconnect_s: float = RECONNECT_S,
+                 presence: Presence | None = None, dead_workers: DeadWorkers | None = None):
         self.study, self.space, self.objective = study, space, objective
         self.handle = study_storage(study)
         if self.handle.batches is None:
@@ -164,19 +181,17 @@ class Server:
         self.batches = self.handle.batches
         self.tags = {"worker": worker, **({"environment": environment} if environment else {})}
         self._call = Reconnect(self.handle.url, f"worker {worker}", reconnect_s)
-        self.presence = Presence(self.handle, worker)
+        self.presence = presence or Presence(self.handle, worker)
+        self.dead_workers = dead_workers or DeadWorkers(study)
         self.served: dict[str, int] = {}
-        self._failed_at = -np.inf
 
     def enqueue(self, specs, once) -> None:
         """``TrialBatches.enqueue``, a lost connection ridden out as every other storage step."""
         self._call(self.batches.enqueue, specs, once)
 
     def fail_dead_workers(self) -> None:
-        """As ``fail_dead_workers``, at most once a heartbeat interval (it takes the study's lock)."""
-        if time.monotonic() - self._failed_at >= float(self.handle.heartbeat_s or 0.0):
-            self._call(fail_dead_workers, self.study, self.handle)
-            self._failed_at = time.monotonic()
+        """``DeadWorkers.fail``, a lost connection ridden out as every other storage step."""
+        self._call(self.dead_workers.fail)
 
     def in_flight(self, stages: Sequence[str]) -> int:
         """The trials of ``stages`` waiting or running."""
@@ -231,7 +246,8 @@ def serve_study(study, objective: Objective, say: Callable[[str], None], max_idl
     from pipeline.optimisation.export import STAGE as EXPORT
     from pipeline.optimisation.explore import STAGE as EXPLORE
 
-    server = Server(study.optuna_study, study.space, objective, study.worker, study.environment_hash)
+    server = Server(study.optuna_study, study.space, objective, study.worker, study.environment_hash,
+                    presence=study.presence, dead_workers=study.dead_workers)
     repository, last, idle_since = study.repository, None, time.monotonic()
     while True:
         if server.serve_batch(study.budget.batch_size):  # the later stages' trials first: the launcher waits
@@ -261,5 +277,5 @@ def serve_study(study, objective: Objective, say: Callable[[str], None], max_idl
         time.sleep(poll_s)
 
 
-__all__ = ["Heartbeat", "POLL_S", "Pending", "Presence", "SERVED", "Server", "VerifyError", "dead_here",
+__all__ = ["DeadWorkers", "Heartbeat", "POLL_S", "Pending", "Presence", "SERVED", "Server", "VerifyError", "dead_here",
            "fail_dead_workers", "outcome", "serve_study", "simulate"]

@@ -33,7 +33,7 @@ from pipeline.optimisation.refine import relative_improvement
 from pipeline.optimisation.samplers import make_sampler
 from pipeline.optimisation.settings import Budget
 from pipeline.optimisation import confirm  # noqa: F401  (registers the Confirm stage)
-from pipeline.optimisation.serve import Heartbeat, dead_here, serve_study
+from pipeline.optimisation.serve import DeadWorkers, Heartbeat, Presence, dead_here, serve_study
 from pipeline.optimisation.stages import FINAL, ITERATION, STAGES
 from pipeline.optimisation.lookup import launch_config, study_environments
 from storage import StorageError, StudyRepository, is_done, optuna_storage, resolve_url
@@ -66,6 +66,10 @@ class OptimisationStudy:
         self.manoeuvres = list(config.manoeuvre_names)
         self._objective: Objective | None = None
         self._lost: tuple[str, float] | None = None  # another launcher took the lock over (see run)
+        # this process among the study's servers, and its failing of dead workers' trials: one each, shared by
+        # every Explorer and Server it makes (serve.py)
+        self.presence = Presence(study_storage(optuna_study), worker)
+        self.dead_workers = DeadWorkers(optuna_study)
         self.environment_hash, self.environment_note = self._record_environment()
 
     def _record_environment(self) -> tuple[str, str | None]:
@@ -154,7 +158,7 @@ class OptimisationStudy:
     def explorer(self, evaluator=None) -> Explorer:
         """The Explore stage's worker, on the study's objective (see ``objective``)."""
         return Explorer(self.optuna_study, self.space, self.budget, self.objective(evaluator), self.worker,
-                        environment=self.environment_hash)
+                        environment=self.environment_hash, presence=self.presence, dead_workers=self.dead_workers)
 
     def explore(self, evaluator=None, progress=None, wait_for_others: bool = True,
                 n_trials: int | None = None) -> ExploreResult:
@@ -165,8 +169,9 @@ class OptimisationStudy:
         payload = {"n_trials": self.budget.n_trials, "batch_size": self.budget.batch_size,
                    "sampler": self.budget.sampler, "seed": self.budget.seed}
         stage = self.repository.stage(self.name, STAGE)
-        if not is_done(stage) or stage.payload.get("n_trials") != self.budget.n_trials:
-            self.repository.set_stage(self.name, STAGE, "running", payload)
+        recorded = stage is not None and stage.state == "running" and payload.items() <= stage.payload.items()
+        if not recorded and (not is_done(stage) or stage.payload.get("n_trials") != self.budget.n_trials):
+            self.repository.set_stage(self.name, STAGE, "running", payload)  # once: nes worker asks every poll
         result = self.explorer(evaluator).run(progress, wait_for_others)
         if result.counts.done >= self.budget.n_trials:
             self.repository.set_stage(self.name, STAGE, "done", {**payload, "complete": result.counts.complete,
