@@ -94,6 +94,13 @@ def pair(table: dict, key: str, where: str, what: str) -> tuple[float, float]:
     return number({key: value[0]}, key, where), number({key: value[1]}, key, where)
 
 
+def boolean(table: dict, key: str, where: str) -> bool:
+    value = table[key]
+    if not isinstance(value, bool):
+        raise ConfigError(f"{where}: key {key!r} must be true or false, got {shown(value)}")
+    return value
+
+
 def text(table: dict, key: str, where: str, choices=None) -> str:
     value = table[key]
     if not isinstance(value, str):
@@ -118,5 +125,5 @@ def resolve(base: Path, name, where: str, key: str) -> Path:
     return path if path.is_absolute() else base / path
 
 
-__all__ = ["MAX_WHOLE", "ConfigError", "build", "check_keys", "number", "pair", "read_toml", "resolve", "shown", "table_of",
+__all__ = ["MAX_WHOLE", "ConfigError", "boolean", "build", "check_keys", "number", "pair", "read_toml", "resolve", "shown", "table_of",
            "text", "whole_number"]

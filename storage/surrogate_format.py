@@ -1,6 +1,8 @@
 """The plain-data form of a stored surrogate (the ``nes_surrogate.model`` column): JSON, never code.
 
-A record is one JSON object: a format tag and version, the estimator's
+A record is one JSON object: a format tag and version, and either (version 2, one
+network) the fields below or (version 3, a committee of networks) a list
+``networks`` of one object of those fields per network: the estimator's
 settings (log mask, hidden layers, max_iter, random_state, the target's
 dimension, the input permutations it is symmetrised over), the input and target scalers' mean, scale and var, and the MLP's
 activations, weights (``coefs``) and biases (``intercepts``).  Floats are
@@ -17,18 +19,20 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from collections.abc import Sequence
 
 import numpy as np
 
 from nes_text import one_line
 
 FORMAT = "nes-aear-surrogate"
-VERSION = 2
-READABLE = (1, 2)  # version 1: written before the permutations (none)
+VERSION = 3
+READABLE = (1, 2, 3)  # 1: written before the permutations (none); 2: one network, its fields at the top level
 ACTIVATIONS = ("identity", "logistic", "tanh", "relu")  # scikit-learn's MLP activations
 _SCALER_KEYS = ("mean", "scale", "var")
-_KEYS = ("format", "version", "log_mask", "hidden_layers", "max_iter", "random_state", "target_ndim",
+_NETWORK_KEYS = ("log_mask", "hidden_layers", "max_iter", "random_state", "target_ndim",
          "activation", "out_activation", "x_scaler", "y_scaler", "coefs", "intercepts", "permutations")
+MAX_NETWORKS = 64
 
 
 class RefusedSurrogateError(ValueError):
@@ -62,20 +66,28 @@ class PlainSurrogate:
     permutations: tuple[tuple[int, ...], ...] = ()  # input orders that leave the objective unchanged
 
 
-def encode(plain: PlainSurrogate) -> bytes:
-    """The record's bytes, checked as a read checks them (what is written can be read back)."""
+def encode(networks: Sequence[PlainSurrogate]) -> bytes:
+    """The record's bytes (one entry per network), checked as a read checks them (what is written can be read
+    back)."""
     def scaler(s: Scaler) -> dict:
         return {k: np.asarray(getattr(s, k), dtype=float).tolist() for k in _SCALER_KEYS}
 
-    document = {
-        "format": FORMAT, "version": VERSION, "log_mask": [bool(b) for b in plain.log_mask],
-        "hidden_layers": [int(h) for h in plain.hidden_layers], "max_iter": plain.max_iter,
-        "random_state": plain.random_state, "target_ndim": plain.target_ndim, "activation": plain.activation,
-        "out_activation": plain.out_activation, "x_scaler": scaler(plain.x_scaler), "y_scaler": scaler(plain.y_scaler),
-        "coefs": [np.asarray(c, dtype=float).tolist() for c in plain.coefs],
-        "intercepts": [np.asarray(b, dtype=float).tolist() for b in plain.intercepts],
-        "permutations": [[int(i) for i in order] for order in plain.permutations],
-    }
+    def network(plain: PlainSurrogate) -> dict:
+        return {
+            "log_mask": [bool(b) for b in plain.log_mask],
+            "hidden_layers": [int(h) for h in plain.hidden_layers], "max_iter": plain.max_iter,
+            "random_state": plain.random_state, "target_ndim": plain.target_ndim, "activation": plain.activation,
+            "out_activation": plain.out_activation, "x_scaler": scaler(plain.x_scaler),
+            "y_scaler": scaler(plain.y_scaler),
+            "coefs": [np.asarray(c, dtype=float).tolist() for c in plain.coefs],
+            "intercepts": [np.asarray(b, dtype=float).tolist() for b in plain.intercepts],
+            "permutations": [[int(i) for i in order] for order in plain.permutations],
+        }
+
+    if len(networks) == 1:  # one network: the version-2 form, which every reader since version 2 takes
+        document = {"format": FORMAT, "version": 2, **network(networks[0])}
+    else:
+        document = {"format": FORMAT, "version": VERSION, "networks": [network(p) for p in networks]}
     try:
         data = json.dumps(document, allow_nan=False, separators=(",", ":")).encode()
     except (TypeError, ValueError) as exc:
@@ -92,8 +104,9 @@ def _no_constant(name: str):
     _refuse(f"non-finite number {name} in the record")
 
 
-def decode(data: bytes) -> PlainSurrogate:
-    """The checked content of a record; RefusedSurrogateError (one line) for anything not in this form."""
+def decode(data: bytes) -> tuple[PlainSurrogate, ...]:
+    """The checked networks of a record (one for versions 1 and 2); RefusedSurrogateError (one line) for anything
+    not in this form."""
     if isinstance(data, memoryview):
         data = data.tobytes()
     if not isinstance(data, (bytes, bytearray)):
@@ -110,9 +123,29 @@ def decode(data: bytes) -> PlainSurrogate:
     if document.get("format") != FORMAT or type(version) is not int or version not in READABLE:
         _refuse(f"format {document.get('format')!r} version {version!r}, "
                 f"expected {FORMAT!r} version {' or '.join(map(str, READABLE))}")
-    keys = _KEYS if version >= 2 else _KEYS[:-1]
-    if set(document) != set(keys):
-        _refuse(f"fields {sorted(document)}, expected {sorted(keys)}")
+    if version < 3:
+        keys = ("format", "version", *(_NETWORK_KEYS if version == 2 else _NETWORK_KEYS[:-1]))
+        if set(document) != set(keys):
+            _refuse(f"fields {sorted(document)}, expected {sorted(keys)}")
+        return (_network(document),)
+    if set(document) != {"format", "version", "networks"}:
+        _refuse(f"fields {sorted(document)}, expected ['format', 'networks', 'version']")
+    networks = document["networks"]
+    if not isinstance(networks, list) or not 1 <= len(networks) <= MAX_NETWORKS:
+        _refuse(f"networks must be a list of 1 to {MAX_NETWORKS} objects")
+    plains = []
+    for k, network in enumerate(networks):
+        if not isinstance(network, dict) or set(network) != set(_NETWORK_KEYS):
+            _refuse(f"network {k}: fields {sorted(network) if isinstance(network, dict) else type(network).__name__}"
+                    f", expected {sorted(_NETWORK_KEYS)}")
+        plains.append(_network(network))
+    if len({(p.log_mask, p.hidden_layers, p.target_ndim, p.permutations, p.y_scaler.mean.size) for p in plains}) > 1:
+        _refuse("networks of different inputs, layers, outputs or permutations")
+    return tuple(plains)
+
+
+def _network(document: dict) -> PlainSurrogate:
+    """One network's checked fields."""
     log_mask = tuple(_list(document["log_mask"], "log_mask", bool))
     hidden = tuple(_list(document["hidden_layers"], "hidden_layers", int))
     if not log_mask or any(h < 1 for h in hidden):

@@ -259,6 +259,7 @@ STUDY, FIRST = ORIGINAL["study"], "drivetrains/reference_fwd_3cyl_1st_gear.toml"
     ("study", ("drivetrain", "file"), "x" * 300, "cannot read: File name too long"),
     ("study", ("budget", "seed"), 2**40, "[budget]: key 'seed' must be a whole number >= 0 and <= 2147483647"),
     ("study", ("stages", "hidden_layers"), [10**12], "key 'hidden_layers' must be a list of 1 to 32"),
+    ("study", ("stages", "committee"), 1, "[stages]: key 'committee' must be true or false, got 1"),
     ("study", ("robustness", "draws"), 10**30, "key 'draws' must be a whole number >= 0 and <= 2147483647"),
 ])
 def test_crashes_found_are_one_line_errors(root, name, path, value, message):

@@ -15,6 +15,8 @@ import optuna
 import pytest
 from optimisation_helpers import FakeEvaluator, design_key, expected_aear, params_key, study_file, wait_for
 from optuna.trial import TrialState
+from sklearn.metrics import r2_score
+from sklearn.model_selection import KFold
 
 from pipeline.cli.main import main
 from pipeline.config import ConfigError, load_study
@@ -23,6 +25,7 @@ from pipeline.optimisation import (AEARSurrogate, GeneticSearch, OptimisationStu
 from pipeline.optimisation.export import from_csv, from_json, to_csv, to_json, to_markdown
 from pipeline.optimisation.genetic import Candidate, non_dominated
 from pipeline.optimisation.refine import SEPARATION, TrustRegion
+from pipeline.optimisation.surrogate import validated
 from pipeline.optimisation.verify import Verifier
 from pipeline.objectives import NominalAEAR
 from storage import StudyRepository
@@ -382,7 +385,7 @@ from optimisation_helpers import FakeEvaluator, hold
 from pipeline.optimisation import OptimisationStudy, surrogate, genetic, verify
 marker = {marker!r}
 if {stage!r} == "surrogate":
-    def held_fit(self, X, y):
+    def held_fit(self, X, y, progress=None):
         hold(marker)
     surrogate.AEARSurrogate.fit = held_fit
 elif {stage!r} == "genetic":
@@ -495,3 +498,33 @@ def test_surrogate_learns_the_nes_exchange(tmp_path):
     print(f"\nRMSE on 2000 fresh designs, 120 trained: {error}")
     assert error["symmetric"] < 0.9 * error["plain"]
     assert np.allclose(symmetric.predict(fresh[:, order]), symmetric.predict(fresh), rtol=0, atol=1e-9)
+
+
+def test_committee_is_its_cross_validation(tmp_path):
+    """A committee (folds = K) is the K networks of a shuffled K-fold split, network k fitted without fold k
+    (random_state + k); its out-of-fold predictions are those networks' on their held-out folds, and it
+    predicts their mean: rebuilt here from single networks fitted on the same folds."""
+    space = _space(tmp_path)
+    X = _random_points(space, 150, seed=2)
+    y = _analytic(space)(X)
+    log = [p.log for p in space.parameters]
+    committee = AEARSurrogate(log, (16,), random_state=7, folds=3).fit(X, y)
+    in_processes = AEARSurrogate(log, (16,), random_state=7, folds=3, n_jobs=2).fit(X, y)  # as the stage fits it
+    assert in_processes.to_bytes() == committee.to_bytes()
+    splits = list(KFold(3, shuffle=True, random_state=7).split(X))
+    singles = [AEARSurrogate(log, (16,), random_state=7 + k).fit(X[train], y[train])
+               for k, (train, _test) in enumerate(splits)]
+    oof = np.empty_like(y)
+    for single, (_train, test) in zip(singles, splits):
+        oof[test] = single.predict(X[test])
+    assert np.array_equal(committee.oof_, oof)
+    fresh = _random_points(space, 300, seed=3)
+    assert np.allclose(committee.predict(fresh), np.mean([m.predict(fresh) for m in singles], axis=0),
+                       rtol=1e-12, atol=0)
+    cv = validated(committee, y)
+    assert cv.folds == 3 and cv.n_train == len(X) and cv.r2 == pytest.approx(r2_score(y, oof), rel=1e-12)
+    assert cross_validate(committee, X, y).r2 == cv.r2  # a committee cross-validates on its own folds
+    copy = AEARSurrogate.from_bytes(committee.to_bytes())
+    assert copy.get_params() == committee.get_params() and np.array_equal(copy.predict(fresh),
+                                                                        committee.predict(fresh))
+

@@ -58,10 +58,31 @@ def test_round_trip_predicts_bitwise_the_same(outputs):
     assert np.array_equal(np.array(record["y_scaler"]["scale"]), fitted.model_.transformer_.scale_)
 
 
-def _edited(edit) -> bytes:
-    record = json.loads(_fitted("one").to_bytes())
+def _edited(edit, committee: bool = False) -> bytes:
+    record = json.loads((_committee() if committee else _fitted("one")).to_bytes())
     edit(record)
     return json.dumps(record).encode()
+
+
+def _committee() -> AEARSurrogate:
+    X = _points(120, seed=0)
+    return AEARSurrogate(LOG_MASK, (8,), random_state=3, folds=3).fit(X, _targets(X)[:, 0])
+
+
+def test_committee_round_trip_predicts_bitwise_the_same():
+    """A committee is stored as one record of its networks (format version 3), each its own fitted weights."""
+    fitted = _committee()
+    data = fitted.to_bytes()
+    copy = AEARSurrogate.from_bytes(data)
+    X = _points(400, seed=1)
+    assert copy.get_params() == fitted.get_params() and copy.folds == 3
+    assert np.array_equal(copy.predict(X), fitted.predict(X)) and copy.to_bytes() == data
+    record = json.loads(data)
+    assert record["version"] == 3 and len(record["networks"]) == 3
+    for network, stored in zip(fitted.networks_, record["networks"], strict=True):
+        mlp = network.regressor_[-1]
+        assert all(np.array_equal(np.array(c), w) for c, w in zip(stored["coefs"], mlp.coefs_, strict=True))
+    assert [n["random_state"] for n in record["networks"]] == [3, 4, 5]
 
 
 REFUSED = {
@@ -83,6 +104,13 @@ REFUSED = {
     "not a permutation": (lambda: _edited(lambda r: r.update(permutations=[[0, 0, 2]])), "not an order of the 3"),
     "permutation of strings": (lambda: _edited(lambda r: r.update(permutations=[["2", "1", "0"]])), "must be an int"),
     "version 1 with permutations": (lambda: _edited(lambda r: r.update(version=1)), "fields"),
+    "committee without networks": (lambda: _edited(lambda r: r.update(networks=[]), committee=True),
+                                   "networks must be a list of 1 to 64"),
+    "committee network missing a field": (lambda: _edited(lambda r: r["networks"][1].pop("coefs"), committee=True),
+                                          "network 1: fields"),
+    "committee networks of other layers": (lambda: _edited(lambda r: r["networks"][2].update(
+        hidden_layers=[9]), committee=True), "coefs[0] is not of shape (3, 9)"),
+    "committee with code": (lambda: _edited(lambda r: r.update(code="x"), committee=True), "fields"),
 }
 
 

@@ -25,7 +25,8 @@ import re
 from dataclasses import dataclass, fields
 
 from pipeline.optimisation.space import SYMBOLS, ParameterRange, SearchSpace, parameter_name
-from pipeline.validation import ConfigError, check_keys, number, pair, shown, table_of, text, whole_number
+from pipeline.validation import (ConfigError, boolean, check_keys, number, pair, shown, table_of, text,
+                                 whole_number)
 
 SAMPLERS = ("qmc", "random", "tpe")
 MAX_LAYERS, MAX_NEURONS = 32, 100_000  # [stages] hidden_layers: beyond them the MLP cannot be held in memory
@@ -55,6 +56,7 @@ class Stages:
 
     hidden_layers: tuple[int, ...] = (64, 64)   # MLP hidden layer sizes
     cv_folds: int = 5                           # K-fold cross-validation of the surrogate
+    committee: bool = True                      # the surrogate: the mean of its cv_folds networks (false: one refit)
     surrogate_min_r2: float = 0.8               # quality bar on the cross-validated R²
     extra_exploration_trials: int = 256         # explored more when the surrogate is below the bar
     max_extensions: int = 2                     # ... at most this many times per study, then reported
@@ -92,6 +94,8 @@ def stages_from_table(table, where: str) -> Stages:
                 interval = f"{'(' if open_low else '['}{low:g}, {high:g}]"
                 raise ConfigError(f"{where}: key {key!r} must be in {interval}, got {shown(table[key])}")
             values[key] = value
+    if "committee" in table:
+        values["committee"] = boolean(table, "committee", where)
     radius = values.get("trust_radius", Stages.trust_radius)
     if values.get("trust_min_radius", Stages.trust_min_radius) > radius:
         raise ConfigError(f"{where}: key 'trust_min_radius' must not exceed trust_radius ({radius:g})")

@@ -30,7 +30,7 @@ from pipeline.objectives import Objective
 from pipeline.optimisation import export as export_format
 from pipeline.optimisation import refine as trust_region
 from pipeline.optimisation.genetic import Candidate, GeneticSearch, compromise
-from pipeline.optimisation.surrogate import AEARSurrogate, cross_validate
+from pipeline.optimisation.surrogate import AEARSurrogate, cross_validate, validated
 from pipeline.optimisation.verify import Verifier, prediction_error, simulated
 from storage import is_done
 
@@ -39,6 +39,8 @@ if TYPE_CHECKING:
 
 #: The stages of one iteration of the loop, in order; then the stages after the loop.
 ITERATION = ("surrogate", "genetic", "verify", "refine")
+#: Processes fitting a committee's networks (joblib; -1: one per core).
+COMMITTEE_JOBS = -1
 FINAL = ("confirm", "export")
 
 
@@ -100,8 +102,10 @@ class Surrogate(Stage):
     def estimator(study, objective: Objective) -> AEARSurrogate:
         """The study's MLP, symmetric in the NESs where the objective's score is."""
         permutations = study.space.nes_permutations() if objective.exchangeable_nes else None
-        return AEARSurrogate([p.log for p in study.space.parameters], study.stages.hidden_layers,
-                             random_state=study.stages.seed, permutations=permutations)
+        s = study.stages
+        return AEARSurrogate([p.log for p in study.space.parameters], s.hidden_layers, random_state=s.seed,
+                             permutations=permutations, folds=s.cv_folds if s.committee else None,
+                             n_jobs=COMMITTEE_JOBS)
 
     def run(self, study, iteration, carry, objective, reporter) -> dict:
         repository, s = study.repository, study.stages
@@ -116,10 +120,15 @@ class Surrogate(Stage):
                                  f"on; raise [budget] n_trials")
             repository.set_stage(study.name, self.name, "running", {"n_train": len(X)}, iteration)
             y = Y[:, 0] if Y.shape[1] == 1 else Y
-            cv = cross_validate(self.estimator(study, objective), X, y, s.cv_folds, s.seed,
-                                progress=lambda k, n: reporter.step(self.name, iteration, k, n + 1))
-            model = self.estimator(study, objective).fit(X, y)
-            reporter.step(self.name, iteration, cv.folds + 1, cv.folds + 1)
+            estimator = self.estimator(study, objective)
+            if estimator.folds is not None:  # a committee: its cross-validation's networks are the model
+                model = estimator.fit(X, y, progress=lambda k, n: reporter.step(self.name, iteration, k, n))
+                cv = validated(model, y)
+            else:
+                cv = cross_validate(estimator, X, y, s.cv_folds, s.seed,
+                                    progress=lambda k, n: reporter.step(self.name, iteration, k, n + 1))
+                model = self.estimator(study, objective).fit(X, y)
+                reporter.step(self.name, iteration, cv.folds + 1, cv.folds + 1)
             settings = {"hidden_layers": list(s.hidden_layers), "cv_folds": cv.folds,
                         "inputs": list(study.space.names), "outputs": study.manoeuvres,
                         "log10_inputs": [p.name for p in study.space.parameters if p.log]}

@@ -10,7 +10,15 @@ is unchanged — the NESs all sit on the clutch disc, so exchanging two NESs'
 (kn, Jn, cn) gives the same drivetrain (``SearchSpace.nes_permutations``): the
 network is trained on every design in each of these orders as well, and its
 prediction is the mean over them, so it is symmetric as the physics is and
-learns from each simulated design as from n! of them.  ``cross_validate`` gives the K-fold out-of-fold R² (averaged over
+learns from each simulated design as from n! of them.  ``folds`` = K makes it
+a cross-validation committee: K networks, network k fitted without fold k of a
+shuffled K-fold split (random_state + k its own), the prediction their mean;
+each design's out-of-fold prediction (``oof_``: from the network that did not
+see it) gives the cross-validated R² of the same fit, so the committee costs the
+cross-validation's K fits and no refit.  A single network's maximum over the
+design space over-states what its designs simulate (it fits the chaotic AEAR's
+scatter and extrapolates into unsampled corners); the committee's mean is far
+closer (docs/optimisation.md, "The committee").  ``cross_validate`` gives the K-fold out-of-fold R² (averaged over
 the outputs) and RMSE (rad/s²·Hz, over all outputs) that the study stores
 with the model and checks against [stages] surrogate_min_r2.
 
@@ -26,6 +34,7 @@ from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
+from joblib import Parallel, delayed
 from sklearn.base import BaseEstimator, RegressorMixin, clone
 from sklearn.compose import TransformedTargetRegressor
 from sklearn.exceptions import ConvergenceWarning
@@ -54,6 +63,13 @@ def one_blas_thread():
     return threadpool_limits(limits=1, user_api="blas")
 
 
+def _fit_network(network, X, y):
+    """One network fitted (a joblib task: a committee's networks are fitted in parallel processes)."""
+    with warnings.catch_warnings(), one_blas_thread():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        return network.fit(X, y)
+
+
 def _log_columns(X, log_mask):
     X = np.array(X, dtype=float, copy=True)
     X[:, log_mask] = np.log10(X[:, log_mask])
@@ -68,67 +84,114 @@ class AEARSurrogate(RegressorMixin, BaseEstimator):
     """
 
     def __init__(self, log_mask: Sequence[bool] = (), hidden_layers: Sequence[int] = (64, 64),
-                 max_iter: int = 500, random_state: int = 0, permutations: Sequence[Sequence[int]] | None = None):
+                 max_iter: int = 500, random_state: int = 0, permutations: Sequence[Sequence[int]] | None = None,
+                 folds: int | None = None, n_jobs: int | None = None):
         self.log_mask = log_mask
         self.hidden_layers = hidden_layers
         self.max_iter = max_iter
         self.random_state = random_state
         self.permutations = permutations
+        self.folds = folds
+        self.n_jobs = n_jobs
 
-    def _network(self):
+    def _network(self, random_state=None):
         mask = np.asarray(self.log_mask, dtype=bool)
         inputs = FunctionTransformer(_log_columns, kw_args={"log_mask": mask})
         # scikit-learn divides the penalty by the number of samples: scaled by the copies of each design, it
         # weighs on the network as it does without them
         alpha = L2_PENALTY * (1 + len(self._orders()))
         mlp = MLPRegressor(hidden_layer_sizes=tuple(self.hidden_layers), solver="lbfgs", alpha=alpha,
-                           max_iter=self.max_iter, random_state=self.random_state)
+                           max_iter=self.max_iter, random_state=self.random_state if random_state is None
+                           else random_state)
         return TransformedTargetRegressor(make_pipeline(inputs, StandardScaler(), mlp), transformer=StandardScaler())
 
     def _orders(self) -> list[list[int]]:
         return [list(order) for order in self.permutations or ()]
 
-    def fit(self, X, y):
+    def _splits(self, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(fitted on, held out) per network: every design for one network; the K-fold split of a committee."""
+        if self.folds is None:
+            return [(np.arange(n), np.arange(0))]
+        if not (isinstance(self.folds, int) and 2 <= self.folds <= n):
+            raise ValueError(f"a committee needs 2 to {n} folds (the designs), got {self.folds!r}")
+        return list(KFold(self.folds, shuffle=True, random_state=self.random_state).split(np.zeros(n)))
+
+    def fit(self, X, y, progress: Callable[[int, int], None] | None = None):
+        """Fit the network(s); progress(done, networks) as each one is fitted."""
         X = np.asarray(X, dtype=float)
         y = np.asarray(y, dtype=float)
         self.n_outputs_ = 1 if y.ndim == 1 else y.shape[1]
         orders = self._orders()
-        X = np.concatenate([X, *(X[:, order] for order in orders)])
-        y = np.concatenate([y] * (1 + len(orders)))
-        with warnings.catch_warnings(), one_blas_thread():
-            warnings.simplefilter("ignore", ConvergenceWarning)
-            self.model_ = self._network().fit(X, y.reshape(len(y), -1) if y.ndim > 1 else y)
+        splits = self._splits(len(X))
+        tasks = []
+        for k, (rows, _held_out) in enumerate(splits):
+            Xk = np.concatenate([X[rows], *(X[rows][:, order] for order in orders)])
+            yk = np.concatenate([y[rows]] * (1 + len(orders)))
+            network = self._network(None if self.folds is None else self.random_state + k)
+            tasks.append(delayed(_fit_network)(network, Xk, yk.reshape(len(yk), -1) if y.ndim > 1 else yk))
+        networks = []
+        for network in Parallel(n_jobs=1 if len(tasks) == 1 else self.n_jobs, return_as="generator")(tasks):
+            networks.append(network)
+            if progress:
+                progress(len(networks), len(tasks))
+        self.networks_ = networks
+        self.model_ = networks[0]
+        if self.folds is not None:
+            oof = np.empty_like(y)
+            for k, (_rows, held_out) in enumerate(splits):
+                oof[held_out] = self._predict_with([networks[k]], X[held_out])
+            self.oof_ = oof
         return self
 
-    def predict(self, X) -> np.ndarray:
-        """(n,) for one output, (n, outputs) for several."""
-        X = np.asarray(X, dtype=float)
+    def _predict_with(self, networks, X) -> np.ndarray:
+        total = 0.0
         with one_blas_thread():
-            prediction = np.asarray(self.model_.predict(X), dtype=float)
-            for order in self._orders():
-                prediction += np.asarray(self.model_.predict(X[:, order]), dtype=float)
-        prediction /= 1 + len(self._orders())
+            for network in networks:
+                prediction = np.asarray(network.predict(X), dtype=float)
+                for order in self._orders():
+                    prediction += np.asarray(network.predict(X[:, order]), dtype=float)
+                total = total + prediction / (1 + len(self._orders()))
+        prediction = total / len(networks) if len(networks) > 1 else total
         return prediction.reshape(len(prediction), -1) if self.n_outputs_ > 1 else prediction.reshape(-1)
 
+    def predict(self, X) -> np.ndarray:
+        """(n,) for one output, (n, outputs) for several: the mean over the networks (in their order) of each
+        one's mean over the input orders."""
+        check_is_fitted(self, "networks_")
+        return self._predict_with(self.networks_, np.asarray(X, dtype=float))
+
     def to_bytes(self) -> bytes:
-        """The fitted model as plain data (JSON: weights, biases, scalers, settings), for the study database."""
-        check_is_fitted(self, "model_")
-        _inputs, x_scaler, mlp = (step for _name, step in self.model_.regressor_.steps)
-        random_state = None if self.random_state is None else int(self.random_state)
-        return surrogate_format.encode(PlainSurrogate(
-            tuple(bool(b) for b in self.log_mask), tuple(int(h) for h in self.hidden_layers), int(self.max_iter),
-            random_state, int(self.model_._training_dim), mlp.activation, mlp.out_activation_,
-            _scaler_state(x_scaler), _scaler_state(self.model_.transformer_),
-            tuple(mlp.coefs_), tuple(mlp.intercepts_), tuple(tuple(int(i) for i in o) for o in self._orders())))
+        """The fitted model as plain data (JSON: weights, biases, scalers, settings; one record per network), for
+        the study database."""
+        check_is_fitted(self, "networks_")
+        orders = tuple(tuple(int(i) for i in o) for o in self._orders())
+        plains = []
+        for network in self.networks_:
+            _inputs, x_scaler, mlp = (step for _name, step in network.regressor_.steps)
+            random_state = None if mlp.random_state is None else int(mlp.random_state)
+            plains.append(PlainSurrogate(
+                tuple(bool(b) for b in self.log_mask), tuple(int(h) for h in self.hidden_layers), int(self.max_iter),
+                random_state, int(network._training_dim), mlp.activation, mlp.out_activation_,
+                _scaler_state(x_scaler), _scaler_state(network.transformer_),
+                tuple(mlp.coefs_), tuple(mlp.intercepts_), orders))
+        return surrogate_format.encode(plains)
 
     @staticmethod
     def from_bytes(data: bytes) -> "AEARSurrogate":
         """The model ``to_bytes`` wrote, rebuilt (bitwise the same predictions); anything else is refused with
         a one-line RefusedSurrogateError (a ValueError), never unpickled."""
-        plain = surrogate_format.decode(data)
-        model = AEARSurrogate(list(plain.log_mask), plain.hidden_layers, plain.max_iter, plain.random_state,
-                              [list(order) for order in plain.permutations] or None)
-        network = model._network()
+        plains = surrogate_format.decode(data)
+        first = plains[0]
+        model = AEARSurrogate(list(first.log_mask), first.hidden_layers, first.max_iter, first.random_state,
+                              [list(order) for order in first.permutations] or None,
+                              folds=len(plains) if len(plains) > 1 else None)
+        model.networks_ = [model._rebuild(plain) for plain in plains]
+        model.model_, model.n_outputs_ = model.networks_[0], len(first.y_scaler.mean)
+        return model
+
+    def _rebuild(self, plain: PlainSurrogate) -> TransformedTargetRegressor:
+        """One fitted network from its plain record."""
+        network = self._network(plain.random_state)
         regressor = clone(network.regressor)
         inputs, x_scaler, mlp = (step for _name, step in regressor.steps)
         n_inputs, n_outputs = len(plain.log_mask), len(plain.y_scaler.mean)
@@ -141,8 +204,7 @@ class AEARSurrogate(RegressorMixin, BaseEstimator):
         network.regressor_ = regressor
         network.transformer_ = _restore_scaler(clone(network.transformer), plain.y_scaler)
         network._training_dim = plain.target_ndim  # TransformedTargetRegressor: 1 squeezes a 1-column prediction
-        model.model_, model.n_outputs_ = network, n_outputs
-        return model
+        return network
 
 
 def _scaler_state(scaler: StandardScaler) -> Scaler:
@@ -169,6 +231,8 @@ def cross_validate(estimator: AEARSurrogate, X, y, folds: int = 5, seed: int = 0
     """K-fold (shuffled, seeded) out-of-fold predictions of clones of ``estimator``: R² and RMSE."""
     X = np.asarray(X, dtype=float)
     y = np.asarray(y, dtype=float)
+    if getattr(estimator, "folds", None) is not None:  # a committee: its own folds, one fit
+        return validated(clone(estimator).fit(X, y, progress), y)
     folds = int(min(folds, len(X)))
     if folds < 2:
         raise ValueError(f"cross-validation needs at least 2 training points, got {len(X)}")
@@ -177,10 +241,21 @@ def cross_validate(estimator: AEARSurrogate, X, y, folds: int = 5, seed: int = 0
         predicted[test] = clone(estimator).fit(X[train], y[train]).predict(X[test])
         if progress:
             progress(k + 1, folds)
+    return _scores(y, predicted, folds)
+
+
+def validated(committee: AEARSurrogate, y) -> CrossValidation:
+    """A fitted committee's cross-validation: the R² and RMSE of its out-of-fold predictions ``oof_``."""
+    check_is_fitted(committee, "oof_")
+    return _scores(np.asarray(y, dtype=float), committee.oof_, committee.folds)
+
+
+def _scores(y: np.ndarray, predicted: np.ndarray, folds: int) -> CrossValidation:
     y2, p2 = y.reshape(len(y), -1), predicted.reshape(len(y), -1)
     r2 = float(r2_score(y2, p2, multioutput="uniform_average"))
     rmse = float(np.sqrt(np.mean((y2 - p2) ** 2)))
-    return CrossValidation(r2, rmse, folds, len(X), predicted)
+    return CrossValidation(r2, rmse, folds, len(y), predicted)
 
 
-__all__ = ["AEARSurrogate", "CrossValidation", "RefusedSurrogateError", "STAGE", "cross_validate", "one_blas_thread"]
+__all__ = ["AEARSurrogate", "CrossValidation", "RefusedSurrogateError", "STAGE", "cross_validate", "one_blas_thread",
+           "validated"]
