@@ -509,8 +509,6 @@ def test_committee_is_its_cross_validation(tmp_path):
     y = _analytic(space)(X)
     log = [p.log for p in space.parameters]
     committee = AEARSurrogate(log, (16,), random_state=7, folds=3).fit(X, y)
-    in_processes = AEARSurrogate(log, (16,), random_state=7, folds=3, n_jobs=2).fit(X, y)  # as the stage fits it
-    assert in_processes.to_bytes() == committee.to_bytes()
     splits = list(KFold(3, shuffle=True, random_state=7).split(X))
     singles = [AEARSurrogate(log, (16,), random_state=7 + k).fit(X[train], y[train])
                for k, (train, _test) in enumerate(splits)]

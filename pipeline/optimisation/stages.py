@@ -39,8 +39,6 @@ if TYPE_CHECKING:
 
 #: The stages of one iteration of the loop, in order; then the stages after the loop.
 ITERATION = ("surrogate", "genetic", "verify", "refine")
-#: Processes fitting a committee's networks (joblib; -1: one per core).
-COMMITTEE_JOBS = -1
 FINAL = ("confirm", "export")
 
 
@@ -104,8 +102,7 @@ class Surrogate(Stage):
         permutations = study.space.nes_permutations() if objective.exchangeable_nes else None
         s = study.stages
         return AEARSurrogate([p.log for p in study.space.parameters], s.hidden_layers, random_state=s.seed,
-                             permutations=permutations, folds=s.cv_folds if s.committee else None,
-                             n_jobs=COMMITTEE_JOBS)
+                             permutations=permutations, folds=s.cv_folds if s.committee else None)
 
     def run(self, study, iteration, carry, objective, reporter) -> dict:
         repository, s = study.repository, study.stages

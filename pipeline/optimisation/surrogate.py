@@ -34,7 +34,6 @@ from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
-from joblib import Parallel, delayed
 from sklearn.base import BaseEstimator, RegressorMixin, clone
 from sklearn.compose import TransformedTargetRegressor
 from sklearn.exceptions import ConvergenceWarning
@@ -63,13 +62,6 @@ def one_blas_thread():
     return threadpool_limits(limits=1, user_api="blas")
 
 
-def _fit_network(network, X, y):
-    """One network fitted (a joblib task: a committee's networks are fitted in parallel processes)."""
-    with warnings.catch_warnings(), one_blas_thread():
-        warnings.simplefilter("ignore", ConvergenceWarning)
-        return network.fit(X, y)
-
-
 def _log_columns(X, log_mask):
     X = np.array(X, dtype=float, copy=True)
     X[:, log_mask] = np.log10(X[:, log_mask])
@@ -85,14 +77,13 @@ class AEARSurrogate(RegressorMixin, BaseEstimator):
 
     def __init__(self, log_mask: Sequence[bool] = (), hidden_layers: Sequence[int] = (64, 64),
                  max_iter: int = 500, random_state: int = 0, permutations: Sequence[Sequence[int]] | None = None,
-                 folds: int | None = None, n_jobs: int | None = None):
+                 folds: int | None = None):
         self.log_mask = log_mask
         self.hidden_layers = hidden_layers
         self.max_iter = max_iter
         self.random_state = random_state
         self.permutations = permutations
         self.folds = folds
-        self.n_jobs = n_jobs
 
     def _network(self, random_state=None):
         mask = np.asarray(self.log_mask, dtype=bool)
@@ -123,17 +114,16 @@ class AEARSurrogate(RegressorMixin, BaseEstimator):
         self.n_outputs_ = 1 if y.ndim == 1 else y.shape[1]
         orders = self._orders()
         splits = self._splits(len(X))
-        tasks = []
+        networks = []
         for k, (rows, _held_out) in enumerate(splits):
             Xk = np.concatenate([X[rows], *(X[rows][:, order] for order in orders)])
             yk = np.concatenate([y[rows]] * (1 + len(orders)))
             network = self._network(None if self.folds is None else self.random_state + k)
-            tasks.append(delayed(_fit_network)(network, Xk, yk.reshape(len(yk), -1) if y.ndim > 1 else yk))
-        networks = []
-        for network in Parallel(n_jobs=1 if len(tasks) == 1 else self.n_jobs, return_as="generator")(tasks):
-            networks.append(network)
+            with warnings.catch_warnings(), one_blas_thread():
+                warnings.simplefilter("ignore", ConvergenceWarning)
+                networks.append(network.fit(Xk, yk.reshape(len(yk), -1) if y.ndim > 1 else yk))
             if progress:
-                progress(len(networks), len(tasks))
+                progress(k + 1, len(splits))
         self.networks_ = networks
         self.model_ = networks[0]
         if self.folds is not None:
