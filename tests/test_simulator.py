@@ -367,6 +367,24 @@ def test_corrector_from_prediction_is_exact_for_polynomial_inputs():
     assert np.isclose(alpha[order - 1] @ np.polyval(coeffs[1:], -np.arange(order)), np.polyval(coeffs[1:], 1.0))
 
 
+@pytest.mark.parametrize("gap", [1e-4, 1e-8, 4e-10, 2e-10, 1e-10, 1e-11, 0.0])
+def test_nearly_defective_linear_part_is_refused_by_the_2_norm_condition_number(gap):
+    """Two eigenvalues ``gap`` apart with nearly parallel eigenvectors: the modal basis is refused exactly when
+    numpy's 2-norm condition number of the eigenvectors exceeds MAX_CONDITION (4e-10 and 2e-10 pass only by
+    that number, their 1-norm bound being above it; 1e-10 is just beyond it)."""
+    from pipeline.solvers.discretise import MAX_CONDITION, DiscretisationError, _modal_basis
+
+    A = np.diag([-1.0, -1.0 - gap, -5.0])
+    A[0, 1] = 1.0
+    cond = np.linalg.cond(np.linalg.eig(A)[1])
+    if cond > MAX_CONDITION:
+        with pytest.raises(DiscretisationError, match="nearly defective"):
+            _modal_basis(A)
+    else:
+        _, reconstruct, project = _modal_basis(A)
+        assert np.allclose(project @ reconstruct, np.eye(3))
+
+
 def test_stiff_nes_at_full_throttle_runs_or_is_flagged(design):
     """The README's stability figures: on the 3rd-gear full-throttle run-up (first 4 s), Table 2's NESs with
     kn × 1e4 run at the shipped order 12 and 1/6000 s; kn × 1e5 is flagged there (never silent NaNs) and

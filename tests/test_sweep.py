@@ -160,3 +160,20 @@ def test_real_sweep_of_16_designs(tmp_path):
     assert len(rows) == 16 and sum(r["ok"] == "true" for r in rows) >= 8
     aear = [float(r["aear"]) for r in rows if r["ok"] == "true"]
     assert len(set(aear)) == len(aear) and max(aear) > 0  # real, distinct scores
+
+
+def test_batches_in_flight_write_the_rows_of_one_batch_at_a_time(tmp_path, monkeypatch):
+    """Two batches evaluated at once (threads sharing the evaluator, its simulator and estimator caches) give the
+    file that one batch at a time gives, byte for byte."""
+    from pipeline.optimisation import sweep as sweep_module
+    from pipeline.scoring import Evaluator
+
+    study = load_study(f"{REPO}/study_configs/first_gear_25_throttle.toml")
+    files = []
+    for in_flight in (1, 2):
+        monkeypatch.setattr(sweep_module, "IN_FLIGHT", in_flight)
+        files.append(tmp_path / f"in_flight_{in_flight}.csv")
+        Sweep(study.search, NominalAEAR(Evaluator(study)), batch_size=4).run(14, files[-1])
+    assert len(_rows(files[0])) == 14
+    assert files[0].read_bytes() == files[1].read_bytes()
+

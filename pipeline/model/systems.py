@@ -207,7 +207,7 @@ def locked_system(drivetrain: Drivetrain, design: Design) -> VibrationSystem:
     )
 
 
-def active_system(drivetrain: Drivetrain, design: Design) -> VibrationSystem:
+def active_system(drivetrain: Drivetrain, design: Design, locked: VibrationSystem | None = None) -> VibrationSystem:
     """The active system of Eq. 9-14: NESs as extra DOFs on the clutch, drivetrain damping C_x (Eq. 12).
 
     Parameters
@@ -216,6 +216,8 @@ def active_system(drivetrain: Drivetrain, design: Design) -> VibrationSystem:
         The drivetrain's parameters.
     design : Design
         The m NESs.
+    locked : VibrationSystem, optional
+        The design's locked system, if already built (its drivetrain part is reused).
 
     Returns
     -------
@@ -225,7 +227,7 @@ def active_system(drivetrain: Drivetrain, design: Design) -> VibrationSystem:
         zero: their cubic springs act through ``nes_forces``); ``forcing``
         (n, 3); ``kn``, ``cn``, ``nes_dofs`` (m,).
     """
-    locked = locked_system(drivetrain, design)
+    locked = locked if locked is not None else locked_system(drivetrain, design)
     m = len(design.nes)
     n = locked.n_dof + m
     J3 = drivetrain.J3

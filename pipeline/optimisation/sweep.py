@@ -4,8 +4,9 @@ Row i is point i of the scrambled Sobol sequence of ``IndexedSampler`` (seed
 [budget] seed unless given), mapped onto the space by ``SearchSpace.suggest`` — so it
 is exactly the exploration's i-th new design, and the total-inertia
 limit holds by construction.  Designs go through the study's objective
-(``pipeline.objectives``) a batch at a time; each batch's rows are appended and flushed to disk before the next
-batch is simulated, so an interrupted sweep keeps every finished row, and
+(``pipeline.objectives``) a batch at a time, two batches in flight (IN_FLIGHT: one prepares or scores in Python
+while the other's kernel runs); each batch's rows are appended, in order, and flushed to disk as soon as it is
+done, so an interrupted sweep keeps every finished row, and
 ``resume=True`` continues the file after checking that its rows are the
 sweep's own (same columns, indices 0..k-1, parameters equal to the points).
 
@@ -22,14 +23,23 @@ import csv
 import math
 import os
 import time
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
+
+import numba
 
 from pipeline.objectives import Objective
 from pipeline.optimisation.query import manoeuvre_columns
 from pipeline.optimisation.samplers import IndexedSampler, point_trial
 from pipeline.optimisation.space import SearchSpace
+
+#: Batches evaluated at once, each in a thread of its own: the kernel, run one call at a time with every core
+#: (Simulator), releases the GIL, so the other batch's systems, discretisation and scoring run meanwhile
+#: (docs/benchmarks.md, issue 12).  A design's result does not depend on its batch.
+IN_FLIGHT = 2
 
 
 class SweepError(ValueError):
@@ -162,15 +172,24 @@ class Sweep:
         done = len(existing)
         if progress:
             progress(min(done, n), n)
-        with open(path, "a", newline="", encoding="utf-8") as fh:
+        threads = numba.get_num_threads()  # numba's thread count is per thread: the workers get the caller's
+        with open(path, "a", newline="", encoding="utf-8") as fh, \
+                ThreadPoolExecutor(IN_FLIGHT, initializer=numba.set_num_threads, initargs=(threads,)) as pool:
             writer = csv.DictWriter(fh, self.columns, lineterminator="\n")
             if not header:
                 writer.writeheader()
+            flight: deque = deque()  # (params, designs, future) of the batches submitted, in order
+            submitted = done
             while done < n:
-                stop = min(done + self.batch_size, n)
-                params = sweep_params(self.space, self.seed, done, stop)
-                designs = [self.space.design(p, name=f"sweep {i}") for i, p in enumerate(params, done)]
-                scores = list(self.objective.evaluate(designs))
+                while len(flight) < IN_FLIGHT and submitted < n:
+                    stop = min(submitted + self.batch_size, n)
+                    params = sweep_params(self.space, self.seed, submitted, stop)
+                    designs = [self.space.design(p, name=f"sweep {i}") for i, p in enumerate(params, submitted)]
+                    flight.append((params, designs, pool.submit(self.objective.evaluate, designs)))
+                    submitted = stop
+                params, designs, future = flight.popleft()
+                stop = done + len(designs)
+                scores = list(future.result())
                 if len(scores) != len(designs):
                     raise SweepError(f"the objective returned {len(scores)} scores for {len(designs)} designs")
                 rows = self._rows(done, params, scores)

@@ -166,7 +166,9 @@ def score_simulation(result: SimulationResult, settings: ScoringSettings,
     good = np.array([not reason for reason in failed])
     curves = {}
     for model in MODELS:
-        accel = np.where(good[:, None], result.accel(model), 0.0)  # failed rows: no NaN into the batch
+        accel = result.accel(model)
+        if not good.all():
+            accel = np.where(good[:, None], accel, 0.0)  # failed rows: no NaN into the batch
         frequency, curves[model] = estimator.curves(accel, result.flywheel)
     f, locked, active = band_curves(frequency, curves["locked"], curves["active"], settings.band_hz)
     areas = aear(f, locked, active)

@@ -24,9 +24,10 @@ sparse product, so scoring costs a small fraction of the simulation.
 
 from __future__ import annotations
 
+import threading
 from abc import ABC, abstractmethod
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.sparse as sparse
@@ -47,6 +48,17 @@ class _Operator:
     offset: np.ndarray | None  # (F·K,) complex, subtracted from matrix @ a
     per_point: int  # K coefficients per grid point
     scale: float = 1.0  # estimator-specific constant (Welch: the PSD's density scaling)
+    #: ``matrix``'s real parts over its imaginary parts, (2·F·K, T) real: the signals are real, so the complex
+    #: product's terms with their zero imaginary part are left out (the sums are the same but for the sign of a
+    #: zero, which no amplitude keeps)
+    parts: sparse.csr_matrix = field(init=False, repr=False)
+
+    def __post_init__(self):
+        m = self.matrix
+        parts = sparse.csr_matrix((np.concatenate([m.data.real, m.data.imag]), np.concatenate([m.indices] * 2),
+                                   np.concatenate([m.indptr[:-1], m.indptr + m.indptr[-1]])),
+                                  shape=(2 * m.shape[0], m.shape[1]))
+        object.__setattr__(self, "parts", parts)
 
     def apply(self, accel: np.ndarray) -> np.ndarray:
         """The K coefficients of each grid point, less ``offset``.
@@ -61,7 +73,11 @@ class _Operator:
         ndarray, complex, (D, F, K)
             In the units of ``accel``.
         """
-        coeffs = (self.matrix @ accel.T).T  # (D, F·K)
+        rows = self.matrix.shape[0]
+        both = self.parts @ np.ascontiguousarray(accel.T)  # (2·F·K, D): real parts, then imaginary parts
+        coeffs = np.empty((rows, accel.shape[0]), dtype=complex)
+        coeffs.real, coeffs.imag = both[:rows], both[rows:]
+        coeffs = coeffs.T  # (D, F·K)
         if self.offset is not None:
             coeffs -= self.offset
         return coeffs.reshape(accel.shape[0], self.frequency_hz.size, self.per_point)
@@ -79,6 +95,7 @@ class OrderAmplitude(ABC):
             raise ValueError(f"engine order must be positive, got {order!r}")
         self.order = float(order)
         self._cache: OrderedDict[int, tuple[FlywheelMotion, _Operator]] = OrderedDict()
+        self._lock = threading.Lock()  # batches may be scored from several threads (Sweep)
 
     def curves(self, accel, motion: FlywheelMotion) -> tuple[np.ndarray, np.ndarray]:
         """Amplitude of the engine order against its frequency for a batch of signals (Eq. 18 or tracking).
@@ -112,6 +129,10 @@ class OrderAmplitude(ABC):
         return op.frequency_hz.copy(), amplitude[0] if single else amplitude
 
     def _operator(self, motion: FlywheelMotion) -> _Operator:
+        with self._lock:
+            return self._cached_operator(motion)
+
+    def _cached_operator(self, motion: FlywheelMotion) -> _Operator:
         key = id(motion)
         hit = self._cache.get(key)
         if hit is not None and hit[0] is motion:

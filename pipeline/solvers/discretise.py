@@ -39,6 +39,8 @@ from pipeline.model.systems import CLUTCH, GEARBOX, VibrationSystem
 #: NES dampers below this (N·m·s/rad) are raised to it: an undamped NES makes
 #: A defective (a Jordan block at λ = 0) and not diagonalisable.
 MIN_NES_DAMPING = 1e-9
+#: Largest 2-norm condition number of the modal basis W accepted (beyond it A is nearly defective).
+MAX_CONDITION = 1e10
 
 
 class DiscretisationError(ValueError):
@@ -132,10 +134,16 @@ def _modal_basis(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     keep = real | (lam.imag > 0)
     if 2 * np.count_nonzero(keep & ~real) + np.count_nonzero(real) != lam.size:
         raise DiscretisationError("the linear part has an unpaired complex eigenvalue")
-    cond = np.linalg.cond(W)
-    if not np.isfinite(cond) or cond > 1e10:
-        raise DiscretisationError(f"the linear part is nearly defective (condition number {cond:.1e})")
-    Winv = np.linalg.inv(W)
+    try:
+        Winv = np.linalg.inv(W)
+    except np.linalg.LinAlgError:
+        Winv = None
+    # κ₂(W) ≤ n·κ₁(W): the SVD of the 2-norm condition number only where the 1-norms' bound (twice over, for
+    # the rounding of W⁻¹) does not already keep it below MAX_CONDITION
+    if Winv is None or not 2 * W.shape[0] * np.linalg.norm(W, 1) * np.linalg.norm(Winv, 1) <= MAX_CONDITION:
+        cond = np.linalg.cond(W)
+        if Winv is None or not np.isfinite(cond) or cond > MAX_CONDITION:
+            raise DiscretisationError(f"the linear part is nearly defective (condition number {cond:.1e})")
     weight = np.where(real[keep], 1.0, 2.0)
     reconstruct = W[:, keep] * weight
     project = Winv[keep]

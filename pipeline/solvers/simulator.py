@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import threading
 from dataclasses import dataclass, field
 
 import numba
@@ -26,6 +27,9 @@ GROUP_COST = {1: 1.7, 4: 4.4, 8: 8.0}
 #: (docs/benchmarks.md, lockstep kernel).
 VECTOR_BLOCK = 16
 STATUS_TEXT = {kernels.OK: "ok", kernels.NON_FINITE: "non-finite state", kernels.DIVERGED: "NES travel limit exceeded"}
+#: One kernel call at a time in a process: its threads already take every core (other threads prepare and score
+#: their batches meanwhile), and numba's workqueue threading layer aborts on concurrent launches.
+_KERNEL_LOCK = threading.Lock()
 
 
 class SimulationError(RuntimeError):
@@ -120,6 +124,7 @@ class Simulator:
         self.fs_hz = settings.fs_hz
         self.nes_travel_limit_rad = settings.nes_travel_limit_rad
         self._inputs_cache: tuple[Manoeuvre, FlywheelMotion, dict] | None = None
+        self._inputs_lock = threading.Lock()  # batches may be simulated from several threads (Sweep)
 
     @classmethod
     def from_options(cls, drivetrain: Drivetrain, **options) -> "Simulator":
@@ -143,6 +148,10 @@ class Simulator:
     def _step_inputs(self, manoeuvre: Manoeuvre, n_out: int) -> tuple[FlywheelMotion, dict]:
         """The flywheel motion at the output samples and, per model, the inputs at its steps, their
         surprises (input_surprise) and its step (s); cached per manoeuvre."""
+        with self._inputs_lock:
+            return self._step_inputs_of(manoeuvre, n_out)
+
+    def _step_inputs_of(self, manoeuvre: Manoeuvre, n_out: int) -> tuple[FlywheelMotion, dict]:
         if self._inputs_cache is not None and self._inputs_cache[0] is manoeuvre:
             return self._inputs_cache[1], self._inputs_cache[2]
         n_steps = (n_out - 1) * self.decimation
@@ -194,11 +203,14 @@ class Simulator:
         scales = [np.array([f, 1.0, 1.0]) for f in factors]
         loads = [(u0 * sc, du0 * sc) for sc in scales]
         result = SimulationResult(designs, manoeuvre, flywheel)
+        locked = None  # the locked systems, reused by the active ones
         for model in models:
             if model not in MODELS:
                 raise SimulationError(f"unknown model {model!r}: expected one of {', '.join(MODELS)}")
-            build = locked_system if model == "locked" else active_system
-            systems = [build(self.drivetrain, d) for d in designs]
+            if model == "locked" or locked is None:
+                locked = [locked_system(self.drivetrain, d) for d in designs]
+            systems = locked if model == "locked" else [active_system(self.drivetrain, d, s)
+                                                        for d, s in zip(designs, locked)]
             if model == "locked" and share_locked and not keep_states:
                 result.responses[model] = self._shared_locked(systems, grids[model], factors, u0, du0, flywheel)
             else:
@@ -269,15 +281,15 @@ class Simulator:
             self._integrate_groups(lanes, groups, range(start, start + count), systems, discs, eta0, u, du,
                                    decimation, scales, n_out, s2, keep_states, acc, states, status, stop)
             start += count
-        eta1 = systems[0].eta1
-        gearbox = eta1 * acc + flywheel.mean_accel_rad_s2  # θ̈3 = η1·ẍ4 + φ̈ (η1·r4 = 1)
+        gearbox = np.multiply(systems[0].eta1, acc, out=acc)  # θ̈3 = η1·ẍ4 + φ̈ (η1·r4 = 1), in place
+        gearbox += flywheel.mean_accel_rad_s2
         stop_time = flywheel.time_s[np.clip(stop, 0, n_out - 1)]  # where the failure was seen
         return ModelResponse(systems, gearbox, status, stop_time, states if keep_states else None)
 
     def _integrate_groups(self, lanes, groups, members, systems, discs, eta0, u, du, decimation, scales, n_out,
                           s2, keep_states, acc_all, states_all, status_all, stop_all):
-        """One kernel call: the systems ``members`` (indices) in ``groups`` groups of ``lanes``, the last group
-        filled with copies of the last system; their outputs into the rows ``members`` of the *_all arrays."""
+        """One kernel call: the systems ``members`` (a range of indices) in ``groups`` groups of ``lanes``, the last
+        group filled with copies of the last system; their outputs into the rows ``members`` of the *_all arrays."""
         slot = list(members) + [members[-1]] * (groups * lanes - len(members))
         q = discs[0].propagator.size
         q_pad = q if q * lanes >= 2 * VECTOR_BLOCK else -(-q * lanes // VECTOR_BLOCK) * VECTOR_BLOCK // lanes
@@ -297,18 +309,30 @@ class Simulator:
             return np.ascontiguousarray(a.real), np.ascontiguousarray(a.imag)
 
         eta = grouped(eta0, modal=True)
-        acc = np.empty((groups, lanes, n_out))
-        states = np.empty((groups, lanes, n_out, s2) if keep_states else (groups, lanes, 1, 1))
-        status = np.empty((groups, lanes), dtype=np.int64)
-        stop = np.empty((groups, lanes), dtype=np.int64)
-        kernels.batch_kernel(lanes)(
+        rows = np.asarray(members)
+        n = len(members)
+        direct = n == groups * lanes  # no copies: the kernel writes the rows ``members`` in place
+        if direct:
+            acc = acc_all[members.start: members.stop].reshape(groups, lanes, n_out)
+            status = status_all[members.start: members.stop].reshape(groups, lanes)
+            stop = stop_all[members.start: members.stop].reshape(groups, lanes)
+            states = (states_all[members.start: members.stop].reshape(groups, lanes, n_out, s2) if keep_states
+                      else np.empty((groups, lanes, 1, 1)))
+        else:
+            acc = np.empty((groups, lanes, n_out))
+            states = np.empty((groups, lanes, n_out, s2) if keep_states else (groups, lanes, 1, 1))
+            status = np.empty((groups, lanes), dtype=np.int64)
+            stop = np.empty((groups, lanes), dtype=np.int64)
+        arguments = (
             *split("propagator"), *split("predictor"), *split("corrector"), discs[0].extrapolation,
             *split("input_modal", transpose=True), *split("nes_rows"), grouped([s.kn for s in systems], modal=True, pad=False),
             *split("accel_row"), grouped([d.accel_input for d in discs]), *split("reconstruct"),
             np.ascontiguousarray(eta.real), np.ascontiguousarray(eta.imag), u, du, grouped(scales),
             decimation, self.nes_travel_limit_rad, acc, states, keep_states, status, stop)
-        rows = np.asarray(members)
-        n = len(members)
+        with _KERNEL_LOCK:
+            kernels.batch_kernel(lanes)(*arguments)
+        if direct:
+            return
         acc_all[rows] = acc.reshape(-1, n_out)[:n]
         status_all[rows] = status.reshape(-1)[:n]
         stop_all[rows] = stop.reshape(-1)[:n]
