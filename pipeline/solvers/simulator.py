@@ -207,7 +207,7 @@ class Simulator:
         for model in models:
             if model not in MODELS:
                 raise SimulationError(f"unknown model {model!r}: expected one of {', '.join(MODELS)}")
-            if model == "locked" or locked is None:
+            if locked is None:
                 locked = [locked_system(self.drivetrain, d) for d in designs]
             systems = locked if model == "locked" else [active_system(self.drivetrain, d, s)
                                                         for d, s in zip(designs, locked)]
