@@ -43,7 +43,7 @@ def run(args) -> int:
         bar.close()
     print(f"sweep of {study.name} by {objective.label} (seed {seed}): {result.n} designs in {result.path} "
           f"({result.failed} failed); "
-          f"{result.evaluated_here} evaluated in {result.elapsed_s:.1f} s ({result.rate:.1f} designs/s)")
+          f"{result.evaluated_here} evaluated in {result.elapsed_s:.2f} s ({result.rate:.1f} designs/s)")
     if result.best is not None:
         b = result.best
         figures = ", ".join(f"{c} = {float(b[c]):.6g}" for c in result.columns if c.startswith(("aear", "value")))
