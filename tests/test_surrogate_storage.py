@@ -53,9 +53,9 @@ def test_round_trip_predicts_bitwise_the_same(outputs):
     assert copy.to_bytes() == data
     # the record is JSON holding the fitted MLP's own weights, exactly
     record = json.loads(data)
-    mlp = fitted.model_.regressor_[-1]
+    mlp = fitted.networks_[0].regressor_[-1]
     assert all(np.array_equal(np.array(c), w) for c, w in zip(record["coefs"], mlp.coefs_, strict=True))
-    assert np.array_equal(np.array(record["y_scaler"]["scale"]), fitted.model_.transformer_.scale_)
+    assert np.array_equal(np.array(record["y_scaler"]["scale"]), fitted.networks_[0].transformer_.scale_)
 
 
 def _edited(edit, committee: bool = False) -> bytes:
@@ -134,7 +134,7 @@ def test_symmetrised_surrogate_round_trip_and_version_1_records():
     old["version"] = 1
     unsymmetrised = AEARSurrogate.from_bytes(json.dumps(old).encode())
     assert unsymmetrised.permutations is None and np.array_equal(
-        unsymmetrised.predict(fresh), fitted.model_.predict(fresh))  # the network alone, no mean over orders
+        unsymmetrised.predict(fresh), fitted.networks_[0].predict(fresh))  # the network alone, no mean over orders
 
 
 @pytest.mark.parametrize("case", sorted(REFUSED))

@@ -125,7 +125,6 @@ class AEARSurrogate(RegressorMixin, BaseEstimator):
             if progress:
                 progress(k + 1, len(splits))
         self.networks_ = networks
-        self.model_ = networks[0]
         if self.folds is not None:
             oof = np.empty_like(y)
             for k, (_rows, held_out) in enumerate(splits):
@@ -176,7 +175,7 @@ class AEARSurrogate(RegressorMixin, BaseEstimator):
                               [list(order) for order in first.permutations] or None,
                               folds=len(plains) if len(plains) > 1 else None)
         model.networks_ = [model._rebuild(plain) for plain in plains]
-        model.model_, model.n_outputs_ = model.networks_[0], len(first.y_scaler.mean)
+        model.n_outputs_ = len(first.y_scaler.mean)
         return model
 
     def _rebuild(self, plain: PlainSurrogate) -> TransformedTargetRegressor:
