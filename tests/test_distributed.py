@@ -234,28 +234,68 @@ def test_a_launcher_whose_lock_was_taken_over_stops_at_the_next_stage(tmp_path):
     assert study.repository.stage("lost", "refine", 0) is None
 
 
+def _idle_study(tmp_path, name: str, clock) -> OptimisationStudy:
+    """A launched study whose exploration slots another process holds (its heartbeats never stale), with this
+    process's paced steps on the test's ``clock``."""
+    from sqlalchemy import update
+
+    from pipeline.optimisation.serve import DeadWorkers, Paced, Presence
+    from storage.trial_batches import _BEATS, study_storage
+
+    study = OptimisationStudy.launch(_config(tmp_path, name), f"sqlite:///{tmp_path}/{name}.db")
+    batches = TrialBatches(study.optuna_study._storage, study.optuna_study._study_id)
+    dist = {"kn1": FloatDistribution(1.0, 1e6, log=True)}
+    held = batches.create(lambda k: NewTrial({"kn1": 10.0 + k}, dist, {"worker": "other:1", "stage": "explore"}),
+                          N_TRIALS, N_TRIALS)
+    with batches.engine.begin() as c:
+        c.execute(update(_BEATS).where(_BEATS.c.trial_id.in_([t.trial_id for t in held])).values(
+            heartbeat=datetime(2999, 1, 1)))
+    study.presence = Presence(study_storage(study.optuna_study), study.worker, clock=clock)
+    study.dead_workers = DeadWorkers(study.optuna_study, clock=clock)
+    study.launch_checks = Paced(study.launch_checks.interval_s, clock)
+    return study
+
+
+def test_a_waiting_launcher_asks_for_the_lock_once_a_heartbeat(tmp_path, monkeypatch):
+    """A second launcher serves the study while another holds the launcher's lock, and asks for the lock (a
+    study-lock transaction) at most once a heartbeat interval however often it polls: over 40 polls 0.5 s apart
+    on the test's clock with a 5-s interval, at 0, 5, 10 and 15 s; when the holder has gone it takes it."""
+    from pipeline.optimisation.serve import serve_study
+
+    now = [0.0]
+    study = _idle_study(tmp_path, "waiting", lambda: now[0])
+    assert study.launch_checks.interval_s == 5.0
+    batches = TrialBatches(study.optuna_study._storage, study.optuna_study._study_id)
+    assert batches.take_launch("other:1", 60.0) is None  # another launcher, on another host, holds the lock
+    asked, take = [], TrialBatches.take_launch
+    monkeypatch.setattr(TrialBatches, "take_launch", lambda self, *a: (asked.append(now[0]), take(self, *a))[1])
+    polls = []
+
+    def poll() -> bool:
+        polls.append(study.launch_is_free())
+        now[0] += 0.5
+        return polls[-1] or len(polls) == 40
+
+    why, _server = serve_study(study, study.objective(FakeEvaluator()), lambda line: None, poll_s=0.0,
+                               take_over=poll)
+    assert why == "launch" and not any(polls) and asked == [0.0, 5.0, 10.0, 15.0]
+    batches.release_launch("other:1")
+    now[0] += 5.0
+    assert study.launch_is_free() and asked[-1] == now[0]  # the holder gone: taken at the next check
+
+
 def test_an_idle_worker_fails_stale_trials_once_a_heartbeat_and_writes_nothing_else(tmp_path, monkeypatch):
     """`nes worker` at the end of an exploration whose last slots another process holds polls the study (a new
     Explorer each time); over 40 polls 0.5 s apart on the test's clock it fails stale trials once a heartbeat
     interval (5 s: at 0, 5, 10, 15 s), beats among the servers once a second, and a poll when neither is due
     writes nothing (SQLite: takes no write lock)."""
-    from sqlalchemy import event, update
+    from sqlalchemy import event
     from sqlalchemy.engine import Engine
 
-    from pipeline.optimisation.serve import DeadWorkers, Presence, serve_study
-    from storage.trial_batches import _BEATS, study_storage
+    from pipeline.optimisation.serve import serve_study
 
-    study = OptimisationStudy.launch(_config(tmp_path, "idle"), f"sqlite:///{tmp_path}/idle.db")
-    batches = TrialBatches(study.optuna_study._storage, study.optuna_study._study_id)
-    dist = {"kn1": FloatDistribution(1.0, 1e6, log=True)}
-    held = batches.create(lambda k: NewTrial({"kn1": 10.0 + k}, dist, {"worker": "other:1", "stage": "explore"}),
-                          N_TRIALS, N_TRIALS)  # another process holds every slot, its heartbeats never stale
-    with batches.engine.begin() as c:
-        c.execute(update(_BEATS).where(_BEATS.c.trial_id.in_([t.trial_id for t in held])).values(
-            heartbeat=datetime(2999, 1, 1)))
     now = [0.0]
-    study.presence = Presence(study_storage(study.optuna_study), study.worker, clock=lambda: now[0])
-    study.dead_workers = DeadWorkers(study.optuna_study, clock=lambda: now[0])
+    study = _idle_study(tmp_path, "idle", lambda: now[0])
     stale, present = [], []
     fail_stale, beat = TrialBatches.fail_stale, TrialBatches.present
     monkeypatch.setattr(TrialBatches, "fail_stale", lambda self, *a: (stale.append(now[0]), fail_stale(self, *a))[1])

@@ -62,20 +62,35 @@ def dead_here(worker: str) -> bool:
     return False
 
 
+class Paced:
+    """Whether ``interval_s`` s of ``clock`` have passed since the last ``mark()``: the polled steps that take the
+    study's lock run at most that often, however often a loop asks."""
+
+    def __init__(self, interval_s: float, clock: Callable[[], float] = time.monotonic):
+        self.interval_s, self.clock, self._at = float(interval_s), clock, -np.inf
+
+    def due(self) -> bool:
+        return self.clock() - self._at >= self.interval_s
+
+    def mark(self) -> None:
+        self._at = self.clock()
+
+
 class Presence:
     """This process among those running the study's trials (``TrialBatches.present``): its beat, at most every
     ``PRESENCE_S``, and how many there are (silent for more than three heartbeat graces: gone)."""
 
     def __init__(self, handle, worker: str, clock: Callable[[], float] = time.monotonic):
-        self.batches, self.worker, self.clock = handle.batches, worker, clock
+        self.batches, self.worker = handle.batches, worker
         self.window_s = 3 * float(handle.grace_s or 20.0)
-        self._at, self._n = -np.inf, 1
+        self.pace, self._n = Paced(PRESENCE_S, clock), 1
 
     def share(self) -> int:
         if self.batches is None:
             return 1
-        if self.clock() - self._at >= PRESENCE_S:
-            self._n, self._at = self.batches.present(self.worker, self.window_s, dead_here), self.clock()
+        if self.pace.due():
+            self._n = self.batches.present(self.worker, self.window_s, dead_here)
+            self.pace.mark()
         return self._n
 
     def leave(self) -> None:
@@ -157,14 +172,13 @@ class DeadWorkers:
     shared by its Server and every Explorer it makes (``nes worker`` makes an Explorer at each look)."""
 
     def __init__(self, study: optuna.Study, clock: Callable[[], float] = time.monotonic):
-        self.study, self.handle, self.clock = study, study_storage(study), clock
-        self.interval_s = float(self.handle.heartbeat_s or 0.0)
-        self._failed_at = -np.inf
+        self.study, self.handle = study, study_storage(study)
+        self.pace = Paced(float(self.handle.heartbeat_s or 0.0), clock)
 
     def fail(self) -> None:
-        if self.clock() - self._failed_at >= self.interval_s:
+        if self.pace.due():
             fail_dead_workers(self.study, self.handle)
-            self._failed_at = self.clock()
+            self.pace.mark()
 
 
 class Server:
@@ -277,5 +291,5 @@ def serve_study(study, objective: Objective, say: Callable[[str], None], max_idl
         time.sleep(poll_s)
 
 
-__all__ = ["DeadWorkers", "Heartbeat", "POLL_S", "Pending", "Presence", "SERVED", "Server", "VerifyError", "dead_here",
+__all__ = ["DeadWorkers", "Heartbeat", "POLL_S", "Paced", "Pending", "Presence", "SERVED", "Server", "VerifyError", "dead_here",
            "fail_dead_workers", "outcome", "serve_study", "simulate"]

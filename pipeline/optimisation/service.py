@@ -33,7 +33,7 @@ from pipeline.optimisation.refine import relative_improvement
 from pipeline.optimisation.samplers import make_sampler
 from pipeline.optimisation.settings import Budget
 from pipeline.optimisation import confirm  # noqa: F401  (registers the Confirm stage)
-from pipeline.optimisation.serve import DeadWorkers, Heartbeat, Presence, dead_here, serve_study
+from pipeline.optimisation.serve import DeadWorkers, Heartbeat, Paced, Presence, dead_here, serve_study
 from pipeline.optimisation.stages import FINAL, ITERATION, STAGES
 from pipeline.optimisation.lookup import launch_config, study_environments
 from storage import StorageError, StudyRepository, is_done, optuna_storage, resolve_url
@@ -70,6 +70,8 @@ class OptimisationStudy:
         # every Explorer and Server it makes (serve.py)
         self.presence = Presence(study_storage(optuna_study), worker)
         self.dead_workers = DeadWorkers(optuna_study)
+        # a second launcher, serving meanwhile, asks for the launcher's lock (a study-lock transaction) this often
+        self.launch_checks = Paced(float(study_storage(optuna_study).heartbeat_s or HEARTBEAT_INTERVAL_S))
         self.environment_hash, self.environment_note = self._record_environment()
 
     def _record_environment(self) -> tuple[str, str | None]:
@@ -200,7 +202,7 @@ class OptimisationStudy:
             reporter.note(f"study {self.name}: launcher {held[0]} runs its stages (last beat {held[1]:.0f} s ago); "
                           f"running their trials as a worker until it ends, or its beat is "
                           f"{self._grace_s():g} s old and this process takes over")
-            why, _server = serve_study(self, objective, reporter.note, take_over=lambda: self.take_launch() is None)
+            why, _server = serve_study(self, objective, reporter.note, take_over=self.launch_is_free)
             if why == "done":
                 return self._stored_export()
         self._lost = None
@@ -254,6 +256,14 @@ class OptimisationStudy:
 
     def _grace_s(self) -> float:
         return float(study_storage(self.optuna_study).grace_s or GRACE_PERIOD_S)
+
+    def launch_is_free(self) -> bool:
+        """Whether this process took the launcher's lock (``take_launch``), asked at most once a heartbeat
+        interval (``launch_checks``): False meanwhile."""
+        if not self.launch_checks.due():
+            return False
+        self.launch_checks.mark()
+        return self.take_launch() is None
 
     def take_launch(self) -> tuple[str, float] | None:
         """Take (or renew) the study's launcher lock for this process: None when it holds it, else (the
