@@ -26,7 +26,8 @@ import numpy as np
 from nes_text import one_line
 
 FORMAT = "nes-aear-surrogate"
-VERSION = 3
+VERSION = 3  # a committee's networks
+ONE_NETWORK_VERSION = 2  # one network: its fields at the top level
 READABLE = (1, 2, 3)  # 1: written before the permutations (none); 2: one network, its fields at the top level
 ACTIVATIONS = ("identity", "logistic", "tanh", "relu")  # scikit-learn's MLP activations
 _SCALER_KEYS = ("mean", "scale", "var")
@@ -85,7 +86,7 @@ def encode(networks: Sequence[PlainSurrogate]) -> bytes:
         }
 
     if len(networks) == 1:  # one network: the version-2 form, which every reader since version 2 takes
-        document = {"format": FORMAT, "version": 2, **network(networks[0])}
+        document = {"format": FORMAT, "version": ONE_NETWORK_VERSION, **network(networks[0])}
     else:
         document = {"format": FORMAT, "version": VERSION, "networks": [network(p) for p in networks]}
     try:
@@ -124,7 +125,7 @@ def decode(data: bytes) -> tuple[PlainSurrogate, ...]:
         _refuse(f"format {document.get('format')!r} version {version!r}, "
                 f"expected {FORMAT!r} version {' or '.join(map(str, READABLE))}")
     if version < 3:
-        keys = ("format", "version", *(_NETWORK_KEYS if version == 2 else _NETWORK_KEYS[:-1]))
+        keys = ("format", "version", *(_NETWORK_KEYS if version == ONE_NETWORK_VERSION else _NETWORK_KEYS[:-1]))
         if set(document) != set(keys):
             _refuse(f"fields {sorted(document)}, expected {sorted(keys)}")
         return (_network(document),)

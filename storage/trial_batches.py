@@ -150,6 +150,14 @@ def storage_id(trial) -> int:
     return trial._trial_id
 
 
+def _set_user_attrs(c, ids: Sequence[int], user_attrs: Mapping[str, object]) -> None:
+    """The same user attributes on every trial of ``ids`` (replacing those of the same keys), within ``c``."""
+    if user_attrs:
+        c.execute(delete(_USER).where(_USER.c.trial_id.in_(list(ids)), _USER.c.key.in_(list(user_attrs))))
+        c.execute(insert(_USER), [{"trial_id": i, "key": k, "value_json": json.dumps(v)}
+                                  for i in ids for k, v in user_attrs.items()])
+
+
 def _utc_now() -> datetime:
     return datetime.now(timezone.utc).replace(tzinfo=None)  # Optuna stores naive UTC
 
@@ -234,10 +242,7 @@ class TrialBatches:
                 return []
             c.execute(update(_T).where(_T.c.trial_id.in_(ids)).values(state=TrialState.PRUNED,
                                                                        datetime_complete=_utc_now()))
-            if user_attrs:
-                c.execute(delete(_USER).where(_USER.c.trial_id.in_(ids), _USER.c.key.in_(list(user_attrs))))
-                c.execute(insert(_USER), [{"trial_id": i, "key": k, "value_json": json.dumps(v)}
-                                          for i in ids for k, v in user_attrs.items()])
+            _set_user_attrs(c, ids, user_attrs)
             return ids
 
     def _fail_and_copy(self, c, rows) -> list[int]:
@@ -365,10 +370,7 @@ class TrialBatches:
                                                                        datetime_start=_utc_now()))
             c.execute(delete(_BEATS).where(_BEATS.c.trial_id.in_(ids)))
             c.execute(insert(_BEATS), [{"trial_id": i} for i in ids])
-            if user_attrs:
-                c.execute(delete(_USER).where(_USER.c.trial_id.in_(ids), _USER.c.key.in_(list(user_attrs))))
-                c.execute(insert(_USER), [{"trial_id": i, "key": k, "value_json": json.dumps(v)}
-                                          for i in ids for k, v in user_attrs.items()])
+            _set_user_attrs(c, ids, user_attrs)
             params, attrs = {i: {} for i in ids}, {i: {} for i in ids}
             for trial_id, name, value, distribution in c.execute(select(
                     _PARAMS.c.trial_id, _PARAMS.c.param_name, _PARAMS.c.param_value, _PARAMS.c.distribution_json)

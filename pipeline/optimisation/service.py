@@ -71,7 +71,7 @@ class OptimisationStudy:
         self.presence = Presence(study_storage(optuna_study), worker)
         self.dead_workers = DeadWorkers(optuna_study)
         # a second launcher, serving meanwhile, asks for the launcher's lock (a study-lock transaction) this often
-        self.launch_checks = Paced(float(study_storage(optuna_study).heartbeat_s or HEARTBEAT_INTERVAL_S))
+        self.launch_checks = Paced(self._heartbeat_s())
         self.environment_hash, self.environment_note = self._record_environment()
 
     def _record_environment(self) -> tuple[str, str | None]:
@@ -207,8 +207,7 @@ class OptimisationStudy:
                 return self._stored_export()
         self._lost = None
         try:
-            with Heartbeat(self._renew_launch, [], float(study_storage(self.optuna_study).heartbeat_s
-                                                         or HEARTBEAT_INTERVAL_S)):
+            with Heartbeat(self._renew_launch, [], self._heartbeat_s()):
                 return self._run_stages(objective, reporter)
         finally:
             self._batches().release_launch(self.worker)
@@ -253,6 +252,9 @@ class OptimisationStudy:
 
     def _batches(self):
         return study_storage(self.optuna_study).batches
+
+    def _heartbeat_s(self) -> float:
+        return float(study_storage(self.optuna_study).heartbeat_s or HEARTBEAT_INTERVAL_S)
 
     def _grace_s(self) -> float:
         return float(study_storage(self.optuna_study).grace_s or GRACE_PERIOD_S)
