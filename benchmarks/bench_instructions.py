@@ -1,9 +1,9 @@
-"""Instructions per step of the lockstep kernel (callgrind), alone and per member of a group of 8.
+"""Instructions per step of the lockstep kernel (callgrind), alone and per member of the 16 robust members.
 
     python benchmarks/bench_instructions.py [--short 3000] [--long 48000]
 
 Captures the kernel's arguments for the 1st-gear active model (8-s manoeuvre): paper_table2 alone, and the
-shipped study's 16 robust members (two groups of 8).  Each is run in a fresh process under
+shipped study's 16 robust members (in the groups Simulator.run_ensemble forms on one thread: one of 16).  Each is run in a fresh process under
 ``valgrind --tool=callgrind`` for ``--short`` and for ``--long`` steps; the difference of the two totals over
 the difference of the steps removes the start-up.  numba compiles for NUMBA_CPU_NAME=haswell (AVX2, the
 CPU valgrind presents) into a cache that is filled outside valgrind first, so nothing compiles under it.
@@ -26,7 +26,7 @@ ENV = {"NUMBA_CPU_NAME": "haswell", "NUMBA_CPU_FEATURES": "", "NUMBA_NUM_THREADS
 
 
 def capture(path: str) -> None:
-    """Pickle {lanes: kernel arguments} of the lone design (1 lane) and the 16 members (8 lanes)."""
+    """Pickle {lanes: kernel arguments} of the lone design (1 lane) and the 16 members (their group width)."""
     import numba
 
     from pipeline import benchmark
@@ -42,9 +42,9 @@ def capture(path: str) -> None:
     got = {}
     compiled = kernels.batch_kernel
 
-    def recording(lanes):
-        names = list(inspect.signature(compiled(lanes).py_func).parameters)
-        return lambda *args: got.setdefault(lanes, (names, args))
+    def recording(lanes, *widths):
+        names = list(inspect.signature(compiled(lanes, *widths).py_func).parameters)
+        return lambda *args: got.setdefault(lanes, ((lanes, *widths), names, args))
 
     kernels.batch_kernel = recording
     try:
@@ -63,12 +63,12 @@ def child(path: str, lanes: int, steps: int) -> None:
     from pipeline.solvers import kernels
 
     with open(path, "rb") as fh:
-        names, args = pickle.load(fh)[lanes]
+        key, names, args = pickle.load(fh)[lanes]
     a = dict(zip(names, args))
     a["u"] = np.ascontiguousarray(a["u"][: steps + 1])
     a["du"] = np.ascontiguousarray(a["du"][:steps])
     a["acc_out"] = np.empty(a["acc_out"].shape[:2] + (steps // a["decimation"] + 1,))
-    kernels.batch_kernel(lanes)(*a.values())
+    kernels.batch_kernel(*key)(*a.values())
 
 
 def main(argv=None) -> int:
@@ -98,7 +98,9 @@ def main(argv=None) -> int:
             proc = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
             return int(re.search(r"Collected : (\d+)", proc.stderr)[1]) if valgrind else None
 
-        for lanes, members in ((1, 1), (8, 16)):
+        with open(path, "rb") as fh:
+            widths = sorted(pickle.load(fh))
+        for lanes, members in ((1, 1), (widths[-1], 16)):
             run(lanes, 30, False)  # compile into the cache outside valgrind
             per_step = (run(lanes, args.long, True) - run(lanes, args.short, True)) / (args.long - args.short)
             print(f"{members} member{'s' * (members > 1)} ({lanes} lane{'s' * (lanes > 1)}): "

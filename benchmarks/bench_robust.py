@@ -1,6 +1,6 @@
 """The robust default study against its nominal twin (the robustness issue's targets), in one run.
 
-    .venv/bin/python benchmarks/bench_robust.py [--fresh-draws 64] [--json]
+    .venv/bin/python benchmarks/bench_robust.py [--fresh-draws 64] [--json] [--keep DIR]
 
 1. `nes study launch` of study_configs/first_gear_25_throttle.toml (robust, [robustness] draws = 16) on a
    fresh SQLite file: wall time from launch to the exported table, split by stage (target ≤ 5 min).
@@ -16,6 +16,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import json
 import os
@@ -107,9 +108,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--fresh-draws", type=int, default=64)
     parser.add_argument("--json", action="store_true")
+    parser.add_argument("--keep", metavar="DIR", help="write the two study files (robust.db, nominal.db) into DIR "
+                        "(new or empty) and keep them, e.g. for `nes report`")
     args = parser.parse_args()
-    with tempfile.TemporaryDirectory() as tmp:
+    if args.keep and Path(args.keep).exists() and any(Path(args.keep).iterdir()):
+        sys.exit(f"bench_robust: --keep {args.keep}: the folder is not empty")
+    with (contextlib.nullcontext(args.keep) if args.keep else tempfile.TemporaryDirectory()) as tmp:
         folder = Path(tmp)
+        folder.mkdir(parents=True, exist_ok=True)
         robust_url, nominal_url = f"sqlite:///{folder}/robust.db", f"sqlite:///{folder}/nominal.db"
         robust, robust_s, _ = launch(STUDY, robust_url)
         robust_split = stage_split(robust_url)

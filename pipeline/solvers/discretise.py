@@ -9,7 +9,10 @@ the cubic NES forces.  A is diagonalised once, A = W Λ W⁻¹, so that each
 modal coordinate obeys η̇k = λk ηk + (W⁻¹B w)k: the heavily damped, stiff
 700/1100 Hz modes are propagated exactly by e^{hλ} and cost nothing in step
 size, and the step only has to resolve the inputs and the NES oscillations.
-Of each complex-conjugate pair only one member is kept (z is real).
+Of each complex-conjugate pair only one member is kept (z is real), and the
+kept modes are ordered complex first, real after (each group in the order
+numpy's eig returns them): a real mode's tables are real, so the kernel
+steps its real part only.
 
 Over a step the input term is replaced by its Adams interpolation polynomial
 through the last k values (predictor); the integral ∫₀¹ e^{(1−θ)hλ} ℓj(θ) dθ
@@ -61,6 +64,7 @@ class ModalDiscretisation:
     accel_input: np.ndarray  # (p,)
     reconstruct: np.ndarray  # (2n, q) z = Re(reconstruct · η)
     project: np.ndarray  # (q, 2n) η = project · z
+    complex_modes: int  # the first complex_modes modes are complex, the others real (their tables have no imaginary part)
 
 
 def first_order(system: VibrationSystem) -> tuple[np.ndarray, np.ndarray]:
@@ -127,7 +131,7 @@ def _lagrange_at_gauss(nodes: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray
 
 
 def _modal_basis(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Kept eigenvalues, their right eigenvectors scaled by 1 or 2, and left rows."""
+    """Kept eigenvalues, complex ones first, their right eigenvectors scaled by 1 or 2, and left rows."""
     lam, W = np.linalg.eig(A)
     scale = np.max(np.abs(lam))
     real = np.abs(lam.imag) <= 1e-9 * scale
@@ -144,11 +148,11 @@ def _modal_basis(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         cond = np.linalg.cond(W)
         if Winv is None or not np.isfinite(cond) or cond > MAX_CONDITION:
             raise DiscretisationError(f"the linear part is nearly defective (condition number {cond:.1e})")
-    weight = np.where(real[keep], 1.0, 2.0)
-    reconstruct = W[:, keep] * weight
-    project = Winv[keep]
-    lam = lam[keep]
-    lam = np.where(real[keep], lam.real + 0j, lam)
+    kept = np.concatenate([np.flatnonzero(keep & ~real), np.flatnonzero(real)])
+    weight = np.where(real[kept], 1.0, 2.0)
+    reconstruct = W[:, kept] * weight
+    project = Winv[kept]
+    lam = np.where(real[kept], lam[kept].real + 0j, lam[kept])
     return lam, reconstruct, project
 
 
@@ -195,4 +199,5 @@ def discretise(system: VibrationSystem, dt_s: float, order: int) -> ModalDiscret
         accel_input=B[n + GEARBOX].copy(),
         reconstruct=reconstruct,
         project=project,
+        complex_modes=int(np.count_nonzero(lam.imag != 0.0)),
     )

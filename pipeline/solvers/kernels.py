@@ -11,18 +11,31 @@ corrector) too short to fill the vector units, so a group of ``lanes``
 systems is stepped together: every modal array holds the group's systems
 innermost, index [mode · lanes + lane] on its last axis, and every loop runs
 over that axis or over the lanes, so that each vector instruction advances
-several independent systems.  Complex quantities are separate real and
-imaginary arrays.  No fast-math: without reassociation or FMA contraction a
-lane's arithmetic is the same sequence of IEEE operations in a vector or a
-scalar loop, so a system's result does not depend on its group, lane or batch.
+several independent systems.  The widths (lanes, complex entries, modes)
+are compile-time constants, so that every loop has a known length.
+
+Complex quantities are separate real and imaginary arrays.  The modes are
+complex first, real after (discretise.py); the first ``qc`` entries of the
+last axis are stepped as complex numbers, the rest as real ones.  A real
+mode's tables have no imaginary part, so its imaginary part never reaches
+its real part, and either way of stepping it gives the same real part (a real
+mode in a complex entry only adds products with an exact zero).
+
+No fast-math: the multiply-adds are explicit fused operations (``fma``, IEEE's
+a·b + c rounded once) and nothing is reassociated or contracted by the
+compiler, so a lane's arithmetic is the same sequence of IEEE operations in a
+vector or a scalar loop, and a system's result does not depend on its group,
+lane or batch.
 """
 
 from __future__ import annotations
 
 from functools import lru_cache
 
+import llvmlite.ir
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, types
+from numba.extending import intrinsic
 
 OK, NON_FINITE, DIVERGED = 0, 1, 2
 
@@ -32,17 +45,33 @@ OK, NON_FINITE, DIVERGED = 0, 1, 2
 HISTORY_ROWS = 256
 
 
+@intrinsic
+def fma(typingctx, a, b, c):
+    """a·b + c rounded once (IEEE fused multiply-add, llvm.fma; one instruction on CPUs with FMA, a correctly
+    rounded library call on others): the same result in a scalar or a vector loop."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        f64 = llvmlite.ir.DoubleType()
+        fn = builder.module.declare_intrinsic("llvm.fma", [f64], llvmlite.ir.FunctionType(f64, [f64, f64, f64]))
+        return builder.call(fn, args)
+
+    return sig, codegen
+
+
 @njit(cache=True, inline="always")
-def _lane_dot(a_re, a_im, b_re, b_im, lanes, t, out, first):
-    """out[first + l] = Re(a · b) over the modes, for each lane l (a_*, b_*: (q·lanes,)).
+def _lane_dot(a_re, a_im, b_re, b_im, qc, n, lanes, t, out, first):
+    """out[first + l] = Re(a · b) over the modes, for each lane l (a_*, b_*: (q·lanes,); entries from qc on
+    real).
 
     The products go to the scratch t (q·lanes + lanes,) first, then the running sums t[x + lanes] += t[x]:
     a recurrence of distance ``lanes`` within one array, which vectorises over the lanes."""
-    n = b_re.size
     for x in range(lanes):
         t[x] = 0.0
-    for x in range(n):
-        t[x + lanes] = a_re[x] * b_re[x] - a_im[x] * b_im[x]
+    for x in range(qc):
+        t[x + lanes] = fma(-a_im[x], b_im[x], a_re[x] * b_re[x])
+    for x in range(qc, n):
+        t[x + lanes] = a_re[x] * b_re[x]
     for x in range(n):
         t[x + lanes] += t[x]
     for x in range(lanes):
@@ -50,75 +79,88 @@ def _lane_dot(a_re, a_im, b_re, b_im, lanes, t, out, first):
 
 
 @njit(cache=True, inline="always")
-def _tile(values, first, lanes, out):
+def _tile(values, first, lanes, n, out):
     """out[i·lanes + l] = values[first + l] for every mode i: each lane's value spread over its modes."""
     for x in range(lanes):
         out[x] = values[first + x]
-    for x in range(lanes, out.size):
+    for x in range(lanes, n):
         out[x] = out[x - lanes]
 
 
 @njit(cache=True, inline="always")
-def _nes_forces(e_re, e_im, rows_re, rows_im, kn, lanes, t, rel, s):
+def _nes_forces(e_re, e_im, rows_re, rows_im, kn, qc, n, lanes, t, rel, s):
     """Eq. 9-14's cubic forces s_j = kn_j · Δ_j³ with Δ_j = x_clutch − x_NES_j = Re(row_j · η), per lane
     (rel, s, kn: (m·lanes,), NES-major)."""
     for j in range(rows_re.shape[0]):
-        _lane_dot(rows_re[j], rows_im[j], e_re, e_im, lanes, t, rel, j * lanes)
+        _lane_dot(rows_re[j], rows_im[j], e_re, e_im, qc, n, lanes, t, rel, j * lanes)
     for x in range(s.size):
         r = rel[x]
         s[x] = kn[x] * r * r * r
 
 
 @njit(cache=True, inline="always")
-def _add_inputs(in_re, in_im, u_row, scale_t, s, lanes, spread, out_re, out_im):
+def _add_inputs(in_re, in_im, u_row, scale_t, s, qc, n, lanes, spread, out_re, out_im):
     """out += W⁻¹B [u · scale, s]: the inputs u shared by the group (scaled per lane, scale_t tiled over the
     modes) and each lane's NES forces s (m·lanes,), in this order."""
     nu = u_row.size
     for k in range(nu):
         v = u_row[k]
-        for x in range(out_re.size):
+        for x in range(qc):
             w = v * scale_t[k, x]
-            out_re[x] += in_re[k, x] * w
-            out_im[x] += in_im[k, x] * w
+            out_re[x] = fma(in_re[k, x], w, out_re[x])
+            out_im[x] = fma(in_im[k, x], w, out_im[x])
+        for x in range(qc, n):
+            out_re[x] = fma(in_re[k, x], v * scale_t[k, x], out_re[x])
     for j in range(s.size // lanes):
-        _tile(s, j * lanes, lanes, spread)
-        for x in range(out_re.size):
+        _tile(s, j * lanes, lanes, n, spread)
+        for x in range(qc):
             w = spread[x]
-            out_re[x] += in_re[nu + j, x] * w
-            out_im[x] += in_im[nu + j, x] * w
+            out_re[x] = fma(in_re[nu + j, x], w, out_re[x])
+            out_im[x] = fma(in_im[nu + j, x], w, out_im[x])
+        for x in range(qc, n):
+            out_re[x] = fma(in_re[nu + j, x], spread[x], out_re[x])
 
 
 @njit(cache=True, inline="always")
-def _add_history(w_re, w_im, o, h_re, h_im, newest, out_re, out_im):
-    """Exponential Adams-Bashforth sum: out += Σ_{j=0}^{o} w[o, j] · h[newest − j] (complex, elementwise).
+def _add_history(w_re, w_im, o, h_re, h_im, newest, qc, n, out_re, out_im):
+    """Exponential Adams-Bashforth sum: out += Σ_{j=0}^{o} w[o, j] · h[newest − j] (complex, elementwise; real
+    from entry qc on).
 
     Two terms per pass over out, added in the order of j as one at a time would: half the loads and stores of
     out, the same rounding."""
     j = 0
     while j < o:
         r = newest - j
-        for x in range(out_re.size):
+        for x in range(qc):
             a, b, c, d = w_re[o, j, x], w_im[o, j, x], h_re[r, x], h_im[r, x]
             e, f, g, k = w_re[o, j + 1, x], w_im[o, j + 1, x], h_re[r - 1, x], h_im[r - 1, x]
-            out_re[x] = (out_re[x] + (a * c - b * d)) + (e * g - f * k)
-            out_im[x] = (out_im[x] + (a * d + b * c)) + (e * k + f * g)
+            out_re[x] = fma(-f, k, fma(e, g, fma(-b, d, fma(a, c, out_re[x]))))
+            out_im[x] = fma(f, g, fma(e, k, fma(b, c, fma(a, d, out_im[x]))))
+        for x in range(qc, n):
+            out_re[x] = fma(w_re[o, j + 1, x], h_re[r - 1, x], fma(w_re[o, j, x], h_re[r, x], out_re[x]))
         j += 2
     if j == o:
         r = newest - j
-        for x in range(out_re.size):
+        for x in range(qc):
             a, b, c, d = w_re[o, j, x], w_im[o, j, x], h_re[r, x], h_im[r, x]
-            out_re[x] += a * c - b * d
-            out_im[x] += a * d + b * c
+            out_re[x] = fma(-b, d, fma(a, c, out_re[x]))
+            out_im[x] = fma(b, c, fma(a, d, out_im[x]))
+        for x in range(qc, n):
+            out_re[x] = fma(w_re[o, j, x], h_re[r, x], out_re[x])
 
 
 @njit(cache=True, inline="always")
-def _integrate_group(lanes, prop_re, prop_im, pred_re, pred_im, gam_re, gam_im, extra, in_re, in_im,
+def _integrate_group(widths, prop_re, prop_im, pred_re, pred_im, gam_re, gam_im, extra, in_re, in_im,
                      rows_re, rows_im, kn, acc_re, acc_im, acc_input, rec_re, rec_im, eta_re0, eta_im0, u, du,
                      scale, decimation, limit, acc_out, states_out, keep_states, status, stop_index):
-    """Integrate one group of ``lanes`` systems over the inputs u (scaled per lane by ``scale``) in lockstep.
+    """Integrate one group of ``lanes`` systems of ``q`` modes, the first ``qc_modes`` complex, over the inputs u
+    (scaled per lane by ``scale``) in lockstep; widths = (lanes, qc_modes, q), one argument (numba cannot
+    inline a call of more than 30).
     A lane that fails is flagged in status and stop_index, its remaining output set to NaN; its arithmetic
     goes on (the others do not read it) until every lane has failed."""
-    QL = eta_re0.size
+    lanes, qc_modes, q = widths
+    QL = q * lanes
+    QC = qc_modes * lanes  # complex entries, the others real
     K = pred_re.shape[0]
     n_out = acc_out.shape[1]
     nu = u.shape[1]
@@ -133,7 +175,7 @@ def _integrate_group(lanes, prop_re, prop_im, pred_re, pred_im, gam_re, gam_im, 
     spread = np.empty(QL)
     scale_t = np.empty((nu, QL))
     for k in range(nu):
-        _tile(scale[k], 0, lanes, scale_t[k])
+        _tile(scale[k], 0, lanes, QL, scale_t[k])
     rows = K + HISTORY_ROWS
     h_re = np.zeros((rows, QL))  # modal input F: row `top` at step n, row top − j at step n − j
     h_im = np.zeros((rows, QL))
@@ -150,10 +192,10 @@ def _integrate_group(lanes, prop_re, prop_im, pred_re, pred_im, gam_re, gam_im, 
     status[:] = OK
     stop_index[:] = n_out
     top = K - 1
-    _nes_forces(e_re, e_im, rows_re, rows_im, kn, lanes, t, rel, s)
+    _nes_forces(e_re, e_im, rows_re, rows_im, kn, QC, QL, lanes, t, rel, s)
     h_re[top, :] = 0.0
     h_im[top, :] = 0.0
-    _add_inputs(in_re, in_im, u[0], scale_t, s, lanes, spread, h_re[top], h_im[top])
+    _add_inputs(in_re, in_im, u[0], scale_t, s, QC, QL, lanes, spread, h_re[top], h_im[top])
     sh[top, :] = s
     n_steps = (n_out - 1) * decimation
     next_out = 0
@@ -161,10 +203,10 @@ def _integrate_group(lanes, prop_re, prop_im, pred_re, pred_im, gam_re, gam_im, 
         if n == next_out:  # output: ẍ4 = Re(row · η) + accel_input · [u, s]; failures
             k_out = n // decimation
             next_out += decimation
-            _lane_dot(acc_re, acc_im, e_re, e_im, lanes, t, acc, 0)
+            _lane_dot(acc_re, acc_im, e_re, e_im, QC, QL, lanes, t, acc, 0)
             if keep_states:
                 for r in range(rec_re.shape[0]):
-                    _lane_dot(rec_re[r], rec_im[r], e_re, e_im, lanes, t, state, 0)
+                    _lane_dot(rec_re[r], rec_im[r], e_re, e_im, QC, QL, lanes, t, state, 0)
                     for l in range(lanes):
                         if alive[l]:
                             states_out[l, k_out, r] = state[l]
@@ -191,26 +233,30 @@ def _integrate_group(lanes, prop_re, prop_im, pred_re, pred_im, gam_re, gam_im, 
         if n == n_steps:
             break
         o = min(n + 1, K) - 1  # points of the predictor − 1
-        for x in range(QL):  # predictor: η^P = e^{hλ} η + Σj w_j F_{n−j}
-            p_re[x] = prop_re[x] * e_re[x] - prop_im[x] * e_im[x]
-            p_im[x] = prop_re[x] * e_im[x] + prop_im[x] * e_re[x]
-        _add_history(pred_re, pred_im, o, h_re, h_im, top, p_re, p_im)
-        _nes_forces(p_re, p_im, rows_re, rows_im, kn, lanes, t, rel_pred, s_pred)
+        for x in range(QC):  # predictor: η^P = e^{hλ} η + Σj w_j F_{n−j}
+            p_re[x] = fma(-prop_im[x], e_im[x], prop_re[x] * e_re[x])
+            p_im[x] = fma(prop_im[x], e_re[x], prop_re[x] * e_im[x])
+        for x in range(QC, QL):
+            p_re[x] = prop_re[x] * e_re[x]
+        _add_history(pred_re, pred_im, o, h_re, h_im, top, QC, QL, p_re, p_im)
+        _nes_forces(p_re, p_im, rows_re, rows_im, kn, QC, QL, lanes, t, rel_pred, s_pred)
         # corrector: η^C = η^P + γ ⊙ W⁻¹B (w_{n+1} − Σj αj w_{n−j}), inputs w = [u, s]; u's part is du[n]
         for x in range(ml):
             surprise[x] = s_pred[x]
         for j in range(o + 1):
             a = extra[o, j]
             for x in range(ml):
-                surprise[x] -= a * sh[top - j, x]
+                surprise[x] = fma(-a, sh[top - j, x], surprise[x])
         d_re[:] = 0.0
-        d_im[:] = 0.0
-        _add_inputs(in_re, in_im, du[n], scale_t, surprise, lanes, spread, d_re, d_im)
-        for x in range(QL):
+        d_im[:QC] = 0.0
+        _add_inputs(in_re, in_im, du[n], scale_t, surprise, QC, QL, lanes, spread, d_re, d_im)
+        for x in range(QC):
             a, b, c, d = gam_re[o, x], gam_im[o, x], d_re[x], d_im[x]
-            e_re[x] = p_re[x] + (a * c - b * d)
-            e_im[x] = p_im[x] + (a * d + b * c)
-        _nes_forces(e_re, e_im, rows_re, rows_im, kn, lanes, t, rel, s)
+            e_re[x] = fma(-b, d, fma(a, c, p_re[x]))
+            e_im[x] = fma(b, c, fma(a, d, p_im[x]))
+        for x in range(QC, QL):
+            e_re[x] = fma(gam_re[o, x], d_re[x], p_re[x])
+        _nes_forces(e_re, e_im, rows_re, rows_im, kn, QC, QL, lanes, t, rel, s)
         if top + 1 == rows:  # keep the newest K − 1 rows, at the start
             h_re[: K - 1] = h_re[top - K + 2: top + 1]
             h_im[: K - 1] = h_im[top - K + 2: top + 1]
@@ -218,15 +264,15 @@ def _integrate_group(lanes, prop_re, prop_im, pred_re, pred_im, gam_re, gam_im, 
             top = K - 2
         top += 1
         h_re[top, :] = 0.0
-        h_im[top, :] = 0.0
-        _add_inputs(in_re, in_im, u[n + 1], scale_t, s, lanes, spread, h_re[top], h_im[top])
+        h_im[top, :QC] = 0.0
+        _add_inputs(in_re, in_im, u[n + 1], scale_t, s, QC, QL, lanes, spread, h_re[top], h_im[top])
         sh[top, :] = s
 
 
 @lru_cache(maxsize=None)
-def batch_kernel(lanes: int):
-    """integrate_batch(...) for groups of ``lanes`` systems, compiled for that width (a constant, so that the
-    loops over the lanes unroll into whole vectors).
+def batch_kernel(lanes: int, qc: int, q: int):
+    """integrate_batch(...) for groups of ``lanes`` systems of ``q`` modes (padding included), the first ``qc``
+    stepped as complex, compiled for these widths (constants: every loop of a known length vectorises whole).
 
     Arguments: per group g (leading axis) the modal tables with the lanes innermost (see the module's
     docstring), the shared Adams extrapolation weights ``extra`` (K, K) and inputs u (steps, nu) with their
@@ -238,8 +284,8 @@ def batch_kernel(lanes: int):
                         rows_im, kn, acc_re, acc_im, acc_input, rec_re, rec_im, eta_re0, eta_im0, u, du, scale,
                         decimation, limit, acc_out, states_out, keep_states, status, stop_index):
         for g in prange(prop_re.shape[0]):
-            _integrate_group(lanes, prop_re[g], prop_im[g], pred_re[g], pred_im[g], gam_re[g], gam_im[g], extra,
-                             in_re[g], in_im[g], rows_re[g], rows_im[g], kn[g], acc_re[g], acc_im[g],
+            _integrate_group((lanes, qc, q), prop_re[g], prop_im[g], pred_re[g], pred_im[g], gam_re[g], gam_im[g],
+                             extra, in_re[g], in_im[g], rows_re[g], rows_im[g], kn[g], acc_re[g], acc_im[g],
                              acc_input[g], rec_re[g], rec_im[g], eta_re0[g], eta_im0[g], u, du, scale[g],
                              decimation, limit, acc_out[g], states_out[g], keep_states, status[g], stop_index[g])
 

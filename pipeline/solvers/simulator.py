@@ -18,14 +18,10 @@ from pipeline.solvers.discretise import DiscretisationError, ModalDiscretisation
 from pipeline.solvers.settings import SolverSettings
 
 MODELS = ("locked", "active")
-LANE_WIDTHS = (1, 4, 8)  # systems stepped together in one lockstep group (kernels.py)
-#: Estimated kernel cost of one group of each width, in lanes of a group of 8 (a lone system costs 1.5-2 such
-#: lanes, a lane of a group of 4 about 1.1: docs/benchmarks.md, lockstep kernel).
-GROUP_COST = {1: 1.7, 4: 4.4, 8: 8.0}
-#: LLVM's vector loops step this many doubles at a time (4 × 4 interleaved): a group's modal arrays shorter
-#: than two such blocks are padded with zero modes to a whole block, else they would run scalar
-#: (docs/benchmarks.md, lockstep kernel).
-VECTOR_BLOCK = 16
+LANE_WIDTHS = (1, 4, 8, 16)  # systems stepped together in one lockstep group (kernels.py)
+#: Estimated kernel cost of one group of each width, in lanes of a group of 8 (measured, one core: a lone
+#: system costs 1.9 such lanes, a group of 4 5.5, a group of 16 11.4: docs/benchmarks.md, lockstep kernel).
+GROUP_COST = {1: 1.9, 4: 5.5, 8: 8.0, 16: 11.4}
 STATUS_TEXT = {kernels.OK: "ok", kernels.NON_FINITE: "non-finite state", kernels.DIVERGED: "NES travel limit exceeded"}
 #: One kernel call at a time in a process: its threads already take every core (other threads prepare and score
 #: their batches meanwhile), and numba's workqueue threading layer aborts on concurrent launches.
@@ -292,15 +288,11 @@ class Simulator:
         group filled with copies of the last system; their outputs into the rows ``members`` of the *_all arrays."""
         slot = list(members) + [members[-1]] * (groups * lanes - len(members))
         q = discs[0].propagator.size
-        q_pad = q if q * lanes >= 2 * VECTOR_BLOCK else -(-q * lanes // VECTOR_BLOCK) * VECTOR_BLOCK // lanes
+        qc = discs[0].complex_modes  # the same for every system of the batch: 2·complex + real = 2n, complex + real = q
 
-        def grouped(arrays, modal=False, pad=True):
-            """(G, ..., lanes) from one array per system, the lanes innermost; modal: (G, ..., p·lanes), with
-            ``pad`` the modes (p = q) padded with zeros to q_pad (they stay zero, adding +0 to the kernel's sums
-            over the modes)."""
+        def grouped(arrays, modal=False):
+            """(G, ..., lanes) from one array per system, the lanes innermost; modal: (G, ..., q·lanes)."""
             a = np.stack([arrays[i] for i in slot])
-            if modal and pad and q_pad > q:
-                a = np.concatenate([a, np.zeros((*a.shape[:-1], q_pad - q), dtype=a.dtype)], axis=-1)
             a = np.moveaxis(a.reshape(groups, lanes, *a.shape[1:]), 1, -1)
             return np.ascontiguousarray(a.reshape(*a.shape[:-2], a.shape[-2] * lanes) if modal else a)
 
@@ -325,12 +317,12 @@ class Simulator:
             stop = np.empty((groups, lanes), dtype=np.int64)
         arguments = (
             *split("propagator"), *split("predictor"), *split("corrector"), discs[0].extrapolation,
-            *split("input_modal", transpose=True), *split("nes_rows"), grouped([s.kn for s in systems], modal=True, pad=False),
+            *split("input_modal", transpose=True), *split("nes_rows"), grouped([s.kn for s in systems], modal=True),
             *split("accel_row"), grouped([d.accel_input for d in discs]), *split("reconstruct"),
             np.ascontiguousarray(eta.real), np.ascontiguousarray(eta.imag), u, du, grouped(scales),
             decimation, self.nes_travel_limit_rad, acc, states, keep_states, status, stop)
         with _KERNEL_LOCK:
-            kernels.batch_kernel(lanes)(*arguments)
+            kernels.batch_kernel(lanes, qc, q)(*arguments)
         if direct:
             return
         acc_all[rows] = acc.reshape(-1, n_out)[:n]
@@ -347,27 +339,32 @@ def _excitation(manoeuvre: Manoeuvre) -> tuple[Manoeuvre, float]:
     return manoeuvre, 1.0
 
 
-def group_width(n_systems: int, threads: int) -> int:
-    """Systems per lockstep group: the narrowest of LANE_WIDTHS that gives every thread one group (a group
-    costs far less than its systems apart, see kernels.py; each width is a kernel compiled apart)."""
-    per_thread = -(-n_systems // max(threads, 1))
-    return next((w for w in LANE_WIDTHS if w >= per_thread), LANE_WIDTHS[-1])
-
-
 def group_plan(n_systems: int, threads: int) -> list[tuple[int, int, int]]:
-    """(lanes, groups, systems) of each kernel call: whole groups of group_width's width, then the remainder in
-    the narrower groups of least GROUP_COST, instead of a whole group filled with copies (17 members on one
-    thread: 8 + 8 + 1, not 3 × 8).  Only a call's last group may be filled."""
-    lanes = group_width(n_systems, threads)
-    full = n_systems // lanes
-    plan = [(lanes, full, full * lanes)] if full else []
+    """(lanes, groups, systems) of each kernel call: whole groups of one width, then the remainder in the groups
+    of least GROUP_COST (17 members on one thread: 16 + 1, not 2 × 16 or 8 + 8 + 1), the width chosen for the
+    least estimated time on ``threads`` threads (each group runs on one: 17 on two threads: 8 + 8 + 1).  Only a
+    call's last group may be filled with copies.  Each width is a kernel compiled apart."""
+    threads = max(threads, 1)
     best: list[tuple[float, tuple[int, ...]]] = [(0.0, ())]  # best[r]: the cheapest widths for r systems
-    for r in range(1, n_systems - full * lanes + 1):
+    for r in range(1, min(n_systems, LANE_WIDTHS[-1]) + 1):
         best.append(min((GROUP_COST[w] + best[max(r - w, 0)][0], (w, *best[max(r - w, 0)][1]))
-                        for w in LANE_WIDTHS if w <= lanes))
+                        for w in LANE_WIDTHS))
+
+    def estimate(widths):
+        costs = [GROUP_COST[w] for w in widths]
+        return max(sum(costs) / threads, max(costs))
+
+    candidates = []
+    for lanes in LANE_WIDTHS:
+        full = n_systems // lanes
+        rest = n_systems - full * lanes
+        if rest <= LANE_WIDTHS[-1]:
+            candidates.append((estimate((lanes,) * full + best[rest][1]), lanes, full, best[rest][1]))
+    _, lanes, full, rest_widths = min(candidates)
+    plan = [(lanes, full, full * lanes)] if full else []
     left = n_systems - full * lanes
-    for w in sorted(set(best[-1][1]), reverse=True):
-        groups = best[-1][1].count(w)
+    for w in sorted(set(rest_widths), reverse=True):
+        groups = rest_widths.count(w)
         plan.append((w, groups, min(groups * w, left)))
         left -= plan[-1][2]
-    return plan
+    return [p for p in plan if p[2]]
