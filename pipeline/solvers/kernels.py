@@ -61,8 +61,8 @@ def fma(typingctx, a, b, c):
 
 @njit(cache=True, inline="always")
 def _lane_dot(a_re, a_im, b_re, b_im, qc, n, lanes, t, out, first):
-    """out[first + l] = Re(a · b) over the modes, for each lane l (a_*, b_*: (q·lanes,); entries from qc on
-    real).
+    """out[first + l] = Re(a · b) over the modes, for each lane l (a_*, b_*: (n,) = (q·lanes,); entries from qc
+    on real).
 
     The products go to the scratch t (q·lanes + lanes,) first, then the running sums t[x + lanes] += t[x]:
     a recurrence of distance ``lanes`` within one array, which vectorises over the lanes."""

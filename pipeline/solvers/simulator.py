@@ -357,9 +357,8 @@ def group_plan(n_systems: int, threads: int) -> list[tuple[int, int, int]]:
     candidates = []
     for lanes in LANE_WIDTHS:
         full = n_systems // lanes
-        rest = n_systems - full * lanes
-        if rest <= LANE_WIDTHS[-1]:
-            candidates.append((estimate((lanes,) * full + best[rest][1]), lanes, full, best[rest][1]))
+        rest = best[n_systems - full * lanes][1]
+        candidates.append((estimate((lanes,) * full + rest), lanes, full, rest))
     _, lanes, full, rest_widths = min(candidates)
     plan = [(lanes, full, full * lanes)] if full else []
     left = n_systems - full * lanes
@@ -367,4 +366,4 @@ def group_plan(n_systems: int, threads: int) -> list[tuple[int, int, int]]:
         groups = rest_widths.count(w)
         plan.append((w, groups, min(groups * w, left)))
         left -= plan[-1][2]
-    return [p for p in plan if p[2]]
+    return plan
