@@ -4,8 +4,8 @@
 
 Captures the kernel's arguments for the 1st-gear active model (8-s manoeuvre): paper_table2 alone, and the
 shipped study's 16 robust members (in the groups Simulator.run_ensemble forms on one thread: one of 16).
-Each is run in a fresh process under ``valgrind --tool=callgrind`` for ``--short`` and for ``--long`` steps;
-the difference of the two totals over the difference of the steps removes the start-up.  numba compiles for NUMBA_CPU_NAME=haswell (AVX2, the
+Each is run in a fresh process under ``valgrind --tool=callgrind`` for ``--short`` and for ``--long``
+steps; the difference of the two totals over the difference of the steps removes the start-up.  numba compiles for NUMBA_CPU_NAME=haswell (AVX2, the
 CPU valgrind presents) into a cache that is filled outside valgrind first, so nothing compiles under it.
 Results in docs/benchmarks.md (lockstep kernel).
 """

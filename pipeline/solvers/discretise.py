@@ -64,7 +64,7 @@ class ModalDiscretisation:
     accel_input: np.ndarray  # (p,)
     reconstruct: np.ndarray  # (2n, q) z = Re(reconstruct · η)
     project: np.ndarray  # (q, 2n) η = project · z
-    complex_modes: int  # the first complex_modes modes are complex, the others real (their tables have no imaginary part)
+    complex_modes: int  # the first complex_modes modes are complex, the others real (no imaginary parts)
 
 
 def first_order(system: VibrationSystem) -> tuple[np.ndarray, np.ndarray]:

@@ -271,8 +271,8 @@ def _integrate_group(widths, prop_re, prop_im, pred_re, pred_im, gam_re, gam_im,
 
 @lru_cache(maxsize=None)
 def batch_kernel(lanes: int, qc: int, q: int):
-    """integrate_batch(...) for groups of ``lanes`` systems of ``q`` modes (padding included), the first ``qc``
-    stepped as complex, compiled for these widths (constants: every loop of a known length vectorises whole).
+    """integrate_batch(...) for groups of ``lanes`` systems of ``q`` modes, the first ``qc`` stepped as complex,
+    compiled for these widths (constants: every loop of a known length vectorises whole).
 
     Arguments: per group g (leading axis) the modal tables with the lanes innermost (see the module's
     docstring), the shared Adams extrapolation weights ``extra`` (K, K) and inputs u (steps, nu) with their
