@@ -40,18 +40,19 @@ def capture(path: str) -> None:
     simulator, spec = benchmark._simulator(study)
     members = RobustAEAR(None, study.robustness).members(design)[:16]
     got = {}
-    compiled = kernels.batch_kernel
+    integrate = kernels.integrate_batch
+    names = list(inspect.signature(kernels._integrate_group.py_func).parameters)[3:]  # after the widths
 
-    def recording(lanes, *widths):
-        names = list(inspect.signature(compiled(lanes, *widths).py_func).parameters)
-        return lambda *args: got.setdefault(lanes, ((lanes, *widths), names, args))
+    def recording(calls, threads):
+        for widths, args in calls:
+            got.setdefault(widths[0], (widths, names, args))
 
-    kernels.batch_kernel = recording
+    kernels.integrate_batch = recording
     try:
         simulator.run(design, spec.manoeuvre, models=("active",))
         simulator.run_ensemble([d for d, _ in members], spec.manoeuvre, [f for _, f in members], models=("active",))
     finally:
-        kernels.batch_kernel = compiled
+        kernels.integrate_batch = integrate
     with open(path, "wb") as fh:
         pickle.dump(got, fh)
 
@@ -68,7 +69,7 @@ def child(path: str, lanes: int, steps: int) -> None:
     a["u"] = np.ascontiguousarray(a["u"][: steps + 1])
     a["du"] = np.ascontiguousarray(a["du"][:steps])
     a["acc_out"] = np.empty(a["acc_out"].shape[:2] + (steps // a["decimation"] + 1,))
-    kernels.batch_kernel(*key)(*a.values())
+    kernels.integrate_batch([(key, tuple(a.values()))], 1)
 
 
 def main(argv=None) -> int:

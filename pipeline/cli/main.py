@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 
 from nes_text import one_line
@@ -12,6 +13,7 @@ from pipeline.cli import analyze
 from pipeline.cli import export
 from pipeline.cli import sweep
 from pipeline.cli import report
+from pipeline.cli import compile_kernels
 from pipeline.cli.common import UsageError
 from pipeline.config import ConfigError
 from pipeline.solvers import SimulationError
@@ -24,6 +26,7 @@ COMMANDS += (analyze,)
 COMMANDS += (export,)
 COMMANDS += (sweep,)
 COMMANDS += (report,)
+COMMANDS += (compile_kernels,)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -34,9 +37,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _log_to_stderr() -> None:
+    """The package's progress notes (e.g. compiling the simulation kernels on a first run) as "nes: ..." lines."""
+    log = logging.getLogger("pipeline")
+    if not log.handlers:
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("nes: %(message)s"))
+        log.addHandler(handler)
+        log.setLevel(logging.INFO)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    _log_to_stderr()
     try:
         return int(args.func(args) or 0)
     except (ConfigError, SimulationError, UsageError, StorageError, ValueError, OSError) as exc:

@@ -12,6 +12,7 @@ with the reason, never an exception.
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Callable, Sequence
 
@@ -21,7 +22,8 @@ from pipeline.model.nes import Design
 from pipeline.scoring.aear import aear, band_curves, effective_bands
 from pipeline.scoring.order_amplitude import Eq18Welch, OrderAmplitude, OrderTracking
 from pipeline.scoring.settings import ScoringSettings
-from pipeline.solvers.simulator import MODELS, SimulationResult, Simulator
+from pipeline.solvers import kernels
+from pipeline.solvers.simulator import MODELS, SimulationError, SimulationResult, Simulator
 from pipeline.validation import ConfigError
 
 if TYPE_CHECKING:
@@ -207,6 +209,31 @@ class Evaluator:
         self.estimator = estimator_for(self.settings)
         self.specs = [study.manoeuvre(n) for n in manoeuvres] if manoeuvres else list(study.manoeuvres)
         self.simulators = [Simulator(spec.drivetrain, study.solver) for spec in self.specs]
+        self._compiled: set[int] = set()  # the numbers of NESs whose kernels are loaded
+        self._compile_lock = threading.Lock()  # batches may be evaluated from several threads (Sweep)
+
+    def kernel_widths(self, designs: Sequence[Design]) -> list[tuple[int, int, int]]:
+        """The kernel variants that batches of these designs can use on the study's manoeuvres
+        (Simulator.kernel_widths); a design whose model cannot be discretised is left to its simulation, which
+        says why."""
+        widths = []
+        for design in designs:
+            for simulator in self.simulators:
+                try:
+                    widths += simulator.kernel_widths(design)
+                except SimulationError:
+                    pass
+        return widths
+
+    def compile(self, designs: Sequence[Design]) -> None:
+        """Load every kernel variant that batches of these designs can use, compiling the missing ones at once,
+        in parallel processes (kernels.compile_variants), rather than one by one when first met; once per number
+        of NESs."""
+        with self._compile_lock:
+            first = {len(d.nes): d for d in designs if len(d.nes) not in self._compiled}
+            if first:
+                kernels.compile_variants(self.kernel_widths(list(first.values())))
+                self._compiled.update(first)
 
     @property
     def manoeuvre_names(self) -> tuple[str, ...]:
@@ -220,6 +247,7 @@ class Evaluator:
         batch and with any factors beside its own."""
         designs = [designs] if isinstance(designs, Design) else list(designs)
         factors = excitation_factors(excitation, len(designs))
+        self.compile(designs)
         groups: dict[int, list[int]] = {}
         for i, design in enumerate(designs):
             groups.setdefault(len(design.nes), []).append(i)

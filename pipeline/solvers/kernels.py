@@ -26,16 +26,30 @@ a·b + c rounded once) and nothing is reassociated or contracted by the
 compiler, so a lane's arithmetic is the same sequence of IEEE operations in a
 vector or a scalar loop, and a system's result does not depend on its group,
 lane or batch.
+
+Each width triple is a compiled *variant* of one function, `_integrate_group`: numba compiles it for the widths
+as literal types (``variant``), stores it in its cache (``NUMBA_CACHE_DIR``, else beside this file or in the
+user's cache), and every later process loads it from there.  A batch's groups run on Python threads
+(``integrate_batch``): the kernel releases the GIL, so no parallel (parfor) compilation is needed, and a
+variant costs one serial compile.  ``compile_variants`` compiles the missing variants of a study in parallel
+processes, each into the shared cache.
 """
 
 from __future__ import annotations
 
+import logging
+import os
+import time
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from functools import lru_cache
+from multiprocessing import get_context
 
 import llvmlite.ir
 import numpy as np
-from numba import njit, prange, types
+from numba import literally, njit, types
 from numba.extending import intrinsic
+
+log = logging.getLogger(__name__)
 
 OK, NON_FINITE, DIVERGED = 0, 1, 2
 
@@ -149,16 +163,22 @@ def _add_history(w_re, w_im, o, h_re, h_im, newest, qc, n, out_re, out_im):
             out_re[x] = fma(w_re[o, j, x], h_re[r, x], out_re[x])
 
 
-@njit(cache=True, inline="always")
-def _integrate_group(widths, prop_re, prop_im, pred_re, pred_im, gam_re, gam_im, extra, in_re, in_im,
+@njit(cache=True, nogil=True)
+def _integrate_group(lanes, qc_modes, q, prop_re, prop_im, pred_re, pred_im, gam_re, gam_im, extra, in_re, in_im,
                      rows_re, rows_im, kn, acc_re, acc_im, acc_input, rec_re, rec_im, eta_re0, eta_im0, u, du,
                      scale, decimation, limit, acc_out, states_out, keep_states, status, stop_index):
     """Integrate one group of ``lanes`` systems of ``q`` modes, the first ``qc_modes`` complex, over the inputs u
-    (scaled per lane by ``scale``) in lockstep; widths = (lanes, qc_modes, q), one argument (numba cannot
-    inline a call of more than 30).
+    (scaled per lane by ``scale``) in lockstep; the three widths are literal (compile-time) constants.
+
+    Arguments: the group's modal tables with the lanes innermost (see the module's docstring), the shared
+    Adams extrapolation weights ``extra`` (K, K) and inputs u (steps, nu) with their surprises du
+    (simulator.input_surprise), ``scale`` (nu, lanes) the factor on each lane's inputs, kn (m·lanes,), and the
+    outputs acc_out (lanes, T), states_out (lanes, T, 2n), status and stop_index (lanes,).
     A lane that fails is flagged in status and stop_index, its remaining output set to NaN; its arithmetic
     goes on (the others do not read it) until every lane has failed."""
-    lanes, qc_modes, q = widths
+    literally(lanes)
+    literally(qc_modes)
+    literally(q)
     QL = q * lanes
     QC = qc_modes * lanes  # complex entries, the others real
     K = pred_re.shape[0]
@@ -269,24 +289,98 @@ def _integrate_group(widths, prop_re, prop_im, pred_re, pred_im, gam_re, gam_im,
         sh[top, :] = s
 
 
+#: The kernel's arguments after the widths: ndim of each array (float64, C order) or a scalar type.
+_ARGUMENTS = (1, 1, 3, 3, 2, 2, 2, 2, 2, 2, 2, 1, 1, 1, 2, 2, 2, 1, 1, 2, 2, 2, types.int64, types.float64, 2, 3,
+              types.boolean, "status", "status")
+#: Arguments of a batch that every group shares (the others have the groups on their leading axis).
+SHARED = frozenset({6, 19, 20, 22, 23, 26})
+
+
+def signature(lanes: int, qc: int, q: int) -> tuple:
+    """The argument types of the variant for these widths (literal widths, then the arrays and scalars)."""
+    def one(a):
+        if a == "status":
+            return types.Array(types.int64, 1, "C")
+        return types.Array(types.float64, a, "C") if isinstance(a, int) else a
+    return (types.IntegerLiteral(lanes), types.IntegerLiteral(qc), types.IntegerLiteral(q), *map(one, _ARGUMENTS))
+
+
 @lru_cache(maxsize=None)
-def batch_kernel(lanes: int, qc: int, q: int):
-    """integrate_batch(...) for groups of ``lanes`` systems of ``q`` modes, the first ``qc`` stepped as complex,
-    compiled for these widths (constants: every loop of a known length vectorises whole).
+def variant(lanes: int, qc: int, q: int):
+    """The compiled kernel for groups of ``lanes`` systems of ``q`` modes, the first ``qc`` complex: loaded from
+    numba's cache, else compiled (and cached) in this process."""
+    sig = signature(lanes, qc, q)
+    if not is_cached(lanes, qc, q):
+        log.info("compiling the simulation kernel for %s (once per machine; cached in %s) ...",
+                 describe((lanes, qc, q)), cache_dir())
+    return _integrate_group.compile(sig)
 
-    Arguments: per group g (leading axis) the modal tables with the lanes innermost (see the module's
-    docstring), the shared Adams extrapolation weights ``extra`` (K, K) and inputs u (steps, nu) with their
-    surprises du (simulator.input_surprise), ``scale`` (G, nu, lanes) the factor on each lane's inputs, and the
-    outputs acc_out (G, lanes, T), states_out (G, lanes, T, 2n), status and stop_index (G, lanes); kn (G, m·lanes)."""
 
-    @njit(parallel=True, cache=True, nogil=True)  # other threads (the heartbeat) run meanwhile
-    def integrate_batch(prop_re, prop_im, pred_re, pred_im, gam_re, gam_im, extra, in_re, in_im, rows_re,
-                        rows_im, kn, acc_re, acc_im, acc_input, rec_re, rec_im, eta_re0, eta_im0, u, du, scale,
-                        decimation, limit, acc_out, states_out, keep_states, status, stop_index):
-        for g in prange(prop_re.shape[0]):
-            _integrate_group((lanes, qc, q), prop_re[g], prop_im[g], pred_re[g], pred_im[g], gam_re[g], gam_im[g],
-                             extra, in_re[g], in_im[g], rows_re[g], rows_im[g], kn[g], acc_re[g], acc_im[g],
-                             acc_input[g], rec_re[g], rec_im[g], eta_re0[g], eta_im0[g], u, du, scale[g],
-                             decimation, limit, acc_out[g], states_out[g], keep_states, status[g], stop_index[g])
+def describe(widths: tuple[int, int, int]) -> str:
+    lanes, qc, q = widths
+    return f"{lanes} lane{'s' * (lanes > 1)} × {q} modes ({qc} complex)"
 
-    return integrate_batch
+
+def cache_dir() -> str:
+    """Where numba keeps the compiled kernels (NUMBA_CACHE_DIR, else beside this file or the user's cache)."""
+    return _integrate_group._cache.cache_path
+
+
+def is_cached(lanes: int, qc: int, q: int) -> bool:
+    """Whether numba's cache holds the variant for this CPU target and this kernels.py (its index, read without
+    loading or compiling anything; numba's own key, so exactly when compile() would load it)."""
+    cache = _integrate_group._cache
+    key = cache._index_key(signature(lanes, qc, q), _integrate_group.targetctx.codegen())
+    return key in cache._cache_file._load_index()
+
+
+def _compile_in_child(widths: tuple[int, int, int]) -> float:
+    """Compile one variant into the cache (a process of compile_variants's pool); its time, s."""
+    t0 = time.perf_counter()
+    _integrate_group.compile(signature(*widths))
+    return time.perf_counter() - t0
+
+
+def compile_variants(widths: list[tuple[int, int, int]], processes: int | None = None) -> list[tuple[int, int, int]]:
+    """Load every variant of ``widths``; compile the missing ones first, each once, in up to ``processes``
+    parallel processes (default: the CPU's cores) that write numba's cache.  Returns the variants compiled."""
+    missing = [w for w in dict.fromkeys(widths) if not is_cached(*w)]
+    processes = max(1, min(processes or os.cpu_count() or 1, len(missing)))
+    if missing:
+        t0 = time.perf_counter()
+        log.info("compiling %d simulation kernel%s on %d process%s (once per machine; cached in %s) ...",
+                 len(missing), "s" * (len(missing) > 1), processes, "es" * (processes > 1), cache_dir())
+        if processes == 1:
+            for w in missing:
+                _compile_in_child(w)
+                log.info("compiled %s", describe(w))
+        else:
+            with ProcessPoolExecutor(processes, mp_context=get_context("spawn")) as pool:
+                for w, _ in zip(missing, pool.map(_compile_in_child, missing)):
+                    log.info("compiled %s", describe(w))
+        log.info("compiled %d kernel%s in %.0f s", len(missing), "s" * (len(missing) > 1), time.perf_counter() - t0)
+    for w in widths:
+        variant(*w)
+    return missing
+
+
+def integrate_batch(calls: list[tuple[tuple[int, int, int], tuple]], threads: int) -> None:
+    """Integrate every group of ``calls``, each (widths, arguments): the arguments of _integrate_group after its
+    widths, with a leading group axis but for the shared ones (extra, u, du, decimation, limit, keep_states).
+    The groups run on up to ``threads`` threads, each group on one, the widest groups first; a group's result does
+    not depend on its thread or order."""
+    tasks = [(widths, arguments, g) for widths, arguments in sorted(calls, key=lambda c: -c[0][0])
+             for g in range(arguments[0].shape[0])]
+    kernels = {widths: variant(*widths) for widths, _ in calls}
+
+    def run(task):
+        widths, arguments, g = task
+        kernels[widths](*widths, *(a if i in SHARED else a[g] for i, a in enumerate(arguments)))
+
+    if threads <= 1 or len(tasks) == 1:
+        for task in tasks:
+            run(task)
+        return
+    with ThreadPoolExecutor(min(threads, len(tasks))) as pool:
+        for _ in pool.map(run, tasks):  # re-raises a group's exception
+            pass

@@ -18,13 +18,15 @@ from pipeline.solvers.discretise import DiscretisationError, ModalDiscretisation
 from pipeline.solvers.settings import SolverSettings
 
 MODELS = ("locked", "active")
-LANE_WIDTHS = (1, 4, 8, 16)  # systems stepped together in one lockstep group (kernels.py)
+#: Systems stepped together in one lockstep group (kernels.py): each width is a compiled variant per model, so
+#: few widths keep a cold start short; a lone system and groups of 16 (the fastest per system) serve every batch.
+LANE_WIDTHS = (1, 16)
 #: Estimated kernel cost of one group of each width, in lanes of a group of 8 (measured, one core: a lone
-#: system costs 1.9 such lanes, a group of 4 5.5, a group of 16 11.4: docs/benchmarks.md, lockstep kernel).
-GROUP_COST = {1: 1.9, 4: 5.5, 8: 8.0, 16: 11.4}
+#: system costs 1.9 such lanes, a group of 16 11.4: docs/benchmarks.md, lockstep kernel).
+GROUP_COST = {1: 1.9, 16: 11.4}
 STATUS_TEXT = {kernels.OK: "ok", kernels.NON_FINITE: "non-finite state", kernels.DIVERGED: "NES travel limit exceeded"}
 #: One kernel call at a time in a process: its threads already take every core (other threads prepare and score
-#: their batches meanwhile), and numba's workqueue threading layer aborts on concurrent launches.
+#: their batches meanwhile).
 _KERNEL_LOCK = threading.Lock()
 
 
@@ -126,6 +128,21 @@ class Simulator:
     def from_options(cls, drivetrain: Drivetrain, **options) -> "Simulator":
         """A simulator with some SolverSettings changed from their defaults (dt_s, fs_hz, order, ...)."""
         return cls(drivetrain, SolverSettings(**options))
+
+    def kernel_widths(self, design: Design, models=MODELS) -> list[tuple[int, int, int]]:
+        """The kernel variants (lanes, complex modes, modes) that batches of designs with ``design``'s number of
+        NESs (and its modal structure) can use, for each model."""
+        locked = locked_system(self.drivetrain, design)
+        steps = {"locked": (locked, 1.0 / self.fs_hz), "active": (active_system(self.drivetrain, design, locked),
+                                                                  self.dt_s)}
+        widths = []
+        for model in models:
+            try:
+                disc = discretise(*steps[model], self.order)
+            except DiscretisationError as exc:
+                raise SimulationError(str(exc)) from None
+            widths += [(lanes, disc.complex_modes, disc.propagator.size) for lanes in LANE_WIDTHS]
+        return widths
 
     def inputs(self, flywheel: FlywheelMotion) -> np.ndarray:
         """u(t) = [f1, φ̈, τ] of the model at the flywheel's sample times."""
@@ -272,20 +289,26 @@ class Simulator:
         states = np.empty((D, n_out, s2) if keep_states else (D, 1, 1))
         status = np.empty(D, dtype=np.int64)
         stop = np.empty(D, dtype=np.int64)
-        start = 0
-        for lanes, groups, count in group_plan(D, numba.get_num_threads()):
-            self._integrate_groups(lanes, groups, range(start, start + count), systems, discs, eta0, u, du,
-                                   decimation, scales, n_out, s2, keep_states, acc, states, status, stop)
+        start, calls = 0, []
+        threads = numba.get_num_threads()
+        for lanes, groups, count in group_plan(D, threads):
+            calls.append(self._groups(lanes, groups, range(start, start + count), systems, discs, eta0, u, du,
+                                      decimation, scales, n_out, s2, keep_states, acc, states, status, stop))
             start += count
+        with _KERNEL_LOCK:
+            kernels.integrate_batch([(widths, arguments) for widths, arguments, _ in calls], threads)
+        for _, _, finish in calls:
+            finish()
         gearbox = np.multiply(systems[0].eta1, acc, out=acc)  # θ̈3 = η1·ẍ4 + φ̈ (η1·r4 = 1), in place
         gearbox += flywheel.mean_accel_rad_s2
         stop_time = flywheel.time_s[np.clip(stop, 0, n_out - 1)]  # where the failure was seen
         return ModelResponse(systems, gearbox, status, stop_time, states if keep_states else None)
 
-    def _integrate_groups(self, lanes, groups, members, systems, discs, eta0, u, du, decimation, scales, n_out,
-                          s2, keep_states, acc_all, states_all, status_all, stop_all):
-        """One kernel call: the systems ``members`` (a range of indices) in ``groups`` groups of ``lanes``, the last
-        group filled with copies of the last system; their outputs into the rows ``members`` of the *_all arrays."""
+    def _groups(self, lanes, groups, members, systems, discs, eta0, u, du, decimation, scales, n_out, s2,
+                keep_states, acc_all, states_all, status_all, stop_all):
+        """The kernel arguments of the systems ``members`` (a range of indices) in ``groups`` groups of ``lanes``,
+        the last group filled with copies of the last system: (widths, arguments, finish), finish() putting
+        their outputs into the rows ``members`` of the *_all arrays once the kernel has run."""
         slot = list(members) + [members[-1]] * (groups * lanes - len(members))
         q = discs[0].propagator.size
         qc = discs[0].complex_modes  # the same for every system of the batch: 2·complex + real = 2n, complex + real = q
@@ -321,15 +344,17 @@ class Simulator:
             *split("accel_row"), grouped([d.accel_input for d in discs]), *split("reconstruct"),
             np.ascontiguousarray(eta.real), np.ascontiguousarray(eta.imag), u, du, grouped(scales),
             decimation, self.nes_travel_limit_rad, acc, states, keep_states, status, stop)
-        with _KERNEL_LOCK:
-            kernels.batch_kernel(lanes, qc, q)(*arguments)
-        if direct:
-            return
-        acc_all[rows] = acc.reshape(-1, n_out)[:n]
-        status_all[rows] = status.reshape(-1)[:n]
-        stop_all[rows] = stop.reshape(-1)[:n]
-        if keep_states:
-            states_all[rows] = states.reshape(-1, n_out, s2)[:n]
+
+        def finish():
+            if direct:
+                return
+            acc_all[rows] = acc.reshape(-1, n_out)[:n]
+            status_all[rows] = status.reshape(-1)[:n]
+            stop_all[rows] = stop.reshape(-1)[:n]
+            if keep_states:
+                states_all[rows] = states.reshape(-1, n_out, s2)[:n]
+
+        return (lanes, qc, q), arguments, finish
 
 
 def _excitation(manoeuvre: Manoeuvre) -> tuple[Manoeuvre, float]:
@@ -340,30 +365,35 @@ def _excitation(manoeuvre: Manoeuvre) -> tuple[Manoeuvre, float]:
 
 
 def group_plan(n_systems: int, threads: int) -> list[tuple[int, int, int]]:
-    """(lanes, groups, systems) of each kernel call: whole groups of one width, then the remainder in the groups
-    of least GROUP_COST (17 members on one thread: 16 + 1, not 2 × 16 or 8 + 8 + 1), the width chosen for the
-    least estimated time on ``threads`` threads (each group runs on one: 17 on two threads: 8 + 8 + 1).  Only a
-    call's last group may be filled with copies.  Each width is a kernel compiled apart."""
+    """(lanes, groups, systems) of each width: whole groups of one width, then the remainder in groups of the
+    others (or in one group filled with copies of its last system), whichever takes the least estimated time on
+    ``threads`` threads, the groups of every width running concurrently, longest first (integrate_batch): 17
+    members on one thread: 16 + 1; 136 on two: 8 × 16 + 8 × 1, not 9 × 16.  Each width is a kernel compiled
+    apart, per model."""
     threads = max(threads, 1)
     best: list[tuple[float, tuple[int, ...]]] = [(0.0, ())]  # best[r]: the cheapest widths for r systems
     for r in range(1, min(n_systems, LANE_WIDTHS[-1]) + 1):
         best.append(min((GROUP_COST[w] + best[max(r - w, 0)][0], (w, *best[max(r - w, 0)][1]))
                         for w in LANE_WIDTHS))
-
-    def estimate(widths):
-        costs = [GROUP_COST[w] for w in widths]
-        return max(sum(costs) / threads, max(costs))
-
     candidates = []
     for lanes in LANE_WIDTHS:
-        full = n_systems // lanes
-        rest = best[n_systems - full * lanes][1]
-        candidates.append((estimate((lanes,) * full + rest), lanes, full, rest))
-    _, lanes, full, rest_widths = min(candidates)
-    plan = [(lanes, full, full * lanes)] if full else []
-    left = n_systems - full * lanes
-    for w in sorted(set(rest_widths), reverse=True):
-        groups = rest_widths.count(w)
+        full, left = divmod(n_systems, lanes)
+        for rest in {best[left][1], (LANE_WIDTHS[0],) * left, (LANE_WIDTHS[-1],) if left else ()}:
+            widths = (lanes,) * full + rest
+            candidates.append((_makespan(widths, threads), len(widths), widths))
+    _, _, widths = min(candidates)
+    plan, left = [], n_systems
+    for w in sorted(set(widths), reverse=True):
+        groups = widths.count(w)
         plan.append((w, groups, min(groups * w, left)))
         left -= plan[-1][2]
     return plan
+
+
+def _makespan(widths: tuple[int, ...], threads: int) -> float:
+    """The estimated time of groups of these widths on ``threads`` threads, each group on the first free thread,
+    the widest first (as integrate_batch runs them)."""
+    loads = [0.0] * threads
+    for w in sorted(widths, reverse=True):
+        loads[loads.index(min(loads))] += GROUP_COST[w]
+    return max(loads)
