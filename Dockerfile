@@ -10,12 +10,17 @@
 
 FROM python:3.11-slim AS base
 
-# NUMBA_CACHE_DIR: numba's compiled kernels (cache=True); the installed package is read-only for the user
+# NUMBA_CACHE_DIR: numba's compiled kernels (cache=True); the installed package is read-only for the user.
+# NUMBA_CPU_NAME/FEATURES: the kernels are compiled for x86-64-v3 (AVX2 + FMA), not for the build host's CPU,
+# so that the kernels compiled into the image serve every x86-64 host of a cluster from about 2015 on
+# (docs/deployment.md, "Compiled kernels": its speed against the native target)
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     NUMBA_CACHE_DIR=/home/nes/.cache/numba \
+    NUMBA_CPU_NAME=x86-64-v3 \
+    NUMBA_CPU_FEATURES= \
     MPLCONFIGDIR=/home/nes/.cache/matplotlib \
     MPLBACKEND=Agg
 
@@ -51,5 +56,8 @@ ENTRYPOINT ["optuna-dashboard", "--host", "0.0.0.0", "--port", "8080"]
 FROM base AS nes
 USER nes
 WORKDIR /home/nes
+# every kernel variant the shipped studies use, compiled into the image's cache: a container's first trial
+# starts without compiling (`nes compile STUDY.toml` adds a study of another drivetrain or number of NESs)
+RUN nes compile
 ENTRYPOINT ["nes"]
 CMD ["--help"]

@@ -146,6 +146,7 @@ def test_energy_balance_of_a_damped_run(drivetrain, design, run_up):
     assert 0 < summary["nes_total_cumulative_dissipation_percent"] < 100
 
 
+@pytest.mark.slow
 def test_nes_analyze_writes_a_report_with_figures(tmp_path, capsys):
     out = tmp_path / "report"
     assert main(["analyze", str(STUDY_TOML), "--out", str(out), "--zoom", "3,5"]) == 0
@@ -173,6 +174,7 @@ def test_nes_analyze_bad_window_is_one_line(tmp_path, capsys):
     assert len(err) == 1 and "--window" in err[0]
 
 
+@pytest.mark.slow
 def test_nes_analyze_a_stored_study_at_its_exported_optimum(tmp_path, capsys):
     """`nes analyze NAME --storage URL` simulates the design the study exported, on the study's config."""
     from optimisation_helpers import FakeEvaluator, study_file

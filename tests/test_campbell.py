@@ -49,6 +49,7 @@ def test_plot_is_not_blank(tmp_path, drivetrain, design):
     assert pixel_std(png) > 0.05
 
 
+@pytest.mark.slow
 def test_nes_modes_campbell(tmp_path, capsys, study):
     """The command draws the figure and names the locked crossing of 1.5 EO with the 60 Hz mode (n = 40·f)."""
     png = tmp_path / "campbell.png"

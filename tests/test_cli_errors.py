@@ -178,6 +178,7 @@ def nes_command() -> list[str]:
     return [str(script)] if script.exists() else [sys.executable, "-m", "pipeline.cli.main"]
 
 
+@pytest.mark.slow
 def test_no_traceback_reaches_the_terminal(tmp_path):
     """The installed entry point, in a subprocess: one line on stderr, exit code 2."""
     study = write_study(tmp_path, drivetrain_table(drop=("k3",)))

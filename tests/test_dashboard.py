@@ -26,6 +26,8 @@ from optimisation_helpers import FakeEvaluator, expected_aear, pg_url, study_fil
 from pipeline.optimisation import OptimisationStudy
 from storage.trial_batches import NewTrial, study_storage
 
+pytestmark = pytest.mark.slow  # subprocesses, servers or whole studies: not in `pytest -m "not slow"`
+
 CHROMIUM, CHROMEDRIVER = Path("/usr/bin/chromium"), Path("/usr/bin/chromedriver")
 DASHBOARD = Path(sys.executable).with_name("optuna-dashboard")  # the extra's console script in this venv
 NAME, N_TRIALS = "dashboard_study", 16

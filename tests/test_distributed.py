@@ -26,6 +26,8 @@ from pipeline.optimisation.verify import simulated
 from storage import StudyRepository, optuna_storage
 from storage.trial_batches import NewTrial, TrialBatches
 
+pytestmark = pytest.mark.slow  # subprocesses, servers or whole studies: not in `pytest -m "not slow"`
+
 STAGES = """[stages]
 hidden_layers = [16, 16]
 cv_folds = 3

@@ -103,6 +103,7 @@ def test_hash_is_canonical_json(env):
     assert len(hashes) == len(env) and fingerprint_hash(env) not in hashes
 
 
+@pytest.mark.slow
 def test_hash_is_the_same_in_another_process(env):
     """No per-process ordering (sets, hash seeds) enters the fingerprint."""
     code = "from pipeline.environment import *; print(fingerprint_hash(environment_fingerprint()))"

@@ -20,6 +20,8 @@ from pipeline.optimisation import IndexedSampler, OptimisationStudy
 from pipeline.optimisation.query import FilterError, TrialFilter, trials_frame
 from storage import ConfigChangedError
 
+pytestmark = pytest.mark.slow  # subprocesses, servers or whole studies: not in `pytest -m "not slow"`
+
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 

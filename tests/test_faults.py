@@ -42,6 +42,8 @@ from storage import StorageError
 from storage.faults import Reconnect, database_error, is_transient
 from storage.optuna_storage import GRACE_PERIOD_S, HEARTBEAT_INTERVAL_S
 
+pytestmark = pytest.mark.slow  # subprocesses, servers or whole studies: not in `pytest -m "not slow"`
+
 REPO = Path(__file__).resolve().parents[1]
 IN_CI = os.environ.get("CI", "").lower() == "true"
 

@@ -215,6 +215,7 @@ def root():
         yield Path(folder)
 
 
+@pytest.mark.slow
 @settings(FUZZ, max_examples=CONFIG_EXAMPLES)
 @given(files=mutated_files())
 def test_mutated_configs_fail_in_one_line(root, files):
@@ -347,6 +348,7 @@ def refused_sample(count: int) -> tuple[dict, ...]:
     return tuple(found)
 
 
+@pytest.mark.slow
 def test_cli_refuses_mutated_configs_in_one_line(tmp_path):
     """``nes modes`` on 20 refused configurations: exit 2, one stderr line, no traceback."""
     for i, files in enumerate(refused_sample(22)[:20]):
@@ -359,6 +361,7 @@ def test_cli_refuses_mutated_configs_in_one_line(tmp_path):
         assert "Traceback" not in err.getvalue()
 
 
+@pytest.mark.slow
 def test_nes_script_refuses_mutated_configs_in_one_line(tmp_path):
     """The installed ``nes`` console script, as a real process, on 2 refused configurations."""
     nes = Path(sys.executable).with_name("nes")

@@ -9,7 +9,10 @@ import os
 import subprocess
 import sys
 
+import pytest
 from conftest import STUDY_TOML
+
+pytestmark = pytest.mark.slow  # subprocesses of `nes`
 
 NES = os.path.join(os.path.dirname(sys.executable), "nes")
 

@@ -16,11 +16,14 @@ from pathlib import Path
 
 import numba
 import numpy as np
+import pytest
 
 from pipeline import benchmark
 from pipeline.config import load_design, load_study
 from pipeline.objectives.robust import RobustAEAR
 from pipeline.solvers import Simulator
+
+pytestmark = pytest.mark.slow  # 17-member ensembles and batches on two studies
 
 STORED = Path(__file__).parent / "data" / "kernel_digests_e7bca75.json"
 

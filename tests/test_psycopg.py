@@ -18,6 +18,8 @@ from pipeline.cli.main import main
 from pipeline.optimisation import OptimisationStudy
 from storage import StorageError, create_engine, parse_url
 
+pytestmark = pytest.mark.slow  # subprocesses, servers or whole studies: not in `pytest -m "not slow"`
+
 NAME = "plain_url_study"
 
 

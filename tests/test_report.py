@@ -19,6 +19,8 @@ from pipeline.optimisation import OptimisationStudy
 from storage import StudyRepository
 from test_stages import FAST_STAGES, MANOEUVRE, _TwoManoeuvres
 
+pytestmark = pytest.mark.slow  # subprocesses, servers or whole studies: not in `pytest -m "not slow"`
+
 NAME = "report_study"
 
 

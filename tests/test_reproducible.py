@@ -22,6 +22,8 @@ from optuna.trial import TrialState
 from pipeline.optimisation.verify import simulated
 from storage import StudyRepository, parse_url
 
+pytestmark = pytest.mark.slow  # subprocesses, servers or whole studies: not in `pytest -m "not slow"`
+
 NES = os.path.join(os.path.dirname(sys.executable), "nes")
 NAME = "tiny"
 

@@ -125,6 +125,7 @@ def test_a_failed_member_fails_the_design():
     assert "member 3" in record.user_attrs["failure"] and "travel limit" in record.user_attrs["failure"]
 
 
+@pytest.mark.slow
 def test_robust_score_is_bitwise_the_same_in_any_batch_and_process(tmp_path):
     """The real simulator on a short run-up: a design's score does not depend on its batch or its process."""
     study_path = short_study(tmp_path, draws=4)
@@ -213,6 +214,7 @@ max_iterations = 1
 """
 
 
+@pytest.mark.slow
 def test_robust_study_exports_the_plateau_nominal_the_peak(tmp_path):
     tables = {}
     for name, extra in (("nominal", ""), ("robust", "[robustness]\ndraws = 16\nkn_tolerance = 0.4\n"
@@ -309,6 +311,7 @@ def test_excitation_scales_the_oscillation_only():
     assert run_up.scaled(1.0) is run_up
 
 
+@pytest.mark.slow
 def test_nes_evaluate_shows_the_distribution(tmp_path, capsys):
     path = short_study(tmp_path, draws=4)
     assert main(["evaluate", str(path), "--json"]) == 0
@@ -326,6 +329,7 @@ def test_nes_evaluate_shows_the_distribution(tmp_path, capsys):
     assert image.shape[0] > 100 and image[..., :3].std() > 0.05          # drawn, not blank
 
 
+@pytest.mark.slow
 def test_confirm_stage_extends_the_same_members(tmp_path):
     """Member k scores k: the search's value is the mean of 1..16, the confirmed one the mean of 1..64 (the
     same sequence, 48 members more), and the export reports the confirmed one."""

@@ -314,6 +314,7 @@ def test_evaluate_missing_plot_folder(tmp_path, capsys):
     assert "--plot" in err and "does not exist" in err and "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_evaluate_outputs(tmp_path, capsys):
     """--json, --curves, --plot and --each on the short run-up."""
     plot, curves = tmp_path / "fig.png", tmp_path / "curves.csv"

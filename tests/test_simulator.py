@@ -49,6 +49,7 @@ def scaled(design: Design, factor: float) -> Design:
 ERROR_BOUND = {"locked": 1e-7, "active": 1e-6}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("model", MODELS)
 def test_matches_scipy_reference(drivetrain, design, run_up, model):
     build = locked_system if model == "locked" else active_system
@@ -420,3 +421,28 @@ def test_exchanging_the_nes_leaves_the_response_unchanged(drivetrain, design, ru
                            for d in (design, exchanged, kn_only))
     assert rel_l2(theirs, ours) < 1e-8  # round-off (the sums run in another order), far below the solver's error
     assert rel_l2(other, ours) > 1e-3   # exchanging the stiffnesses alone is another drivetrain
+
+
+@pytest.mark.parametrize("threads", [1, 2, 3])
+def test_group_plan_takes_the_least_estimated_time(threads):
+    """Every system in exactly one group, at most one group filled with copies, and no decomposition into groups
+    of the lane widths (brute force) with a shorter estimated time on ``threads`` threads."""
+    import itertools
+
+    from pipeline.solvers.simulator import GROUP_COST, LANE_WIDTHS, group_plan
+
+    def makespan(widths):  # the widest first, each on the least loaded thread
+        loads = [0.0] * threads
+        for w in sorted(widths, reverse=True):
+            loads[loads.index(min(loads))] += GROUP_COST[w]
+        return max(loads)
+
+    for n in range(1, 60):
+        plan = group_plan(n, threads)
+        widths = [w for w, groups, _ in plan for _ in range(groups)]
+        assert sum(count for _, _, count in plan) == n
+        assert all((groups - 1) * w < count <= groups * w for w, groups, count in plan)
+        assert sum(widths) - n < max(widths)  # at most one group's worth of copies
+        best = min(makespan(c) for k in range(1, n + 1) for c in itertools.combinations_with_replacement(LANE_WIDTHS, k)
+                   if n <= sum(c) < n + max(c))
+        assert makespan(widths) == pytest.approx(best), (n, plan)

@@ -98,6 +98,7 @@ def test_stages_section(tmp_path):
     assert config_fingerprint(other) != config_fingerprint(study)
 
 
+@pytest.mark.slow
 def test_surrogate_quality_smooth_and_noise(tmp_path):
     space = _space(tmp_path)
     X = _random_points(space, 500)
@@ -115,6 +116,7 @@ def test_surrogate_quality_smooth_and_noise(tmp_path):
     assert two.predict(X[:5]).shape == (5, 2)
 
 
+@pytest.mark.slow
 def test_genetic_finds_the_constrained_optimum(tmp_path):
     space = _space(tmp_path)
     f = _analytic(space)
@@ -230,6 +232,7 @@ min_improvement = 0.0
 """
 
 
+@pytest.mark.slow
 def test_refine_converges_beyond_the_genetic_search(tmp_path):
     """With as many simulations (96 explored + 56), GA + trust region ends within 0.2 of the fake evaluator's
     known optimum (1150: kn1 = 1e4, kn2 = 1e6, Jn1 + Jn2 = 15 %) and ten times closer than the GA alone; every
@@ -267,6 +270,7 @@ def test_refine_converges_beyond_the_genetic_search(tmp_path):
         assert b["radius"] == (expected if expected >= 0.01 else 0.1)
 
 
+@pytest.mark.slow
 def test_full_launch_export_and_round_trips(tmp_path, capsys):
     url = f"sqlite:///{tmp_path}/f.db"
     config = study_file(tmp_path, n_trials=96, batch_size=32, extra=FAST_STAGES)
@@ -321,6 +325,7 @@ def test_full_launch_export_and_round_trips(tmp_path, capsys):
     assert again.run(fake2) == table and not fake2.designs
 
 
+@pytest.mark.slow
 def test_surrogate_below_the_bar_extends_exploration(tmp_path):
     url = f"sqlite:///{tmp_path}/b.db"
     config = study_file(tmp_path, n_trials=48, batch_size=16,
@@ -359,6 +364,7 @@ class _TwoManoeuvres:
         return scores
 
 
+@pytest.mark.slow
 def test_two_manoeuvres_pareto_and_compromise(tmp_path):
     config = study_file(tmp_path, n_trials=128, batch_size=64, extra=FAST_STAGES, name="multi")
     text = config.read_text()
@@ -401,6 +407,7 @@ study.run(FakeEvaluator(log={log!r}, hold_at=2 if {stage!r} == "explore" else No
 """
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("stage", ["explore", "surrogate", "genetic", "verify", "refine"])
 def test_sigkill_mid_stage_and_resume(tmp_path, stage):
     url = f"sqlite:///{tmp_path}/k.db"
@@ -500,6 +507,7 @@ def test_surrogate_learns_the_nes_exchange(tmp_path):
     assert np.allclose(symmetric.predict(fresh[:, order]), symmetric.predict(fresh), rtol=0, atol=1e-9)
 
 
+@pytest.mark.slow
 def test_committee_is_its_cross_validation(tmp_path):
     """A committee (folds = K) is the K networks of a shuffled K-fold split, network k fitted without fold k
     (random_state + k); its out-of-fold predictions are those networks' on their held-out folds, and it

@@ -64,6 +64,7 @@ def test_unreachable_server_fails_fast_without_password(monkeypatch):
     assert "topsecret" not in text and "\n" not in text
 
 
+@pytest.mark.slow
 def test_cli_bad_storage_is_one_line(tmp_path):
     for args in (["studies", "--storage", "postgresql://postgres:pw@127.0.0.1:1/x"],
                  ["study", "status", "nothing", "--storage", f"sqlite:///{tmp_path}/s.db"],

@@ -149,6 +149,7 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
         assert len(err) == 1 and words in err[0], err
 
 
+@pytest.mark.slow
 def test_real_sweep_of_16_designs(tmp_path):
     out = tmp_path / "real.csv"
     nes = os.path.join(os.path.dirname(sys.executable), "nes")
@@ -162,6 +163,7 @@ def test_real_sweep_of_16_designs(tmp_path):
     assert len(set(aear)) == len(aear) and max(aear) > 0  # real, distinct scores
 
 
+@pytest.mark.slow
 def test_batches_in_flight_write_the_rows_of_one_batch_at_a_time(tmp_path, monkeypatch):
     """Two batches evaluated at once (threads sharing the evaluator, its simulator and estimator caches) give the
     file that one batch at a time gives, byte for byte."""

@@ -76,6 +76,7 @@ def test_batched_trials_get_the_samplers_points(tmp_path):
     assert not [t for t in trials if t.state == TrialState.PRUNED]
 
 
+@pytest.mark.slow
 def test_two_workers_on_sqlite(tmp_path):
     url = f"sqlite:///{tmp_path}/two.db"
     config = study_file(tmp_path, n_trials=120, batch_size=8)
@@ -91,6 +92,7 @@ def test_two_workers_on_sqlite(tmp_path):
     assert len(evaluated) == len(set(evaluated)) == 120
 
 
+@pytest.mark.slow
 def test_new_sqlite_file_opened_by_many_workers_at_once(tmp_path):
     """Workers started together on a new SQLite file race to create Optuna's tables: none may fail."""
     url = f"sqlite:///{tmp_path}/race.db"
@@ -176,6 +178,7 @@ def test_failing_and_copying_is_one_transaction(tmp_path, monkeypatch):
     assert [t.system_attrs["failed_trial"] for t in study.get_trials(states=(TrialState.WAITING,))] == [0, 0, 2, 3]
 
 
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore:Heartbeat", "ignore::optuna.exceptions.ExperimentalWarning")
 def test_a_worker_finishing_while_another_fails_its_trials_as_stale(pg_url):  # noqa: F811
     """PostgreSQL, the race a restart provokes (both come back at once, the worker's heartbeats stale): the

@@ -364,11 +364,24 @@ def compile_variants(widths: list[tuple[int, int, int]], processes: int | None =
     return missing
 
 
+def _check(arguments: tuple) -> None:
+    """Each array argument of the type the compiled signature reads (a compiled entry point does not check)."""
+    for i, (a, kind) in enumerate(zip(arguments, _ARGUMENTS, strict=True)):
+        if isinstance(kind, int) or kind == "status":
+            dtype = np.int64 if kind == "status" else np.float64
+            ndim = (1 if kind == "status" else kind) + (i not in SHARED)
+            if not (isinstance(a, np.ndarray) and a.dtype == dtype and a.ndim == ndim and a.flags.c_contiguous):
+                raise TypeError(f"kernel argument {i}: expected a C-contiguous {np.dtype(dtype)} array of {ndim} "
+                                f"dimensions")
+
+
 def integrate_batch(calls: list[tuple[tuple[int, int, int], tuple]], threads: int) -> None:
     """Integrate every group of ``calls``, each (widths, arguments): the arguments of _integrate_group after its
     widths, with a leading group axis but for the shared ones (extra, u, du, decimation, limit, keep_states).
     The groups run on up to ``threads`` threads, each group on one, the widest groups first; a group's result does
     not depend on its thread or order."""
+    for _, arguments in calls:
+        _check(arguments)
     tasks = [(widths, arguments, g) for widths, arguments in sorted(calls, key=lambda c: -c[0][0])
              for g in range(arguments[0].shape[0])]
     kernels = {widths: variant(*widths) for widths, _ in calls}
