@@ -1,13 +1,14 @@
 """The README's main job from an empty kernel cache against the same job warm, in one run (target: cold ≤ 1.25×
 warm), and a fresh `nes worker` joining a running study (target: its first trial within 20 s of its start).
 
-    .venv/bin/python benchmarks/bench_cold.py [--pairs 2] [--n-trials N] [--json]
+    .venv/bin/python benchmarks/bench_cold.py [--pairs 2] [--workers 2] [--n-trials N] [--json]
 
 Each pair runs `nes study launch study_configs/first_gear_25_throttle.toml` on a fresh SQLite file twice: with an
 empty NUMBA_CACHE_DIR (cold: it compiles every kernel variant the study uses), then with the cache that run
 filled (warm); the order alternates between pairs (cold, warm / warm, cold) so that both see the same load.
-Then, per pair, a launcher explores on a fresh study (warm cache) and a `nes worker` is started beside it with an
-empty cache: the time from the worker's start to the first trial it records.  Prints each figure, the ratios
+Then, ``--workers`` times, a launcher explores a fresh study (warm cache, filled by `nes compile`) and a
+`nes worker` is started beside it with an empty cache: the time from the worker's start to the first trial it
+completes.  Prints each figure, the ratios
 and their spread.
 """
 
@@ -87,7 +88,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--pairs", type=int, default=2, help="cold/warm pairs (alternated)")
     parser.add_argument("--n-trials", type=int, help="exploration budget (default: the study's)")
-    parser.add_argument("--no-worker", action="store_true", help="skip the fresh-worker figure")
+    parser.add_argument("--workers", type=int, default=2, help="fresh-worker runs")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = parser.parse_args(argv)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -108,11 +109,16 @@ def main(argv=None) -> int:
             figures["warm_s"].append(warm)
             figures["ratio"].append(cold / warm)
             print(f"pair {pair + 1}: cold {cold:.1f} s, warm {warm:.1f} s, cold/warm {cold / warm:.3f}", flush=True)
-            if not args.no_worker:
-                figures["worker_first_trial_s"].append(first_worker_trial(folder, cache))
-                print(f"pair {pair + 1}: a cold nes worker's first trial {figures['worker_first_trial_s'][-1]:.1f} s "
-                      "after its start", flush=True)
-    print(f"cold/warm: {spread(figures['ratio'])} (target ≤ 1.25)")
+        warm = folder / "warm-cache"
+        if args.workers:
+            subprocess.run([NES, "compile", str(STUDY)], env={**os.environ, "NUMBA_CACHE_DIR": str(warm)}, check=True,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        for run in range(args.workers):
+            figures["worker_first_trial_s"].append(first_worker_trial(folder, warm))
+            print(f"worker {run + 1}: a cold nes worker's first trial {figures['worker_first_trial_s'][-1]:.1f} s "
+                  "after its start", flush=True)
+    if figures["ratio"]:
+        print(f"cold/warm: {spread(figures['ratio'])} (target ≤ 1.25)")
     if figures["worker_first_trial_s"]:
         print(f"cold worker's first trial: {spread(figures['worker_first_trial_s'])} s (target ≤ 20 s)")
     if args.json:

@@ -74,7 +74,7 @@ def parse_url(url: str) -> URL:
         except OSError as exc:  # a name too long, a loop of links, ...
             raise StorageError(f"storage URL {redact(parsed)!r}: {exc.strerror or one_line(exc)}") from None
         if not folder_exists:
-            raise StorageError(f"storage URL {redact(parsed)!r}: folder {target.parent} does not exist")
+            raise StorageError(f"storage URL {redact(parsed)!r}: folder {str(target.parent)!r} does not exist")
         if is_folder:
             raise StorageError(f"storage URL {redact(parsed)!r}: {target} is a folder, not a database file")
         sqlite_timeout_s(parsed)

@@ -179,6 +179,8 @@ def csv_text(header: str, rows) -> str:
     (csv_text("time_s,flywheel_speed_rad_s", GOOD_ROWS[:3] + [("", 1.0)] + GOOD_ROWS[4:]),
      "'time_s' has a non-finite"),
     (csv_text("time_s,flywheel_speed_rad_s", GOOD_ROWS[:4]), "'time_s' has 4 samples"),
+    # fine samples and a long gap: 1e4 s at a 1-ms median step, a uniform grid of 1e7 samples (was 22 GB)
+    (csv_text("time_s,flywheel_speed_rad_s", GOOD_ROWS + [(1e4, 120.0)]), "would need 1e\\+07 samples"),
     ("", "malformed CSV"),
 ])
 def test_bad_csv_is_a_one_line_error_naming_file_and_problem(tmp_path, text, problem):

@@ -24,6 +24,7 @@ from pipeline.manoeuvres.run_up import RPM
 #: Columns a record may give the flywheel motion in, and their factor to SI (rad/s or rad).
 FLYWHEEL_COLUMNS = {"flywheel_speed_rad_s": 1.0, "flywheel_speed_rpm": RPM, "flywheel_angle_rad": 1.0}
 MIN_SAMPLES = 8  # a quintic interpolating spline needs 6; a record needs a few more to be one
+MAX_GRID = 5_000_000  # samples of the uniform grid the mean is filtered on (a few arrays of 40 MB)
 MIN_GRID = 64  # fewest points of the uniform grid φ is filtered on
 SPLINE_DEGREE = 5  # interpolants of θ1 and φ: smooth enough that the 4th-order integrator keeps its order
 FILTER_ORDER = 4  # Butterworth order of the mean filter (run forwards and backwards: 8th-order roll-off)
@@ -90,7 +91,12 @@ class MeasuredRecord(Manoeuvre):
         object.__setattr__(self, "time_s", t)
         object.__setattr__(self, "angle_rad", theta)
         object.__setattr__(self, "duration_s", float(t[-1]))
-        nyquist_hz = 0.5 / float(np.median(np.diff(t)))
+        median_step = float(np.median(np.diff(t)))
+        if self.duration_s / median_step > MAX_GRID:
+            raise ValueError(f"record sampling: its median step {median_step:g} s over its {self.duration_s:g} s "
+                             f"would need {self.duration_s / median_step:.3g} samples on a uniform grid (at most "
+                             f"{MAX_GRID:g}); resample the record or cut its gaps")
+        nyquist_hz = 0.5 / median_step
         if not (np.isfinite(self.mean_cutoff_hz) and 0 < self.mean_cutoff_hz < nyquist_hz):
             raise ValueError(f"record mean_cutoff_hz must lie in (0, {nyquist_hz:g}) Hz "
                              f"(half the median sampling rate), got {self.mean_cutoff_hz!r}")
