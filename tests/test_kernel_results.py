@@ -3,7 +3,7 @@
 tests/data/kernel_digests_e7bca75.json holds the SHA-256 of every output row of the runs below, made by that
 commit's kernel (one compiled variant per group width and thread count).  A kernel restructured for compile time
 or cache reuse must give the same IEEE results: the same operations in the same order.  Regenerate only with a
-change of the numerics, by ``python tests/test_kernel_results.py`` (it prints the file it would write).
+change of the numerics, by ``python tests/test_kernel_results.py`` (it writes the file and says so).
 """
 
 from __future__ import annotations

@@ -241,8 +241,7 @@ def test_result_does_not_depend_on_group_lane_or_batch(drivetrain, design, run_u
     alone = sim.run(design, run_up)
     batches = [[b, design, c], [c, b, b, design], [b] * 5 + [design] + [c] * 3, [c] * 8 + [design],
                [b, c, c, b, design, c, b], [b] * 10 + [design] + [c] * 6]
-    # on one thread / two: 9 = 8 + 1 / 4 + 4 + 1; 7: a filled group of 8 / of 4 and a filled one of 4;
-    # 17 = 16 + 1 / 8 + 8 + 1
+    # on one thread / two: 9 and 7 in a group of 16 filled with copies / lone; 17 = 16 + 1 on both; 3 and 4 lone
     threads = numba.get_num_threads()
     try:
         for n_threads in sorted({1, threads}):

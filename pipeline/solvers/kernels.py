@@ -334,11 +334,9 @@ def is_cached(lanes: int, qc: int, q: int) -> bool:
     return key in cache._cache_file._load_index()
 
 
-def _compile_in_child(widths: tuple[int, int, int]) -> float:
-    """Compile one variant into the cache (a process of compile_variants's pool); its time, s."""
-    t0 = time.perf_counter()
+def _compile_in_child(widths: tuple[int, int, int]) -> None:
+    """Compile one variant into the cache (in a process of compile_variants's pool, or in this one)."""
     _integrate_group.compile(signature(*widths))
-    return time.perf_counter() - t0
 
 
 def compile_variants(widths: list[tuple[int, int, int]], processes: int | None = None) -> list[tuple[int, int, int]]:
