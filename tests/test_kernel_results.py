@@ -1,79 +1,142 @@
-"""The simulator's outputs are bitwise those of the kernel of commit e7bca75, whatever kernels compile them now.
+"""The kernel's outputs are bitwise those of the kernel of commit e7bca75, on inputs stored with them.
 
-tests/data/kernel_digests_e7bca75.json holds the SHA-256 of every output row of the runs below, made by that
-commit's kernel (one compiled variant per group width and thread count).  A kernel restructured for compile time
-or cache reuse must give the same IEEE results: the same operations in the same order.  Regenerate only with a
-change of the numerics, by ``python tests/test_kernel_results.py`` (it writes the file and says so).
+tests/data/kernel_e7bca75.npz holds the kernel's inputs for the runs below (captured from the Simulator: the
+modal tables, the inputs and their surprises of each group) and the SHA-256 of every output e7bca75's kernel made
+from them.  The inputs are stored, not rebuilt, because numpy's and scipy's vector paths (sin, exp, the
+discretisation's linear algebra) differ in the last bit between CPUs; the kernel's own arithmetic is IEEE with
+explicit fused multiply-adds, the same on every x86-64 CPU.  A kernel restructured for compile time or cache
+reuse must give the same results: the same operations in the same order.  Regenerate only with a change of the
+numerics, by ``python tests/test_kernel_results.py`` in a git checkout (it compiles e7bca75's kernel from git
+history, writes the file and says so).
 """
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import hashlib
+import importlib.util
 import json
+import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numba
 import numpy as np
 import pytest
 
-from pipeline import benchmark
-from pipeline.config import load_design, load_study
-from pipeline.objectives.robust import RobustAEAR
-from pipeline.solvers import Simulator
+from pipeline.solvers import kernels
 
-pytestmark = pytest.mark.slow  # 17-member ensembles and batches on two studies
+pytestmark = pytest.mark.slow  # compiles all four variants when the cache is cold
 
-STORED = Path(__file__).parent / "data" / "kernel_digests_e7bca75.json"
+STORED = Path(__file__).parent / "data" / "kernel_e7bca75.npz"
+COMMIT = "e7bca75"
+OUTPUTS = (24, 25, 27, 28)  # acc_out, states_out, status, stop_index in the kernel's arguments after the widths
 
 
 def _digest(a: np.ndarray) -> str:
-    return hashlib.sha256(np.ascontiguousarray(a, dtype=np.float64).tobytes()).hexdigest()
+    return hashlib.sha256(np.ascontiguousarray(a).tobytes()).hexdigest()
 
 
-def digests() -> dict[str, list[str]]:
-    """Each run's output rows (gearbox acceleration per model and design; the states of one run), as digests.
-
-    The shipped 1st- and 3rd-gear studies on 1-s run-ups: Table 2 alone (with its states), Table 2 and its 16
-    robust members in one ensemble (on 1 and 2 threads), and 20 random designs in one batch."""
-    out: dict[str, list[str]] = {}
-    threads = numba.get_num_threads()
-    for path in (benchmark.FIRST_GEAR, benchmark.THIRD_GEAR):
-        study = load_study(path)
-        spec = study.manoeuvre()
-        manoeuvre = dataclasses.replace(spec.manoeuvre, duration_s=1.0)
-        simulator = Simulator(spec.drivetrain, study.solver)
-        design = load_design(benchmark.PAPER_DESIGN)
-        tag = path.stem
-        alone = simulator.run(design, manoeuvre, keep_states=True)
-        for model in ("locked", "active"):
-            out[f"{tag}/alone/{model}"] = [_digest(alone.accel(model)[0])]
-            out[f"{tag}/alone/{model}/states"] = [_digest(alone.responses[model].states[0])]
-        members = [(design, 1.0), *RobustAEAR(None, study.robustness).members(design)]
-        for n_threads in (1, 2):
-            numba.set_num_threads(min(n_threads, numba.config.NUMBA_NUM_THREADS))
-            try:
-                ens = simulator.run_ensemble([d for d, _ in members], manoeuvre, [f for _, f in members])
-            finally:
-                numba.set_num_threads(threads)
-            for model in ("locked", "active"):
-                out[f"{tag}/ensemble/{n_threads}/{model}"] = [_digest(r) for r in ens.accel(model)]
-        batch = simulator.run(benchmark.random_designs(20), manoeuvre)
-        for model in ("locked", "active"):
-            out[f"{tag}/batch/{model}"] = [_digest(r) for r in batch.accel(model)]
-    return out
+def load() -> list[tuple[str, tuple[int, int, int], tuple, list[str]]]:
+    """(name, widths, arguments with fresh outputs, e7bca75's output digests) of every stored call."""
+    with np.load(STORED) as data:
+        index = json.loads(str(data["index"]))
+        calls = []
+        for call in index:
+            arguments = []
+            for j, kind in enumerate(call["arguments"]):
+                if isinstance(kind, dict):  # an array, stored once however many calls share it
+                    a = data[kind["array"]]
+                    arguments.append(np.zeros_like(a) if j in OUTPUTS else a)
+                else:
+                    arguments.append(kind)
+            calls.append((call["name"], tuple(call["widths"]), tuple(arguments), call["digests"]))
+    return calls
 
 
-def test_outputs_are_bitwise_those_of_e7bca75():
-    stored = json.loads(STORED.read_text())["digests"]
-    now = digests()
-    assert set(now) == set(stored)
-    differ = [f"{key}[{i}]" for key in stored for i, (a, b) in enumerate(zip(stored[key], now[key])) if a != b]
-    assert not differ, f"{len(differ)} output rows differ from e7bca75's: {', '.join(differ[:10])}"
+@pytest.mark.parametrize("threads", [1, 2])
+def test_outputs_are_bitwise_those_of_e7bca75(threads):
+    differ = []
+    for name, widths, arguments, stored in load():
+        kernels.integrate_batch([(widths, arguments)], threads)
+        now = [_digest(arguments[j]) for j in OUTPUTS]
+        differ += [f"{name}[{j}]" for j, a, b in zip(OUTPUTS, stored, now) if a != b]
+    assert not differ, f"{len(differ)} outputs differ from {COMMIT}'s: {', '.join(differ[:10])}"
+
+
+def capture() -> list[tuple[str, tuple[int, int, int], tuple]]:
+    """The kernel calls of the shipped 1st- and 3rd-gear studies on 1-s run-ups, on one thread: Table 2 alone
+    (with its states), Table 2 and its 16 robust members in one ensemble, and 20 random designs in one batch."""
+    from pipeline import benchmark
+    from pipeline.config import load_design, load_study
+    from pipeline.objectives.robust import RobustAEAR
+    from pipeline.solvers import Simulator
+
+    got: list = []
+    real = kernels.integrate_batch
+
+    def recording(calls, threads):
+        for widths, arguments in calls:
+            got.append((name, widths, copy.deepcopy(arguments)))
+        real(calls, threads)
+
+    numba.set_num_threads(1)
+    kernels.integrate_batch = recording
+    try:
+        for path in (benchmark.FIRST_GEAR, benchmark.THIRD_GEAR):
+            study = load_study(path)
+            spec = study.manoeuvre()
+            manoeuvre = dataclasses.replace(spec.manoeuvre, duration_s=1.0)
+            simulator = Simulator(spec.drivetrain, study.solver)
+            design = load_design(benchmark.PAPER_DESIGN)
+            name = f"{path.stem}/alone"
+            simulator.run(design, manoeuvre, keep_states=True)
+            members = [(design, 1.0), *RobustAEAR(None, study.robustness).members(design)]
+            name = f"{path.stem}/ensemble"
+            simulator.run_ensemble([d for d, _ in members], manoeuvre, [f for _, f in members])
+            name = f"{path.stem}/batch"
+            simulator.run(benchmark.random_designs(20), manoeuvre)
+    finally:
+        kernels.integrate_batch = real
+    return [(f"{n}/{i}", w, a) for i, (n, w, a) in enumerate(got)]
+
+
+def _old_kernels(folder: str):
+    """e7bca75's pipeline/solvers/kernels.py from git history, as a module."""
+    path = Path(folder) / "kernels_e7bca75.py"
+    path.write_bytes(subprocess.run(["git", "show", f"{COMMIT}:pipeline/solvers/kernels.py"], check=True,
+                                    capture_output=True, cwd=Path(__file__).parent).stdout)
+    spec = importlib.util.spec_from_file_location("kernels_e7bca75", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def write() -> None:
+    with tempfile.TemporaryDirectory() as folder:
+        old = _old_kernels(folder)
+        arrays, index = {}, []
+        for name, widths, arguments in capture():
+            for j in OUTPUTS:
+                arguments[j][...] = 0  # a state the kernel does not write stays zero
+            inputs = copy.deepcopy(arguments)
+            old.batch_kernel(*widths)(*arguments)
+            kinds = []
+            for j, a in enumerate(inputs):
+                if isinstance(a, np.ndarray):
+                    a = a if j not in OUTPUTS else np.zeros(a.shape, a.dtype)
+                    key = _digest(a)[:16] + "".join(f"_{n}" for n in a.shape) + a.dtype.str
+                    arrays[key] = a
+                    kinds.append({"array": key})
+                else:
+                    kinds.append(a.item() if isinstance(a, np.generic) else a)
+            index.append({"name": name, "widths": list(widths), "arguments": kinds,
+                          "digests": [_digest(arguments[j]) for j in OUTPUTS]})
+    np.savez_compressed(STORED, index=json.dumps(index), **arrays)
+    print(f"wrote {STORED} ({len(index)} kernel calls)", file=sys.stderr)
 
 
 if __name__ == "__main__":
-    text = json.dumps({"commit": "e7bca75", "digests": digests()}, indent=1)
-    STORED.write_text(text + "\n")
-    print(f"wrote {STORED}", file=sys.stderr)
+    write()

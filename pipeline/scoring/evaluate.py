@@ -23,7 +23,7 @@ from pipeline.scoring.aear import aear, band_curves, effective_bands
 from pipeline.scoring.order_amplitude import Eq18Welch, OrderAmplitude, OrderTracking
 from pipeline.scoring.settings import ScoringSettings
 from pipeline.solvers import kernels
-from pipeline.solvers.simulator import MODELS, SimulationError, SimulationResult, Simulator
+from pipeline.solvers.simulator import LANE_WIDTHS, MODELS, SimulationError, SimulationResult, Simulator
 from pipeline.validation import ConfigError
 
 if TYPE_CHECKING:
@@ -194,15 +194,18 @@ class Evaluator:
     """Scores designs on a study's manoeuvres (all, or those named) with its [scoring] settings.
 
     share_locked (default: the study's robust members keep Jn, [robustness] Jn_tolerance = 0): simulate the
-    locked model once per distinct locked system and scale it (Simulator.run_ensemble)."""
+    locked model once per distinct locked system and scale it (Simulator.run_ensemble).  quick_start: compile
+    the wider kernel variants in the background (``compile``)."""
 
     #: Every NES sits on the clutch disc (Eq. 9-14): a design with two NESs exchanged is the same drivetrain and
     #: scores the same (the surrogate uses it, ``SearchSpace.nes_permutations``).
     exchangeable_nes = True
 
     def __init__(self, study: Study, settings: ScoringSettings | None = None,
-                 manoeuvres: Sequence[str] | None = None, share_locked: bool | None = None):
+                 manoeuvres: Sequence[str] | None = None, share_locked: bool | None = None,
+                 quick_start: bool = False):
         self.study = study
+        self.quick_start = quick_start
         robust = study.robustness
         self.share_locked = robust.enabled and robust.Jn_tolerance == 0 if share_locked is None else share_locked
         self.settings = settings or study.scoring
@@ -226,13 +229,17 @@ class Evaluator:
         return widths
 
     def compile(self, designs: Sequence[Design]) -> None:
-        """Load every kernel variant that batches of these designs can use, compiling the missing ones at once,
-        in parallel processes (kernels.compile_variants), rather than one by one when first met; once per number
-        of NESs."""
+        """Load every kernel variant that batches of these designs can use, once per number of NESs, compiling
+        the missing ones at once in parallel processes (kernels.compile_variants) rather than one by one when
+        first met.  With ``quick_start`` only the lone-system variants are compiled first; the wider ones compile
+        in background processes while batches simulate in lone groups (a score does not depend on the groups):
+        the first scores come sooner (a worker joining a running study), a long run takes about as long."""
         with self._compile_lock:
             first = {len(d.nes): d for d in designs if len(d.nes) not in self._compiled}
             if first:
-                kernels.compile_variants(self.kernel_widths(list(first.values())))
+                widths = self.kernel_widths(list(first.values()))
+                defer = [w for w in widths if w[0] != LANE_WIDTHS[0]] if self.quick_start else []
+                kernels.compile_variants(widths, defer=defer)
                 self._compiled.update(first)
 
     @property

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import logging
 import os
+import threading
 import time
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from functools import lru_cache
@@ -209,14 +210,14 @@ def _integrate_group(lanes, qc_modes, q, prop_re, prop_im, pred_re, pred_im, gam
     state = np.empty(lanes)
     alive = np.ones(lanes, dtype=np.bool_)
     n_alive = lanes
-    status[:] = OK
-    stop_index[:] = n_out
+    for x in range(lanes):
+        status[x] = OK
+        stop_index[x] = n_out
     top = K - 1
     _nes_forces(e_re, e_im, rows_re, rows_im, kn, QC, QL, lanes, t, rel, s)
-    h_re[top, :] = 0.0
-    h_im[top, :] = 0.0
     _add_inputs(in_re, in_im, u[0], scale_t, s, QC, QL, lanes, spread, h_re[top], h_im[top])
-    sh[top, :] = s
+    for x in range(ml):
+        sh[top, x] = s[x]
     n_steps = (n_out - 1) * decimation
     next_out = 0
     for n in range(n_steps + 1):
@@ -243,7 +244,8 @@ def _integrate_group(lanes, qc_modes, q, prop_re, prop_im, pred_re, pred_im, gam
                 acc_out[l, k_out] = a
                 failed = NON_FINITE if not np.isfinite(a) else DIVERGED if worst > limit else OK
                 if failed != OK:
-                    acc_out[l, k_out:] = np.nan
+                    for k in range(k_out, n_out):
+                        acc_out[l, k] = np.nan
                     status[l] = failed
                     stop_index[l] = k_out
                     alive[l] = False
@@ -267,8 +269,10 @@ def _integrate_group(lanes, qc_modes, q, prop_re, prop_im, pred_re, pred_im, gam
             a = extra[o, j]
             for x in range(ml):
                 surprise[x] = fma(-a, sh[top - j, x], surprise[x])
-        d_re[:] = 0.0
-        d_im[:QC] = 0.0
+        for x in range(QL):
+            d_re[x] = 0.0
+        for x in range(QC):
+            d_im[x] = 0.0
         _add_inputs(in_re, in_im, du[n], scale_t, surprise, QC, QL, lanes, spread, d_re, d_im)
         for x in range(QC):
             a, b, c, d = gam_re[o, x], gam_im[o, x], d_re[x], d_im[x]
@@ -278,15 +282,21 @@ def _integrate_group(lanes, qc_modes, q, prop_re, prop_im, pred_re, pred_im, gam
             e_re[x] = fma(gam_re[o, x], d_re[x], p_re[x])
         _nes_forces(e_re, e_im, rows_re, rows_im, kn, QC, QL, lanes, t, rel, s)
         if top + 1 == rows:  # keep the newest K − 1 rows, at the start
-            h_re[: K - 1] = h_re[top - K + 2: top + 1]
-            h_im[: K - 1] = h_im[top - K + 2: top + 1]
-            sh[: K - 1] = sh[top - K + 2: top + 1]
+            for r in range(K - 1):
+                for x in range(QL):
+                    h_re[r, x] = h_re[top - K + 2 + r, x]
+                    h_im[r, x] = h_im[top - K + 2 + r, x]
+                for x in range(ml):
+                    sh[r, x] = sh[top - K + 2 + r, x]
             top = K - 2
         top += 1
-        h_re[top, :] = 0.0
-        h_im[top, :QC] = 0.0
+        for x in range(QL):
+            h_re[top, x] = 0.0
+        for x in range(QC):
+            h_im[top, x] = 0.0
         _add_inputs(in_re, in_im, u[n + 1], scale_t, s, QC, QL, lanes, spread, h_re[top], h_im[top])
-        sh[top, :] = s
+        for x in range(ml):
+            sh[top, x] = s[x]
 
 
 #: The kernel's arguments after the widths: ndim of each array (float64, C order) or a scalar type.
@@ -339,27 +349,80 @@ def _compile_in_child(widths: tuple[int, int, int]) -> None:
     _integrate_group.compile(signature(*widths))
 
 
-def compile_variants(widths: list[tuple[int, int, int]], processes: int | None = None) -> list[tuple[int, int, int]]:
+def _compile_all(widths: list[tuple[int, int, int]]) -> None:
+    """Compile these variants into the cache, one after the other (a background process of compile_variants)."""
+    for w in widths:
+        _compile_in_child(w)
+
+
+_pending: set[tuple[int, int, int]] = set()  # variants being compiled by background processes of this one
+_pending_lock = threading.Lock()
+
+
+def pending() -> frozenset[tuple[int, int, int]]:
+    """The variants that background processes are compiling (compile_variants's ``defer``): a batch should not
+    use them yet, or it would compile them again in this process."""
+    with _pending_lock:
+        return frozenset(_pending)
+
+
+def compile_variants(widths: list[tuple[int, int, int]], processes: int | None = None,
+                     defer=()) -> list[tuple[int, int, int]]:
     """Load every variant of ``widths``; compile the missing ones first, each once, in up to ``processes``
-    parallel processes (default: the CPU's cores) that write numba's cache.  Returns the variants compiled."""
+    parallel processes (default: the CPU's cores) that write numba's cache.  Missing variants in ``defer`` are
+    compiled by background processes instead, while this one goes on; they are ``pending()`` until cached.
+    Returns the variants compiled (or being compiled)."""
     missing = [w for w in dict.fromkeys(widths) if not is_cached(*w)]
-    processes = max(1, min(processes or os.cpu_count() or 1, len(missing)))
-    if missing:
+    later = [w for w in missing if w in set(defer) and w not in pending()]
+    now = [w for w in missing if w not in set(defer)]
+    processes = max(1, processes or os.cpu_count() or 1)
+    if now:
         t0 = time.perf_counter()
+        n = min(processes, len(now))
         log.info("compiling %d simulation kernel%s on %d process%s (once per machine; cached in %s) ...",
-                 len(missing), "s" * (len(missing) > 1), processes, "es" * (processes > 1), cache_dir())
-        if processes == 1:
-            for w in missing:
+                 len(now), "s" * (len(now) > 1), n, "es" * (n > 1), cache_dir())
+        if n == 1:
+            for w in now:
                 _compile_in_child(w)
                 log.info("compiled %s", describe(w))
         else:
-            with ProcessPoolExecutor(processes, mp_context=get_context("spawn")) as pool:
-                for w, _ in zip(missing, pool.map(_compile_in_child, missing)):
+            with ProcessPoolExecutor(n, mp_context=get_context("spawn")) as pool:
+                for w, _ in zip(now, pool.map(_compile_in_child, now)):
                     log.info("compiled %s", describe(w))
-        log.info("compiled %d kernel%s in %.0f s", len(missing), "s" * (len(missing) > 1), time.perf_counter() - t0)
+        log.info("compiled %d kernel%s in %.0f s", len(now), "s" * (len(now) > 1), time.perf_counter() - t0)
+    if later:
+        _compile_in_background(later, min(processes, len(later)))
     for w in widths:
-        variant(*w)
-    return missing
+        if w not in pending():
+            variant(*w)
+    return now + later
+
+
+def _compile_in_background(widths: list[tuple[int, int, int]], processes: int) -> None:
+    """Compile ``widths`` in ``processes`` daemon processes (ended with this one: what they cached stays) and
+    clear them from pending() when each process is done, whether it compiled or failed."""
+    with _pending_lock:
+        _pending.update(widths)
+    log.info("compiling %d more simulation kernel%s in the background (%s); simulating meanwhile", len(widths),
+             "s" * (len(widths) > 1), ", ".join(describe(w) for w in widths))
+    t0 = time.perf_counter()
+    context = get_context("spawn")
+    for share in (widths[i::processes] for i in range(processes)):
+        child = context.Process(target=_compile_all, args=(share,), daemon=True, name="nes-compile")
+        child.start()
+
+        def watch(child=child, share=share):
+            child.join()
+            with _pending_lock:
+                _pending.difference_update(share)
+            if child.exitcode == 0:
+                log.info("compiled %s in the background in %.0f s", ", ".join(describe(w) for w in share),
+                         time.perf_counter() - t0)
+            else:
+                log.warning("compiling %s in the background failed (exit code %s); compiling on first use",
+                            ", ".join(describe(w) for w in share), child.exitcode)
+
+        threading.Thread(target=watch, daemon=True, name="nes-compile-watch").start()
 
 
 def _check(arguments: tuple) -> None:

@@ -291,7 +291,10 @@ class Simulator:
         stop = np.empty(D, dtype=np.int64)
         start, calls = 0, []
         threads = numba.get_num_threads()
-        for lanes, groups, count in group_plan(D, threads):
+        q, qc = discs[0].propagator.size, discs[0].complex_modes
+        waiting = kernels.pending()  # compiled in the background: not used until they are cached
+        usable = tuple(w for w in LANE_WIDTHS if (w, qc, q) not in waiting) or LANE_WIDTHS
+        for lanes, groups, count in group_plan(D, threads, usable):
             calls.append(self._groups(lanes, groups, range(start, start + count), systems, discs, eta0, u, du,
                                       decimation, scales, n_out, s2, keep_states, acc, states, status, stop))
             start += count
@@ -364,21 +367,21 @@ def _excitation(manoeuvre: Manoeuvre) -> tuple[Manoeuvre, float]:
     return manoeuvre, 1.0
 
 
-def group_plan(n_systems: int, threads: int) -> list[tuple[int, int, int]]:
+def group_plan(n_systems: int, threads: int, lane_widths: tuple[int, ...] = LANE_WIDTHS) -> list[tuple[int, int, int]]:
     """(lanes, groups, systems) of each width: whole groups of one width, then the remainder in groups of the
     others (or in one group filled with copies of its last system), whichever takes the least estimated time on
     ``threads`` threads, the groups of every width running concurrently, longest first (integrate_batch): 17
     members on one thread: 16 + 1; 136 on two: 8 × 16 + 8 × 1, not 9 × 16.  Each width is a kernel compiled
-    apart, per model."""
+    apart, per model; ``lane_widths`` (ascending, a subset of LANE_WIDTHS): the widths whose kernels may be used."""
     threads = max(threads, 1)
     best: list[tuple[float, tuple[int, ...]]] = [(0.0, ())]  # best[r]: the cheapest widths for r systems
-    for r in range(1, min(n_systems, LANE_WIDTHS[-1]) + 1):
+    for r in range(1, min(n_systems, lane_widths[-1]) + 1):
         best.append(min((GROUP_COST[w] + best[max(r - w, 0)][0], (w, *best[max(r - w, 0)][1]))
-                        for w in LANE_WIDTHS))
+                        for w in lane_widths))
     candidates = []
-    for lanes in LANE_WIDTHS:
+    for lanes in lane_widths:
         full, left = divmod(n_systems, lanes)
-        for rest in {best[left][1], (LANE_WIDTHS[0],) * left, (LANE_WIDTHS[-1],) if left else ()}:
+        for rest in {best[left][1], (lane_widths[0],) * left, (lane_widths[-1],) if left else ()}:
             widths = (lanes,) * full + rest
             candidates.append((_makespan(widths, threads), len(widths), widths))
     _, _, widths = min(candidates)
