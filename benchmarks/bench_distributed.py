@@ -9,7 +9,7 @@
    this machine, twice that for two processes starting at once on a loaded one) on the local PostgreSQL: the
    launcher alone with NUMBA_NUM_THREADS=2, then the launcher + one `nes worker` with one thread each,
    started together (each claim takes its share of a stage's trials).  Prints both wall times (from the
-   processes' start to the last exit), their ratio (the issue's target: ≤ 1.15), the trials each process
+   processes' start to the last exit), their ratio (target: ≤ 1.15), the trials each process
    ran per stage and whether the exports are equal.
 2. ``--trials`` verify trials enqueued in one transaction, then claimed, simulated with an instant
    evaluator (the tests' analytic FakeEvaluator) and finished by one server in batches of 64, on SQLite

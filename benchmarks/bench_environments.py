@@ -8,7 +8,7 @@ one, each in a fresh process:
   other last bits in the eigen-decompositions of every design's discretisation;
 - ``NUMBA_CPU_NAME=generic`` with a fresh ``NUMBA_CACHE_DIR``: the simulation kernels compiled for baseline
   x86-64 instead of this CPU's vector width.
-For two designs of the shipped 1st-gear study — the nominal optimum the robustness issue started from
+For two designs of the shipped 1st-gear study — a nominal optimum of a nominal study
 (chaotic: its AEAR moves by a factor of three under a 1e-6 change) and the paper's Table 2 (regular) — it
 prints the nominal AEAR (one trajectory) and the robust mean AEAR on ``--draws`` members with its standard
 error, in each environment, and how far each is from the default environment's, in units of that standard

@@ -1,4 +1,4 @@
-"""Error and time of the simulator per step and order (README "How the step and order were chosen").
+"""Error and time of the simulator per step and order (docs/benchmarks.md, "Simulator: accuracy and speed").
 
     python benchmarks/bench_orders.py
 

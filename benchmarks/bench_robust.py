@@ -1,4 +1,4 @@
-"""The robust default study against its nominal twin (the robustness issue's targets), in one run.
+"""The robust default study against its nominal twin, with their targets, in one run.
 
     .venv/bin/python benchmarks/bench_robust.py [--fresh-draws 64] [--json] [--keep DIR]
 

@@ -1,4 +1,4 @@
-"""Cost of scoring against simulation (issue: scoring, section 6).  Prints its figures.
+"""Cost of scoring against simulation (also in `nes bench`).  Prints its figures.
 
     python benchmarks/bench_scoring.py
 

@@ -1,4 +1,4 @@
-"""Simulator speed and accuracy (issue: simulator, section 6).  Prints its figures.
+"""Simulator speed and accuracy (`nes bench` runs the same).  Prints its figures.
 
     python benchmarks/bench_simulator.py [--no-reference]
 

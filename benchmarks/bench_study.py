@@ -1,4 +1,4 @@
-"""The default 1st-gear study end to end, against a brute-force sweep and plain TPE (the service issue's targets).
+"""The default 1st-gear study end to end, against a brute-force sweep and plain TPE, with their targets.
 
     .venv/bin/python benchmarks/bench_study.py [--sweep-n 20000] [--json]
 

@@ -2,8 +2,8 @@
 
 Optuna's own calls write a trial attribute, parameter or state per
 transaction and re-read the trial around most of them: many transactions
-and reads per trial of the exploration (the README's "Exploration
-throughput" counts them).  ``TrialBatches`` writes the same rows of
+and reads per trial of the exploration (docs/benchmarks.md, "Exploration
+throughput", measures their cost).  ``TrialBatches`` writes the same rows of
 Optuna's schema (so Optuna, its CLI, optuna-dashboard and ``nes query``
 read them unchanged) a batch at a time:
 

@@ -1,6 +1,6 @@
 """The paper's section-3 results (Fig. 6, 7, 9) on the shipped studies with the Table 2 design.
 
-Claims tested, at band level (see README, "The paper's results, reproduced"):
+Claims tested, at band level (see docs/paper-results.md):
 
 - 1st gear, 25 % throttle, both NESs (Fig. 7): AEAR > 0 and the active 1.5 EO
   amplitude is below the locked one by more than the margin across a band

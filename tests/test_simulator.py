@@ -388,9 +388,9 @@ def test_nearly_defective_linear_part_is_refused_by_the_2_norm_condition_number(
 
 
 def test_stiff_nes_at_full_throttle_runs_or_is_flagged(design):
-    """The README's stability figures: on the 3rd-gear full-throttle run-up (first 4 s), Table 2's NESs with
-    kn × 1e4 run at the shipped order 12 and 1/6000 s; kn × 1e5 is flagged there (never silent NaNs) and
-    runs at order 8 and 1e-4 s."""
+    """The stability figures of docs/model-and-solver.md: on the 3rd-gear full-throttle run-up (first 4 s),
+    Table 2's NESs with kn × 1e4 run at the shipped order 12 and 1/6000 s; kn × 1e5 is flagged there (never
+    silent NaNs) and runs at order 8 and 1e-4 s."""
     from pipeline.benchmark import THIRD_GEAR, _simulator
     from pipeline.config import load_study
 

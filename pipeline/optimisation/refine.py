@@ -21,7 +21,8 @@ designs close to the best simulated one instead (``TrustRegion.propose``):
    those for several manoeuvres), at least ``SEPARATION`` × radius apart
    from each other and from every simulated design.  The AEAR is so rugged
    at these scales that ranking by the mean alone did worse than picking at
-   random (README, "Optimisation studies", compares the three).
+   random (docs/benchmarks.md, "The study against brute force and plain TPE",
+   compares the three).
 
 Each step is centred on the best simulated design then.  ``next_radius``:
 kept after a step that improved the best simulated score by at least

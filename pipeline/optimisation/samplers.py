@@ -24,7 +24,7 @@ and the trials stored when it was asked, so one uninterrupted process
 reproduces a TPE study bitwise, and workers (distinct trial numbers) do not
 propose the same points.  A resume or several workers change which trials
 were stored when a trial was asked, so a TPE study is reproducible only in
-that one case (docs/environment.md); "qmc" and "random" are in every case.
+that one case (docs/reproducibility.md); "qmc" and "random" are in every case.
 """
 
 from __future__ import annotations

@@ -51,7 +51,7 @@ from storage.surrogate_format import PlainSurrogate, RefusedSurrogateError, Scal
 STAGE = "surrogate"
 #: The MLP's L2 penalty on standardised inputs and targets.  With L-BFGS (full-batch, the better solver for a few
 #: hundred designs) it keeps the network smooth enough to generalise across the chaotic AEAR landscape (see
-#: docs/optimisation.md for the cross-validated comparison).
+#: docs/optimisation.md, "Surrogate", for the cross-validated comparison).
 L2_PENALTY = 1.0
 
 

@@ -38,7 +38,7 @@ from pipeline.optimisation.space import SearchSpace
 
 #: Batches evaluated at once, each in a thread of its own: the kernel, run one call at a time with every core
 #: (Simulator), releases the GIL, so the other batch's systems, discretisation and scoring run meanwhile
-#: (docs/benchmarks.md, issue 12).  A design's result does not depend on its batch.
+#: (docs/benchmarks.md, "Sweeps").  A design's result does not depend on its batch.
 IN_FLIGHT = 2
 
 
