@@ -97,6 +97,23 @@ def test_explore_records_everything(tmp_path):
             TrialFilter(evil).mask(frame)
 
 
+def test_a_first_batch_smaller_then_full_batches(tmp_path):
+    """A worker's first batch (first_batch: its first trials recorded sooner), then the budget's batch size;
+    every trial explored once."""
+    url = f"sqlite:///{tmp_path}/f.db"
+    study = OptimisationStudy.launch(study_file(tmp_path, n_trials=27, batch_size=8), url)
+    sizes = []
+
+    class Counting(FakeEvaluator):
+        def evaluate(self, designs, excitation=1.0):
+            sizes.append(len(designs))
+            return super().evaluate(designs, excitation)
+
+    result = study.explore(Counting(), first_batch=3)
+    assert sizes == [3, 8, 8, 8] and result.evaluated_here == 27
+    check_explored(stored_trials(url, "fake_study"), 27)
+
+
 def test_evaluator_crash_fails_the_batch_with_reason(tmp_path):
     url = f"sqlite:///{tmp_path}/c.db"
     study = OptimisationStudy.launch(study_file(tmp_path, n_trials=16, batch_size=8), url)

@@ -119,12 +119,14 @@ class Explorer:
     def __init__(self, study: optuna.Study, space: SearchSpace, budget: Budget, objective: Objective,
                  worker: str | None = None, batched: bool = True, environment: str | None = None,
                  reconnect_s: float = RECONNECT_S, presence: Presence | None = None,
-                 dead_workers: DeadWorkers | None = None):
+                 dead_workers: DeadWorkers | None = None, first_batch: int | None = None):
         """batched=False: Optuna's per-call path for every trial (the baseline of benchmarks/bench_explore.py);
         environment: the hash of this process's environment fingerprint, recorded on its trials;
         reconnect_s: how long a lost database connection is retried before giving up;
         presence, dead_workers: the process's (serve.py), so that its Explorers beat and fail stale trials
-        at most as often as one."""
+        at most as often as one;
+        first_batch: at most this many trials in the first batch (a worker joining a study: its first trials
+        recorded sooner), then the budget's batch size."""
         self.study = study
         self.space = space
         self.budget = budget
@@ -143,6 +145,7 @@ class Explorer:
                                    self.worker))
         self._dead_workers = dead_workers or DeadWorkers(study)
         self._share = 1
+        self._first_batch = first_batch
 
     # -- bookkeeping -------------------------------------------------------
 
@@ -188,9 +191,11 @@ class Explorer:
                 time.sleep(poll_s)
                 continue
             fair = -(-(self.budget.n_trials - counts.done) // self._share)  # this process's share of what is left
-            trials = self._storage_call(self._take, min(self.budget.batch_size, slots, fair), counts.waiting)
+            size = min(self.budget.batch_size, self._first_batch or self.budget.batch_size)
+            trials = self._storage_call(self._take, min(size, slots, fair), counts.waiting)
             if not trials:
                 continue
+            self._first_batch = None
             try:
                 self._evaluate(trials)
                 errors = 0

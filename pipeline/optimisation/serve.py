@@ -46,6 +46,9 @@ from storage.trial_batches import Outcome, study_storage
 SERVED = ("verify", "refine")
 POLL_S = 0.1  # s between looks at the storage while other processes hold the work
 PRESENCE_S = 1.0  # s between a process's beats among the study's servers
+#: Designs of a worker's first exploration batch: its first trials are recorded within seconds of its start (16
+#: designs and their robust members fill the lockstep groups of 16 as a full batch does), later batches full.
+FIRST_BATCH = 16
 
 
 def dead_here(worker: str) -> bool:
@@ -272,7 +275,8 @@ def serve_study(study, objective: Objective, say: Callable[[str], None], max_idl
         explore = repository.stage(study.name, EXPLORE)
         target = study.explore_target()
         if not is_done(explore) or explore.payload.get("n_trials") != target:
-            result = study.explore(objective, wait_for_others=False, n_trials=target)
+            first = None if server.served.get(EXPLORE) else FIRST_BATCH
+            result = study.explore(objective, wait_for_others=False, n_trials=target, first_batch=first)
             if result.evaluated_here:
                 server.served[EXPLORE] = server.served.get(EXPLORE, 0) + result.evaluated_here
                 idle_since = time.monotonic()

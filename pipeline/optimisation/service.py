@@ -157,15 +157,16 @@ class OptimisationStudy:
                                f"{len(directions)}: launch it with another --name")
         return cls(config, name, url, repository, study, budget, worker)
 
-    def explorer(self, evaluator=None) -> Explorer:
+    def explorer(self, evaluator=None, first_batch: int | None = None) -> Explorer:
         """The Explore stage's worker, on the study's objective (see ``objective``)."""
         return Explorer(self.optuna_study, self.space, self.budget, self.objective(evaluator), self.worker,
-                        environment=self.environment_hash, presence=self.presence, dead_workers=self.dead_workers)
+                        environment=self.environment_hash, presence=self.presence, dead_workers=self.dead_workers,
+                        first_batch=first_batch)
 
     def explore(self, evaluator=None, progress=None, wait_for_others: bool = True,
-                n_trials: int | None = None) -> ExploreResult:
+                n_trials: int | None = None, first_batch: int | None = None) -> ExploreResult:
         """Run (or resume, or help) the Explore stage until its budget (``n_trials``: a raised one) is met;
-        records its progress."""
+        records its progress.  first_batch: at most this many trials in the first batch (Explorer)."""
         if n_trials is not None:
             self.budget = dataclasses.replace(self.budget, n_trials=n_trials)
         payload = {"n_trials": self.budget.n_trials, "batch_size": self.budget.batch_size,
@@ -174,7 +175,7 @@ class OptimisationStudy:
         recorded = stage is not None and stage.state == "running" and payload.items() <= stage.payload.items()
         if not recorded and (not is_done(stage) or stage.payload.get("n_trials") != self.budget.n_trials):
             self.repository.set_stage(self.name, STAGE, "running", payload)  # once: nes worker asks every poll
-        result = self.explorer(evaluator).run(progress, wait_for_others)
+        result = self.explorer(evaluator, first_batch).run(progress, wait_for_others)
         if result.counts.done >= self.budget.n_trials:
             self.repository.set_stage(self.name, STAGE, "done", {**payload, "complete": result.counts.complete,
                                                                   "failed": result.counts.failed})
