@@ -1,14 +1,25 @@
-# nes-pipeline: the `nes` command (simulate, score, optimise) in a slim Python 3.11 image.
+# nes-pipeline: the `nes` command (simulate, score, optimise) in a Python 3.11 image.
 #
 #   docker build -t nes-pipeline .                        # the `nes` image (last stage)
 #   docker build -t nes-dashboard --target dashboard .    # + optuna-dashboard (the lock's), same Optuna
 #   docker run --rm nes-pipeline modes /app/study_configs/first_gear_25_throttle.toml
 #
-# Build-time downloads: the base image and pip packages from PyPI only (every dependency ships wheels:
-# numba/llvmlite, psycopg2-binary, scipy, ...; no compiler, no apt packages needed), at the exact versions
-# of requirements.lock, as in the README's quick start (docs/environment.md).
+# BASE_IMAGE: python:3.11-slim by default; any Debian bookworm image works too (its python3 is 3.11), e.g.
+# one made with debootstrap where no registry is reachable (tools/build_image does that and builds with
+# podman: --build-arg BASE_IMAGE=localhost/debian:bookworm). On a base without python3 and its venv module,
+# python3, python3-venv and ca-certificates come from the base's apt sources.
+# Either way the package is installed in the venv /opt/venv (on PATH), so that kernels.py has the same path
+# in every image: the numba cache baked in by `RUN nes compile` below is keyed on it.
+#
+# Build-time downloads: the base image (and on a bare Debian base the three apt packages above) and pip
+# packages from PyPI only (every dependency ships wheels: numba/llvmlite, psycopg2-binary, scipy, ...; no
+# compiler), at the exact versions of requirements.lock, as in the README's quick start (docs/environment.md).
+# Behind a TLS-intercepting proxy, pass its CA bundle as the optional build secret `pip_ca` (never stored in
+# the image): `--secret id=pip_ca,src=/etc/ssl/certs/ca-certificates.crt`.
 
-FROM python:3.11-slim AS base
+# The default is a tag, not a digest: pin it (python:3.11-slim@sha256:...) where a registry can be reached.
+ARG BASE_IMAGE=python:3.11-slim
+FROM ${BASE_IMAGE} AS base
 
 # NUMBA_CACHE_DIR: numba's compiled kernels (cache=True); the installed package is read-only for the user.
 # NUMBA_CPU_NAME/FEATURES: the kernels are compiled for x86-64-v3 (AVX2 + FMA), not for the build host's CPU,
@@ -18,17 +29,28 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    VIRTUAL_ENV=/opt/venv \
+    PATH=/opt/venv/bin:${PATH:-/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin} \
     NUMBA_CACHE_DIR=/home/nes/.cache/numba \
     NUMBA_CPU_NAME=x86-64-v3 \
     NUMBA_CPU_FEATURES= \
     MPLCONFIGDIR=/home/nes/.cache/matplotlib \
     MPLBACKEND=Agg
 
+# python3 with venv (from apt when the base lacks them: a plain Debian base), the venv /opt/venv, the user;
 # the cache folders exist (owned by nes) so that a named volume mounted on them is writable
-RUN groupadd --gid 1000 nes \
-    && useradd --uid 1000 --gid nes --create-home --shell /usr/sbin/nologin nes \
-    && mkdir -p /home/nes/.cache/numba /home/nes/.cache/matplotlib \
-    && chown -R nes:nes /home/nes/.cache
+RUN set -eu; \
+    if ! python3 -c "import ensurepip, venv" >/dev/null 2>&1; then \
+        apt-get update; \
+        DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends python3 python3-venv \
+            ca-certificates; \
+        apt-get clean; rm -rf /var/lib/apt/lists/*; \
+    fi; \
+    python3 -m venv /opt/venv; \
+    groupadd --gid 1000 nes; \
+    useradd --uid 1000 --gid nes --create-home --shell /usr/sbin/nologin nes; \
+    mkdir -p /home/nes/.cache/numba /home/nes/.cache/matplotlib; \
+    chown -R nes:nes /home/nes/.cache
 
 WORKDIR /app
 # the shipped studies, at the same absolute path in every container: `nes worker NAME` reopens a study
@@ -41,13 +63,17 @@ COPY pyproject.toml README.md nes_text.py requirements.lock ./
 COPY tools/check_lock.py ./tools/
 COPY pipeline ./pipeline
 COPY storage ./storage
-RUN pip install -c requirements.lock . && python tools/check_lock.py --partial && rm -rf build *.egg-info
+RUN --mount=type=secret,id=pip_ca \
+    if [ -s /run/secrets/pip_ca ]; then export PIP_CERT=/run/secrets/pip_ca; fi; \
+    pip install -c requirements.lock . && python tools/check_lock.py --partial && rm -rf build *.egg-info
 
 
 FROM base AS dashboard
 # optuna-dashboard beside the Optuna the workers write with (one schema version), at the version the
 # lock pins for the `dashboard` extra (tests/test_dashboard.py checks that version on a project study)
-RUN pip install -c requirements.lock optuna-dashboard && python tools/check_lock.py --partial
+RUN --mount=type=secret,id=pip_ca \
+    if [ -s /run/secrets/pip_ca ]; then export PIP_CERT=/run/secrets/pip_ca; fi; \
+    pip install -c requirements.lock optuna-dashboard && python tools/check_lock.py --partial
 USER nes
 EXPOSE 8080
 ENTRYPOINT ["optuna-dashboard", "--host", "0.0.0.0", "--port", "8080"]
@@ -57,7 +83,10 @@ FROM base AS nes
 USER nes
 WORKDIR /home/nes
 # every kernel variant the shipped studies use, compiled into the image's cache: a container's first trial
-# starts without compiling (`nes compile STUDY.toml` adds a study of another drivetrain or number of NESs)
-RUN nes compile
+# starts without compiling (`nes compile STUDY.toml` adds a study of another drivetrain or number of NESs).
+# numba keys this cache on kernels.py's path and modification time and on the CPU target (the ENV above):
+# nothing may touch /opt/venv after this line, or every container compiles again. The second run checks that
+# a new process finds every variant in the cache (it fails the build otherwise).
+RUN nes compile && nes compile | grep "(0 compiled,"
 ENTRYPOINT ["nes"]
 CMD ["--help"]
