@@ -19,7 +19,7 @@ from pipeline.optimisation.export import environment_text, to_markdown
 from pipeline.optimisation.lookup import manoeuvre_names, open_existing, study_environments
 from pipeline.optimisation.service import Reporter
 from pipeline.optimisation.verify import VerifyError, simulated
-from pipeline.scoring import AEAR_UNITS, Evaluator
+from pipeline.scoring import AEAR_UNITS
 from storage import StudyRepository, is_done, optuna_storage, redact, resolve_url
 
 
@@ -153,7 +153,8 @@ def run_worker(args) -> int:
         print(f"study {study.name} ({redact(study.url)}) is done: nothing to run (`nes export {study.name}`)")
         return 0
     try:
-        objective = study.objective(Evaluator(study.config, quick_start=True))  # its first trial sooner
+        objective = study.objective()
+        objective.evaluator.quick_start = True  # the wider kernels compiled in the background: its first trial sooner
         why, server = serve_study(study, objective, lambda line: print(line, file=sys.stderr, flush=True),
                                   args.max_idle_s)
     except (ExploreError, VerifyError) as exc:
