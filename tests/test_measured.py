@@ -202,6 +202,9 @@ def test_missing_file_and_bad_parameters(tmp_path):
         MeasuredRecord.from_csv(path, fade_in_s=1.0)  # longer than the 19-ms record
     with pytest.raises(ValueError, match="strictly increasing"):
         MeasuredRecord("direct", np.r_[0.0, 0.2, 0.1, np.arange(0.3, 1.0, 0.1)], np.zeros(10))
+    # increasing as given, but 0.01-s steps after a first time of -2**47 s round to zero once measured from it
+    with pytest.raises(ValueError, match="strictly increasing"):
+        MeasuredRecord("direct", np.r_[-2.0**47, np.arange(0.01, 0.4, 0.01)], np.zeros(40))
 
 
 # -- study files -------------------------------------------------------------------

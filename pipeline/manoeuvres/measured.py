@@ -83,9 +83,10 @@ class MeasuredRecord(Manoeuvre):
             raise ValueError(f"record needs at least {MIN_SAMPLES} samples, got {t.size}")
         if not (np.all(np.isfinite(t)) and np.all(np.isfinite(theta))):
             raise ValueError("record time_s and angle_rad must be finite")
+        t = t - t[0]  # before the check: a huge first time can make the shifted steps round to zero
         if not np.all(np.diff(t) > 0):
-            raise ValueError("record time_s must be strictly increasing")
-        t = t - t[0]
+            raise ValueError("record time_s must be strictly increasing (its steps, measured from its first time, "
+                             "must not round to zero)")
         for a in (t, theta):
             a.flags.writeable = False
         object.__setattr__(self, "time_s", t)
