@@ -373,8 +373,9 @@ def compile_variants(widths: list[tuple[int, int, int]], processes: int | None =
     compiled by background processes instead, while this one goes on; they are ``pending()`` until cached.
     Returns the variants compiled (or being compiled)."""
     missing = [w for w in dict.fromkeys(widths) if not is_cached(*w)]
-    later = [w for w in missing if w in set(defer) and w not in pending()]
-    now = [w for w in missing if w not in set(defer)]
+    deferred, waiting = set(defer), pending()
+    later = [w for w in missing if w in deferred and w not in waiting]
+    now = [w for w in missing if w not in deferred]
     processes = max(1, processes or os.cpu_count() or 1)
     if now:
         t0 = time.perf_counter()
