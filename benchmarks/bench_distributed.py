@@ -38,7 +38,7 @@ def real(folder: Path, n_trials: int, batch_size: int, candidates: int, duration
     import optuna
 
     from pipeline.optimisation import OptimisationStudy
-    from pipeline.optimisation.verify import simulated
+    from pipeline.optimisation.runtime.verifier import simulated
     from storage import parse_url
 
     config = tiny_study(folder, batch_size=batch_size, n_trials=n_trials)
@@ -82,8 +82,8 @@ def throughput(folder: Path, n: int) -> None:
 
     from pipeline.objectives.nominal import NominalAEAR
     from pipeline.optimisation import OptimisationStudy
-    from pipeline.optimisation.serve import Server
-    from pipeline.optimisation.space import StandInTrial
+    from pipeline.optimisation.runtime.server import Server
+    from pipeline.optimisation.search.space import StandInTrial
     from storage.trial_batches import NewTrial
 
     config = study_file(folder, n_trials=8, batch_size=64, name="throughput")

@@ -119,7 +119,7 @@ def evaluator_alone(n: int, batch: int = 64) -> float:
     """Designs/s of the evaluator by itself (the ceiling of one worker): Sobol designs, batches of 64."""
     from pipeline.config import load_study
 
-    from pipeline.optimisation.sweep import sweep_params
+    from pipeline.optimisation.search.sweep import sweep_params
     from pipeline.scoring import Evaluator
 
     study = load_study(STUDY)

@@ -48,7 +48,7 @@ def launch(config: Path, url: str) -> tuple[dict, float, str]:
 
 def verified_candidates(url: str) -> dict:
     """Over the verified GA candidates: mean (predicted − simulated) and the mean simulated score."""
-    from pipeline.optimisation.lookup import open_existing
+    from pipeline.optimisation.results.lookup import open_existing
 
     _r, _i, study = open_existing(NAME, url)
     pairs = [(t.user_attrs["predicted"][NAME], t.values[0]) for t in study.get_trials(deepcopy=False)
@@ -60,7 +60,7 @@ def verified_candidates(url: str) -> dict:
 
 def stage_split(url: str) -> dict:
     """Seconds between the first and last trial of each stage (explore, verify, refine)."""
-    from pipeline.optimisation.lookup import open_existing
+    from pipeline.optimisation.results.lookup import open_existing
 
     _r, _i, study = open_existing(NAME, url)
     spans: dict[str, list] = {}

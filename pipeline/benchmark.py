@@ -70,8 +70,9 @@ def run(repeats: int = 5, reference: bool = True, batch: int = 64, progress=prin
         result = simulator.run(design, manoeuvre, models=("active",))
         accel = result.accel("active")[0]
         out["simulate_ms"] = 1e3 * _best_time(lambda: simulator.run(design, manoeuvre, models=("active",)), repeats)
-        cold = lambda: Simulator(spec.drivetrain, simulator.settings).run(
-            design, manoeuvre, models=("active",))
+        def cold():
+            return Simulator(spec.drivetrain, simulator.settings).run(design, manoeuvre, models=("active",))
+
         out["simulate_cold_ms"] = 1e3 * _best_time(cold, repeats)
         out["simulate_both_models_ms"] = 1e3 * _best_time(lambda: simulator.run(design, manoeuvre), repeats)
         system = active_system(spec.drivetrain, design)
@@ -166,13 +167,13 @@ def scoring_figures(repeats: int = 5, batch: int = 64, progress=print, simulator
     sim_batch = time.perf_counter() - t0
     out: dict = {"scoring_simulate_one_ms": 1e3 * sim_one, f"scoring_simulate_batch_{threads}cores_ms": 1e3 * sim_batch}
     worst = cold_worst = 0.0
-    for method in ("eq18_welch", "order_tracking"):
+    for method in ("eq18_welch", "order_tracking"):  # B023: _best_time calls each lambda at once, in the iteration
         settings = ScoringSettings(method=method)
-        cold = _best_time(lambda: score_simulation(one, settings, estimator_for(settings)), repeats)
+        cold = _best_time(lambda: score_simulation(one, settings, estimator_for(settings)), repeats)  # noqa: B023
         estimator = estimator_for(settings)
         score_simulation(one, settings, estimator)
-        warm = _best_time(lambda: score_simulation(one, settings, estimator), repeats)
-        in_batch = _best_time(lambda: score_simulation(many, settings, estimator), repeats)
+        warm = _best_time(lambda: score_simulation(one, settings, estimator), repeats)  # noqa: B023
+        in_batch = _best_time(lambda: score_simulation(many, settings, estimator), repeats)  # noqa: B023
         out[f"scoring_{method}_one_cold_ms"] = 1e3 * cold
         out[f"scoring_{method}_one_warm_ms"] = 1e3 * warm
         out[f"scoring_{method}_batch_ms"] = 1e3 * in_batch

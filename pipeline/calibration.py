@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 from scipy.optimize import least_squares
@@ -164,7 +165,8 @@ class _Problem:
         self.log_target = np.log(np.array(list(targets.values())))
 
     def drivetrain(self, x: np.ndarray) -> Drivetrain:
-        return replace(self.base, **{k: float(v) for k, v in zip(self.fit, np.exp(x))})
+        changes: dict[str, Any] = {k: float(v) for k, v in zip(self.fit, np.exp(x))}  # float fields (FITTABLE_KEYS)
+        return replace(self.base, **changes)
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
         return np.log(self.drivetrain(x).modes().frequency_hz[self.index]) - self.log_target
@@ -225,6 +227,7 @@ def calibrate(drivetrain: Drivetrain, targets_hz=PAPER_TABLE1_FREQUENCIES_HZ, fi
             best = sol
         if np.max(np.abs(best.fun)) < EXACT_MATCH:
             break
+    assert best is not None  # starts >= 1
 
     fitted = problem.drivetrain(best.x)
     achieved = fitted.modes().frequency_hz[problem.index]
@@ -232,7 +235,8 @@ def calibrate(drivetrain: Drivetrain, targets_hz=PAPER_TABLE1_FREQUENCIES_HZ, fi
     rel = achieved / target_values - 1.0
     worst = float(np.max(np.abs(rel)))
     success = worst <= tolerance
-    at_bound = [k for k, x, a, b in zip(fit, best.x, lo, hi) if np.isclose(x, a, atol=1e-9) or np.isclose(x, b, atol=1e-9)]
+    at_bound = [k for k, x, a, b in zip(fit, best.x, lo, hi)
+                if np.isclose(x, a, atol=1e-9) or np.isclose(x, b, atol=1e-9)]
     message = (f"best of {run} start(s): max |error| {100 * worst:.3g} % "
                f"({'within' if success else 'exceeds'} the {100 * tolerance:.3g} % tolerance)")
     if at_bound:

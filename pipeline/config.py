@@ -21,8 +21,8 @@ from pipeline.model.drivetrain import Drivetrain
 from pipeline.model.nes import NES, Design
 from pipeline.model.road_load import RoadLoad
 from pipeline.objectives.settings import Robustness, robustness_from_table
-from pipeline.optimisation.settings import Budget, Stages, budget_from_table, search_from_table, stages_from_table
-from pipeline.optimisation.space import SearchSpace
+from pipeline.optimisation.search.space import SearchSpace, search_from_table
+from pipeline.optimisation.settings import Budget, StageSettings, budget_from_table, stages_from_table
 from pipeline.parameter_sets import PAPER_TABLE1_DAMPING_RATIOS
 from pipeline.scoring.settings import ScoringSettings, scoring_from_table
 from pipeline.solvers.settings import SolverSettings, solver_from_table
@@ -56,7 +56,7 @@ class Study:
     scoring: ScoringSettings = ScoringSettings()
     search: SearchSpace | None = None  # [search]: needed by the optimisation commands only
     budget: Budget = Budget()
-    stages: Stages = Stages()
+    stages: StageSettings = StageSettings()
     robustness: Robustness = Robustness()
     description: str = ""
 

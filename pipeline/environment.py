@@ -50,7 +50,8 @@ def _blas() -> list[dict]:
 
 def cpu_from_cpuinfo(text: str) -> tuple[str | None, list[str]]:
     """(model name, sorted numeric flags) of the first processor in a /proc/cpuinfo text."""
-    model, flags = None, set()
+    model: str | None = None
+    flags: set[str] = set()
     for line in text.splitlines():
         key, sep, value = line.partition(":")
         if not sep:

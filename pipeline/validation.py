@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 from nes_text import one_line
 
@@ -125,5 +125,5 @@ def resolve(base: Path, name, where: str, key: str) -> Path:
     return path if path.is_absolute() else base / path
 
 
-__all__ = ["MAX_WHOLE", "ConfigError", "boolean", "build", "check_keys", "number", "pair", "read_toml", "resolve", "shown", "table_of",
-           "text", "whole_number"]
+__all__ = ["MAX_WHOLE", "ConfigError", "boolean", "build", "check_keys", "number", "pair", "read_toml", "resolve",
+           "shown", "table_of", "text", "whole_number"]

@@ -12,8 +12,7 @@
 
 from storage.faults import Reconnect, fault_text
 from storage.optuna_storage import optuna_storage
-from storage.repository import (ConfigChangedError, StageInfo, StudyInfo, StudyRepository, UnknownStudyError,
-                                is_done)
+from storage.repository import ConfigChangedError, StageInfo, StudyInfo, StudyRepository, UnknownStudyError, is_done
 from storage.tables import SCHEMA_VERSION
 from storage.urls import DEFAULT_URL, ENV_VAR, StorageError, create_engine, parse_url, redact, resolve_url
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from optuna.exceptions import StorageInternalError
 from sqlalchemy.engine import URL, make_url
@@ -34,7 +34,7 @@ _HINTS = (("database is locked", "another process holds a lock on the file longe
 
 def database_error(exc: BaseException) -> BaseException | None:
     """The SQLAlchemy error behind ``exc`` (Optuna wraps them in StorageInternalError), or None."""
-    seen = exc
+    seen: BaseException | None = exc
     while seen is not None:
         if isinstance(seen, SQLAlchemyError):
             return seen
@@ -80,16 +80,17 @@ class Reconnect:
     def __call__(self, call: Callable, *args, **kwargs):
         """``call(*args, **kwargs)``; a database error that is not transient, or persists past the deadline,
         raises StorageError (one line)."""
-        start, attempt = None, 0
+        start, attempt = 0.0, 0  # start: the first failure's time (set when attempt is 0)
         while True:
             try:
                 result = call(*args, **kwargs)
             except DATABASE_ERRORS as exc:
-                error = database_error(exc)
+                error = database_error(exc) or exc  # never None for these errors
                 if self.url is None or not is_transient(error, self.url):
                     raise StorageError(fault_text(exc, self.url)) from None
                 now = self.clock()
-                start = now if start is None else start
+                if not attempt:
+                    start = now
                 if now - start >= self.deadline_s:
                     raise StorageError(f"database at {redact(self.url)} unreachable for {now - start:.0f} s: "
                                        f"{describe(error, self.url)}; {KEPT}") from None
@@ -100,6 +101,7 @@ class Reconnect:
                 self.sleep(wait)
                 continue
             if attempt:
+                assert self.url is not None  # only a URL's connections are retried
                 self._say(f"database at {redact(self.url)} reachable again after {self.clock() - start:.1f} s "
                           f"({attempt} attempts); carrying on")
             return result

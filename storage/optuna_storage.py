@@ -16,8 +16,16 @@ from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
 from sqlalchemy.exc import SQLAlchemyError
 
 from nes_text import one_line
-from storage.urls import (StorageError, add_sqlite_pragmas, create_engine, describe, engine_kwargs, parse_url, redact,
-                          schema_lock)
+from storage.urls import (
+    StorageError,
+    add_sqlite_pragmas,
+    create_engine,
+    describe,
+    engine_kwargs,
+    parse_url,
+    redact,
+    schema_lock,
+)
 
 HEARTBEAT_INTERVAL_S = 5
 GRACE_PERIOD_S = 20

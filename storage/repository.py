@@ -3,15 +3,28 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
+from typing import overload
 
 from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
-from storage.tables import (SCHEMA_VERSION, FIRST_STAGE, STAGE_NAME, STAGE_STATES, Base, ExportRecord, SchemaVersion, StageProgress,
-                            StudyRecord, SurrogateRecord, utc_now)
-from storage.surrogate_format import RefusedSurrogateError, decode as decode_surrogate
+from storage.surrogate_format import RefusedSurrogateError
+from storage.surrogate_format import decode as decode_surrogate
+from storage.tables import (
+    FIRST_STAGE,
+    SCHEMA_VERSION,
+    STAGE_NAME,
+    STAGE_STATES,
+    Base,
+    ExportRecord,
+    SchemaVersion,
+    StageProgress,
+    StudyRecord,
+    SurrogateRecord,
+    utc_now,
+)
 from storage.urls import StorageError, create_engine, create_tables, describe, redact
 
 
@@ -72,10 +85,18 @@ def is_done(stage: StageInfo | None) -> bool:
     return stage is not None and stage.state == "done"
 
 
+@overload
+def _utc(value: datetime) -> datetime: ...
+@overload
+def _utc(value: None) -> None: ...
+@overload
+def _utc(value: datetime | None) -> datetime | None: ...
+
+
 def _utc(value: datetime | None) -> datetime | None:
     """SQLite returns naive datetimes: they were stored as UTC."""
     if value is not None and value.tzinfo is None:
-        return value.replace(tzinfo=timezone.utc)
+        return value.replace(tzinfo=UTC)
     return value
 
 
@@ -142,7 +163,10 @@ class StudyRepository:
 
     def schema_version(self) -> int:
         with self._errors("read the schema version"), self._session() as session:
-            return session.get(SchemaVersion, 1).version
+            row = session.get(SchemaVersion, 1)
+            if row is None:  # opening records it
+                raise StorageError(f"database at {redact(self.engine.url)} has no nes schema version")
+            return row.version
 
     def close(self) -> None:
         self.engine.dispose()
@@ -292,4 +316,5 @@ class StudyRepository:
             return None if row is None else ExportInfo(row.format, row.content, _utc(row.created_utc))
 
 
-__all__ = ["ConfigChangedError", "ExportInfo", "StageInfo", "SurrogateInfo", "StudyInfo", "StudyRepository", "UnknownStudyError"]
+__all__ = ["ConfigChangedError", "ExportInfo", "StageInfo", "SurrogateInfo", "StudyInfo", "StudyRepository",
+           "UnknownStudyError"]

@@ -4,10 +4,11 @@ A record is one JSON object: a format tag and version, and either (version 2, on
 network) the fields below or (version 3, a committee of networks) a list
 ``networks`` of one object of those fields per network: the estimator's
 settings (log mask, hidden layers, max_iter, random_state, the target's
-dimension, the input permutations it is symmetrised over), the input and target scalers' mean, scale and var, and the MLP's
-activations, weights (``coefs``) and biases (``intercepts``).  Floats are
-written as Python's ``repr`` (what ``json`` does), which reads back as the
-same double, so a reloaded model predicts bitwise the same.
+dimension, the input permutations it is symmetrised over), the input and
+target scalers' mean, scale and var, and the MLP's activations, weights
+(``coefs``) and biases (``intercepts``).  Floats are written as Python's
+``repr`` (what ``json`` does), which reads back as the same double, so a
+reloaded model predicts bitwise the same.
 
 ``decode`` checks every field, type and shape before anything is built.  A
 record in any other form (a pickle written by an older nes-pipeline, damaged
@@ -18,8 +19,8 @@ bytes, JSON of another shape) is refused with a one-line
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 

@@ -8,7 +8,7 @@ models and exports.  All times are UTC.
 from __future__ import annotations
 
 import re
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 from sqlalchemy import JSON, DateTime, Float, ForeignKey, Integer, LargeBinary, String, Text, UniqueConstraint
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
@@ -23,7 +23,7 @@ STAGE_STATES = ("running", "done", "failed")
 
 
 def utc_now() -> datetime:
-    return datetime.now(timezone.utc)
+    return datetime.now(UTC)
 
 
 class Base(DeclarativeBase):
@@ -100,5 +100,5 @@ class ExportRecord(Base):
     content: Mapped[str] = mapped_column(Text, nullable=False)
 
 
-__all__ = ["Base", "ExportRecord", "SCHEMA_VERSION", "FIRST_STAGE", "STAGE_NAME", "STAGE_STATES", "SchemaVersion", "StageProgress",
-           "StudyRecord", "SurrogateRecord", "utc_now"]
+__all__ = ["Base", "ExportRecord", "SCHEMA_VERSION", "FIRST_STAGE", "STAGE_NAME", "STAGE_STATES", "SchemaVersion",
+           "StageProgress", "StudyRecord", "SurrogateRecord", "utc_now"]

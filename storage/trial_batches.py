@@ -43,14 +43,14 @@ the count and the numbering are consistent among any number of workers.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from datetime import datetime, timedelta, timezone
-from typing import Mapping, Sequence
+from datetime import UTC, datetime, timedelta
 
 from optuna.distributions import BaseDistribution, distribution_to_json, json_to_distribution
 from optuna.storages._rdb import models  # Optuna's schema
 from optuna.trial import TrialState
-from sqlalchemy import and_, delete, exists, func, insert, or_, select, update
+from sqlalchemy import Table, and_, delete, exists, func, insert, or_, select, update
 
 _T = models.TrialModel.__table__
 _PARAMS = models.TrialParamModel.__table__
@@ -130,7 +130,7 @@ class StudyStorage:
     study_id: int
     heartbeat_s: float | None
     grace_s: float | None
-    batches: "TrialBatches | None"
+    batches: TrialBatches | None
     url: object = None
 
 
@@ -159,7 +159,7 @@ def _set_user_attrs(c, ids: Sequence[int], user_attrs: Mapping[str, object]) -> 
 
 
 def _utc_now() -> datetime:
-    return datetime.now(timezone.utc).replace(tzinfo=None)  # Optuna stores naive UTC
+    return datetime.now(UTC).replace(tzinfo=None)  # Optuna stores naive UTC
 
 
 class TrialBatches:
@@ -257,7 +257,10 @@ class TrialBatches:
         system attributes, with ``failed_trial`` (the first trial of the chain) and ``retry_history`` (every
         trial of it) as Optuna's retry callback writes them."""
         ids = [r.trial_id for r in failed]
-        params, user, system = ({} for _ in range(3))
+        # {trial_id: [the row's columns after trial_id]}
+        params: dict[int, list[tuple]] = {}
+        user: dict[int, list[tuple]] = {}
+        system: dict[int, list[tuple]] = {}
         for table, into, columns in ((_PARAMS, params, ("param_name", "param_value", "distribution_json")),
                                      (_USER, user, ("key", "value_json")), (_SYSTEM, system, ("key", "value_json"))):
             for row in c.execute(select(table.c.trial_id, *(table.c[k] for k in columns))
@@ -268,7 +271,7 @@ class TrialBatches:
                                for k in range(len(failed))])
         copies = c.scalars(select(_T.c.trial_id).where(_T.c.study_id == self.study_id, _T.c.number >= base)
                            .order_by(_T.c.number)).all()
-        rows = {_PARAMS: [], _USER: [], _SYSTEM: []}
+        rows: dict[Table, list[dict[str, object]]] = {_PARAMS: [], _USER: [], _SYSTEM: []}
         for original, copy in zip(failed, copies):
             attrs = {k: json.loads(v) for k, v in system.get(original.trial_id, [])}
             attrs = {"failed_trial": original.number, "retry_history": [], **attrs}
@@ -281,7 +284,7 @@ class TrialBatches:
             if values:
                 c.execute(insert(table), values)
 
-    def create(self, make: "callable", n: int, budget: int) -> list[CreatedTrial]:
+    def create(self, make: Callable[[int], NewTrial], n: int, budget: int) -> list[CreatedTrial]:
         """Create up to ``n`` RUNNING trials, no more than the budget's free slots; ``make(index)`` gives each
         trial's NewTrial, ``index`` its place among the study's new designs: its number less the retry
         copies (system attribute ``failed_trial``) numbered before it, so that a design's place does not
@@ -371,7 +374,8 @@ class TrialBatches:
             c.execute(delete(_BEATS).where(_BEATS.c.trial_id.in_(ids)))
             c.execute(insert(_BEATS), [{"trial_id": i} for i in ids])
             _set_user_attrs(c, ids, user_attrs)
-            params, attrs = {i: {} for i in ids}, {i: {} for i in ids}
+            params: dict[int, dict[str, object]] = {i: {} for i in ids}
+            attrs: dict[int, dict[str, object]] = {i: {} for i in ids}
             for trial_id, name, value, distribution in c.execute(select(
                     _PARAMS.c.trial_id, _PARAMS.c.param_name, _PARAMS.c.param_value, _PARAMS.c.distribution_json)
                     .where(_PARAMS.c.trial_id.in_(ids))):
@@ -418,7 +422,7 @@ class TrialBatches:
                           .values(state=state, datetime_complete=now))
             return done_ids
 
-    def take_launch(self, holder: str, grace_s: float, dead: "callable" = lambda holder: False
+    def take_launch(self, holder: str, grace_s: float, dead: Callable[[str], bool] = lambda holder: False
                     ) -> tuple[str, float] | None:
         """Take, or renew, the study's launcher lock for ``holder`` (one transaction under the study's lock):
         it is free, or ``holder``'s, or its holder's beat is more than ``grace_s`` old (the database's clock),
@@ -439,7 +443,7 @@ class TrialBatches:
                                                                           "beat": now.isoformat()})))
             return None
 
-    def present(self, worker: str, window_s: float, dead: "callable" = lambda worker: False) -> int:
+    def present(self, worker: str, window_s: float, dead: Callable[[str], bool] = lambda worker: False) -> int:
         """Record that ``worker`` runs the study's trials now (the database's clock) and forget those silent for
         more than ``window_s`` or ``dead``; returns how many processes run them (this one included)."""
         mine = SERVER_KEY + worker
@@ -480,5 +484,5 @@ class TrialBatches:
                           .values(heartbeat=func.now()))  # as Optuna: the database's clock
 
 
-__all__ = ["EXPLORE", "LAUNCHER_KEY", "SERVER_KEY", "STAGE_KEY", "ClaimedTrial", "CreatedTrial", "NewTrial", "Outcome", "StudyStorage",
-           "TrialBatches", "in_stages", "storage_id", "study_storage"]
+__all__ = ["EXPLORE", "LAUNCHER_KEY", "SERVER_KEY", "STAGE_KEY", "ClaimedTrial", "CreatedTrial", "NewTrial", "Outcome",
+           "StudyStorage", "TrialBatches", "in_stages", "storage_id", "study_storage"]

@@ -99,8 +99,8 @@ def sqlite_timeout_s(url: URL) -> float:
     """The busy timeout of a SQLite URL (s): its ``?timeout=S``, else SQLITE_BUSY_TIMEOUT_S."""
     value = url.query.get("timeout", SQLITE_BUSY_TIMEOUT_S)
     try:
-        timeout = float(value)
-    except (TypeError, ValueError):
+        timeout = math.nan if isinstance(value, tuple) else float(value)  # a tuple: ?timeout= given twice
+    except ValueError:
         timeout = math.nan
     if not 0 < timeout < math.inf:
         raise StorageError(f"storage URL {redact(url)!r}: timeout must be a positive number of seconds, got {value!r}")

@@ -197,7 +197,7 @@ CLI_SCRIPT = """
 import sys
 sys.path.insert(0, {tests!r})
 from optimisation_helpers import FakeEvaluator
-import pipeline.optimisation.service as service
+import pipeline.optimisation.study as service
 from pipeline.cli.main import main
 from storage import optuna_storage
 fake = FakeEvaluator(sleep_s={sleep_s!r}, log={log!r}, hold_at={hold_at!r}, marker={marker!r}, release={release!r},

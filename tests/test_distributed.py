@@ -22,7 +22,7 @@ from optuna.trial import TrialState
 
 from pipeline.cli.main import main
 from pipeline.optimisation import OptimisationStudy
-from pipeline.optimisation.verify import simulated
+from pipeline.optimisation.runtime.verifier import simulated
 from storage import StudyRepository, optuna_storage
 from storage.trial_batches import NewTrial, TrialBatches
 
@@ -241,7 +241,7 @@ def _idle_study(tmp_path, name: str, clock) -> OptimisationStudy:
     process's paced steps on the test's ``clock``."""
     from sqlalchemy import update
 
-    from pipeline.optimisation.serve import DeadWorkers, Paced, Presence
+    from pipeline.optimisation.runtime.liveness import DeadWorkers, Paced, Presence
     from storage.trial_batches import _BEATS, study_storage
 
     study = OptimisationStudy.launch(_config(tmp_path, name), f"sqlite:///{tmp_path}/{name}.db")
@@ -262,7 +262,7 @@ def test_a_waiting_launcher_asks_for_the_lock_once_a_heartbeat(tmp_path, monkeyp
     """A second launcher serves the study while another holds the launcher's lock, and asks for the lock (a
     study-lock transaction) at most once a heartbeat interval however often it polls: over 40 polls 0.5 s apart
     on the test's clock with a 5-s interval, at 0, 5, 10 and 15 s; when the holder has gone it takes it."""
-    from pipeline.optimisation.serve import serve_study
+    from pipeline.optimisation.runtime.worker import serve_study
 
     now = [0.0]
     study = _idle_study(tmp_path, "waiting", lambda: now[0])
@@ -294,7 +294,7 @@ def test_an_idle_worker_fails_stale_trials_once_a_heartbeat_and_writes_nothing_e
     from sqlalchemy import event
     from sqlalchemy.engine import Engine
 
-    from pipeline.optimisation.serve import serve_study
+    from pipeline.optimisation.runtime.worker import serve_study
 
     now = [0.0]
     study = _idle_study(tmp_path, "idle", lambda: now[0])

@@ -17,7 +17,7 @@ from optuna.trial import TrialState
 from pipeline.cli.main import main
 from pipeline.config import ConfigError, load_study
 from pipeline.optimisation import IndexedSampler, OptimisationStudy
-from pipeline.optimisation.query import FilterError, TrialFilter, trials_frame
+from pipeline.optimisation.results.query import FilterError, TrialFilter, trials_frame
 from storage import ConfigChangedError
 
 pytestmark = pytest.mark.slow  # subprocesses, servers or whole studies: not in `pytest -m "not slow"`

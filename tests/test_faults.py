@@ -358,7 +358,7 @@ def test_suspended_worker_is_retried_and_not_recorded_twice(tmp_path, pg_url):  
 FORKED = """
 import os, runpy, sys, traceback
 sys.path.insert(0, {tests!r})
-import optimisation_helpers, pipeline.optimisation.service  # noqa: F401  (imported once, before the forks)
+import optimisation_helpers, pipeline.optimisation.study  # noqa: F401  (imported once, before the forks)
 {warm}
 children = []
 for _ in range({n}):

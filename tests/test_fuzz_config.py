@@ -31,7 +31,7 @@ from hypothesis import strategies as st
 from pipeline.cli.main import main
 from pipeline.config import load_design, load_study
 from pipeline.objectives import make_objective
-from pipeline.optimisation.query import FilterError, TrialFilter
+from pipeline.optimisation.results.query import FilterError, TrialFilter
 from pipeline.scoring import Evaluator
 from pipeline.validation import ConfigError
 from storage.urls import StorageError, parse_url, resolve_url

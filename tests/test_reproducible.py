@@ -19,7 +19,7 @@ import pytest
 from optimisation_helpers import CONFIGS, pg_url, wait_for  # noqa: F401  (fixture)
 from optuna.trial import TrialState
 
-from pipeline.optimisation.verify import simulated
+from pipeline.optimisation.runtime.verifier import simulated
 from storage import StudyRepository, parse_url
 
 pytestmark = pytest.mark.slow  # subprocesses, servers or whole studies: not in `pytest -m "not slow"`
@@ -180,16 +180,16 @@ HELD_WORKER = """
 import sys
 import threading
 from pathlib import Path
-import pipeline.optimisation.explore as explore
+import pipeline.optimisation.runtime.explorer as explorer
 from pipeline.cli.main import main
-simulate, calls = explore.simulate, []
+simulate, calls = explorer.simulate, []
 def held(*args, **kwargs):
     calls.append(1)
     if len(calls) == 2:
         Path(sys.argv[1]).write_text("held")
         threading.Event().wait()
     return simulate(*args, **kwargs)
-explore.simulate = held
+explorer.simulate = held
 sys.exit(main(sys.argv[2:]))
 """
 

@@ -20,13 +20,14 @@ from sklearn.model_selection import KFold
 
 from pipeline.cli.main import main
 from pipeline.config import ConfigError, load_study
-from pipeline.optimisation import (AEARSurrogate, GeneticSearch, OptimisationStudy, Reporter, Stages,
+from pipeline.optimisation import (AEARSurrogate, GeneticSearch, OptimisationStudy, Reporter, StageSettings,
                                    config_fingerprint, cross_validate)
-from pipeline.optimisation.export import from_csv, from_json, to_csv, to_json, to_markdown
-from pipeline.optimisation.genetic import Candidate, non_dominated
-from pipeline.optimisation.refine import SEPARATION, TrustRegion
-from pipeline.optimisation.surrogate import validated
-from pipeline.optimisation.verify import Verifier
+from pipeline.optimisation.results.table import from_csv, from_json, to_csv, to_json, to_markdown
+from pipeline.optimisation.search.genetic import Candidate
+from pipeline.optimisation.search.ranking import non_dominated
+from pipeline.optimisation.search.surrogate import validated
+from pipeline.optimisation.search.trust_region import SEPARATION, TrustRegion
+from pipeline.optimisation.runtime.verifier import Verifier
 from pipeline.objectives import NominalAEAR
 from storage import StudyRepository
 
@@ -80,7 +81,7 @@ def test_stages_section(tmp_path):
     study = load_study(study_file(tmp_path, extra=FAST_STAGES))
     stages = study.stages
     assert stages.hidden_layers == (32, 32) and stages.population_size == 16 and stages.min_improvement == 0.0
-    assert load_study(study_file(tmp_path, name="plain")).stages == Stages()
+    assert load_study(study_file(tmp_path, name="plain")).stages == StageSettings()
     shipped = load_study(f"{REPO}/study_configs/first_gear_25_throttle.toml").stages
     assert shipped.surrogate_min_r2 == 0.8 and shipped.max_iterations >= 1 and shipped.refine_steps >= 1
     assert load_study(study_file(tmp_path, name="off", extra="[stages]\nrefine_steps = 0\n")).stages.refine_steps == 0
@@ -120,7 +121,7 @@ def test_surrogate_quality_smooth_and_noise(tmp_path):
 def test_genetic_finds_the_constrained_optimum(tmp_path):
     space = _space(tmp_path)
     f = _analytic(space)
-    settings = Stages(population_size=48, generations=40, n_candidates=8)
+    settings = StageSettings(population_size=48, generations=40, n_candidates=8)
     result = GeneticSearch(space, lambda X: f(X)[:, None], 1, settings).run(seed=3)
     assert result.n_feasible < result.n_evaluated  # infeasible children were proposed, and discarded
     assert len(result.candidates) == 8
@@ -140,7 +141,7 @@ def test_genetic_finds_the_constrained_optimum(tmp_path):
     # two conflicting objectives: a Pareto front, candidates feasible and mutually non-dominated
     g = _analytic(space, peaks=(5.0, 6.0))
     multi = GeneticSearch(space, lambda X: np.column_stack([f(X), g(X)]), 2,
-                          Stages(population_size=32, generations=15, n_candidates=6)).run(seed=1)
+                          StageSettings(population_size=32, generations=15, n_candidates=6)).run(seed=1)
     assert multi.front_size > 1
     values = np.array([c.predicted for c in multi.candidates])
     assert non_dominated(values).all()
@@ -198,7 +199,7 @@ def test_trust_region_proposals(tmp_path):
     Y = f(X)[:, None]
     centre = int(np.argmax(Y[:, 0]))
     assert centre == len(X) - 1
-    region = TrustRegion(space, Stages(refine_candidates=12, trust_neighbours=64))
+    region = TrustRegion(space, StageSettings(refine_candidates=12, trust_neighbours=64))
     radius = 0.1  # 0.4 decades of kn: the region reaches beyond kn2's bound and is clipped to it
     candidates = region.propose(X, Y, centre, radius, X, Y.max(axis=0), seed=(0, 0, 0))
     assert len(candidates) == 12
@@ -388,7 +389,9 @@ STAGE_SCRIPT = """
 import sys
 sys.path.insert(0, {tests!r})
 from optimisation_helpers import FakeEvaluator, hold
-from pipeline.optimisation import OptimisationStudy, surrogate, genetic, verify
+from pipeline.optimisation import OptimisationStudy
+from pipeline.optimisation.runtime import verifier
+from pipeline.optimisation.search import genetic, surrogate
 marker = {marker!r}
 if {stage!r} == "surrogate":
     def held_fit(self, X, y, progress=None):

@@ -11,12 +11,12 @@ import pytest
 from optimisation_helpers import FakeEvaluator, study_file
 
 from pipeline.optimisation import AEARSurrogate, OptimisationStudy, Reporter
-from pipeline.optimisation.stages import STAGES as STAGE_REGISTRY
+from pipeline.optimisation.stages import STAGES, IterationState
 from storage import StudyRepository
 from storage.surrogate_format import RefusedSurrogateError
 
 LOG_MASK = [True, False, True]          # kn (log), Jn (linear), cn (log)
-STAGES = """[stages]
+FAST_STAGES = """[stages]
 hidden_layers = [16]
 cv_folds = 2
 surrogate_min_r2 = 0.0
@@ -171,7 +171,7 @@ def test_planted_pickle_in_a_study_database_is_never_loaded(tmp_path):
     assert live.is_dir()  # the payload does run when unpickled
     marker = tmp_path / "marker"
     url = f"sqlite:///{tmp_path}/study.db"
-    config = study_file(tmp_path, n_trials=32, batch_size=16, extra=STAGES)
+    config = study_file(tmp_path, n_trials=32, batch_size=16, extra=FAST_STAGES)
     OptimisationStudy.launch(config, url).explore(FakeEvaluator())
     repository = StudyRepository(url)
     repository.set_stage("fake_study", "surrogate", "done", {"n_train": 32, "cv_r2": 0.99, "accepted": True}, 0)
@@ -180,8 +180,9 @@ def test_planted_pickle_in_a_study_database_is_never_loaded(tmp_path):
     assert repository.surrogate("fake_study", 0) is None and repository.surrogate("fake_study") is None
 
     resumed = OptimisationStudy.launch(config, url)
-    carry = STAGE_REGISTRY["surrogate"]().run(resumed, 0, {}, resumed.objective(FakeEvaluator()), Reporter())  # load-or-refit
-    model, payload = carry["model"], repository.stage("fake_study", "surrogate", 0).payload
+    state = IterationState()
+    STAGES["surrogate"]().run(resumed, 0, state, resumed.objective(FakeEvaluator()), Reporter())  # load-or-refit
+    model, payload = state.model, repository.stage("fake_study", "surrogate", 0).payload
 
     assert not marker.exists()
     stored = repository.surrogate("fake_study", 0)

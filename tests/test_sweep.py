@@ -16,7 +16,7 @@ from pipeline.cli.main import main
 from pipeline.config import load_study
 from pipeline.objectives import NominalAEAR
 from pipeline.optimisation import IndexedSampler
-from pipeline.optimisation.sweep import Sweep, SweepError, sweep_params
+from pipeline.optimisation.search.sweep import Sweep, SweepError, sweep_params
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 MANOEUVRE = "first_gear_25_throttle"
@@ -167,13 +167,13 @@ def test_real_sweep_of_16_designs(tmp_path):
 def test_batches_in_flight_write_the_rows_of_one_batch_at_a_time(tmp_path, monkeypatch):
     """Two batches evaluated at once (threads sharing the evaluator, its simulator and estimator caches) give the
     file that one batch at a time gives, byte for byte."""
-    from pipeline.optimisation import sweep as sweep_module
+    from pipeline.optimisation.search import sweep
     from pipeline.scoring import Evaluator
 
     study = load_study(f"{REPO}/study_configs/first_gear_25_throttle.toml")
     files = []
     for in_flight in (1, 2):
-        monkeypatch.setattr(sweep_module, "IN_FLIGHT", in_flight)
+        monkeypatch.setattr(sweep, "IN_FLIGHT", in_flight)
         files.append(tmp_path / f"in_flight_{in_flight}.csv")
         Sweep(study.search, NominalAEAR(Evaluator(study)), batch_size=4).run(14, files[-1])
     assert len(_rows(files[0])) == 14

@@ -11,11 +11,22 @@ Figures (matplotlib) live in ``pipeline.analysis.report``, imported on demand.
 """
 
 from pipeline.analysis.damping import effective_damping, normalized_effective_damping, window_mean
-from pipeline.analysis.dissipation import (clutch_input_power, cumulative_energy, damper_power,
-                                           dissipation_share_percent, eq24_percent)
+from pipeline.analysis.dissipation import (
+    clutch_input_power,
+    cumulative_energy,
+    damper_power,
+    dissipation_share_percent,
+    eq24_percent,
+)
 from pipeline.analysis.energy import EnergyAnalysis, analyze, order_window
-from pipeline.analysis.modal import (locked_modes, modal_coordinates, modal_energy, nes_energy,
-                                     physical_coordinates, quasi_static_windup)
+from pipeline.analysis.modal import (
+    locked_modes,
+    modal_coordinates,
+    modal_energy,
+    nes_energy,
+    physical_coordinates,
+    quasi_static_windup,
+)
 
 __all__ = ["EnergyAnalysis", "analyze", "clutch_input_power", "cumulative_energy", "damper_power",
            "dissipation_share_percent", "effective_damping", "eq24_percent", "locked_modes", "modal_coordinates",

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -22,8 +23,8 @@ from scipy.linalg import eigh
 
 from pipeline.manoeuvres.base import Manoeuvre
 from pipeline.manoeuvres.run_up import RPM
-from pipeline.model.nes import Design
 from pipeline.model.drivetrain import Drivetrain
+from pipeline.model.nes import Design
 from pipeline.model.systems import active_system, locked_system
 
 SPEED_SAMPLES = 1001  # points the engine speed of a manoeuvre is sampled at to find its range
@@ -123,10 +124,12 @@ def plot_campbell(data: Campbell, path: str | Path, dpi: int = 100) -> Path:
     ax = fig.subplots()
     for i, (name, (lo, hi)) in enumerate(data.speed_ranges_rpm.items()):
         ax.axvspan(lo, hi, color=f"C{i % 10}", alpha=0.12, label=f"{name}: {lo:.0f}–{hi:.0f} rpm")
-    styles = {"locked": dict(color="black", ls="-", lw=1.1), "active": dict(color="#2171b5", ls="--", lw=1.1)}
+    styles: dict[str, dict[str, Any]] = {"locked": dict(color="black", ls="-", lw=1.1),
+                                         "active": dict(color="#2171b5", ls="--", lw=1.1)}
     above = []
     for model, f in data.frequencies_hz.items():
-        label = "locked modes (NES inertia on the clutch)" if model == "locked" else "active modes, linearised"
+        label: str | None = ("locked modes (NES inertia on the clutch)" if model == "locked"
+                             else "active modes, linearised")
         for fi in f:
             if fi <= top_hz:
                 ax.axhline(fi, label=label, **styles[model])

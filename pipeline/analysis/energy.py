@@ -20,10 +20,20 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pipeline.analysis.damping import normalized_effective_damping, window_mean
-from pipeline.analysis.dissipation import (clutch_input_power, cumulative_energy, damper_power,
-                                           dissipation_share_percent, eq24_percent)
-from pipeline.analysis.modal import (drivetrain_states, locked_modes, modal_coordinates, modal_energy,
-                                     quasi_static_windup)
+from pipeline.analysis.dissipation import (
+    clutch_input_power,
+    cumulative_energy,
+    damper_power,
+    dissipation_share_percent,
+    eq24_percent,
+)
+from pipeline.analysis.modal import (
+    drivetrain_states,
+    locked_modes,
+    modal_coordinates,
+    modal_energy,
+    quasi_static_windup,
+)
 from pipeline.config import ScoringSettings
 from pipeline.model.drivetrain import Modes
 from pipeline.model.systems import CLUTCH, GEARBOX
@@ -239,7 +249,9 @@ def analyze(simulator: Simulator, result: SimulationResult, settings: ScoringSet
     models = {}
     raw = {}
     for name, system in (("locked", locked), ("active", active)):
-        states = result.responses[name].states[design_index]
+        all_states = result.responses[name].states
+        assert all_states is not None  # checked on entry
+        states = all_states[design_index]
         x, v = drivetrain_states(system, states)
         raw[name] = (system, states, x, v)
         q = modal_coordinates(x - windup, modes)

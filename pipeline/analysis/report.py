@@ -10,8 +10,9 @@ from __future__ import annotations
 
 import html
 import json
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
+from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -20,8 +21,8 @@ from scipy.signal import spectrogram
 from pipeline.analysis.energy import EnergyAnalysis
 from pipeline.html_report import figure, head, table
 
-LOCKED = dict(ls="-", color="black", lw=0.8, label="locked")
-ACTIVE = dict(ls="--", color="0.5", lw=0.8, label="active")
+LOCKED: dict[str, Any] = dict(ls="-", color="black", lw=0.8, label="locked")
+ACTIVE: dict[str, Any] = dict(ls="--", color="0.5", lw=0.8, label="active")
 WINDOW_COLOUR = "#deebf7"
 
 FIGURES = {
@@ -241,6 +242,7 @@ def plot_time_frequency(analysis: EnergyAnalysis, path: Path, dpi: int = 100, ma
         ax.set_xlabel("time (s)")
         ax.set_title(f"{model}: gearbox input speed θ̇3 − φ̇", fontsize=9)
     axes[0].set_ylabel("frequency (Hz)")
+    assert mesh is not None  # two panels drawn
     fig.colorbar(mesh, ax=axes, label="amplitude (dB re 1 rad/s)")
     fig.suptitle(f"{analysis.manoeuvre}: spectrogram ({segment_s:g}-s Hann segments); engine orders overlaid",
                  fontsize=10)

@@ -65,7 +65,7 @@ def _study_and_design(args):
         return study, study_design(study, args.design)
     if args.design:
         raise UsageError("--design goes with STUDY.toml; a stored study NAME is analysed at its exported optimum")
-    from pipeline.optimisation.lookup import exported_optimum  # optuna only here
+    from pipeline.optimisation.results.lookup import exported_optimum  # optuna only here
 
     return exported_optimum(args.study, args.storage)
 

@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 from pipeline.cli.common import add_storage_argument
-from pipeline.optimisation.query import TrialFilter, trials_frame
-from pipeline.optimisation.lookup import manoeuvre_names, open_existing
+from pipeline.optimisation.results.lookup import manoeuvre_names, open_existing
+from pipeline.optimisation.results.query import TrialFilter, trials_frame
 
 
 def register(sub) -> None:
@@ -13,7 +13,7 @@ def register(sub) -> None:
                                    "and/or/not, e.g. \"state == 'COMPLETE' and Jn1_percent < 8\".")
     p.add_argument("name", metavar="NAME")
     add_storage_argument(p)
-    p.add_argument("--top", type=int, metavar="N", help="only the N best by AEAR (first manoeuvre)")
+    p.add_argument("--top", type=int, metavar="N", help="only the N best by the study's ranking (the score column: the objective; with several manoeuvres the compromise of the export)")
     p.add_argument("--where", metavar="EXPR", help="filter, e.g. \"aear > 1000 and worker == 'host:123'\"")
     p.add_argument("--format", choices=("table", "csv", "json"), default="table")
     p.set_defaults(func=run)
@@ -27,8 +27,7 @@ def run(args) -> int:
     if args.top is not None:
         if args.top < 1:
             raise ValueError(f"--top must be positive, got {args.top}")
-        objective = next(c for c in frame.columns if c.startswith("value"))
-        frame = frame.sort_values(objective, ascending=False, na_position="last").head(args.top)
+        frame = frame.sort_values("score", ascending=False, na_position="last", kind="stable").head(args.top)
     if args.format == "csv":
         print(frame.to_csv(index=False), end="")
     elif args.format == "json":

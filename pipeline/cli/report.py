@@ -22,9 +22,9 @@ def register(sub) -> None:
 
 def run(args) -> int:
     check_output_folder("--out", args.out)
-    from pipeline.optimisation.report import cross_validated, read_report, simulate_export
-    from pipeline.optimisation.report_figures import write_report  # matplotlib only here
-    from pipeline.optimisation.service import OptimisationStudy
+    from pipeline.optimisation.results.report import cross_validated, read_report, simulate_export
+    from pipeline.optimisation.results.figures import write_report  # matplotlib only here
+    from pipeline.optimisation.study import OptimisationStudy
 
     report = read_report(args.name, args.storage)
     simulated = again = None

@@ -12,13 +12,16 @@ import math
 import shlex
 import sys
 
+import numpy as np
+
 from nes_text import one_line
 from pipeline.cli.common import ProgressBar, add_storage_argument, add_study_argument
-from pipeline.optimisation import ExploreCounts, ExploreError, OptimisationStudy, count_trials
-from pipeline.optimisation.export import environment_text, to_markdown
-from pipeline.optimisation.lookup import manoeuvre_names, open_existing, study_environments
-from pipeline.optimisation.service import Reporter
-from pipeline.optimisation.verify import VerifyError, simulated
+from pipeline.optimisation import ExploreCounts, ExploreError, OptimisationStudy, Reporter, count_trials
+from pipeline.optimisation.results.lookup import manoeuvre_names, open_existing, study_environments
+from pipeline.optimisation.results.table import environment_text, to_markdown
+from pipeline.optimisation.runtime.server import VerifyError
+from pipeline.optimisation.runtime.verifier import simulated
+from pipeline.optimisation.search import ranking
 from pipeline.scoring import AEAR_UNITS
 from storage import StudyRepository, is_done, optuna_storage, redact, resolve_url
 
@@ -142,7 +145,7 @@ def run_launch(args) -> int:
 def run_worker(args) -> int:
     import time
 
-    from pipeline.optimisation.serve import serve_study
+    from pipeline.optimisation.runtime.worker import serve_study
 
     if args.max_idle_s is not None and not args.max_idle_s >= 0:
         raise ValueError(f"--max-idle-s must be >= 0, not {args.max_idle_s:g}")
@@ -226,8 +229,11 @@ def run_status(args) -> int:
 
     robust = any("robust" in t.user_attrs for t in explored[:1])
 
+    complete = explored + verified
+    reference = np.max([t.values for t in complete], axis=0) if complete else None
+
     def best_line(label, group):
-        best = max(group, key=lambda t: min(t.values))
+        best = group[ranking.best_index(np.array([t.values for t in group]), reference)]
         values = ", ".join(f"{m} {v:.6g}" for m, v in zip(names, best.values))
         nominal = (" (nominal AEAR " + ", ".join(f"{best.user_attrs['aear'][m]:.6g}" for m in names) + ")"
                    if robust else "")
@@ -248,6 +254,8 @@ def run_status(args) -> int:
         n_refine = len([t for t in trials if t.user_attrs.get("stage") == "refine" and simulated(t)])
         print(best_line("verified", verified) + f" ({n_verify} candidates verified, {n_refine} trust-region "
                                                 f"designs simulated)")
+        print(best_line("simulated", complete) + " (the study's ranking: the export's optimum unless a Confirm "
+                                                 "stage re-scores the best)")
     else:
         print("  best verified design: none yet")
     return 0

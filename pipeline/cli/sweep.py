@@ -25,7 +25,7 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from pipeline.objectives import make_objective
-    from pipeline.optimisation.sweep import Sweep
+    from pipeline.optimisation.search.sweep import Sweep
     from pipeline.scoring import Evaluator
 
     study = load_study(args.study)

@@ -44,7 +44,7 @@ class Manoeuvre(ABC):
             φ (rad), φ̇ (rad/s), φ̈ (rad/s²), θ1 − φ (rad) and θ̇1 − φ̇ (rad/s), each (T,).
         """
 
-    def scaled(self, factor: float) -> "Manoeuvre":
+    def scaled(self, factor: float) -> Manoeuvre:
         """This manoeuvre with its excitation (the oscillation θ1 − φ) times ``factor``; itself for 1."""
         return self if factor == 1.0 else ScaledExcitation(self, factor)
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
@@ -72,6 +73,10 @@ class MeasuredRecord(Manoeuvre):
     mean_cutoff_hz: float = 5.0
     fade_in_s: float = 0.2
     duration_s: float = field(init=False)
+    if TYPE_CHECKING:  # the splines, set by __post_init__: attributes, not fields (the study's fingerprint lists those)
+        _angle: BSpline = field(init=False)
+        _speed: BSpline = field(init=False)
+        _mean: BSpline = field(init=False)
 
     def __post_init__(self):
         t = np.array(self.time_s, dtype=float)

@@ -136,7 +136,7 @@ class Drivetrain:
         """θ3 = η1·θ4: the gearbox input shaft is read off the θ4 coordinate."""
         return self.eta1
 
-    def modes(self, extra_clutch_inertia: float = 0.0) -> "Modes":
+    def modes(self, extra_clutch_inertia: float = 0.0) -> Modes:
         """Mass-normalised undamped modes of (J, K) (Ĵ with ``extra_clutch_inertia``), Vᵀ J V = I.
 
         Parameters
@@ -185,7 +185,7 @@ class Modes:
     inertia: np.ndarray
 
     @classmethod
-    def of(cls, inertia: np.ndarray, stiffness: np.ndarray, zeta) -> "Modes":
+    def of(cls, inertia: np.ndarray, stiffness: np.ndarray, zeta) -> Modes:
         """Undamped modes from the generalised eigenproblem K v = ω² J v.
 
         Parameters

@@ -44,7 +44,7 @@ class Design:
         object.__setattr__(self, "nes", tuple(self.nes))
 
     @classmethod
-    def from_arrays(cls, kn, Jn_percent, cn, name: str = "design") -> "Design":
+    def from_arrays(cls, kn, Jn_percent, cn, name: str = "design") -> Design:
         """A design of m NESs from per-NES arrays.
 
         Parameters
@@ -72,6 +72,6 @@ class Design:
     def total_inertia(self, J3: float) -> float:
         return sum(n.inertia(J3) for n in self.nes)
 
-    def only(self, index: int) -> "Design":
+    def only(self, index: int) -> Design:
         """This design with only its NES number ``index`` (0-based), as in Fig. 6."""
         return Design((self.nes[index],), f"{self.name}[NES{index + 1}]")

@@ -7,8 +7,17 @@
   ``trial_record``: a score as a trial's state, values and attributes.
 """
 
-from pipeline.objectives.base import (OBJECTIVES, Objective, ObjectiveScore, TrialRecord, failure_reason,
-                                      make_objective, objective_name, register, trial_record)
+from pipeline.objectives.base import (
+    OBJECTIVES,
+    Objective,
+    ObjectiveScore,
+    TrialRecord,
+    failure_reason,
+    make_objective,
+    objective_name,
+    register,
+    trial_record,
+)
 from pipeline.objectives.nominal import NominalAEAR
 from pipeline.objectives.robust import RobustAEAR, standard_error, statistic
 from pipeline.objectives.settings import Robustness

@@ -19,8 +19,9 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, ClassVar, Sequence
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 
@@ -73,12 +74,12 @@ class Objective(ABC):
         self.evaluator = evaluator
 
     @classmethod
-    def asked_for(cls, study: "Study") -> bool:
+    def asked_for(cls, study: Study) -> bool:
         """Whether the study's sections ask for this objective (a study that asks for none gets "nominal")."""
         return False
 
     @classmethod
-    def from_study(cls, study: "Study", evaluator, **options) -> "Objective":
+    def from_study(cls, study: Study, evaluator, **options) -> Objective:
         """The objective with the study's settings, around ``evaluator``."""
         return cls(evaluator)
 
@@ -121,12 +122,12 @@ def register(cls: type[Objective]) -> type[Objective]:
     return cls
 
 
-def objective_name(study: "Study") -> str:
+def objective_name(study: Study) -> str:
     """The objective a study asks for ("robust" with [robustness] draws > 0), else the paper's "nominal"."""
     return next((name for name, cls in OBJECTIVES.items() if cls.asked_for(study)), "nominal")
 
 
-def make_objective(study: "Study", evaluator=None, **options) -> Objective:
+def make_objective(study: Study, evaluator=None, **options) -> Objective:
     """The study's objective around ``evaluator`` (default: ``pipeline.scoring.Evaluator(study)``)."""
     if evaluator is None:
         from pipeline.scoring.evaluate import Evaluator

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 from pipeline.model.nes import Design
 from pipeline.objectives.base import Objective, ObjectiveScore, failure_reason, register

@@ -22,6 +22,7 @@ def plot_ensemble(score: ObjectiveScore, path: str | Path, label: str, amplitude
     members = [m for m in (score.member_scores or [])[1:]]
     if not members:
         raise ValueError("no member scores to draw: evaluate with keep_members=True")
+    assert score.nominal is not None and score.members is not None  # a robust objective's score has both
     names = list(score.values)
     fig = Figure(figsize=(10.0, 3.3 * len(names) + 0.4), constrained_layout=True)
     axes = fig.subplots(len(names), 2, squeeze=False)

@@ -21,8 +21,8 @@ from __future__ import annotations
 import dataclasses
 import math
 import warnings
+from collections.abc import Sequence
 from functools import lru_cache
-from typing import Sequence
 
 import numpy as np
 from scipy.stats import qmc
@@ -89,7 +89,8 @@ class RobustAEAR(Objective):
         return study.robustness.enabled
 
     @classmethod
-    def from_study(cls, study, evaluator, keep_members: bool = False) -> "RobustAEAR":
+    def from_study(cls, study, evaluator, keep_members: bool = False, **options) -> RobustAEAR:
+        """As Objective.from_study: options this objective does not use are ignored."""
         return cls(evaluator, study.robustness, keep_members)
 
     @property
@@ -101,7 +102,7 @@ class RobustAEAR(Objective):
                 **({"quantile": self.settings.quantile} if self.settings.statistic != "mean" else {}),
                 "seed": self.settings.seed}
 
-    def with_draws(self, draws: int, seed: int) -> "RobustAEAR":
+    def with_draws(self, draws: int, seed: int) -> RobustAEAR:
         """The same uncertainty with other members (the out-of-sample check)."""
         return RobustAEAR(self.evaluator, dataclasses.replace(self.settings, draws=draws, seed=seed),
                           self.keep_members)
@@ -164,6 +165,7 @@ class RobustAEAR(Objective):
         s = self.settings
         draws = draws or s.check_draws
         score = self.with_draws(draws, s.seed + 1).evaluate([design])[0]
+        assert score.members is not None  # every score of this objective has its members
         if not score.ok:
             return {"draws": draws, "value": {m: None for m in self.manoeuvres},
                     "stderr": {m: None for m in self.manoeuvres}, "failure": score.reason}

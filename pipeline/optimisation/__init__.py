@@ -1,13 +1,15 @@
-"""The optimisation service: persisted, resumable NES studies (see docs/optimisation.md).
+"""The optimisation service: persisted, resumable NES studies (see docs/optimisation.md; the rooms:
+docs/architecture.md).
 
 - ``OptimisationStudy``: a study in a storage (``launch`` / ``attach``), its
   Optuna study and stage progress; ``run`` runs every stage, resumable:
   explore, then surrogate (``AEARSurrogate``) → genetic search
   (``GeneticSearch``, NSGA-II) → verify (``Verifier``) → refine
-  (``TrustRegion``), iterated, then export (Table 2 form).
-- ``Explorer``: the Explore stage (batches of trials through one objective call).
-- ``SearchSpace``, ``Budget``, ``Stages``: the [search], [budget], [stages] settings.
-- ``IndexedSampler``: the exploration's sampler, safe for many workers.
+  (``TrustRegion``), iterated, then confirm and export (Table 2 form).
+- ``search``: the search's mathematics; ``runtime``: trials simulated in any
+  number of processes; ``stages``: one module per stage and their registry;
+  ``results``: the table, queries and the report of a stored study.
+- ``SearchSpace``, ``Budget``, ``StageSettings``: the [search], [budget], [stages] settings.
 
 Names are imported on first use, so that ``pipeline.config`` can register
 this package's settings without loading Optuna or scikit-learn.
@@ -16,17 +18,18 @@ this package's settings without loading Optuna or scikit-learn.
 import importlib
 
 _EXPORTS = {
-    "AEARSurrogate": "surrogate", "cross_validate": "surrogate",
-    "Budget": "settings", "Stages": "settings",
-    "CONSTRAINT_KEY": "space", "ParameterRange": "space", "SearchSpace": "space",
-    "ExploreCounts": "explore", "ExploreError": "explore", "ExploreResult": "explore", "Explorer": "explore",
-    "count_trials": "explore", "worker_id": "explore",
-    "GeneticSearch": "genetic", "compromise": "genetic",
-    "IndexedSampler": "samplers", "make_sampler": "samplers",
-    "OptimisationStudy": "service", "Reporter": "service",
+    "AEARSurrogate": "search.surrogate", "cross_validate": "search.surrogate",
+    "Budget": "settings", "StageSettings": "settings",
+    "CONSTRAINT_KEY": "search.space", "ParameterRange": "search.space", "SearchSpace": "search.space",
+    "compromise": "search.ranking",
+    "GeneticSearch": "search.genetic", "TrustRegion": "search.trust_region",
+    "IndexedSampler": "search.samplers", "make_sampler": "search.samplers",
+    "ExploreCounts": "runtime.explorer", "ExploreError": "runtime.explorer", "ExploreResult": "runtime.explorer",
+    "Explorer": "runtime.explorer", "count_trials": "runtime.explorer", "worker_id": "runtime.explorer",
+    "Verifier": "runtime.verifier",
+    "StageName": "names", "TrialAttr": "names",
+    "OptimisationStudy": "study", "Reporter": "stages.base",
     "config_fingerprint": "fingerprint",
-    "TrustRegion": "refine",
-    "Verifier": "verify",
 }
 
 __all__ = sorted(_EXPORTS)

@@ -1,9 +1,5 @@
-"""[search], [budget] and [stages]: the optimisation's sections of a study, validated strictly.
-
-[search] gives, per NES i (the paper's symbols), ``kn{i} = [lo, hi]``
-(N·m/rad³, sampled on a log scale), ``Jn{i}_percent = [lo, hi]`` (% of J3,
-linear) and ``cn{i} = [lo, hi]`` (N·m·s/rad, log).  The total inertia limit is
-[scoring] inertia_limit_percent (the paper's 15 %).
+"""[budget] and [stages]: the optimisation's settings sections of a study, validated strictly ([search] is
+``pipeline.optimisation.search.space``).
 
 [budget] (may change between launches of a study: it is not part of the
 study's fingerprint): ``n_trials`` (exploration trials), ``batch_size``
@@ -12,7 +8,7 @@ study's fingerprint): ``n_trials`` (exploration trials), ``batch_size``
 
 [stages] (part of the fingerprint, like [search]): the surrogate → genetic
 search → verify → refine loop after exploration, every key optional
-(``Stages``).
+(``StageSettings``).
 
 The parsers are registered with ``pipeline.config``'s study loader.
 """
@@ -21,16 +17,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import re
 from dataclasses import dataclass, fields
 
-from pipeline.optimisation.space import SYMBOLS, ParameterRange, SearchSpace, parameter_name
-from pipeline.validation import (ConfigError, boolean, check_keys, number, pair, shown, table_of, text,
-                                 whole_number)
+from pipeline.validation import ConfigError, boolean, check_keys, number, shown, table_of, text, whole_number
 
 SAMPLERS = ("qmc", "random", "tpe")
 MAX_LAYERS, MAX_NEURONS = 32, 100_000  # [stages] hidden_layers: beyond them the MLP cannot be held in memory
-_KEY = re.compile(r"^(kn|Jn|cn)([0-9]{1,6})(_percent)?$")
 
 
 @dataclass(frozen=True)
@@ -50,7 +42,7 @@ class Budget:
 
 
 @dataclass(frozen=True)
-class Stages:
+class StageSettings:
     """[stages]: surrogate (MLP), genetic search (NSGA-II on it), verification, trust-region refinement, and the
     loop's stopping rule."""
 
@@ -81,10 +73,10 @@ _STAGE_FLOATS = {"surrogate_min_r2": (-math.inf, 1.0, False), "min_improvement":
                  "trust_radius": (0.0, 1.0, True), "trust_min_radius": (0.0, 1.0, True)}
 
 
-def stages_from_table(table, where: str) -> Stages:
+def stages_from_table(table, where: str) -> StageSettings:
     """[stages] (every key optional), validated strictly."""
     table = table_of(table, where)
-    check_keys(table, [f.name for f in fields(Stages)], where)
+    check_keys(table, [f.name for f in fields(StageSettings)], where)
     values: dict = {key: whole_number(table, key, where, minimum) for key, minimum in _STAGE_INTS.items()
                     if key in table}
     for key, (low, high, open_low) in _STAGE_FLOATS.items():
@@ -96,8 +88,8 @@ def stages_from_table(table, where: str) -> Stages:
             values[key] = value
     if "committee" in table:
         values["committee"] = boolean(table, "committee", where)
-    radius = values.get("trust_radius", Stages.trust_radius)
-    if values.get("trust_min_radius", Stages.trust_min_radius) > radius:
+    radius = values.get("trust_radius", StageSettings.trust_radius)
+    if values.get("trust_min_radius", StageSettings.trust_min_radius) > radius:
         raise ConfigError(f"{where}: key 'trust_min_radius' must not exceed trust_radius ({radius:g})")
     if "hidden_layers" in table:
         layers = table["hidden_layers"]
@@ -107,41 +99,7 @@ def stages_from_table(table, where: str) -> Stages:
             raise ConfigError(f"{where}: key 'hidden_layers' must be a list of 1 to {MAX_LAYERS} whole numbers "
                               f"from 1 to {MAX_NEURONS} (neurons per hidden layer), got {shown(layers)}")
         values["hidden_layers"] = tuple(layers)
-    return Stages(**values)
-
-
-def search_from_table(table, where: str, inertia_limit_percent: float) -> SearchSpace:
-    """[search]: kn<i>, Jn<i>_percent, cn<i> = [lo, hi] for every NES i, validated strictly."""
-    table = table_of(table, where)
-    indices: set[int] = set()
-    for key in table:
-        match = _KEY.match(key)
-        if not match or (match[1] == "Jn") != bool(match[3]) or int(match[2]) < 1:
-            raise ConfigError(f"{where}: unknown key {key!r} (expected kn<i>, Jn<i>_percent, cn<i>)")
-        indices.add(int(match[2]))
-    if not indices:
-        raise ConfigError(f"{where}: no parameter given (expected kn1, Jn1_percent, cn1, ...)")
-    n_nes = max(indices)
-    if 3 * n_nes > len(table):  # some NES below n_nes lacks a parameter: name the first (kn99999999 included)
-        missing = next(name for i in range(1, n_nes + 1) for name in (parameter_name(s, i) for s in SYMBOLS)
-                       if name not in table)
-        raise ConfigError(f"{where}: missing key {missing!r}")
-    required = [parameter_name(s, i) for i in range(1, n_nes + 1) for s in SYMBOLS]
-    check_keys(table, required, where, required)
-    parameters = []
-    for name in required:
-        unit, log = SYMBOLS[_KEY.match(name)[1]]
-        low, high = pair(table, name, where, f"in {unit}")
-        if not 0 < low < high:
-            raise ConfigError(f"{where}: key {name!r} must be [lo, hi] with 0 < lo < hi ({unit}), "
-                              f"got {shown(table[name])}")
-        parameters.append(ParameterRange(name, low, high, log, unit))
-    space = SearchSpace(n_nes, tuple(parameters), inertia_limit_percent)
-    lows = sum(space.parameter(parameter_name("Jn", i)).low for i in range(1, n_nes + 1))
-    if lows >= inertia_limit_percent:
-        raise ConfigError(f"{where}: the lower bounds of Jn<i>_percent sum to {lows:g} %, not below the "
-                          f"inertia limit ({inertia_limit_percent:g} % of J3, [scoring] inertia_limit_percent)")
-    return space
+    return StageSettings(**values)
 
 
 def budget_from_table(table, where: str) -> Budget:
@@ -155,4 +113,4 @@ def budget_from_table(table, where: str) -> Budget:
     return Budget(**values)
 
 
-__all__ = ["Budget", "SAMPLERS", "Stages", "budget_from_table", "search_from_table", "stages_from_table"]
+__all__ = ["SAMPLERS", "Budget", "StageSettings", "budget_from_table", "stages_from_table"]

@@ -11,11 +11,20 @@
 Plots (matplotlib) live in ``pipeline.scoring.plots``, imported on demand.
 """
 
-from pipeline.scoring.settings import ScoringSettings
 from pipeline.scoring.aear import aear, band_curves, effective_bands
-from pipeline.scoring.evaluate import (AEAR_UNITS, DesignScore, Evaluator, ManoeuvreScore, amplitude_units,
-                                       estimator_for, evaluate, excitation_factors, score_simulation)
+from pipeline.scoring.evaluate import (
+    AEAR_UNITS,
+    DesignScore,
+    Evaluator,
+    ManoeuvreScore,
+    amplitude_units,
+    estimator_for,
+    evaluate,
+    excitation_factors,
+    score_simulation,
+)
 from pipeline.scoring.order_amplitude import Eq18Welch, OrderAmplitude, OrderTracking
+from pipeline.scoring.settings import ScoringSettings
 
 __all__ = ["AEAR_UNITS", "DesignScore", "Eq18Welch", "Evaluator", "ManoeuvreScore", "OrderAmplitude",
            "OrderTracking", "ScoringSettings", "aear", "amplitude_units", "band_curves", "effective_bands",

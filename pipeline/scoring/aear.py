@@ -61,7 +61,7 @@ def band_curves(frequency_hz, locked, active, band_hz=None) -> tuple[np.ndarray,
     return grid, resample(locked), resample(active)
 
 
-def aear(frequency_hz, locked, active, band_hz=None) -> np.ndarray:
+def aear(frequency_hz, locked, active, band_hz=None) -> float | np.ndarray:
     """AEAR = ∫ (A_locked − A_active) df over the band (Fig. 5), trapezoid rule.
 
     Where the active curve lies above the locked one the area counts negative.
@@ -112,7 +112,7 @@ def effective_bands(frequency_hz, locked, active, margin: float = 0.1, band_hz=N
     if not 0 <= margin < 1:
         raise ValueError(f"margin must lie in [0, 1), got {margin!r}")
     f, L, A = band_curves(frequency_hz, locked, active, band_hz)
-    bands = [_positive_runs(f, (1.0 - margin) * l - a) for l, a in zip(L, A)]
+    bands = [_positive_runs(f, (1.0 - margin) * loc - act) for loc, act in zip(L, A)]
     return bands[0] if np.ndim(locked) == 1 else bands
 
 

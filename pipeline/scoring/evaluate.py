@@ -13,8 +13,9 @@ from __future__ import annotations
 
 import math
 import threading
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Callable, Sequence
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -173,7 +174,7 @@ def score_simulation(result: SimulationResult, settings: ScoringSettings,
             accel = np.where(good[:, None], accel, 0.0)  # failed rows: no NaN into the batch
         frequency, curves[model] = estimator.curves(accel, result.flywheel)
     f, locked, active = band_curves(frequency, curves["locked"], curves["active"], settings.band_hz)
-    areas = aear(f, locked, active)
+    areas = np.asarray(aear(f, locked, active))  # (D,): the curves are 2-D
     bands = effective_bands(f, locked, active, settings.margin)
     scores = []
     for d, reason in enumerate(failed):
@@ -281,9 +282,9 @@ class Evaluator:
 def excitation_factors(excitation: float | Sequence[float], n_designs: int) -> list[float]:
     """The excitation factor of each of ``n_designs`` designs from one factor for all or one per design (the
     evaluator protocol's ``excitation`` argument)."""
-    if np.ndim(excitation) == 0:
-        return [float(excitation)] * n_designs
-    factors = [float(f) for f in excitation]
+    if np.ndim(excitation) == 0:  # a number (a numpy scalar or 0-d array too)
+        return [float(cast(float, excitation))] * n_designs
+    factors = [float(f) for f in cast(Sequence[float], excitation)]
     if len(factors) != n_designs:
         raise ValueError(f"{len(factors)} excitation factors for {n_designs} designs")
     return factors

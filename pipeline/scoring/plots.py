@@ -8,8 +8,8 @@ the curves.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 from matplotlib.figure import Figure
@@ -67,6 +67,7 @@ def _panel(ax, name: str, score: ManoeuvreScore, ylabel: str | None, xlabel: str
                 transform=ax.transAxes, wrap=True)
         return
     f, locked, active = score.frequency_hz, score.locked, score.active
+    assert f is not None and locked is not None and active is not None  # an ok score has its curves
     below = active < locked
     ax.fill_between(f, active, locked, where=below, interpolate=True, color=AEAR_COLOUR, lw=0)
     ax.fill_between(f, active, locked, where=~below, interpolate=True, facecolor=ABOVE_COLOUR, hatch="///",

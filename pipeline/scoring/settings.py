@@ -64,7 +64,7 @@ def scoring_from_table(table, where: str) -> ScoringSettings:
     """A [scoring] table (every key optional, see ScoringSettings), validated strictly."""
     table = table_of(table, where)
     check_keys(table, [f.name for f in fields(ScoringSettings)], where)
-    values = {}
+    values: dict[str, object] = {}
     for key in table:
         if key == "method":
             values[key] = text(table, key, where)

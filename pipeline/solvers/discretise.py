@@ -33,7 +33,7 @@ once, and the corrector needs no second sum over the modal history.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 
@@ -98,14 +98,14 @@ def _read_only(*arrays: np.ndarray):
     return arrays if len(arrays) > 1 else arrays[0]
 
 
-@lru_cache(maxsize=None)
+@cache
 def _gauss() -> tuple[np.ndarray, np.ndarray]:
     """Gauss-Legendre points and weights on [0, 1]."""
     x, wg = np.polynomial.legendre.leggauss(GAUSS_POINTS)
     return _read_only(0.5 * (x + 1.0), 0.5 * wg)
 
 
-@lru_cache(maxsize=None)
+@cache
 def extrapolation_weights(k: int) -> np.ndarray:
     """αj = ℓj(1) for the Lagrange basis on the nodes 0, −1, …, −(k−1): P(1) = Σj αj F(−j)."""
     nodes = -np.arange(k, dtype=float)
@@ -117,7 +117,7 @@ def extrapolation_weights(k: int) -> np.ndarray:
     return _read_only(alpha)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _lagrange_at_gauss(nodes: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
     """Lagrange basis on ``nodes`` at the Gauss-Legendre points of [0, 1], times the weights."""
     theta, wg = _gauss()
@@ -156,7 +156,7 @@ def _modal_basis(A: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return lam, reconstruct, project
 
 
-@lru_cache(maxsize=None)
+@cache
 def _adams_tables(order: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The mode-independent parts of the weights, for 1 … ``order`` predictor points: the predictor's Lagrange
     basis (order, order, Gauss points), the corrector's ω(θ) (order, Gauss points), both times the Gauss

@@ -7,7 +7,6 @@ from dataclasses import dataclass, fields
 
 from pipeline.validation import ConfigError, build, check_keys, number, table_of
 
-
 MAX_DECIMATION = 10**6  # active-model steps per output sample: beyond it a run would never end
 
 

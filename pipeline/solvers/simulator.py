@@ -28,6 +28,8 @@ STATUS_TEXT = {kernels.OK: "ok", kernels.NON_FINITE: "non-finite state", kernels
 #: One kernel call at a time in a process: its threads already take every core (other threads prepare and score
 #: their batches meanwhile).
 _KERNEL_LOCK = threading.Lock()
+#: A model's inputs at its steps, their surprises (input_surprise), its step (s) and decimation.
+StepGrid = tuple[np.ndarray, np.ndarray, float, int]
 
 
 class SimulationError(RuntimeError):
@@ -121,11 +123,11 @@ class Simulator:
         self.decimation = settings.decimation
         self.fs_hz = settings.fs_hz
         self.nes_travel_limit_rad = settings.nes_travel_limit_rad
-        self._inputs_cache: tuple[Manoeuvre, FlywheelMotion, dict] | None = None
+        self._inputs_cache: tuple[Manoeuvre, FlywheelMotion, dict[str, StepGrid]] | None = None
         self._inputs_lock = threading.Lock()  # batches may be simulated from several threads (Sweep)
 
     @classmethod
-    def from_options(cls, drivetrain: Drivetrain, **options) -> "Simulator":
+    def from_options(cls, drivetrain: Drivetrain, **options) -> Simulator:
         """A simulator with some SolverSettings changed from their defaults (dt_s, fs_hz, order, ...)."""
         return cls(drivetrain, SolverSettings(**options))
 
@@ -158,13 +160,13 @@ class Simulator:
         u = self.inputs(manoeuvre.flywheel(np.array([0.0, eps])))
         return u[0], (u[1] - u[0]) / eps
 
-    def _step_inputs(self, manoeuvre: Manoeuvre, n_out: int) -> tuple[FlywheelMotion, dict]:
+    def _step_inputs(self, manoeuvre: Manoeuvre, n_out: int) -> tuple[FlywheelMotion, dict[str, StepGrid]]:
         """The flywheel motion at the output samples and, per model, the inputs at its steps, their
         surprises (input_surprise) and its step (s); cached per manoeuvre."""
         with self._inputs_lock:
             return self._step_inputs_of(manoeuvre, n_out)
 
-    def _step_inputs_of(self, manoeuvre: Manoeuvre, n_out: int) -> tuple[FlywheelMotion, dict]:
+    def _step_inputs_of(self, manoeuvre: Manoeuvre, n_out: int) -> tuple[FlywheelMotion, dict[str, StepGrid]]:
         if self._inputs_cache is not None and self._inputs_cache[0] is manoeuvre:
             return self._inputs_cache[1], self._inputs_cache[2]
         n_steps = (n_out - 1) * self.decimation
@@ -173,7 +175,7 @@ class Simulator:
         idx = np.arange(n_out) * self.decimation
         flywheel = FlywheelMotion(*(getattr(at_steps, f)[idx] for f in FlywheelMotion.__dataclass_fields__))
         locked = np.ascontiguousarray(u[:: self.decimation])  # linear: stepped exactly at the output interval
-        grids = {"active": (u, input_surprise(u, self.order), self.dt_s, self.decimation),
+        grids: dict[str, StepGrid] = {"active": (u, input_surprise(u, self.order), self.dt_s, self.decimation),
                  "locked": (locked, input_surprise(locked, self.order), 1.0 / self.fs_hz, 1)}
         self._inputs_cache = (manoeuvre, flywheel, grids)
         return flywheel, grids
@@ -256,6 +258,7 @@ class Simulator:
             r = row[k]
             a, st, t = unit.gearbox_input_accel_rad_s2[r], unit.status[r], unit.stop_time_s[r]
             if f != 1.0:
+                assert osc is not None  # k's system is in scaled
                 o = osc_row[k]
                 a = a + (f - 1.0) * osc.gearbox_input_accel_rad_s2[o]
                 if st == kernels.OK and osc.status[o] != kernels.OK:

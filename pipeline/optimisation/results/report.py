@@ -17,20 +17,20 @@ from optuna.trial import TrialState
 from sklearn.metrics import r2_score
 
 from nes_text import one_line
-from pipeline.optimisation import export as export_format
-from pipeline.optimisation.genetic import compromise
-from pipeline.optimisation.lookup import manoeuvre_names, open_existing, study_environments
-from pipeline.optimisation.query import trials_frame
+from pipeline.optimisation.names import SIMULATING, StageName, TrialAttr
+from pipeline.optimisation.results import table as optimum_table
+from pipeline.optimisation.results.lookup import manoeuvre_names, open_existing, study_environments
+from pipeline.optimisation.results.query import trials_frame
+from pipeline.optimisation.search import ranking
 from storage import redact, resolve_url
 
-STAGE_ORDER = ("explore", "verify", "refine", "confirm")
 IMPORTANCE_SEED = 0
 
 
 @dataclass
 class StudyReport:
-    """A stored study as the report reads it; ``frame`` has one row per trial (``query.trials_frame``) plus
-    ``score`` (the objective, or the several manoeuvres' compromise) and ``start``/``complete`` times."""
+    """A stored study as the report reads it; ``frame`` has one row per trial (``query.trials_frame``, its
+    ``score`` the study's ranking rule) plus ``predicted`` and ``start``/``complete`` times."""
 
     name: str
     storage: str  # redacted URL
@@ -55,7 +55,8 @@ class StudyReport:
         return [c for c in self.frame.columns if c == "value" or c.startswith("value_")]
 
     def best(self, stage: str | None = None) -> dict | None:
-        """The best completed trial by ``score`` (of one stage, else of all): number and score."""
+        """The best completed trial by ``score`` (of one stage, else of all; the first of equals): number and
+        score."""
         done = self.complete if stage is None else self.complete[self.complete["stage"] == stage]
         if done.empty:
             return None
@@ -65,7 +66,7 @@ class StudyReport:
     def surrogate_check(self) -> dict:
         """Predicted against simulated on the verified candidates (user attribute ``predicted``): n, R², bias
         (mean predicted − simulated), RMSE, pooled over the manoeuvres."""
-        rows = self.complete[(self.complete["stage"] == "verify") & self.complete["predicted"].notna()]
+        rows = self.complete[(self.complete["stage"] == StageName.VERIFY) & self.complete["predicted"].notna()]
         if rows.empty:
             return {"n": 0, "r2": None, "bias": None, "rmse": None}
         pred = np.array([[p[m] for m in self.manoeuvres] for p in rows["predicted"]], dtype=float).ravel()
@@ -101,7 +102,7 @@ class StudyReport:
         best = self.best()
         return {"study": self.name, "storage": self.storage, "status": self.status, "manoeuvres": self.manoeuvres,
                 "trials": len(self.frame), "stage_counts": self.stage_counts(),
-                "best": best, "best_explore": self.best("explore"),
+                "best": best, "best_explore": self.best(StageName.EXPLORE),
                 "surrogate_check": self.surrogate_check(), "importances": self.importances,
                 "importance_note": self.importance_note or None, "pareto_trials": self.pareto,
                 "export": self.export, "confirmed": self.confirmed,
@@ -132,20 +133,20 @@ def cross_validated(study) -> tuple[np.ndarray, np.ndarray, float]:
     manoeuvres), R²).  The estimator is the study's last stored surrogate's (settings, symmetry), unfitted."""
     from sklearn.base import clone
 
-    from pipeline.optimisation.stages import Surrogate
-    from pipeline.optimisation.surrogate import AEARSurrogate, cross_validate
+    from pipeline.optimisation.search.surrogate import AEARSurrogate, cross_validate, study_surrogate
 
     stored = study.repository.surrogate(study.name)
+    settings = study.stage_settings
     estimator = (clone(AEARSurrogate.from_bytes(stored.model)) if stored is not None
-                 else Surrogate.estimator(study, study.objective()))
+                 else study_surrogate(study.space, settings, study.objective().exchangeable_nes))
     X, Y, _trials = study.training_data()
     y = Y[:, 0] if Y.shape[1] == 1 else Y
-    cv = cross_validate(estimator, X, y, study.stages.cv_folds, study.stages.seed)
+    cv = cross_validate(estimator, X, y, settings.cv_folds, settings.seed)
     return Y, np.asarray(cv.predicted, dtype=float).reshape(Y.shape), cv.r2
 
 
 def _stage_rank(stage: str) -> int:
-    return STAGE_ORDER.index(stage) if stage in STAGE_ORDER else len(STAGE_ORDER)
+    return SIMULATING.index(stage) if stage in SIMULATING else len(SIMULATING)
 
 
 def read_report(name: str, url: str | None = None) -> StudyReport:
@@ -156,15 +157,13 @@ def read_report(name: str, url: str | None = None) -> StudyReport:
     trials = study.get_trials(deepcopy=False)
     frame = trials_frame(study, manoeuvres)
     by_number = {t.number: t for t in trials}
-    frame["predicted"] = [by_number[n].user_attrs.get("predicted") for n in frame["number"]]
+    frame["predicted"] = [by_number[n].user_attrs.get(TrialAttr.PREDICTED) for n in frame["number"]]
     frame["start"] = pd.to_datetime([by_number[n].datetime_start for n in frame["number"]])
     frame["complete"] = pd.to_datetime([by_number[n].datetime_complete for n in frame["number"]])
-    values = frame[[c for c in frame.columns if c == "value" or c.startswith("value_")]].to_numpy(dtype=float)
-    frame["score"] = _scores(values)
     stored = repository.export(name, "json")
-    confirm = repository.stage(name, "confirm")
+    confirm = repository.stage(name, StageName.CONFIRM)
     report = StudyReport(name, redact(url), manoeuvres, frame,
-                         export_format.from_json(stored.content) if stored is not None else None,
+                         optimum_table.from_json(stored.content) if stored is not None else None,
                          info.config_path, info.config_text, info.config_hash, info.status,
                          study_environments(study),
                          confirmed=list(confirm.payload.get("candidates", [])) if confirm is not None else [])
@@ -172,17 +171,6 @@ def read_report(name: str, url: str | None = None) -> StudyReport:
     if len(study.directions) > 1:
         report.pareto = sorted(t.number for t in study.best_trials)
     return report
-
-
-def _scores(values: np.ndarray) -> np.ndarray:
-    """One score per trial: the objective's value, or with several manoeuvres the export's compromise
-    (min over manoeuvres of value / best value); NaN where a trial has no finite value."""
-    out = np.full(len(values), np.nan)
-    ok = np.all(np.isfinite(values), axis=1) if values.size else np.zeros(len(values), bool)
-    if ok.any():
-        Y = values[ok]
-        out[ok] = Y[:, 0] if Y.shape[1] == 1 else compromise(Y, Y.max(axis=0))
-    return out
 
 
 def importances(study: optuna.Study, manoeuvres: list[str]) -> tuple[dict, str]:

@@ -23,7 +23,7 @@ a batch's trials are created (parameters, constraint, heartbeat, ``worker``,
 another (``storage.trial_batches``); retries of dead workers' trials are
 claimed in one transaction; TPE goes through Optuna's ask/suggest, and is
 finished in bulk as well.  Only the exploration's trials count here: the
-verify and refine trials (serve.py) neither hold a slot of the budget nor are
+verify and refine trials (server.py) neither hold a slot of the budget nor are
 pruned.
 
 Faults: a lost database connection (PostgreSQL restarted) is ridden out —
@@ -48,14 +48,16 @@ from optuna.trial import TrialState
 
 from nes_text import one_line
 from pipeline.objectives import Objective
-from pipeline.optimisation.samplers import IndexedSampler, point_trial
+from pipeline.optimisation.names import StageName, TrialAttr
+from pipeline.optimisation.runtime.liveness import POLL_S, DeadWorkers, Presence
+from pipeline.optimisation.runtime.server import Pending, outcome, simulate
+from pipeline.optimisation.search.samplers import IndexedSampler, point_trial
+from pipeline.optimisation.search.space import CONSTRAINT_KEY, SearchSpace
 from pipeline.optimisation.settings import Budget
-from pipeline.optimisation.space import CONSTRAINT_KEY, SearchSpace
 from storage.faults import RECONNECT_S, Reconnect
-from pipeline.optimisation.serve import POLL_S, DeadWorkers, Pending, Presence, outcome, simulate
 from storage.trial_batches import NewTrial, Outcome, storage_id, study_storage
 
-STAGE = "explore"
+STAGE = StageName.EXPLORE
 MAX_CONSECUTIVE_ERRORS = 3  # evaluator exceptions in a row before the worker gives up
 
 
@@ -87,7 +89,7 @@ def count_trials(trials: Sequence[optuna.trial.FrozenTrial], stage: str = STAGE)
     """The trials of ``stage`` (user attribute ``stage``; none: the exploration's) by outcome."""
     counts = ExploreCounts()
     for t in trials:
-        if t.user_attrs.get("stage", STAGE) != stage:
+        if t.user_attrs.get(TrialAttr.STAGE, STAGE) != stage:
             continue
         if t.state == TrialState.COMPLETE:
             counts.complete += 1
@@ -133,7 +135,8 @@ class Explorer:
         self.objective = objective
         self.manoeuvres = objective.manoeuvres
         self.worker = worker or worker_id()
-        self.tags = {"worker": self.worker, "stage": STAGE, **({"environment": environment} if environment else {})}
+        self.tags = {TrialAttr.WORKER: self.worker, TrialAttr.STAGE: STAGE,
+                     **({TrialAttr.ENVIRONMENT: environment} if environment else {})}
         self._handle = study_storage(study)
         self._storage, self._heartbeat_s = self._handle.storage, self._handle.heartbeat_s
         self._batches = self._handle.batches if batched else None
@@ -217,7 +220,7 @@ class Explorer:
         their stale trial freed — are pruned, so that nothing is left waiting (with a relational storage, one
         another worker claimed meanwhile is left to it)."""
         queued = [storage_id(t) for t in self.study.get_trials(deepcopy=False, states=(TrialState.WAITING,))
-                  if t.user_attrs.get("stage", STAGE) == STAGE]  # not a later stage's design waiting to be run
+                  if t.user_attrs.get(TrialAttr.STAGE, STAGE) == STAGE]  # not a later stage's design waiting to be run
         note = {"note": f"retry queued after the budget of {self.budget.n_trials} was met; not simulated"}
         if self._handle.batches is not None:
             self._handle.batches.prune(queued, note)
@@ -312,7 +315,7 @@ class Explorer:
 
     def _within_budget(self, asked: list[optuna.trial.Trial]) -> list[optuna.trial.Trial]:
         """The asked trials that hold one of the budget's slots (retries first, then by number)."""
-        live = [t for t in self.trials() if t.user_attrs.get("stage", STAGE) == STAGE and (
+        live = [t for t in self.trials() if t.user_attrs.get(TrialAttr.STAGE, STAGE) == STAGE and (
                 t.state in (TrialState.RUNNING, TrialState.WAITING, TrialState.COMPLETE)
                 or (t.state == TrialState.FAIL and "failure" in t.user_attrs))]
         live.sort(key=lambda t: ("failed_trial" not in t.system_attrs, t.number))
@@ -345,4 +348,4 @@ class Explorer:
                 pass
 
 
-__all__ = ["ExploreCounts", "ExploreError", "ExploreResult", "Explorer", "STAGE", "count_trials", "worker_id"]
+__all__ = ["ExploreCounts", "ExploreError", "ExploreResult", "Explorer", "count_trials", "worker_id"]

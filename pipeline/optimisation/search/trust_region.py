@@ -45,21 +45,16 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
 from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
 
-from pipeline.optimisation.genetic import Candidate, compromise
-from pipeline.optimisation.settings import Stages
-from pipeline.optimisation.space import SearchSpace
-from pipeline.optimisation.surrogate import one_blas_thread
+from pipeline.optimisation.search.genetic import Candidate
+from pipeline.optimisation.search.ranking import compromise, relative_improvement
+from pipeline.optimisation.search.space import SearchSpace
+from pipeline.optimisation.search.surrogate import one_blas_thread
+from pipeline.optimisation.settings import StageSettings
 
-STAGE = "refine"
 POOL_SIZE = 1024    # Sobol points per step the local model ranks
 SEPARATION = 0.1    # proposals are this fraction of the radius apart (max-norm in the normalised space)
 SHRINK = 0.5        # radius factor after a step that did not improve
 EXPLORATION = 2.0   # standard deviations of the local model added to its mean to rank the pool
-
-
-def relative_improvement(before: float, after: float) -> float:
-    """(after − before) / |before|; inf from nothing (before 0 or −inf)."""
-    return (after - before) / abs(before) if before not in (0.0, -np.inf) else np.inf
 
 
 def improved(before: float, after: float, min_improvement: float) -> bool:
@@ -84,7 +79,7 @@ def local_model(U: np.ndarray, y: np.ndarray) -> GaussianProcessRegressor:
 class TrustRegion:
     """Proposes a step's designs inside the trust region around a simulated design (module docstring)."""
 
-    def __init__(self, space: SearchSpace, settings: Stages):
+    def __init__(self, space: SearchSpace, settings: StageSettings):
         self.space = space
         self.settings = settings
 
@@ -130,5 +125,4 @@ class TrustRegion:
                           float(score[i])) for i in chosen]
 
 
-__all__ = ["EXPLORATION", "POOL_SIZE", "SEPARATION", "SHRINK", "STAGE", "TrustRegion", "improved", "local_model", "next_radius",
-           "relative_improvement"]
+__all__ = ["EXPLORATION", "POOL_SIZE", "SEPARATION", "SHRINK", "TrustRegion", "improved", "local_model", "next_radius"]

@@ -14,33 +14,28 @@ ensemble figures; a killed stage is simply rerun (it is deterministic).
 
 from __future__ import annotations
 
-import numpy as np
-
-from pipeline.optimisation.genetic import compromise
-from pipeline.optimisation.stages import Stage, register_stage
-from storage import is_done
-
-STAGE = "confirm"
+from pipeline.optimisation.names import StageName
+from pipeline.optimisation.search import ranking
+from pipeline.optimisation.stages.base import IterationState, Stage, StudyContext
+from storage import StageInfo
 
 
-@register_stage
 class Confirm(Stage):
     """Re-scores the best designs of a robust study on ``confirm_draws`` members (module docstring)."""
 
-    name = STAGE
+    name = StageName.CONFIRM
 
-    def enabled(self, study) -> bool:
+    def enabled(self, study: StudyContext) -> bool:
         r = study.config.robustness
         return r.enabled and r.confirm_candidates > 0
 
-    def run(self, study, iteration, carry, objective, reporter) -> dict:
-        stage = study.repository.stage(study.name, self.name)
-        if is_done(stage):
-            return {**carry, "confirmed": stage.payload["candidates"]}
+    def resume(self, study: StudyContext, record: StageInfo, state: IterationState) -> None:
+        state.confirmed = record.payload["candidates"]
+
+    def execute(self, study, iteration, record, state, objective, reporter) -> None:
         r = study.config.robustness
         _X, Y, trials = study.training_data()
-        order = np.argsort(-compromise(Y, Y.max(axis=0)), kind="stable")[:r.confirm_candidates]
-        chosen = [trials[i] for i in order]
+        chosen = [trials[i] for i in ranking.order(Y)[:r.confirm_candidates]]
         study.repository.set_stage(study.name, self.name, "running",
                                    {"trials": [t.number for t in chosen], "draws": r.confirm_draws})
         reporter.note(f"confirm: the {len(chosen)} best designs on {r.confirm_draws} members each ...")
@@ -56,7 +51,7 @@ class Confirm(Stage):
                             **score.attrs.get("robust", {})})
         reporter.step(self.name, 0, len(chosen), len(chosen))
         study.repository.set_stage(study.name, self.name, "done", {"draws": r.confirm_draws, "candidates": records})
-        return {**carry, "confirmed": records}
+        state.confirmed = records
 
 
-__all__ = ["Confirm", "STAGE"]
+__all__ = ["Confirm"]

@@ -1,5 +1,11 @@
 """The design space of a study ([search]): the paper's parameters per NES, with the total-inertia limit built in.
 
+[search] gives, per NES i (the paper's symbols), ``kn{i} = [lo, hi]``
+(N·m/rad³, sampled on a log scale), ``Jn{i}_percent = [lo, hi]`` (% of J3,
+linear) and ``cn{i} = [lo, hi]`` (N·m·s/rad, log); ``search_from_table``
+validates it strictly.  The total inertia limit is [scoring]
+inertia_limit_percent (the paper's 15 %).
+
 ``SearchSpace.suggest(trial)`` suggests, per NES i, kn_i and cn_i (log
 scale) and Jn_i_percent with its upper bound lowered so that the NESs'
 total can never exceed the limit: Jn_i ≤ L − Σ_{j<i} Jn_j − Σ_{j>i} lo_j.
@@ -16,6 +22,7 @@ trust region of the Refine stage.
 from __future__ import annotations
 
 import itertools
+import re
 from dataclasses import dataclass
 from typing import Callable, Mapping
 
@@ -23,6 +30,7 @@ import numpy as np
 from optuna.distributions import FloatDistribution
 
 from pipeline.model.nes import Design
+from pipeline.validation import ConfigError, check_keys, pair, shown, table_of
 
 CONSTRAINT_KEY = "inertia"  # Optuna constraint: Σ Jn_percent − limit (feasible ≤ 0)
 #: parameter symbol -> (unit, log scale)
@@ -160,4 +168,41 @@ class SearchSpace:
         return np.asarray(X, dtype=float)[:, columns].sum(axis=1) <= self.inertia_limit_percent
 
 
-__all__ = ["CONSTRAINT_KEY", "ParameterRange", "SYMBOLS", "SearchSpace", "StandInTrial", "parameter_name"]
+_KEY = re.compile(r"^(kn|Jn|cn)([0-9]{1,6})(_percent)?$")
+
+
+def search_from_table(table, where: str, inertia_limit_percent: float) -> SearchSpace:
+    """[search]: kn<i>, Jn<i>_percent, cn<i> = [lo, hi] for every NES i, validated strictly."""
+    table = table_of(table, where)
+    indices: set[int] = set()
+    for key in table:
+        match = _KEY.match(key)
+        if not match or (match[1] == "Jn") != bool(match[3]) or int(match[2]) < 1:
+            raise ConfigError(f"{where}: unknown key {key!r} (expected kn<i>, Jn<i>_percent, cn<i>)")
+        indices.add(int(match[2]))
+    if not indices:
+        raise ConfigError(f"{where}: no parameter given (expected kn1, Jn1_percent, cn1, ...)")
+    n_nes = max(indices)
+    if 3 * n_nes > len(table):  # some NES below n_nes lacks a parameter: name the first (kn99999999 included)
+        missing = next(name for i in range(1, n_nes + 1) for name in (parameter_name(s, i) for s in SYMBOLS)
+                       if name not in table)
+        raise ConfigError(f"{where}: missing key {missing!r}")
+    required = [parameter_name(s, i) for i in range(1, n_nes + 1) for s in SYMBOLS]
+    check_keys(table, required, where, required)
+    parameters = []
+    for name in required:
+        unit, log = SYMBOLS[_KEY.match(name)[1]]
+        low, high = pair(table, name, where, f"in {unit}")
+        if not 0 < low < high:
+            raise ConfigError(f"{where}: key {name!r} must be [lo, hi] with 0 < lo < hi ({unit}), "
+                              f"got {shown(table[name])}")
+        parameters.append(ParameterRange(name, low, high, log, unit))
+    space = SearchSpace(n_nes, tuple(parameters), inertia_limit_percent)
+    lows = sum(space.parameter(parameter_name("Jn", i)).low for i in range(1, n_nes + 1))
+    if lows >= inertia_limit_percent:
+        raise ConfigError(f"{where}: the lower bounds of Jn<i>_percent sum to {lows:g} %, not below the "
+                          f"inertia limit ({inertia_limit_percent:g} % of J3, [scoring] inertia_limit_percent)")
+    return space
+
+
+__all__ = ["CONSTRAINT_KEY", "ParameterRange", "SYMBOLS", "SearchSpace", "StandInTrial", "parameter_name", "search_from_table"]

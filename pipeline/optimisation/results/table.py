@@ -1,21 +1,9 @@
-"""The Export stage's format: a study's optimal NES table in the form of the paper's Table 2.
+"""The optimum table's formats: a study's optimal NES table in the form of the paper's Table 2.
 
-``stages.Export.table`` builds the table as a dict (the JSON form):
-
-    {"study", "manoeuvres": [...], "nes": [{"kn", "Jn_percent", "cn"}, ...],
-     "objective": {"name", "label", "units", ...}, "value": {manoeuvre: the optimised value},
-     "aear": {manoeuvre: the nominal AEAR, rad/s²·Hz}, "aear_units",
-     "robust": {"statistic", "draws", "value", "mean", "std", "p10", "positive_share", "search_draws",
-                "search_value", "confirmed", "out_of_sample": {"draws", "value", "stderr"}} | null,
-     "inertia_percent", "inertia_limit_percent", "source": {"trial", "stage", "iteration"},
-     "predicted": {...} | null, "best_explored": {...}, "surrogate": {"cv_r2", "cv_rmse", "n_train",
-     "iteration", "min_r2", "accepted"} | null, "verify_error": {"n", "rmse", "bias"}, "compromise": str | null,
-     "environment": {"hash", "fingerprint", "processes"}}
-
-kn in N·m/rad³, Jn in % of the gearbox input-shaft inertia J3, cn in
-N·m·s/rad.  ``to_markdown``, ``to_csv`` (one row per NES, the study-level
-figures repeated on each row) and ``to_json`` render it; ``from_csv`` and
-``from_json`` read the last two back.
+``stages.export.optimum`` builds the table as a dict (the JSON form; its fields, the export's contract, are
+listed once, in docs/optimisation.md, "Export format").  kn in N·m/rad³, Jn in % of the gearbox input-shaft
+inertia J3, cn in N·m·s/rad.  ``to_markdown``, ``to_csv`` (one row per NES, the study-level figures repeated
+on each row) and ``to_json`` render it; ``from_csv`` and ``from_json`` read the last two back.
 """
 
 from __future__ import annotations
@@ -27,10 +15,7 @@ import math
 
 from pipeline.scoring.evaluate import AEAR_UNITS
 
-STAGE = "export"
 FORMATS = ("md", "csv", "json")
-COMPROMISE = ("several manoeuvres: the exported design maximises min over manoeuvres of AEAR_m / best_m "
-              "(best_m the best simulated AEAR of manoeuvre m) among the simulated designs")
 _CSV_NES = ("nes", "kn_N_m_per_rad3", "Jn_percent_of_J3", "cn_N_m_s_per_rad")
 
 
@@ -167,4 +152,4 @@ def from_csv(text: str) -> dict:
 
 RENDER = {"md": to_markdown, "csv": to_csv, "json": to_json}
 
-__all__ = ["COMPROMISE", "environment_text", "FORMATS", "RENDER", "STAGE", "from_csv", "from_json", "to_csv", "to_json", "to_markdown"]
+__all__ = ["FORMATS", "RENDER", "environment_text", "from_csv", "from_json", "to_csv", "to_json", "to_markdown"]

@@ -26,33 +26,11 @@ import optuna
 from optuna.distributions import FloatDistribution
 from optuna.trial import TrialState
 
-from pipeline.optimisation.settings import Stages
-from pipeline.optimisation.space import CONSTRAINT_KEY, SearchSpace
+from pipeline.optimisation.search.ranking import compromise, non_dominated
+from pipeline.optimisation.search.space import CONSTRAINT_KEY, SearchSpace
+from pipeline.optimisation.settings import StageSettings
 
-STAGE = "genetic"
 MIN_SEPARATION = 0.01  # candidates differ by at least this in some parameter (fraction of its range)
-
-
-def compromise(aear: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    """The scalar a study ranks designs by: its AEAR for one manoeuvre; for several, the smallest of
-    AEAR_m / reference_m (reference_m: the best simulated AEAR of manoeuvre m), the design that does
-    best on its worst manoeuvre relative to what each manoeuvre can reach.  aear: (n, M) → (n,)."""
-    aear = np.asarray(aear, dtype=float).reshape(len(aear), -1)
-    if aear.shape[1] == 1:
-        return aear[:, 0]
-    scale = np.where(np.asarray(reference, dtype=float) > 0, reference, 1.0)
-    return np.min(aear / scale, axis=1)
-
-
-def non_dominated(values: np.ndarray) -> np.ndarray:
-    """Mask of the rows of (n, M) not dominated by any other (all maximised)."""
-    values = np.asarray(values, dtype=float)
-    keep = np.ones(len(values), dtype=bool)
-    for i in range(len(values)):
-        if keep[i]:
-            dominated = np.all(values[i] >= values, axis=1) & np.any(values[i] > values, axis=1)
-            keep &= ~dominated
-    return keep
 
 
 @dataclass
@@ -74,7 +52,7 @@ class GeneticSearch:
     """NSGA-II over a SearchSpace, objective = ``predict(X (n, d)) -> (n, M)`` (a surrogate)."""
 
     def __init__(self, space: SearchSpace, predict: Callable[[np.ndarray], np.ndarray], n_objectives: int,
-                 settings: Stages, name: str = "genetic", reference: Sequence[float] | None = None):
+                 settings: StageSettings, name: str = "genetic", reference: Sequence[float] | None = None):
         self.space = space
         self.predict = predict
         self.n_objectives = n_objectives
@@ -140,4 +118,4 @@ class GeneticSearch:
         return GeneticResult(candidates, int(feasible.size), int(feasible.sum()), int(front.sum()))
 
 
-__all__ = ["Candidate", "GeneticResult", "GeneticSearch", "STAGE", "compromise", "non_dominated"]
+__all__ = ["Candidate", "GeneticResult", "GeneticSearch"]

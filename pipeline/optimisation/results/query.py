@@ -18,6 +18,8 @@ import optuna
 import pandas as pd
 
 from nes_text import one_line
+from pipeline.optimisation.names import TrialAttr, manoeuvre_columns
+from pipeline.optimisation.search import ranking
 
 _COMPARE = {ast.Eq: operator.eq, ast.NotEq: operator.ne, ast.Lt: operator.lt, ast.LtE: operator.le,
             ast.Gt: operator.gt, ast.GtE: operator.ge}
@@ -39,19 +41,10 @@ class FilterError(ValueError):
     """A --where expression that is not a safe filter over the table's columns."""
 
 
-def column_name(text: str) -> str:
-    """A manoeuvre name as part of a column name (an identifier)."""
-    return re.sub(r"\W", "_", text)
-
-
-def manoeuvre_columns(manoeuvres, prefix: str) -> list[str]:
-    """``prefix`` for one manoeuvre, else ``prefix_<name>`` each."""
-    return [prefix] if len(manoeuvres) == 1 else [f"{prefix}_{column_name(m)}" for m in manoeuvres]
-
-
 def trials_frame(study: optuna.Study, manoeuvres) -> pd.DataFrame:
-    """One row per trial: number, state, parameters, the objective's value and the nominal AEAR (per
-    manoeuvre), constraint, inertia, stage, worker."""
+    """One row per trial: number, state, parameters, the objective's value (per manoeuvre), its ranking
+    ``score`` (``search.ranking.scores``: the value; with several manoeuvres the compromise; NaN without
+    values), the nominal AEAR (per manoeuvre), constraint, inertia, stage, worker, failure, duration."""
     manoeuvres = list(manoeuvres)
     aear_columns = manoeuvre_columns(manoeuvres, "aear")
     value_columns = manoeuvre_columns(manoeuvres, "value")
@@ -70,13 +63,17 @@ def trials_frame(study: optuna.Study, manoeuvres) -> pd.DataFrame:
                **{c: (aear.get(m) if aear.get(m) is not None else math.nan) for c, m in zip(aear_columns, manoeuvres)},
                "inertia_percent": t.user_attrs.get("inertia_percent", math.nan),
                "constraint": constraint if constraint is not None else math.nan,
-               "stage": t.user_attrs.get("stage", ""), "worker": t.user_attrs.get("worker", ""),
+               "stage": t.user_attrs.get(TrialAttr.STAGE, ""), "worker": t.user_attrs.get(TrialAttr.WORKER, ""),
                "failure": t.user_attrs.get("failure", ""),
                "duration_s": t.duration.total_seconds() if t.duration is not None else math.nan}
         rows.append(row)
-    columns = ["number", "state", *param_names, *value_columns, *aear_columns, "inertia_percent", "constraint", "stage", "worker",
-               "failure", "duration_s"]
-    return pd.DataFrame(rows, columns=columns)
+    columns = ["number", "state", *param_names, *value_columns, *aear_columns, "inertia_percent", "constraint",
+               "stage", "worker", "failure", "duration_s"]
+    frame = pd.DataFrame(rows, columns=columns)
+    values = np.array(frame[value_columns], dtype=float)
+    values[(frame["state"] != "COMPLETE").to_numpy()] = math.nan
+    frame.insert(columns.index(value_columns[-1]) + 1, "score", ranking.scores(values))
+    return frame
 
 
 class TrialFilter:
@@ -176,4 +173,4 @@ class TrialFilter:
         return mask
 
 
-__all__ = ["FilterError", "TrialFilter", "column_name", "trials_frame"]
+__all__ = ["FilterError", "TrialFilter", "trials_frame"]

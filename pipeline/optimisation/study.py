@@ -24,34 +24,20 @@ import optuna
 from pipeline.config import Study, load_study
 from pipeline.environment import differences, environment_fingerprint, fingerprint_hash
 from pipeline.objectives import Objective, make_objective
-from pipeline.optimisation.explore import STAGE, Explorer, ExploreResult, worker_id
 from pipeline.optimisation.fingerprint import config_fingerprint
-from pipeline.optimisation import export as export_format
-from pipeline.optimisation.export import STAGE as EXPORT
-from pipeline.optimisation.genetic import compromise
-from pipeline.optimisation.refine import relative_improvement
-from pipeline.optimisation.samplers import make_sampler
+from pipeline.optimisation.names import FINAL, ITERATION, StageName
+from pipeline.optimisation.results import table as optimum_table
+from pipeline.optimisation.results.lookup import launch_config, study_environments
+from pipeline.optimisation.runtime.explorer import Explorer, ExploreResult, worker_id
+from pipeline.optimisation.runtime.liveness import DeadWorkers, Heartbeat, Paced, Presence, dead_here
+from pipeline.optimisation.runtime.worker import serve_study
+from pipeline.optimisation.search.ranking import compromise, relative_improvement
+from pipeline.optimisation.search.samplers import make_sampler
 from pipeline.optimisation.settings import Budget
-from pipeline.optimisation import confirm  # noqa: F401  (registers the Confirm stage)
-from pipeline.optimisation.serve import DeadWorkers, Heartbeat, Paced, Presence, dead_here, serve_study
-from pipeline.optimisation.stages import FINAL, ITERATION, STAGES
-from pipeline.optimisation.lookup import launch_config, study_environments
+from pipeline.optimisation.stages import STAGES, IterationState, Reporter
 from storage import StorageError, StudyRepository, is_done, optuna_storage, resolve_url
-from storage.trial_batches import study_storage
 from storage.optuna_storage import GRACE_PERIOD_S, HEARTBEAT_INTERVAL_S
-
-
-class Reporter:
-    """What a stage run tells its caller: per-stage progress and notes (the CLI draws tqdm bars)."""
-
-    def explore(self, counts, total: int) -> None:
-        pass
-
-    def step(self, stage: str, iteration: int, done: int, total: int) -> None:
-        pass
-
-    def note(self, text: str) -> None:
-        pass
+from storage.trial_batches import study_storage
 
 
 class OptimisationStudy:
@@ -62,12 +48,12 @@ class OptimisationStudy:
         self.config, self.name, self.url = config, name, url
         self.repository, self.optuna_study, self.budget, self.worker = repository, optuna_study, budget, worker
         self.space = config.search_space()
-        self.stages = config.stages
+        self.stage_settings = config.stages
         self.manoeuvres = list(config.manoeuvre_names)
         self._objective: Objective | None = None
         self._lost: tuple[str, float] | None = None  # another launcher took the lock over (see run)
         # this process among the study's servers, and its failing of dead workers' trials: one each, shared by
-        # every Explorer and Server it makes (serve.py)
+        # every Explorer and Server it makes (runtime.liveness)
         self.presence = Presence(study_storage(optuna_study), worker)
         self.dead_workers = DeadWorkers(optuna_study)
         # a second launcher, serving meanwhile, asks for the launcher's lock (a study-lock transaction) this often
@@ -133,7 +119,7 @@ class OptimisationStudy:
         url = resolve_url(url)
         repository = StudyRepository(url)
         config = launch_config(repository.study(name))
-        stage = repository.stage(name, STAGE)
+        stage = repository.stage(name, StageName.EXPLORE)
         budget = config.budget.with_trials(stage.payload.get("n_trials") if stage else None)
         return cls._open(config, name, url, repository, budget, heartbeat_interval_s, grace_period_s, create=False)
 
@@ -171,25 +157,25 @@ class OptimisationStudy:
             self.budget = dataclasses.replace(self.budget, n_trials=n_trials)
         payload = {"n_trials": self.budget.n_trials, "batch_size": self.budget.batch_size,
                    "sampler": self.budget.sampler, "seed": self.budget.seed}
-        stage = self.repository.stage(self.name, STAGE)
+        stage = self.repository.stage(self.name, StageName.EXPLORE)
         recorded = stage is not None and stage.state == "running" and payload.items() <= stage.payload.items()
         if not recorded and (not is_done(stage) or stage.payload.get("n_trials") != self.budget.n_trials):
-            self.repository.set_stage(self.name, STAGE, "running", payload)  # once: nes worker asks every poll
+            self.repository.set_stage(self.name, StageName.EXPLORE, "running", payload)  # once: nes worker asks every poll
         result = self.explorer(evaluator, first_batch).run(progress, wait_for_others)
         if result.counts.done >= self.budget.n_trials:
-            self.repository.set_stage(self.name, STAGE, "done", {**payload, "complete": result.counts.complete,
+            self.repository.set_stage(self.name, StageName.EXPLORE, "done", {**payload, "complete": result.counts.complete,
                                                                   "failed": result.counts.failed})
         return result
 
     def explore_target(self) -> int:
         """The exploration's budget: [budget] n_trials, or the recorded one if an extension raised it."""
-        stage = self.repository.stage(self.name, STAGE)
+        stage = self.repository.stage(self.name, StageName.EXPLORE)
         return max(self.budget.n_trials, int((stage.payload.get("n_trials") if stage else 0) or 0))
 
     # -- the stages --------------------------------------------------------------
 
     def run(self, evaluator=None, reporter: Reporter | None = None, explore_only: bool = False) -> dict | None:
-        """Run (or resume) every stage (see stages.py); returns the exported optimum table (see export.py), or
+        """Run (or resume) every stage (``pipeline.optimisation.stages``); returns the exported optimum table (``results.table``), or
         None after the exploration with ``explore_only``."""
         reporter = reporter or Reporter()
         stored = self._stored_export()
@@ -197,7 +183,7 @@ class OptimisationStudy:
             return stored
         objective = self.objective(evaluator)
         if explore_only:
-            STAGES[STAGE]().run(self, None, {}, objective, reporter)
+            STAGES[StageName.EXPLORE]().run(self, None, IterationState(), objective, reporter)
             return None
         while (held := self.take_launch()) is not None:
             reporter.note(f"study {self.name}: launcher {held[0]} runs its stages (last beat {held[1]:.0f} s ago); "
@@ -226,29 +212,29 @@ class OptimisationStudy:
                                f"process had stopped beating; stopping here (that launcher goes on)")
 
     def _run_stages(self, objective: Objective, reporter: Reporter) -> dict:
-        STAGES[STAGE]().run(self, None, {}, objective, reporter)
+        STAGES[StageName.EXPLORE]().run(self, None, IterationState(), objective, reporter)
         loop = [stage for stage in (STAGES[name]() for name in ITERATION) if stage.enabled(self)]
         last = loop[-1].name  # the stage that ends an iteration and records its stop
-        for iteration in range(self.stages.max_iterations):
+        for iteration in range(self.stage_settings.max_iterations):
             ended = self.repository.stage(self.name, last, iteration)
             if is_done(ended):
                 if ended.payload.get("stop"):
                     break
                 continue
-            carry = {"last": last}
+            state = IterationState(last=last)
             for stage in loop:
                 self._check_launch()
-                carry = stage.run(self, iteration, carry, objective, reporter)
-            if carry["stop"]:
+                stage.run(self, iteration, state, objective, reporter)
+            if state.stop:
                 break
         self._check_launch()
         return self.export(objective, reporter)
 
     def _stored_export(self) -> dict | None:
-        if is_done(self.repository.stage(self.name, EXPORT)):
+        if is_done(self.repository.stage(self.name, StageName.EXPORT)):
             stored = self.repository.export(self.name, "json")
             if stored is not None:
-                return export_format.from_json(stored.content)
+                return optimum_table.from_json(stored.content)
         return None
 
     def _batches(self):
@@ -276,11 +262,12 @@ class OptimisationStudy:
 
     def export(self, objective: Objective | None = None, reporter: Reporter | None = None) -> dict:
         """The stages after the loop (confirm, export): the optimum table, stored in every format; returns it."""
-        objective, reporter, carry = objective or self.objective(), reporter or Reporter(), {}
+        objective, reporter, state = objective or self.objective(), reporter or Reporter(), IterationState()
         for stage in (STAGES[name]() for name in FINAL):
             if stage.enabled(self):
-                carry = stage.run(self, None, carry, objective, reporter)
-        return carry["table"]
+                stage.run(self, None, state, objective, reporter)
+        assert state.table is not None
+        return state.table
 
     # -- what the stages read of the trials ----------------------------------------
 
@@ -322,12 +309,12 @@ class OptimisationStudy:
     def stop_rule(self, iteration: int, before: float, after: float) -> tuple[bool, str, float]:
         """The loop's rule at the end of an iteration: (stop, reason, relative improvement over it)."""
         improvement = relative_improvement(before, after)
-        last = iteration + 1 >= self.stages.max_iterations
-        stop = bool(improvement < self.stages.min_improvement or last)
-        reason = ("max_iterations reached" if last and improvement >= self.stages.min_improvement else
-                  f"improvement {improvement:.3g} below min_improvement {self.stages.min_improvement:g}" if stop
+        last = iteration + 1 >= self.stage_settings.max_iterations
+        stop = bool(improvement < self.stage_settings.min_improvement or last)
+        reason = ("max_iterations reached" if last and improvement >= self.stage_settings.min_improvement else
+                  f"improvement {improvement:.3g} below min_improvement {self.stage_settings.min_improvement:g}" if stop
                   else "")
         return stop, reason, improvement
 
 
-__all__ = ["OptimisationStudy", "Reporter", "config_fingerprint"]
+__all__ = ["OptimisationStudy", "Reporter"]

@@ -10,10 +10,12 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from pipeline.html_report import figure, head, table
-from pipeline.optimisation.export import environment_text, to_markdown
-from pipeline.optimisation.report import STAGE_ORDER, StudyReport
+from pipeline.optimisation.names import SIMULATING, StageName
+from pipeline.optimisation.results.report import StudyReport
+from pipeline.optimisation.results.table import environment_text, to_markdown
 
-STAGE_COLOURS = {"explore": "#9ecae1", "verify": "#e6550d", "refine": "#31a354", "confirm": "#756bb1"}
+STAGE_COLOURS = {StageName.EXPLORE: "#9ecae1", StageName.VERIFY: "#e6550d", StageName.REFINE: "#31a354",
+                 StageName.CONFIRM: "#756bb1"}
 FIGURES = {
     "convergence.png": "Convergence: every simulated design's score by trial number, coloured by stage",
     "surrogate.png": "Surrogate check: out-of-fold predictions against every simulated design (cross-validated "
@@ -51,13 +53,13 @@ def plot_convergence(report: StudyReport, path: Path, dpi: int = 100) -> Path:
     fig = Figure(figsize=(9, 4.5), layout="constrained")
     ax = fig.subplots()
     done = report.complete.sort_values("number")
-    for stage in STAGE_ORDER:
+    for stage in SIMULATING:
         rows = done[done["stage"] == stage]
         if not rows.empty:
             ax.scatter(rows["number"], rows["score"], s=10, color=STAGE_COLOURS[stage], label=stage, zorder=2)
     ax.step(done["number"], np.fmax.accumulate(done["score"].to_numpy(dtype=float)), where="post", color="black",
             lw=1.3, label="best so far")
-    explore = done[done["stage"] == "explore"]
+    explore = done[done["stage"] == StageName.EXPLORE]
     if not explore.empty:
         ax.axhline(explore["score"].max(), color="#3182bd", ls="--", lw=1.0, label="best of the exploration")
     if report.confirmed and len(report.manoeuvres) == 1:
@@ -101,7 +103,7 @@ def plot_surrogate(report: StudyReport, path: Path, dpi: int = 100, cross_valida
         ax.set_ylabel("out-of-fold prediction")
         ax.legend(fontsize=8)
     ax = axes[-1]
-    rows = report.complete[(report.complete["stage"] == "verify") & report.complete["predicted"].notna()]
+    rows = report.complete[(report.complete["stage"] == StageName.VERIFY) & report.complete["predicted"].notna()]
     for i, m in enumerate(report.manoeuvres):
         column = report.value_columns()[i]
         pred = [p[m] for p in rows["predicted"]]

@@ -30,12 +30,11 @@ import optuna
 from optuna.trial import TrialState
 
 from pipeline.objectives import Objective
-from pipeline.optimisation.genetic import Candidate
-from pipeline.optimisation.serve import Server, VerifyError
-from pipeline.optimisation.space import CONSTRAINT_KEY, SearchSpace, StandInTrial
+from pipeline.optimisation.names import StageName, TrialAttr
+from pipeline.optimisation.runtime.server import Server
+from pipeline.optimisation.search.genetic import Candidate
+from pipeline.optimisation.search.space import CONSTRAINT_KEY, SearchSpace, StandInTrial
 from storage.trial_batches import NewTrial
-
-STAGE = "verify"
 
 
 def simulated(trial: optuna.trial.FrozenTrial) -> bool:
@@ -54,7 +53,7 @@ class Verifier:
     """Simulates candidates not simulated yet and records them as trials of ``stage`` (verify or refine)."""
 
     def __init__(self, study: optuna.Study, space: SearchSpace, objective: Objective, worker: str = "",
-                 stage: str = STAGE, environment: str | None = None):
+                 stage: str = StageName.VERIFY, environment: str | None = None):
         self.study, self.space, self.objective = study, space, objective
         self.manoeuvres = objective.manoeuvres
         self.worker = worker
@@ -69,7 +68,8 @@ class Verifier:
     def mine(self, trial: optuna.trial.FrozenTrial, iteration: int, step: int | None) -> bool:
         """The trial is one of this stage's, iteration's and step's."""
         a = trial.user_attrs
-        return a.get("stage") == self.stage and a.get("iteration") == iteration and a.get("step") == step
+        return (a.get(TrialAttr.STAGE) == self.stage and a.get(TrialAttr.ITERATION) == iteration
+                and a.get(TrialAttr.STEP) == step)
 
     def run(self, candidates: Sequence[Candidate], iteration: int,
             progress: Callable[[int, int], None] | None = None, batch_size: int = 64,
@@ -89,7 +89,7 @@ class Verifier:
                 new.append(self._waiting(c, fixed, iteration, step, total))
             total += 1
         server = Server(self.study, self.space, self.objective, self.worker, self.environment)
-        server.enqueue(new, once={"stage": self.stage, "iteration": int(iteration), "step": step})
+        server.enqueue(new, once={TrialAttr.STAGE: self.stage, TrialAttr.ITERATION: int(iteration), TrialAttr.STEP: step})
         server.serve_until_done((self.stage,), batch_size,
                                 progress and (lambda left: progress(total - left, total)))
         mine = [t for t in self.study.get_trials(deepcopy=False) if self.mine(t, iteration, step) and simulated(t)]
@@ -98,10 +98,10 @@ class Verifier:
     def _waiting(self, candidate: Candidate, fixed: StandInTrial, iteration: int, step: int | None,
                  index: int) -> NewTrial:
         """The candidate's trial, waiting to be run."""
-        user_attrs = {"stage": self.stage, "iteration": int(iteration), "index": int(index),
-                      "predicted": dict(zip(self.manoeuvres, map(float, candidate.predicted)))}
+        user_attrs = {TrialAttr.STAGE: self.stage, TrialAttr.ITERATION: int(iteration), TrialAttr.INDEX: int(index),
+                      TrialAttr.PREDICTED: dict(zip(self.manoeuvres, map(float, candidate.predicted)))}
         if step is not None:
-            user_attrs["step"] = int(step)
+            user_attrs[TrialAttr.STEP] = int(step)
         return NewTrial(fixed.params, fixed.distributions, user_attrs,
                         {f"constraints:{CONSTRAINT_KEY}": self.space.constraint(fixed.params)})
 
@@ -110,9 +110,9 @@ def prediction_error(trials: Sequence[optuna.trial.FrozenTrial], manoeuvres: Seq
     """Prediction against simulation of the objective on verified trials: n, RMSE, mean (predicted −
     simulated); summed in the order the designs were proposed (not the trial numbers, which retries change),
     so that the figures are bitwise those of a single uninterrupted process."""
-    order = sorted(trials, key=lambda t: tuple(t.user_attrs.get(k, -1) for k in ("iteration", "step", "index")))
-    errors = [t.user_attrs["predicted"][m] - value
-              for t in order if t.state == TrialState.COMPLETE and "predicted" in t.user_attrs
+    order = sorted(trials, key=lambda t: tuple(t.user_attrs.get(k, -1) for k in (TrialAttr.ITERATION, TrialAttr.STEP, TrialAttr.INDEX)))
+    errors = [t.user_attrs[TrialAttr.PREDICTED][m] - value
+              for t in order if t.state == TrialState.COMPLETE and TrialAttr.PREDICTED in t.user_attrs
               for m, value in zip(manoeuvres, t.values)]
     if not errors:
         return {"n": 0, "rmse": None, "bias": None}
@@ -120,4 +120,4 @@ def prediction_error(trials: Sequence[optuna.trial.FrozenTrial], manoeuvres: Seq
     return {"n": len(e) // max(len(manoeuvres), 1), "rmse": float(np.sqrt(np.mean(e ** 2))), "bias": float(e.mean())}
 
 
-__all__ = ["STAGE", "VerifyError", "VerifyResult", "Verifier", "prediction_error", "simulated"]
+__all__ = ["VerifyResult", "Verifier", "prediction_error", "simulated"]

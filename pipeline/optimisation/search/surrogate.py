@@ -45,10 +45,11 @@ from sklearn.preprocessing import FunctionTransformer, StandardScaler
 from sklearn.utils.validation import check_is_fitted
 from threadpoolctl import threadpool_limits  # (a dependency of scikit-learn)
 
+from pipeline.optimisation.search.space import SearchSpace
+from pipeline.optimisation.settings import StageSettings
 from storage import surrogate_format
 from storage.surrogate_format import PlainSurrogate, RefusedSurrogateError, Scaler
 
-STAGE = "surrogate"
 #: The MLP's L2 penalty on standardised inputs and targets.  With L-BFGS (full-batch, the better solver for a few
 #: hundred designs) it keeps the network smooth enough to generalise across the chaotic AEAR landscape (see
 #: docs/optimisation.md, "Surrogate", for the cross-validated comparison).
@@ -196,6 +197,14 @@ class AEARSurrogate(RegressorMixin, BaseEstimator):
         return network
 
 
+def study_surrogate(space: SearchSpace, settings: StageSettings, exchangeable_nes: bool) -> AEARSurrogate:
+    """A study's MLP ([stages] settings), symmetric in the NESs where the objective's score is
+    (``exchangeable_nes``: every permutation of the NESs is a copy of each design)."""
+    return AEARSurrogate([p.log for p in space.parameters], settings.hidden_layers, random_state=settings.seed,
+                         permutations=space.nes_permutations() if exchangeable_nes else None,
+                         folds=settings.cv_folds if settings.committee else None)
+
+
 def _scaler_state(scaler: StandardScaler) -> Scaler:
     return Scaler(scaler.mean_, scaler.scale_, scaler.var_)
 
@@ -246,5 +255,5 @@ def _scores(y: np.ndarray, predicted: np.ndarray, folds: int) -> CrossValidation
     return CrossValidation(r2, rmse, folds, len(y), predicted)
 
 
-__all__ = ["AEARSurrogate", "CrossValidation", "RefusedSurrogateError", "STAGE", "cross_validate", "one_blas_thread",
+__all__ = ["AEARSurrogate", "CrossValidation", "RefusedSurrogateError", "cross_validate", "one_blas_thread", "study_surrogate",
            "validated"]

@@ -38,7 +38,7 @@ from optuna.distributions import BaseDistribution, FloatDistribution
 from optuna.samplers import BaseSampler, RandomSampler, TPESampler
 from scipy.stats import qmc
 
-from pipeline.optimisation.space import StandInTrial
+from pipeline.optimisation.search.space import StandInTrial
 
 BLOCK = 256  # Sobol points generated at a time (a power of 2 keeps scipy's balance)
 

@@ -32,9 +32,9 @@ from typing import Callable, Sequence
 import numba
 
 from pipeline.objectives import Objective
-from pipeline.optimisation.query import manoeuvre_columns
-from pipeline.optimisation.samplers import IndexedSampler, point_trial
-from pipeline.optimisation.space import SearchSpace
+from pipeline.optimisation.names import manoeuvre_columns
+from pipeline.optimisation.search.samplers import IndexedSampler, point_trial
+from pipeline.optimisation.search.space import SearchSpace
 
 #: Batches evaluated at once, each in a thread of its own: the kernel, run one call at a time with every core
 #: (Simulator), releases the GIL, so the other batch's systems, discretisation and scoring run meanwhile

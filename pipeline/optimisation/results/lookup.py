@@ -9,7 +9,7 @@ import optuna
 
 from pipeline.config import ConfigError, Study, load_study
 from pipeline.model.nes import Design
-from pipeline.optimisation import export as export_format
+from pipeline.optimisation.results import table as optimum_table
 from pipeline.optimisation.fingerprint import config_fingerprint
 from storage import StorageError, StudyRepository, optuna_storage, redact, resolve_url
 
@@ -45,7 +45,7 @@ def exported_optimum(name: str, url: str | None = None) -> tuple[Study, Design]:
     if stored is None:
         raise StorageError(f"study {name!r} in {redact(url)} has no export yet (stage: {info.status}); "
                            f"run `nes study launch` to finish its stages")
-    table = export_format.from_json(stored.content)
+    table = optimum_table.from_json(stored.content)
     nes = table["nes"]
     design = Design.from_arrays([n["kn"] for n in nes], [n["Jn_percent"] for n in nes], [n["cn"] for n in nes],
                                 name=f"{name} optimum")

@@ -1,0 +1,59 @@
+"""``nes worker``'s loop: explore while the exploration's budget is not met, then serve the later stages' waiting
+trials, polling (every ``POLL_S``) while the launcher fits and searches, until the study's export is done
+(or ``max_idle_s`` without work).  The launcher runs the same loop while another launcher holds the study."""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+from pipeline.objectives import Objective
+from pipeline.optimisation.names import StageName, TrialAttr
+from pipeline.optimisation.runtime.liveness import POLL_S
+from pipeline.optimisation.runtime.server import Server
+from storage import is_done
+
+#: Designs of a worker's first exploration batch: its first trials are recorded within seconds of its start (16
+#: designs and their robust members fill the lockstep groups of 16 as a full batch does), later batches full.
+FIRST_BATCH = 16
+
+
+def serve_study(study, objective: Objective, say: Callable[[str], None], max_idle_s: float | None = None,
+                poll_s: float = POLL_S, take_over: Callable[[], bool] | None = None) -> tuple[str, Server]:
+    """``nes worker``: explore while the exploration's budget is not met, then run the later stages' waiting
+    trials; between them poll, saying (``say``) where the study stands whenever that changes.  Returns
+    ("done", ...) once the export is done, ("idle", ...) after ``max_idle_s`` s without work, ("launch", ...)
+    when ``take_over()`` (asked while nothing waits) took the launcher's lock."""
+    server = Server(study.optuna_study, study.space, objective, study.worker, study.environment_hash,
+                    presence=study.presence, dead_workers=study.dead_workers)
+    repository, last, idle_since = study.repository, None, time.monotonic()
+    while True:
+        if server.serve_batch(study.budget.batch_size):  # the later stages' trials first: the launcher waits
+            idle_since = time.monotonic()
+            continue
+        if is_done(repository.stage(study.name, StageName.EXPORT)):
+            return "done", server
+        explore = repository.stage(study.name, StageName.EXPLORE)
+        target = study.explore_target()
+        if not is_done(explore) or explore.payload.get("n_trials") != target:
+            first = None if server.served.get(StageName.EXPLORE) else FIRST_BATCH
+            result = study.explore(objective, wait_for_others=False, n_trials=target, first_batch=first)
+            if result.evaluated_here:
+                server.served[StageName.EXPLORE] = server.served.get(StageName.EXPLORE, 0) + result.evaluated_here
+                idle_since = time.monotonic()
+                continue
+        server.fail_dead_workers()
+        current = repository.stage(study.name)
+        where = ("not started" if current is None else f"{current.stage} {current.state}"
+                 + ("" if current.iteration is None else f" (iteration {current.iteration})"))
+        if where != last:
+            say(f"worker {server.tags[TrialAttr.WORKER]}: nothing waiting; study {study.name} at {where}")
+            last = where
+        if max_idle_s is not None and time.monotonic() - idle_since >= max_idle_s:
+            return "idle", server
+        if take_over is not None and take_over():
+            return "launch", server
+        time.sleep(poll_s)
+
+
+__all__ = ["FIRST_BATCH", "serve_study"]
