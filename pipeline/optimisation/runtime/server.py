@@ -16,10 +16,12 @@ claim takes.  An evaluator that raises gives its batch back the same way
 
 from __future__ import annotations
 
+import time
 from contextlib import nullcontext
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
+import optuna
 from optuna.trial import TrialState
 
 from nes_text import one_line

@@ -1,0 +1,59 @@
+"""The export's JSON contract, written once in docs/optimisation.md ("Export format"), against real exports of a
+robust and a nominal study: every field the documentation names is there, and nothing undocumented."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import pytest
+from optimisation_helpers import FakeEvaluator, study_file
+
+from pipeline.optimisation import OptimisationStudy
+from storage import StudyRepository
+from test_stages import FAST_STAGES, MANOEUVRE
+
+pytestmark = pytest.mark.slow  # whole studies
+
+DOC = Path(__file__).resolve().parents[1] / "docs" / "optimisation.md"
+ROBUST = "[robustness]\ndraws = 4\nconfirm_candidates = 2\nconfirm_draws = 8\ncheck_draws = 8\n"
+
+
+def documented() -> dict[str, str]:
+    """field -> its description, from the table of the "Export format" section."""
+    text = DOC.read_text(encoding="utf-8")
+    section = text[text.index("## Export format"):]
+    section = section[:section.index("\n## ", 3)]
+    return dict(re.findall(r"^\| `(\w+)` \| (.*) \|$", section, re.M))
+
+
+def check(export: dict, fields: dict[str, str]) -> None:
+    assert set(export) == set(fields)
+    for field, text in fields.items():
+        value = export[field]
+        if text.startswith("per manoeuvre"):
+            assert set(value) == set(export["manoeuvres"]), field
+        for name, keys in re.findall(r"(?:`(\w+)` )?`\{([^}]*)\}`", text):
+            keys = [k.strip() for k in keys.split(",")]
+            exact = "..." not in keys
+            keys = [k for k in keys if k != "..."]
+            if value is None:
+                assert "null" in text, field
+                continue
+            for item in (value if isinstance(value, list) else [value]):
+                item = item[name] if name else item
+                assert (set(item) == set(keys)) if exact else set(keys) <= set(item), (field, name, sorted(item))
+
+
+@pytest.mark.parametrize("robust", [True, False])
+def test_a_real_export_has_the_documented_fields(tmp_path, robust):
+    fields = documented()
+    assert len(fields) >= 15 and "robust" in fields
+    config = study_file(tmp_path, n_trials=64, batch_size=32, name="contract", extra=FAST_STAGES.replace(
+        "max_iterations = 2", "max_iterations = 1") + (ROBUST if robust else ""))
+    url = f"sqlite:///{tmp_path}/c.db"
+    OptimisationStudy.launch(config, url).run(FakeEvaluator())
+    export = json.loads(StudyRepository(url).export("contract", "json").content)
+    assert export["manoeuvres"] == [MANOEUVRE] and (export["robust"] is not None) == robust
+    check(export, fields)
