@@ -26,11 +26,23 @@ if __name__ == "__main__":
     numba.set_num_threads(1)
     result = simulator.run([design, absurd], spec.manoeuvre, models=("active",))  # compiles, warms up
     active = result.responses["active"]
-    healthy_ms = 1e3 * _best_time(lambda: simulator.run([design, design], spec.manoeuvre, models=("active",)),
-                                  args.repeats)
-    blown_ms = 1e3 * _best_time(lambda: simulator.run([design, absurd], spec.manoeuvre, models=("active",)),
-                                args.repeats)
-    print(json.dumps({"manoeuvre": spec.manoeuvre.name, "duration_s": spec.manoeuvre.duration_s,
-                      "absurd_ok": bool(active.ok[1]), "absurd_stop_time_s": float(active.stop_time_s[1]),
-                      "batch_healthy_ms": healthy_ms, "batch_with_blow_up_ms": blown_ms,
-                      "ratio": blown_ms / healthy_ms}, indent=2))
+    healthy_ms = 1e3 * _best_time(
+        lambda: simulator.run([design, design], spec.manoeuvre, models=("active",)), args.repeats
+    )
+    blown_ms = 1e3 * _best_time(
+        lambda: simulator.run([design, absurd], spec.manoeuvre, models=("active",)), args.repeats
+    )
+    print(
+        json.dumps(
+            {
+                "manoeuvre": spec.manoeuvre.name,
+                "duration_s": spec.manoeuvre.duration_s,
+                "absurd_ok": bool(active.ok[1]),
+                "absurd_stop_time_s": float(active.stop_time_s[1]),
+                "batch_healthy_ms": healthy_ms,
+                "batch_with_blow_up_ms": blown_ms,
+                "ratio": blown_ms / healthy_ms,
+            },
+            indent=2,
+        )
+    )

@@ -37,9 +37,13 @@ def launch(folder: Path, cache: Path, n_trials: int | None) -> float:
     db = folder / f"study-{time.monotonic_ns()}.db"
     extra = ["--n-trials", str(n_trials)] if n_trials else []
     t0 = time.perf_counter()
-    subprocess.run([NES, "study", "launch", str(STUDY), "--storage", f"sqlite:///{db}", *extra], check=True,
-                   env={**os.environ, "NUMBA_CACHE_DIR": str(cache)}, stdout=subprocess.DEVNULL,
-                   stderr=subprocess.DEVNULL)
+    subprocess.run(
+        [NES, "study", "launch", str(STUDY), "--storage", f"sqlite:///{db}", *extra],
+        check=True,
+        env={**os.environ, "NUMBA_CACHE_DIR": str(cache)},
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     return time.perf_counter() - t0
 
 
@@ -47,8 +51,12 @@ def first_worker_trial(folder: Path, warm: Path, timeout_s: float = 600.0) -> fl
     """Seconds from a cold `nes worker`'s start to its first recorded trial, beside an exploring launcher."""
     url = f"sqlite:///{folder}/worker-{time.monotonic_ns()}.db"
     env = {**os.environ, "NUMBA_CACHE_DIR": str(warm), "NUMBA_NUM_THREADS": "1"}
-    launcher = subprocess.Popen([NES, "study", "launch", str(STUDY), "--storage", url, "--explore-only"], env=env,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    launcher = subprocess.Popen(
+        [NES, "study", "launch", str(STUDY), "--storage", url, "--explore-only"],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     worker = None
     try:
         while not _trials(url):  # the study exists and explores
@@ -57,12 +65,18 @@ def first_worker_trial(folder: Path, warm: Path, timeout_s: float = 600.0) -> fl
             time.sleep(0.2)
         cold = folder / f"worker-cache-{time.monotonic_ns()}"
         t0 = time.perf_counter()
-        worker = subprocess.Popen([NES, "worker", "first_gear_25_throttle", "--storage", url],
-                                  env={**env, "NUMBA_CACHE_DIR": str(cold)}, stdout=subprocess.DEVNULL,
-                                  stderr=subprocess.DEVNULL)
+        worker = subprocess.Popen(
+            [NES, "worker", "first_gear_25_throttle", "--storage", url],
+            env={**env, "NUMBA_CACHE_DIR": str(cold)},
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         while time.perf_counter() - t0 < timeout_s:
-            if any(t.state == optuna.trial.TrialState.COMPLETE and t.user_attrs.get("worker", "").endswith(
-                    f":{worker.pid}") for t in _trials(url)):
+            if any(
+                t.state == optuna.trial.TrialState.COMPLETE
+                and t.user_attrs.get("worker", "").endswith(f":{worker.pid}")
+                for t in _trials(url)
+            ):
                 return time.perf_counter() - t0
             time.sleep(0.2)
         raise RuntimeError("the worker recorded no trial in time")
@@ -111,12 +125,20 @@ def main(argv=None) -> int:
             print(f"pair {pair + 1}: cold {cold:.1f} s, warm {warm:.1f} s, cold/warm {cold / warm:.3f}", flush=True)
         warm = folder / "warm-cache"
         if args.workers:
-            subprocess.run([NES, "compile", str(STUDY)], env={**os.environ, "NUMBA_CACHE_DIR": str(warm)}, check=True,
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            subprocess.run(
+                [NES, "compile", str(STUDY)],
+                env={**os.environ, "NUMBA_CACHE_DIR": str(warm)},
+                check=True,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+            )
         for run in range(args.workers):
             figures["worker_first_trial_s"].append(first_worker_trial(folder, warm))
-            print(f"worker {run + 1}: a cold nes worker's first trial {figures['worker_first_trial_s'][-1]:.1f} s "
-                  "after its start", flush=True)
+            print(
+                f"worker {run + 1}: a cold nes worker's first trial {figures['worker_first_trial_s'][-1]:.1f} s "
+                "after its start",
+                flush=True,
+            )
     if figures["ratio"]:
         print(f"cold/warm: {spread(figures['ratio'])} (target ≤ 1.25)")
     if figures["worker_first_trial_s"]:

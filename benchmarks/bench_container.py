@@ -48,8 +48,10 @@ NES = os.path.join(os.path.dirname(sys.executable), "nes")
 
 #: a worker's trials (its host:pid tag in the user attribute "worker") and their states, in Optuna's RDB schema:
 #: one light query per poll, on one connection, instead of reading every trial of the study
-MINE = ("SELECT t.state FROM trials t JOIN trial_user_attributes a ON a.trial_id = t.trial_id "
-        "WHERE a.key = 'worker' AND a.value_json LIKE %s")
+MINE = (
+    "SELECT t.state FROM trials t JOIN trial_user_attributes a ON a.trial_id = t.trial_id "
+    "WHERE a.key = 'worker' AND a.value_json LIKE %s"
+)
 
 
 def _states(conn, like: str | None = None) -> list[str]:
@@ -62,8 +64,9 @@ def _states(conn, like: str | None = None) -> list[str]:
         return []
 
 
-def container_worker(image: str | None, pg: str, warm: Path, logs: Path, study: Path = STUDY,
-                     timeout_s: float = 600.0) -> dict:
+def container_worker(
+    image: str | None, pg: str, warm: Path, logs: Path, study: Path = STUDY, timeout_s: float = 600.0
+) -> dict:
     """One run: {first_trial_s, first_claim_s, compiled (lines of the worker's stderr that say so)}; image None:
     the same with a host `nes worker` on the warm cache instead of the container (the baseline)."""
     tag = f"nes-bench-{time.monotonic_ns()}"
@@ -72,8 +75,12 @@ def container_worker(image: str | None, pg: str, warm: Path, logs: Path, study: 
         conn.execute(f"CREATE DATABASE {db}")
     url = f"postgresql+psycopg://{pg}/{db}"
     env = {**os.environ, "NUMBA_CACHE_DIR": str(warm), "NUMBA_NUM_THREADS": "1"}
-    launcher = subprocess.Popen([NES, "study", "launch", str(study), "--storage", url, "--explore-only"], env=env,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    launcher = subprocess.Popen(
+        [NES, "study", "launch", str(study), "--storage", url, "--explore-only"],
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     worker = None
     stderr = logs / f"{tag}.stderr"
     poll = psycopg.connect(f"postgresql://{pg}/{db}", autocommit=True)
@@ -85,15 +92,37 @@ def container_worker(image: str | None, pg: str, warm: Path, logs: Path, study: 
         with open(stderr, "wb") as err:
             t0 = time.perf_counter()
             if image is None:
-                worker = subprocess.Popen([NES, "worker", NAME, "--storage", url], env=env,
-                                          stdout=subprocess.DEVNULL, stderr=err)
+                worker = subprocess.Popen(
+                    [NES, "worker", NAME, "--storage", url], env=env, stdout=subprocess.DEVNULL, stderr=err
+                )
                 like = f'"{socket.gethostname()}:{worker.pid}"'
             else:
                 worker = subprocess.Popen(
-                    ["podman", "--runtime", "runc", "run", "--rm", "--name", tag, "--hostname", tag, "--network",
-                     "host", "-e", "NUMBA_NUM_THREADS=1", "-v",
-                     f"{study.parent}:{study.parent}:ro", image, "worker", NAME, "--storage", url],
-                    stdout=subprocess.DEVNULL, stderr=err)
+                    [
+                        "podman",
+                        "--runtime",
+                        "runc",
+                        "run",
+                        "--rm",
+                        "--name",
+                        tag,
+                        "--hostname",
+                        tag,
+                        "--network",
+                        "host",
+                        "-e",
+                        "NUMBA_NUM_THREADS=1",
+                        "-v",
+                        f"{study.parent}:{study.parent}:ro",
+                        image,
+                        "worker",
+                        NAME,
+                        "--storage",
+                        url,
+                    ],
+                    stdout=subprocess.DEVNULL,
+                    stderr=err,
+                )
                 like = f'"{tag}:%'
             claimed = None
             while time.perf_counter() - t0 < timeout_s:
@@ -104,8 +133,10 @@ def container_worker(image: str | None, pg: str, warm: Path, logs: Path, study: 
                 if "COMPLETE" in mine:
                     break
                 if worker.poll() is not None:
-                    raise RuntimeError(f"the container ended (exit {worker.returncode}) before its first trial; "
-                                       f"stderr: {stderr.read_text(errors='replace')[-2000:]}")
+                    raise RuntimeError(
+                        f"the container ended (exit {worker.returncode}) before its first trial; "
+                        f"stderr: {stderr.read_text(errors='replace')[-2000:]}"
+                    )
                 time.sleep(0.2)
             else:
                 raise RuntimeError("the container's worker recorded no trial in time")
@@ -134,44 +165,70 @@ def main(argv=None) -> int:
     parser.add_argument("--image", default="localhost/nes-pipeline", help="the image (built by tools/build_image)")
     parser.add_argument("--runs", type=int, default=3, help="fresh containers, one after the other")
     parser.add_argument("--pg", default="postgres@127.0.0.1:5432", help="PostgreSQL user@host:port (trust auth)")
-    parser.add_argument("--study", type=Path, default=STUDY,
-                        help="the study file (default: the main job); its folder is mounted in the container")
-    parser.add_argument("--host-baseline", action="store_true",
-                        help="also time a host `nes worker` (warm cache) the same way, after each container run")
+    parser.add_argument(
+        "--study",
+        type=Path,
+        default=STUDY,
+        help="the study file (default: the main job); its folder is mounted in the container",
+    )
+    parser.add_argument(
+        "--host-baseline",
+        action="store_true",
+        help="also time a host `nes worker` (warm cache) the same way, after each container run",
+    )
     parser.add_argument("--keep-logs", metavar="DIR", help="keep each container's stderr in DIR")
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     args = parser.parse_args(argv)
     subprocess.run(["podman", "image", "exists", args.image], check=True)
-    figures: dict = {"first_trial_s": [], "first_claim_s": [], "compiled": [], "host_first_trial_s": [],
-                     "host_first_claim_s": []}
+    figures: dict = {
+        "first_trial_s": [],
+        "first_claim_s": [],
+        "compiled": [],
+        "host_first_trial_s": [],
+        "host_first_claim_s": [],
+    }
     with tempfile.TemporaryDirectory(prefix="nes-bench-container-") as tmp:
         folder = Path(tmp)
         logs = Path(args.keep_logs) if args.keep_logs else folder
         logs.mkdir(parents=True, exist_ok=True)
         warm = folder / "warm-cache"  # the host launcher's kernels, compiled before the runs
         args.study = args.study.resolve()
-        subprocess.run([NES, "compile", str(args.study)], env={**os.environ, "NUMBA_CACHE_DIR": str(warm)}, check=True,
-                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        subprocess.run(
+            [NES, "compile", str(args.study)],
+            env={**os.environ, "NUMBA_CACHE_DIR": str(warm)},
+            check=True,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         for run in range(args.runs):
             one = container_worker(args.image, args.pg, warm, logs, args.study)
             for key in ("first_trial_s", "first_claim_s", "compiled"):
                 figures[key].append(one[key])
-            print(f"run {run + 1}: the container's first trial {one['first_trial_s']:.1f} s after `podman run` "
-                  f"(first claim {one['first_claim_s']:.1f} s); "
-                  f"{'compiled: ' + ' | '.join(one['compiled']) if one['compiled'] else 'compiled nothing'}",
-                  flush=True)
+            print(
+                f"run {run + 1}: the container's first trial {one['first_trial_s']:.1f} s after `podman run` "
+                f"(first claim {one['first_claim_s']:.1f} s); "
+                f"{'compiled: ' + ' | '.join(one['compiled']) if one['compiled'] else 'compiled nothing'}",
+                flush=True,
+            )
             if args.host_baseline:
                 host = container_worker(None, args.pg, warm, logs, args.study)
                 figures["host_first_trial_s"].append(host["first_trial_s"])
                 figures["host_first_claim_s"].append(host["first_claim_s"])
-                print(f"run {run + 1}: a host nes worker's first trial {host['first_trial_s']:.1f} s after its start "
-                      f"(first claim {host['first_claim_s']:.1f} s)", flush=True)
-    print(f"container worker's first trial: {spread(figures['first_trial_s'])} s (target ≤ 10 s); first claim: "
-          f"{spread(figures['first_claim_s'])} s; runs that compiled: "
-          f"{sum(bool(c) for c in figures['compiled'])} of {args.runs}")
+                print(
+                    f"run {run + 1}: a host nes worker's first trial {host['first_trial_s']:.1f} s after its start "
+                    f"(first claim {host['first_claim_s']:.1f} s)",
+                    flush=True,
+                )
+    print(
+        f"container worker's first trial: {spread(figures['first_trial_s'])} s (target ≤ 10 s); first claim: "
+        f"{spread(figures['first_claim_s'])} s; runs that compiled: "
+        f"{sum(bool(c) for c in figures['compiled'])} of {args.runs}"
+    )
     if figures["host_first_trial_s"]:
-        print(f"host worker's first trial: {spread(figures['host_first_trial_s'])} s; first claim: "
-              f"{spread(figures['host_first_claim_s'])} s")
+        print(
+            f"host worker's first trial: {spread(figures['host_first_trial_s'])} s; first claim: "
+            f"{spread(figures['host_first_claim_s'])} s"
+        )
     if args.json:
         print(json.dumps(figures, indent=2))
     return 0

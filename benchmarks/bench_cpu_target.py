@@ -27,8 +27,13 @@ FIGURES = ("simulate_ms", "ensemble_ms", "batch_2cores_ms")
 
 
 def bench(env: dict) -> dict:
-    out = subprocess.run([NES, "bench", "--no-reference", "--json", "--repeats", "5"], env={**os.environ, **env},
-                         capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(
+        [NES, "bench", "--no-reference", "--json", "--repeats", "5"],
+        env={**os.environ, **env},
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     return json.loads(out)
 
 
@@ -41,8 +46,11 @@ def main(argv=None) -> int:
     ratios: dict[str, list[float]] = {f: [] for f in FIGURES}
     with tempfile.TemporaryDirectory(prefix="nes-bench-cpu-") as tmp:
         native = {"NUMBA_CACHE_DIR": os.path.join(tmp, "native")}
-        portable = {"NUMBA_CACHE_DIR": os.path.join(tmp, "portable"), "NUMBA_CPU_NAME": args.target,
-                    "NUMBA_CPU_FEATURES": ""}
+        portable = {
+            "NUMBA_CACHE_DIR": os.path.join(tmp, "portable"),
+            "NUMBA_CPU_NAME": args.target,
+            "NUMBA_CPU_FEATURES": "",
+        }
         bench(native), bench(portable)  # compile each side's kernels
         for pair in range(args.pairs):
             if pair % 2 == 0:
@@ -53,15 +61,27 @@ def main(argv=None) -> int:
                 a = bench(native)
             for f in FIGURES:
                 ratios[f].append(b[f] / a[f])
-            print(f"pair {pair + 1}: " + ", ".join(f"{f} native {a[f]:.1f} / {args.target} {b[f]:.1f} = "
-                                                  f"{b[f] / a[f]:.3f}" for f in FIGURES), flush=True)
+            print(
+                f"pair {pair + 1}: "
+                + ", ".join(f"{f} native {a[f]:.1f} / {args.target} {b[f]:.1f} = {b[f] / a[f]:.3f}" for f in FIGURES),
+                flush=True,
+            )
         for f in FIGURES:
-            print(f"{f} {args.target}/native: median {statistics.median(ratios[f]):.3f}, range "
-                  f"{min(ratios[f]):.3f}–{max(ratios[f]):.3f}")
-        check = subprocess.run([sys.executable, "-m", "pytest", "-q", str(ROOT / "tests" / "test_kernel_results.py")],
-                               env={**os.environ, **portable}, capture_output=True, text=True)
+            print(
+                f"{f} {args.target}/native: median {statistics.median(ratios[f]):.3f}, range "
+                f"{min(ratios[f]):.3f}–{max(ratios[f]):.3f}"
+            )
+        check = subprocess.run(
+            [sys.executable, "-m", "pytest", "-q", str(ROOT / "tests" / "test_kernel_results.py")],
+            env={**os.environ, **portable},
+            capture_output=True,
+            text=True,
+        )
         bitwise = check.returncode == 0
-        print(f"outputs under {args.target}: {'bitwise those of e7bca75 (tests/test_kernel_results.py)' if bitwise else 'DIFFER'}")
+        print(
+            f"outputs under {args.target}: "
+            f"{'bitwise those of e7bca75 (tests/test_kernel_results.py)' if bitwise else 'DIFFER'}"
+        )
     if args.json:
         print(json.dumps({"ratios": ratios, "bitwise": bitwise}, indent=2))
     return 0 if bitwise else 1

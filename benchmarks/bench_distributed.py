@@ -42,30 +42,52 @@ def real(folder: Path, n_trials: int, batch_size: int, candidates: int, duration
     from storage import parse_url
 
     config = tiny_study(folder, batch_size=batch_size, n_trials=n_trials)
-    config.write_text(config.read_text().replace("n_candidates = 3", f"n_candidates = {candidates}")
-                      .replace("refine_candidates = 3", f"refine_candidates = {candidates}")
-                      .replace("duration_s = 1.0", f"duration_s = {duration_s}"))
+    config.write_text(
+        config.read_text()
+        .replace("n_candidates = 3", f"n_candidates = {candidates}")
+        .replace("refine_candidates = 3", f"refine_candidates = {candidates}")
+        .replace("duration_s = 1.0", f"duration_s = {duration_s}")
+    )
     runs, drops = {}, []
     try:
-        for label, processes, threads in (("launcher alone, 2 threads", ("launch",), "2"),
-                                          ("launcher + 1 worker, 1 thread each", ("launch", "worker"), "1")):
+        for label, processes, threads in (
+            ("launcher alone, 2 threads", ("launch",), "2"),
+            ("launcher + 1 worker, 1 thread each", ("launch", "worker"), "1"),
+        ):
             url, drop = pg_database()
             drops.append(drop)
             OptimisationStudy.launch(config, url)  # recorded first, so the worker can join at once
             env = {**os.environ, "NUMBA_NUM_THREADS": threads}
             start = time.perf_counter()
-            procs = [subprocess.Popen([NES, "study", "launch", str(config), "--storage", url] if p == "launch" else
-                                      [NES, "worker", NAME, "--storage", url], env=env, stdout=subprocess.PIPE,
-                                      stderr=subprocess.PIPE, text=True) for p in processes]
+            procs = [
+                subprocess.Popen(
+                    [NES, "study", "launch", str(config), "--storage", url]
+                    if p == "launch"
+                    else [NES, "worker", NAME, "--storage", url],
+                    env=env,
+                    stdout=subprocess.PIPE,
+                    stderr=subprocess.PIPE,
+                    text=True,
+                )
+                for p in processes
+            ]
             for p in procs:
                 _out, err = p.communicate()
                 assert p.returncode == 0, err
             wall = time.perf_counter() - start
-            trials = optuna.load_study(study_name=NAME, storage=parse_url(url).render_as_string(
-                hide_password=False)).get_trials(deepcopy=False)
-            ran = {stage: dict(Counter(t.user_attrs["worker"].split(":")[1] for t in trials
-                                       if simulated(t) and t.user_attrs["stage"] == stage))
-                   for stage in ("explore", "verify", "refine")}
+            trials = optuna.load_study(
+                study_name=NAME, storage=parse_url(url).render_as_string(hide_password=False)
+            ).get_trials(deepcopy=False)
+            ran = {
+                stage: dict(
+                    Counter(
+                        t.user_attrs["worker"].split(":")[1]
+                        for t in trials
+                        if simulated(t) and t.user_attrs["stage"] == stage
+                    )
+                )
+                for stage in ("explore", "verify", "refine")
+            }
             runs[label] = (wall, exported(url))
             print(f"{label}: {wall:.1f} s; trials per stage and process (pid: trials): {ran}")
     finally:
@@ -73,8 +95,10 @@ def real(folder: Path, n_trials: int, batch_size: int, candidates: int, duration
             drop()
     (alone, table), (shared, other) = runs.values()
     diff = differences(table, other)
-    print(f"wall-time ratio (launcher + worker, 1 thread each) / (launcher alone, 2 threads): {shared / alone:.3f} "
-          f"(target <= 1.15); exports: {len(diff)} of {leaves(table)} numbers differ")
+    print(
+        f"wall-time ratio (launcher + worker, 1 thread each) / (launcher alone, 2 threads): {shared / alone:.3f} "
+        f"(target <= 1.15); exports: {len(diff)} of {leaves(table)} numbers differ"
+    )
 
 
 def throughput(folder: Path, n: int) -> None:
@@ -99,16 +123,19 @@ def throughput(folder: Path, n: int) -> None:
                 params["Jn1_percent"], params["Jn2_percent"] = 3.0, 3.0  # inside the inertia limit
                 fixed = StandInTrial.fixed(params)
                 space.suggest(fixed)
-                specs.append(NewTrial(fixed.params, fixed.distributions, {"stage": "verify", "iteration": 0,
-                                                                          "index": k}))
+                specs.append(
+                    NewTrial(fixed.params, fixed.distributions, {"stage": "verify", "iteration": 0, "index": k})
+                )
             start = time.perf_counter()
             server.batches.enqueue(specs)
             enqueued = time.perf_counter() - start
             while server.serve_batch(64, ("verify",)):
                 pass
             total = time.perf_counter() - start
-            print(f"{study.url.split(':')[0]}: {n} enqueued trials in {total:.2f} s ({n / total:.0f} trials/s; "
-                  f"the enqueue alone {enqueued:.2f} s), {server.served.get('verify', 0)} served")
+            print(
+                f"{study.url.split(':')[0]}: {n} enqueued trials in {total:.2f} s ({n / total:.0f} trials/s; "
+                f"the enqueue alone {enqueued:.2f} s), {server.served.get('verify', 0)} served"
+            )
     finally:
         drop()
 

@@ -63,8 +63,9 @@ def run(env: dict, draws: int, cache: str) -> dict:
     extra = dict(env)
     if "NUMBA_CPU_NAME" in extra:
         extra["NUMBA_CACHE_DIR"] = cache
-    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=ROOT,
-                          env={**os.environ, **extra})
+    proc = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, cwd=ROOT, env={**os.environ, **extra}
+    )
     if proc.returncode != 0:
         sys.exit(f"evaluation under {env} failed: {proc.stderr.strip()[-2000:]}")
     return json.loads(proc.stdout.strip().splitlines()[-1])
@@ -84,13 +85,17 @@ def main() -> None:
     for design in DESIGNS:
         b = base[design]
         print(f"\n{design}: nominal AEAR and mean AEAR on {args.draws} members (rad/s²·Hz)")
-        print(f"  {'environment':<22} {'nominal':>10} {'Δ nominal':>10} {'mean':>9} {'± stderr':>9} "
-              f"{'Δ mean / stderr':>16}")
+        print(
+            f"  {'environment':<22} {'nominal':>10} {'Δ nominal':>10} {'mean':>9} {'± stderr':>9} "
+            f"{'Δ mean / stderr':>16}"
+        )
         for env, r in results.items():
             d = r[design]
             shift = (d["mean"] - b["mean"]) / b["stderr"]
-            print(f"  {env:<22} {d['nominal']:>10.2f} {100 * (d['nominal'] / b['nominal'] - 1):>+9.2f}% "
-                  f"{d['mean']:>9.2f} {d['stderr']:>9.2f} {shift:>+16.3f}")
+            print(
+                f"  {env:<22} {d['nominal']:>10.2f} {100 * (d['nominal'] / b['nominal'] - 1):>+9.2f}% "
+                f"{d['mean']:>9.2f} {d['stderr']:>9.2f} {shift:>+16.3f}"
+            )
 
 
 if __name__ == "__main__":

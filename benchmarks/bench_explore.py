@@ -53,9 +53,15 @@ class InstantEvaluator:
         self.manoeuvre_names = (manoeuvre,)
 
     def evaluate(self, designs, excitation=1.0):
-        return [DesignScore(d, d.inertia_percent, 15.0,
-                            [ManoeuvreScore(self.manoeuvre, aear=1000.0 - sum(math.log10(n.kn) ** 2 for n in d.nes))])
-                for d in designs]
+        return [
+            DesignScore(
+                d,
+                d.inertia_percent,
+                15.0,
+                [ManoeuvreScore(self.manoeuvre, aear=1000.0 - sum(math.log10(n.kn) ** 2 for n in d.nes))],
+            )
+            for d in designs
+        ]
 
 
 def study_copy(folder: Path, name: str, n_trials: int) -> Path:
@@ -81,8 +87,9 @@ class PostgresDatabase:
         try:
             import psycopg2
 
-            self._admin = psycopg2.connect(host=PG_HOST, port=5432, user="postgres", dbname="postgres",
-                                           connect_timeout=3)
+            self._admin = psycopg2.connect(
+                host=PG_HOST, port=5432, user="postgres", dbname="postgres", connect_timeout=3
+            )
             self._admin.autocommit = True
             with self._admin.cursor() as cur:
                 cur.execute(f'CREATE DATABASE "{self.name}"')
@@ -106,8 +113,13 @@ def storage_overhead(url: str, folder: Path, n: int, batched: bool) -> float:
 
     name = f"overhead_{'batched' if batched else 'optuna'}_{uuid.uuid4().hex[:6]}"
     study = OptimisationStudy.launch(study_copy(folder, name, n), url)
-    explorer = Explorer(study.optuna_study, study.space, study.budget,
-                        NominalAEAR(InstantEvaluator(study.manoeuvres[0])), batched=batched)
+    explorer = Explorer(
+        study.optuna_study,
+        study.space,
+        study.budget,
+        NominalAEAR(InstantEvaluator(study.manoeuvres[0])),
+        batched=batched,
+    )
     t0 = time.perf_counter()
     result = explorer.run()
     elapsed = time.perf_counter() - t0
@@ -118,7 +130,6 @@ def storage_overhead(url: str, folder: Path, n: int, batched: bool) -> float:
 def evaluator_alone(n: int, batch: int = 64) -> float:
     """Designs/s of the evaluator by itself (the ceiling of one worker): Sobol designs, batches of 64."""
     from pipeline.config import load_study
-
     from pipeline.optimisation.search.sweep import sweep_params
     from pipeline.scoring import Evaluator
 
@@ -129,7 +140,7 @@ def evaluator_alone(n: int, batch: int = 64) -> float:
     evaluator.evaluate(designs[:2])  # load the compiled kernels, build the scoring operator
     t0 = time.perf_counter()
     for i in range(0, n, batch):
-        evaluator.evaluate(designs[i:i + batch])
+        evaluator.evaluate(designs[i : i + batch])
     return n / (time.perf_counter() - t0)
 
 
@@ -149,8 +160,9 @@ print(json.dumps({"evaluated": result.evaluated_here, "explore_s": result.elapse
 """
 
 
-def end_to_end(url: str, folder: Path, workers: int, trials_each: int, tag: str, threads: int | None = None,
-               instant: bool = False) -> dict:
+def end_to_end(
+    url: str, folder: Path, workers: int, trials_each: int, tag: str, threads: int | None = None, instant: bool = False
+) -> dict:
     """Trials/s of ``workers`` processes exploring one study of workers × trials_each trials (each process with
     ``threads`` numba threads; default: numba's, all cores); ``instant``: with the instant evaluator."""
     import optuna
@@ -162,21 +174,36 @@ def end_to_end(url: str, folder: Path, workers: int, trials_each: int, tag: str,
     t0 = time.time()
     env = {**os.environ, **({"NUMBA_NUM_THREADS": str(threads)} if threads else {})}
     kind = "instant" if instant else "real"
-    procs = [subprocess.Popen([sys.executable, "-c", WORKER, str(config), url, kind, str(Path(__file__).parent)],
-                              cwd=ROOT, stdout=subprocess.PIPE,
-                              text=True, env=env) for _ in range(workers)]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-c", WORKER, str(config), url, kind, str(Path(__file__).parent)],
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            text=True,
+            env=env,
+        )
+        for _ in range(workers)
+    ]
     outputs = [json.loads(p.communicate(timeout=1800)[0].strip().splitlines()[-1]) for p in procs]
     wall = time.time() - t0
     if any(p.returncode for p in procs):
         raise RuntimeError(f"a worker failed ({[p.returncode for p in procs]})")
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    trials = optuna.load_study(study_name=name, storage=parse_url(url).render_as_string(hide_password=False)
-                               ).get_trials(deepcopy=False)
+    trials = optuna.load_study(
+        study_name=name, storage=parse_url(url).render_as_string(hide_password=False)
+    ).get_trials(deepcopy=False)
     counted = [t for t in trials if t.state.name == "COMPLETE" or "failure" in t.user_attrs]
     span = (max(t.datetime_complete for t in counted) - min(t.datetime_start for t in counted)).total_seconds()
-    return {"workers": workers, "threads_per_worker": threads or os.cpu_count(), "trials": len(counted), "trials_per_s": len(counted) / span, "span_s": span,
-            "wall_s": wall, "per_worker": [o["evaluated"] for o in outputs],
-            "startup_s": max(o["ended"] - o["started"] - o["explore_s"] for o in outputs)}
+    return {
+        "workers": workers,
+        "threads_per_worker": threads or os.cpu_count(),
+        "trials": len(counted),
+        "trials_per_s": len(counted) / span,
+        "span_s": span,
+        "wall_s": wall,
+        "per_worker": [o["evaluated"] for o in outputs],
+        "startup_s": max(o["ended"] - o["started"] - o["explore_s"] for o in outputs),
+    }
 
 
 def main(argv=None) -> int:
@@ -200,24 +227,33 @@ def main(argv=None) -> int:
             for batched in (False, True):
                 key = f"storage_ms_per_trial_{backend}_{'batched' if batched else 'optuna_calls'}"
                 out[key] = storage_overhead(url, folder, args.fake_trials, batched)
-                print(f"storage overhead, {backend}, {'batched writes' if batched else 'Optuna per-call'}: "
-                      f"{out[key]:.2f} ms/trial ({1e3 / out[key]:.0f} trials/s with an instant evaluator)",
-                      file=sys.stderr)
-            out[f"storage_speedup_{backend}"] = (out[f"storage_ms_per_trial_{backend}_optuna_calls"]
-                                                 / out[f"storage_ms_per_trial_{backend}_batched"])
+                print(
+                    f"storage overhead, {backend}, {'batched writes' if batched else 'Optuna per-call'}: "
+                    f"{out[key]:.2f} ms/trial ({1e3 / out[key]:.0f} trials/s with an instant evaluator)",
+                    file=sys.stderr,
+                )
+            out[f"storage_speedup_{backend}"] = (
+                out[f"storage_ms_per_trial_{backend}_optuna_calls"] / out[f"storage_ms_per_trial_{backend}_batched"]
+            )
             # two processes on the same study: do they serialise on the database's locks?
             # (rates from the trials' timestamps, as below: without the processes' start-up and final read)
             for workers in (1, 2):
                 url2 = url if backend == "postgresql" else f"sqlite:///{folder}/instant{workers}.db"
-                r = end_to_end(url2, folder, workers, 4 * args.fake_trials // workers, f"instant_{backend}",
-                               instant=True)
+                r = end_to_end(
+                    url2, folder, workers, 4 * args.fake_trials // workers, f"instant_{backend}", instant=True
+                )
                 out[f"instant_{workers}_workers_{backend}_trials_per_s"] = r["trials_per_s"]
-                print(f"instant evaluator, {backend}, {workers} worker process(es): {r['trials_per_s']:.0f} "
-                      f"trials/s together (split {r['per_worker']})", file=sys.stderr)
+                print(
+                    f"instant evaluator, {backend}, {workers} worker process(es): {r['trials_per_s']:.0f} "
+                    f"trials/s together (split {r['per_worker']})",
+                    file=sys.stderr,
+                )
         if not args.no_end_to_end:
             out["evaluator_alone_designs_per_s"] = evaluator_alone(args.trials)
-            print(f"evaluator alone (no storage), one process: {out['evaluator_alone_designs_per_s']:.1f} designs/s",
-                  file=sys.stderr)
+            print(
+                f"evaluator alone (no storage), one process: {out['evaluator_alone_designs_per_s']:.1f} designs/s",
+                file=sys.stderr,
+            )
             cores = os.cpu_count() or 1
             one_thread = max(cores // 2, 1)  # two workers sharing the cores
             runs = [("sqlite", 1, None, ""), ("sqlite", 2, None, "_oversubscribed"), ("sqlite", 2, one_thread, "")]
@@ -227,10 +263,12 @@ def main(argv=None) -> int:
                 url = backends[backend] if backend == "postgresql" else f"sqlite:///{folder}/e2e_{workers}{suffix}.db"
                 r = end_to_end(url, folder, workers, args.trials, backend, threads)
                 out[f"end_to_end_{backend}_{workers}_workers{suffix}"] = r
-                print(f"end to end, {backend}, {workers} worker{'s' * (workers > 1)} × {r['threads_per_worker']} "
-                      f"thread(s): {r['trials_per_s']:.1f} trials/s ({r['trials']} trials in {r['span_s']:.1f} s, "
-                      f"split {r['per_worker']}; start-up {r['startup_s']:.1f} s per process not counted)",
-                      file=sys.stderr)
+                print(
+                    f"end to end, {backend}, {workers} worker{'s' * (workers > 1)} × {r['threads_per_worker']} "
+                    f"thread(s): {r['trials_per_s']:.1f} trials/s ({r['trials']} trials in {r['span_s']:.1f} s, "
+                    f"split {r['per_worker']}; start-up {r['startup_s']:.1f} s per process not counted)",
+                    file=sys.stderr,
+                )
             one, two = out["end_to_end_sqlite_1_workers"], out["end_to_end_sqlite_2_workers"]
             out["two_workers_over_one_sqlite"] = two["trials_per_s"] / one["trials_per_s"]
             out["one_worker_over_evaluator_alone"] = one["trials_per_s"] / out["evaluator_alone_designs_per_s"]
@@ -245,22 +283,30 @@ def _table(out: dict) -> str:
     lines = ["| figure | measured |", "| --- | --- |"]
     for backend in ("sqlite", "postgresql"):
         if f"storage_ms_per_trial_{backend}_batched" in out:
-            lines.append(f"| storage per trial, {backend}: Optuna per-call → batched | "
-                         f"{out[f'storage_ms_per_trial_{backend}_optuna_calls']:.2f} → "
-                         f"{out[f'storage_ms_per_trial_{backend}_batched']:.2f} ms "
-                         f"({out[f'storage_speedup_{backend}']:.0f}×) |")
+            lines.append(
+                f"| storage per trial, {backend}: Optuna per-call → batched | "
+                f"{out[f'storage_ms_per_trial_{backend}_optuna_calls']:.2f} → "
+                f"{out[f'storage_ms_per_trial_{backend}_batched']:.2f} ms "
+                f"({out[f'storage_speedup_{backend}']:.0f}×) |"
+            )
     for backend in ("sqlite", "postgresql"):
         if f"instant_2_workers_{backend}_trials_per_s" in out:
-            lines.append(f"| instant evaluator, {backend}: 1 worker → 2 worker processes together | "
-                         f"{out[f'instant_1_workers_{backend}_trials_per_s']:.0f} → "
-                         f"{out[f'instant_2_workers_{backend}_trials_per_s']:.0f} trials/s |")
+            lines.append(
+                f"| instant evaluator, {backend}: 1 worker → 2 worker processes together | "
+                f"{out[f'instant_1_workers_{backend}_trials_per_s']:.0f} → "
+                f"{out[f'instant_2_workers_{backend}_trials_per_s']:.0f} trials/s |"
+            )
     if "evaluator_alone_designs_per_s" in out:
-        lines.append(f"| evaluator alone (no storage), one process | {out['evaluator_alone_designs_per_s']:.1f} designs/s |")
+        lines.append(
+            f"| evaluator alone (no storage), one process | {out['evaluator_alone_designs_per_s']:.1f} designs/s |"
+        )
     for key, r in out.items():
         if key.startswith("end_to_end_"):
             backend = key.split("_")[3]
-            lines.append(f"| end to end, {backend}, {r['workers']} worker(s) × {r['threads_per_worker']} thread(s) | "
-                         f"{r['trials_per_s']:.1f} trials/s |")
+            lines.append(
+                f"| end to end, {backend}, {r['workers']} worker(s) × {r['threads_per_worker']} thread(s) | "
+                f"{r['trials_per_s']:.1f} trials/s |"
+            )
     if "one_worker_over_evaluator_alone" in out:
         lines.append(f"| 1 worker end to end / evaluator alone | {out['one_worker_over_evaluator_alone']:.2f} |")
     if "two_workers_over_one_sqlite" in out:

@@ -5,8 +5,9 @@
 Captures the kernel's arguments for the 1st-gear active model (8-s manoeuvre): paper_table2 alone, and the
 shipped study's 16 robust members (in the groups Simulator.run_ensemble forms on one thread: one of 16).
 Each is run in a fresh process under ``valgrind --tool=callgrind`` for ``--short`` and for ``--long``
-steps; the difference of the two totals over the difference of the steps removes the start-up.  numba compiles for NUMBA_CPU_NAME=haswell (AVX2, the
-CPU valgrind presents) into a cache that is filled outside valgrind first, so nothing compiles under it.
+steps; the difference of the two totals over the difference of the steps removes the start-up.  numba
+compiles for NUMBA_CPU_NAME=haswell (AVX2, the CPU valgrind presents) into a cache that is filled outside
+valgrind first, so nothing compiles under it.
 Results in docs/benchmarks.md (lockstep kernel).
 """
 
@@ -104,8 +105,11 @@ def main(argv=None) -> int:
         for lanes, members in ((1, 1), (widths[-1], 16)):
             run(lanes, 30, False)  # compile into the cache outside valgrind
             per_step = (run(lanes, args.long, True) - run(lanes, args.short, True)) / (args.long - args.short)
-            print(f"{members} member{'s' * (members > 1)} ({lanes} lane{'s' * (lanes > 1)}): "
-                  f"{per_step:.0f} instructions per step, {per_step / members:.0f} per step and member", flush=True)
+            print(
+                f"{members} member{'s' * (members > 1)} ({lanes} lane{'s' * (lanes > 1)}): "
+                f"{per_step:.0f} instructions per step, {per_step / members:.0f} per step and member",
+                flush=True,
+            )
     return 0
 
 

@@ -22,11 +22,12 @@ if __name__ == "__main__":
     simulator, spec = _simulator(load_study(FIRST_GEAR))
     design, manoeuvre = load_design(PAPER_DESIGN), spec.manoeuvre
     time_s = simulator.run(design, manoeuvre, models=("active",)).time_s
-    dop = reference_gearbox_accel(active_system(spec.drivetrain, design), simulator, manoeuvre, time_s,
-                                  method="DOP853", rtol=1e-10)
+    dop = reference_gearbox_accel(
+        active_system(spec.drivetrain, design), simulator, manoeuvre, time_s, method="DOP853", rtol=1e-10
+    )
     print("steps/s  order  rel_error  ms")
     for rate, order in CASES:
         sim = Simulator.from_options(spec.drivetrain, dt_s=1.0 / rate, fs_hz=simulator.fs_hz, order=order)
         accel = sim.run(design, manoeuvre, models=("active",)).accel("active")[0]
-        ms = 1e3 * _best_time(lambda: sim.run(design, manoeuvre, models=("active",)), 5)
+        ms = 1e3 * _best_time(lambda: sim.run(design, manoeuvre, models=("active",)), 5)  # noqa: B023 (timed at once)
         print(f"{rate:7d}  {order:5d}  {np.linalg.norm(accel - dop) / np.linalg.norm(dop):9.2e}  {ms:.1f}")

@@ -41,8 +41,9 @@ def launch(config: Path, url: str) -> tuple[dict, float, str]:
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         sys.exit(f"nes study launch {config} failed: {proc.stderr.strip()}")
-    out = subprocess.run([exe, "export", NAME, "--storage", url, "--format", "json"], capture_output=True,
-                         text=True, check=True).stdout
+    out = subprocess.run(
+        [exe, "export", NAME, "--storage", url, "--format", "json"], capture_output=True, text=True, check=True
+    ).stdout
     return json.loads(out), wall, proc.stderr
 
 
@@ -51,8 +52,11 @@ def verified_candidates(url: str) -> dict:
     from pipeline.optimisation.results.lookup import open_existing
 
     _r, _i, study = open_existing(NAME, url)
-    pairs = [(t.user_attrs["predicted"][NAME], t.values[0]) for t in study.get_trials(deepcopy=False)
-             if t.state.name == "COMPLETE" and t.user_attrs.get("stage") == "verify"]
+    pairs = [
+        (t.user_attrs["predicted"][NAME], t.values[0])
+        for t in study.get_trials(deepcopy=False)
+        if t.state.name == "COMPLETE" and t.user_attrs.get("stage") == "verify"
+    ]
     bias = sum(p - v for p, v in pairs) / len(pairs)
     mean = sum(v for _p, v in pairs) / len(pairs)
     return {"n": len(pairs), "bias": bias, "mean_simulated": mean, "relative_bias": abs(bias) / abs(mean)}
@@ -100,20 +104,31 @@ def fresh(design_table: dict, draws: int) -> dict:
     objective = RobustAEAR(Evaluator(study), dataclasses.replace(study.robustness, draws=draws, seed=FRESH_SEED))
     score = objective.evaluate([design])[0]
     a = score.members[NAME]
-    return {"mean": float(a.mean()), "p10": float(np.quantile(a, 0.1)), "std": float(a.std(ddof=1)),
-            "min": float(a.min()), "max": float(a.max()), "nominal": score.aear[NAME], "ok": score.ok}
+    return {
+        "mean": float(a.mean()),
+        "p10": float(np.quantile(a, 0.1)),
+        "std": float(a.std(ddof=1)),
+        "min": float(a.min()),
+        "max": float(a.max()),
+        "nominal": score.aear[NAME],
+        "ok": score.ok,
+    }
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--fresh-draws", type=int, default=64)
     parser.add_argument("--json", action="store_true")
-    parser.add_argument("--keep", metavar="DIR", help="write the two study files (robust.db, nominal.db) into DIR "
-                        "(new or empty) and keep them, e.g. for `nes report`")
+    parser.add_argument(
+        "--keep",
+        metavar="DIR",
+        help="write the two study files (robust.db, nominal.db) into DIR "
+        "(new or empty) and keep them, e.g. for `nes report`",
+    )
     args = parser.parse_args()
     if args.keep and Path(args.keep).exists() and any(Path(args.keep).iterdir()):
         sys.exit(f"bench_robust: --keep {args.keep}: the folder is not empty")
-    with (contextlib.nullcontext(args.keep) if args.keep else tempfile.TemporaryDirectory()) as tmp:
+    with contextlib.nullcontext(args.keep) if args.keep else tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         folder.mkdir(parents=True, exist_ok=True)
         robust_url, nominal_url = f"sqlite:///{folder}/robust.db", f"sqlite:///{folder}/nominal.db"
@@ -126,13 +141,22 @@ def main() -> None:
     r = robust["robust"]
     in_sample, oos = r["value"][NAME], r["out_of_sample"]["value"][NAME]
     figures = {
-        "robust_launch_s": robust_s, "robust_stages": robust_split,
-        "nominal_launch_s": nominal_s, "nominal_stages": nominal_split,
-        "robust_export": {"nes": robust["nes"], "in_sample": in_sample, "out_of_sample": oos,
-                          "out_of_sample_stderr": r["out_of_sample"]["stderr"][NAME],
-                          "oos_vs_in_sample": oos / in_sample - 1, "nominal_aear": robust["aear"][NAME]},
+        "robust_launch_s": robust_s,
+        "robust_stages": robust_split,
+        "nominal_launch_s": nominal_s,
+        "nominal_stages": nominal_split,
+        "robust_export": {
+            "nes": robust["nes"],
+            "in_sample": in_sample,
+            "out_of_sample": oos,
+            "out_of_sample_stderr": r["out_of_sample"]["stderr"][NAME],
+            "oos_vs_in_sample": oos / in_sample - 1,
+            "nominal_aear": robust["aear"][NAME],
+        },
         "nominal_export": {"nes": nominal["nes"], "aear": nominal["aear"][NAME]},
-        "fresh_draws": args.fresh_draws, "fresh_robust": fresh_robust, "fresh_nominal": fresh_nominal,
+        "fresh_draws": args.fresh_draws,
+        "fresh_robust": fresh_robust,
+        "fresh_nominal": fresh_nominal,
         "mean_ratio": fresh_robust["mean"] / fresh_nominal["mean"],
         "p10_ratio": fresh_robust["p10"] / fresh_nominal["p10"],
         "nominal_overstatement": nominal["aear"][NAME] / fresh_nominal["mean"] - 1,
@@ -142,19 +166,29 @@ def main() -> None:
     if args.json:
         print(json.dumps(figures, indent=1))
         return
-    print(f"robust launch: {robust_s:.0f} s (target ≤ 300 s); stages: "
-          + ", ".join(f"{k} {v['trials']} trials in {v['span_s']:.0f} s" for k, v in robust_split.items()))
+    print(
+        f"robust launch: {robust_s:.0f} s (target ≤ 300 s); stages: "
+        + ", ".join(f"{k} {v['trials']} trials in {v['span_s']:.0f} s" for k, v in robust_split.items())
+    )
     print(f"nominal launch (draws = 0): {nominal_s:.0f} s")
-    print(f"honest: out of sample {oos:.5g} vs in sample {in_sample:.5g}: {100 * (oos / in_sample - 1):+.1f} % "
-          f"(target within ±5 %)")
-    print(f"nominal export: nominal AEAR {nominal['aear'][NAME]:.5g}, fresh-draw mean {fresh_nominal['mean']:.5g} "
-          f"({100 * figures['nominal_overstatement']:+.1f} % over-stated)")
-    print(f"on {args.fresh_draws} fresh draws (seed {FRESH_SEED}): mean {fresh_robust['mean']:.5g} vs "
-          f"{fresh_nominal['mean']:.5g} = {figures['mean_ratio']:.3f}x (target ≥ 1.2x); P10 {fresh_robust['p10']:.5g} "
-          f"vs {fresh_nominal['p10']:.5g} = {figures['p10_ratio']:.3f}x (target ≥ 1.5x)")
-    print(f"surrogate: cross-validated R² {figures['surrogate_cv_r2']:.3f} (target ≥ 0.9); {candidates['n']} "
-          f"verified candidates: mean (predicted − simulated) {candidates['bias']:.4g} on a mean simulated "
-          f"{candidates['mean_simulated']:.5g}: {100 * candidates['relative_bias']:.1f} % (target ≤ 10 %)")
+    print(
+        f"honest: out of sample {oos:.5g} vs in sample {in_sample:.5g}: {100 * (oos / in_sample - 1):+.1f} % "
+        f"(target within ±5 %)"
+    )
+    print(
+        f"nominal export: nominal AEAR {nominal['aear'][NAME]:.5g}, fresh-draw mean {fresh_nominal['mean']:.5g} "
+        f"({100 * figures['nominal_overstatement']:+.1f} % over-stated)"
+    )
+    print(
+        f"on {args.fresh_draws} fresh draws (seed {FRESH_SEED}): mean {fresh_robust['mean']:.5g} vs "
+        f"{fresh_nominal['mean']:.5g} = {figures['mean_ratio']:.3f}x (target ≥ 1.2x); P10 {fresh_robust['p10']:.5g} "
+        f"vs {fresh_nominal['p10']:.5g} = {figures['p10_ratio']:.3f}x (target ≥ 1.5x)"
+    )
+    print(
+        f"surrogate: cross-validated R² {figures['surrogate_cv_r2']:.3f} (target ≥ 0.9); {candidates['n']} "
+        f"verified candidates: mean (predicted − simulated) {candidates['bias']:.4g} on a mean simulated "
+        f"{candidates['mean_simulated']:.5g}: {100 * candidates['relative_bias']:.1f} % (target ≤ 10 %)"
+    )
 
 
 if __name__ == "__main__":

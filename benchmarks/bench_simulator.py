@@ -14,11 +14,16 @@ import sys
 from pipeline import benchmark
 
 if __name__ == "__main__":
-    figures = benchmark.run(reference="--no-reference" not in sys.argv,
-                            progress=lambda m: print(m, file=sys.stderr, flush=True))
+    figures = benchmark.run(
+        reference="--no-reference" not in sys.argv, progress=lambda m: print(m, file=sys.stderr, flush=True)
+    )
     print(json.dumps(figures, indent=2))
-    targets = {"rel_error": ("≤", 5e-4), "speedup": ("≥", 500.0), "batch_speedup_2cores": ("≥", 1.8),
-               "batch64_34s_peak_mib": ("≤", 1024.0)}
+    targets = {
+        "rel_error": ("≤", 5e-4),
+        "speedup": ("≥", 500.0),
+        "batch_speedup_2cores": ("≥", 1.8),
+        "batch64_34s_peak_mib": ("≤", 1024.0),
+    }
     for key, (op, bar) in targets.items():
         if key in figures:
             ok = figures[key] <= bar if op == "≤" else figures[key] >= bar

@@ -47,8 +47,9 @@ def simulations(name: str, url: str) -> tuple[int, float]:
     rows = json.loads(out)
     rows = rows["trials"] if isinstance(rows, dict) else rows
     done = [r for r in rows if r.get("state") == "COMPLETE" or r.get("failure")]
-    best = max((r["aear"] for r in rows if r.get("state") == "COMPLETE" and r.get("aear") is not None),
-               default=math.nan)
+    best = max(
+        (r["aear"] for r in rows if r.get("state") == "COMPLETE" and r.get("aear") is not None), default=math.nan
+    )
     return len(done), float(best)
 
 
@@ -81,15 +82,34 @@ def main(argv=None) -> int:
         with sweep_csv.open() as fh:
             sweep_best = max(float(r["aear"]) for r in csv.DictReader(fh) if r["ok"] == "true" and r["aear"])
         print(f"plain TPE with {n_sims} simulations ...", file=sys.stderr, flush=True)
-        _, tpe_s = nes("study", "launch", str(tpe_config(tmp)), "--storage", url, "--name", "tpe",
-                       "--n-trials", str(n_sims), "--explore-only")
+        _, tpe_s = nes(
+            "study",
+            "launch",
+            str(tpe_config(tmp)),
+            "--storage",
+            url,
+            "--name",
+            "tpe",
+            "--n-trials",
+            str(n_sims),
+            "--explore-only",
+        )
         _, tpe_best = simulations("tpe", url)
     figures = {
-        "launch_to_table_s": launch_s, "launch_target_s": 300.0,
-        "optimum_aear": optimum, "optimum_source": table.get("source"), "simulations": n_sims,
-        "sweep_designs": args.sweep_n, "sweep_s": sweep_s, "sweep_best_aear": sweep_best,
-        "optimum_vs_sweep": optimum / sweep_best, "optimum_vs_sweep_target": 0.98,
-        "tpe_simulations": n_sims, "tpe_s": tpe_s, "tpe_best_aear": tpe_best, "optimum_vs_tpe": optimum / tpe_best,
+        "launch_to_table_s": launch_s,
+        "launch_target_s": 300.0,
+        "optimum_aear": optimum,
+        "optimum_source": table.get("source"),
+        "simulations": n_sims,
+        "sweep_designs": args.sweep_n,
+        "sweep_s": sweep_s,
+        "sweep_best_aear": sweep_best,
+        "optimum_vs_sweep": optimum / sweep_best,
+        "optimum_vs_sweep_target": 0.98,
+        "tpe_simulations": n_sims,
+        "tpe_s": tpe_s,
+        "tpe_best_aear": tpe_best,
+        "optimum_vs_tpe": optimum / tpe_best,
         "surrogate_cv_r2": (table.get("surrogate") or {}).get("cv_r2"),
     }
     if args.json:

@@ -39,8 +39,11 @@ def main(argv=None) -> int:
     parser.add_argument("--batch-size", type=int, default=64)
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--study", default=str(STUDY), help="study file (e.g. one whose [robustness] draws = 0)")
-    parser.add_argument("--nes", default=os.path.join(os.path.dirname(sys.executable), "nes"),
-                        help="the nes to time (another revision's, for a baseline in the same run)")
+    parser.add_argument(
+        "--nes",
+        default=os.path.join(os.path.dirname(sys.executable), "nes"),
+        help="the nes to time (another revision's, for a baseline in the same run)",
+    )
     args = parser.parse_args(argv)
     nes = args.nes
     sweeps = [_sweep(nes, args.study, n, args.batch_size) for n in (args.n, min(args.batch_size, args.n))]
@@ -50,21 +53,36 @@ def main(argv=None) -> int:
     rate = evaluated / elapsed
     steady = (evaluated - first) / (elapsed - first_s) if evaluated > first and elapsed > first_s else float("nan")
     campaign_s = first_s + (PAPER_DOE - first) / steady
-    result = {"n": args.n, "rows": len(rows), "failed": sum(r["ok"] != "true" for r in rows),
-              "batch_size": args.batch_size, "cores": os.cpu_count(), "evaluation_s": elapsed, "wall_s": wall,
-              "startup_s": wall - elapsed, "designs_per_s": rate, "ms_per_design": 1e3 / rate,
-              "first_batch_s": first_s, "steady_designs_per_s": steady,
-              "paper_doe_designs": PAPER_DOE, "paper_doe_extrapolated_h": PAPER_DOE / rate / 3600,
-              "paper_doe_steady_min": campaign_s / 60}
+    result = {
+        "n": args.n,
+        "rows": len(rows),
+        "failed": sum(r["ok"] != "true" for r in rows),
+        "batch_size": args.batch_size,
+        "cores": os.cpu_count(),
+        "evaluation_s": elapsed,
+        "wall_s": wall,
+        "startup_s": wall - elapsed,
+        "designs_per_s": rate,
+        "ms_per_design": 1e3 / rate,
+        "first_batch_s": first_s,
+        "steady_designs_per_s": steady,
+        "paper_doe_designs": PAPER_DOE,
+        "paper_doe_extrapolated_h": PAPER_DOE / rate / 3600,
+        "paper_doe_steady_min": campaign_s / 60,
+    }
     if args.json:
         print(json.dumps(result, indent=1))
     else:
-        print(f"nes sweep, 1st gear (8-s manoeuvre), {args.n} designs in batches of {args.batch_size} on "
-              f"{result['cores']} cores: {elapsed:.1f} s ({rate:.1f} designs/s, {1e3 / rate:.1f} ms per design; "
-              f"{result['failed']} failed); wall {wall:.1f} s with {wall - elapsed:.1f} s start-up")
-        print(f"paper's DoE, {PAPER_DOE} designs: {PAPER_DOE / rate / 3600:.2f} h extrapolated "
-              f"({PAPER_DOE / rate / 60:.1f} min); steady rate {steady:.1f} designs/s (first batch {first_s:.2f} s): "
-              f"{campaign_s / 60:.1f} min")
+        print(
+            f"nes sweep, 1st gear (8-s manoeuvre), {args.n} designs in batches of {args.batch_size} on "
+            f"{result['cores']} cores: {elapsed:.1f} s ({rate:.1f} designs/s, {1e3 / rate:.1f} ms per design; "
+            f"{result['failed']} failed); wall {wall:.1f} s with {wall - elapsed:.1f} s start-up"
+        )
+        print(
+            f"paper's DoE, {PAPER_DOE} designs: {PAPER_DOE / rate / 3600:.2f} h extrapolated "
+            f"({PAPER_DOE / rate / 60:.1f} min); steady rate {steady:.1f} designs/s (first batch {first_s:.2f} s): "
+            f"{campaign_s / 60:.1f} min"
+        )
     return 0
 
 
@@ -74,8 +92,11 @@ def _sweep(nes: str, study: str, n: int, batch_size: int):
     with tempfile.TemporaryDirectory(prefix="nes-bench-sweep-") as tmp:
         out = Path(tmp) / "sweep.csv"
         t0 = time.perf_counter()
-        proc = subprocess.run([nes, "sweep", study, "--n", str(n), "--out", str(out), "--batch-size",
-                               str(batch_size)], capture_output=True, text=True)
+        proc = subprocess.run(
+            [nes, "sweep", study, "--n", str(n), "--out", str(out), "--batch-size", str(batch_size)],
+            capture_output=True,
+            text=True,
+        )
         wall = time.perf_counter() - t0
         if proc.returncode:
             print(f"bench_sweep: nes sweep failed: {proc.stderr.strip()}", file=sys.stderr)

@@ -62,14 +62,21 @@ def run(repeats: int = 5, reference: bool = True, batch: int = 64, progress=prin
     simulator, spec = _simulator(study)
     manoeuvre = spec.manoeuvre
     threads = numba.get_num_threads()
-    out: dict = {"manoeuvre": manoeuvre.name, "duration_s": manoeuvre.duration_s, "dt_s": simulator.dt_s,
-                 "order": simulator.order, "fs_hz": simulator.fs_hz, "threads_available": threads}
+    out: dict = {
+        "manoeuvre": manoeuvre.name,
+        "duration_s": manoeuvre.duration_s,
+        "dt_s": simulator.dt_s,
+        "order": simulator.order,
+        "fs_hz": simulator.fs_hz,
+        "threads_available": threads,
+    }
     numba.set_num_threads(1)
     try:
         progress("compiling and warming up ...")
         result = simulator.run(design, manoeuvre, models=("active",))
         accel = result.accel("active")[0]
         out["simulate_ms"] = 1e3 * _best_time(lambda: simulator.run(design, manoeuvre, models=("active",)), repeats)
+
         def cold():
             return Simulator(spec.drivetrain, simulator.settings).run(design, manoeuvre, models=("active",))
 
@@ -78,8 +85,9 @@ def run(repeats: int = 5, reference: bool = True, batch: int = 64, progress=prin
         system = active_system(spec.drivetrain, design)
         progress("scipy RK45 (rtol 1e-6) on the numpy right-hand side ...")
         t0 = time.perf_counter()
-        rk45 = reference_gearbox_accel(system, simulator, manoeuvre, result.time_s, method="RK45", rtol=1e-6,
-                                       atol=1e-9, inputs="table")
+        rk45 = reference_gearbox_accel(
+            system, simulator, manoeuvre, result.time_s, method="RK45", rtol=1e-6, atol=1e-9, inputs="table"
+        )
         out["scipy_rk45_ms"] = 1e3 * (time.perf_counter() - t0)
         out["speedup"] = out["scipy_rk45_ms"] / out["simulate_ms"]
         if reference:
@@ -129,12 +137,18 @@ def ensemble_figures(simulator, study, design, manoeuvre, repeats: int = 5, prog
         lone = min(lone, _best_time(lambda: simulator.run(design, manoeuvre), 1))
         ensemble = min(ensemble, _best_time(lambda: simulator.run_ensemble(designs, manoeuvre, factors), 1))
     per_member = ensemble / len(members)
-    return {"ensemble_members": len(members), "ensemble_lone_ms": 1e3 * lone, "ensemble_ms": 1e3 * ensemble,
-            "ensemble_ms_per_member": 1e3 * per_member, "ensemble_member_ratio": per_member / lone}
+    return {
+        "ensemble_members": len(members),
+        "ensemble_lone_ms": 1e3 * lone,
+        "ensemble_ms": 1e3 * ensemble,
+        "ensemble_ms_per_member": 1e3 * per_member,
+        "ensemble_member_ratio": per_member / lone,
+    }
 
 
-def scoring_figures(repeats: int = 5, batch: int = 64, progress=print, simulator=None, spec=None,
-                    design=None, designs=None) -> dict:
+def scoring_figures(
+    repeats: int = 5, batch: int = 64, progress=print, simulator=None, spec=None, design=None, designs=None
+) -> dict:
     """Cost of scoring (pipeline.scoring) against the simulation it scores, on the 8-s manoeuvre.
 
     One design: simulating both models on one core against scoring them

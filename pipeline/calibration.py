@@ -74,6 +74,7 @@ class CalibrationResult:
 
 # -- validation ------------------------------------------------------------
 
+
 def _positive(value, what: str) -> float:
     try:
         x = float(value)
@@ -106,8 +107,10 @@ def normalise_targets(targets_hz) -> dict[int, float]:
     if isinstance(targets_hz, (str, bytes)) or not isinstance(targets_hz, (Sequence, np.ndarray)):
         raise ValueError(f"targets must be {N_DOF} frequencies or a {{mode: Hz}} mapping, got {targets_hz!r}")
     if len(targets_hz) != N_DOF:
-        raise ValueError(f"give {N_DOF} target frequencies (one per mode) or a {{mode: Hz}} mapping "
-                         f"for a subset, got {len(targets_hz)}")
+        raise ValueError(
+            f"give {N_DOF} target frequencies (one per mode) or a {{mode: Hz}} mapping "
+            f"for a subset, got {len(targets_hz)}"
+        )
     freqs = sorted(_positive(f, "target frequency (Hz)") for f in targets_hz)
     return dict(zip(range(1, N_DOF + 1), freqs))
 
@@ -156,6 +159,7 @@ def resolve_bounds(drivetrain: Drivetrain, fit: Sequence[str], bounds=None) -> d
 
 # -- the fit ---------------------------------------------------------------
 
+
 class _Problem:
     """Residuals log(f/target) and their exact Jacobian in log-parameter space."""
 
@@ -191,8 +195,15 @@ class _Problem:
         return jac
 
 
-def calibrate(drivetrain: Drivetrain, targets_hz=PAPER_TABLE1_FREQUENCIES_HZ, fit=STIFFNESS_KEYS, bounds=None,
-              starts: int = DEFAULT_STARTS, seed: int = 0, tolerance: float = 0.01) -> CalibrationResult:
+def calibrate(
+    drivetrain: Drivetrain,
+    targets_hz=PAPER_TABLE1_FREQUENCIES_HZ,
+    fit=STIFFNESS_KEYS,
+    bounds=None,
+    starts: int = DEFAULT_STARTS,
+    seed: int = 0,
+    tolerance: float = 0.01,
+) -> CalibrationResult:
     """Fit ``fit`` parameters of ``drivetrain`` so its natural frequencies match ``targets_hz``.
 
     targets_hz: seven frequencies in Hz (Table 1 by default), or a
@@ -220,8 +231,18 @@ def calibrate(drivetrain: Drivetrain, targets_hz=PAPER_TABLE1_FREQUENCIES_HZ, fi
 
     best, run = None, 0
     for x0 in x0s:
-        sol = least_squares(problem.residuals, x0, jac=problem.jacobian, bounds=(lo, hi), method="trf",
-                            x_scale=1.0, ftol=1e-14, xtol=1e-14, gtol=1e-14, max_nfev=200 * len(fit))
+        sol = least_squares(
+            problem.residuals,
+            x0,
+            jac=problem.jacobian,
+            bounds=(lo, hi),
+            method="trf",
+            x_scale=1.0,
+            ftol=1e-14,
+            xtol=1e-14,
+            gtol=1e-14,
+            max_nfev=200 * len(fit),
+        )
         run += 1
         if best is None or sol.cost < best.cost:
             best = sol
@@ -235,10 +256,13 @@ def calibrate(drivetrain: Drivetrain, targets_hz=PAPER_TABLE1_FREQUENCIES_HZ, fi
     rel = achieved / target_values - 1.0
     worst = float(np.max(np.abs(rel)))
     success = worst <= tolerance
-    at_bound = [k for k, x, a, b in zip(fit, best.x, lo, hi)
-                if np.isclose(x, a, atol=1e-9) or np.isclose(x, b, atol=1e-9)]
-    message = (f"best of {run} start(s): max |error| {100 * worst:.3g} % "
-               f"({'within' if success else 'exceeds'} the {100 * tolerance:.3g} % tolerance)")
+    at_bound = [
+        k for k, x, a, b in zip(fit, best.x, lo, hi) if np.isclose(x, a, atol=1e-9) or np.isclose(x, b, atol=1e-9)
+    ]
+    message = (
+        f"best of {run} start(s): max |error| {100 * worst:.3g} % "
+        f"({'within' if success else 'exceeds'} the {100 * tolerance:.3g} % tolerance)"
+    )
     if at_bound:
         message += f"; at a bound: {', '.join(at_bound)}"
     return CalibrationResult(
@@ -256,5 +280,12 @@ def calibrate(drivetrain: Drivetrain, targets_hz=PAPER_TABLE1_FREQUENCIES_HZ, fi
     )
 
 
-__all__ = ["CalibrationResult", "FITTABLE_KEYS", "INERTIA_KEYS", "STIFFNESS_KEYS", "calibrate",
-           "normalise_targets", "resolve_bounds"]
+__all__ = [
+    "CalibrationResult",
+    "FITTABLE_KEYS",
+    "INERTIA_KEYS",
+    "STIFFNESS_KEYS",
+    "calibrate",
+    "normalise_targets",
+    "resolve_bounds",
+]

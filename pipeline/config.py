@@ -10,9 +10,9 @@ key, so the CLI can print it without a traceback.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 from pipeline.manoeuvres.base import Manoeuvre
 from pipeline.manoeuvres.measured import MeasuredRecord
@@ -28,8 +28,27 @@ from pipeline.scoring.settings import ScoringSettings, scoring_from_table
 from pipeline.solvers.settings import SolverSettings, solver_from_table
 from pipeline.validation import ConfigError, build, check_keys, number, read_toml, resolve, shown, table_of, text
 
-DRIVETRAIN_REQUIRED = ("J2", "J3", "J4", "J5", "J6", "J7", "J8", "Jl", "Jr",
-                       "k1", "k2", "k3", "k4", "k5", "k6", "k7", "eta1", "eta2", "c1")
+DRIVETRAIN_REQUIRED = (
+    "J2",
+    "J3",
+    "J4",
+    "J5",
+    "J6",
+    "J7",
+    "J8",
+    "Jl",
+    "Jr",
+    "k1",
+    "k2",
+    "k3",
+    "k4",
+    "k5",
+    "k6",
+    "k7",
+    "eta1",
+    "eta2",
+    "c1",
+)
 ZETA_KEYS = tuple(f"zeta{i}" for i in range(1, 8))
 METADATA_KEYS = ("name", "source", "description")
 ROAD_LOAD_KEYS = tuple(RoadLoad.__dataclass_fields__)
@@ -76,12 +95,15 @@ class Study:
     def search_space(self) -> SearchSpace:
         """[search], which the optimisation commands need (a one-line error if the study has none)."""
         if self.search is None:
-            raise ConfigError(f"{self.path}: missing [search] table (the exploration's design space: "
-                              f"kn1 = [lo, hi], Jn1_percent, cn1, ... per NES)")
+            raise ConfigError(
+                f"{self.path}: missing [search] table (the exploration's design space: "
+                f"kn1 = [lo, hi], Jn1_percent, cn1, ... per NES)"
+            )
         return self.search
 
 
 # -- drivetrain ------------------------------------------------------------
+
 
 def metadata(table: dict, where: str) -> None:
     """name, source and description, where given, are strings."""
@@ -115,12 +137,14 @@ def drivetrain_from_table(table: dict, where: str, base: Path, _files: tuple[Pat
     check_keys(table, allowed, where, DRIVETRAIN_REQUIRED)
     metadata(table, where)
     values = {k: number(table, k, where) for k in DRIVETRAIN_REQUIRED}
-    zeta = tuple(number(table, k, where) if k in table else PAPER_TABLE1_DAMPING_RATIOS[i]
-                 for i, k in enumerate(ZETA_KEYS))
+    zeta = tuple(
+        number(table, k, where) if k in table else PAPER_TABLE1_DAMPING_RATIOS[i] for i, k in enumerate(ZETA_KEYS)
+    )
     road_table = _road_load_table(table, where)
     check_keys(road_table, ROAD_LOAD_KEYS, f"{where} [road_load]")
-    road = build(RoadLoad, f"{where} [road_load]",
-                  **{k: number(road_table, k, f"{where} [road_load]") for k in road_table})
+    road = build(
+        RoadLoad, f"{where} [road_load]", **{k: number(road_table, k, f"{where} [road_load]") for k in road_table}
+    )
     return build(Drivetrain, where, zeta=zeta, road_load=road, **values)
 
 
@@ -130,6 +154,7 @@ def load_drivetrain(path: str | Path) -> Drivetrain:
 
 
 # -- designs ---------------------------------------------------------------
+
 
 def design_from_table(table: dict, where: str) -> Design:
     check_keys(table, METADATA_KEYS + ("nes",), where, ("nes",))
@@ -172,8 +197,9 @@ def manoeuvre_kind(kind: str):
 
 @manoeuvre_kind("run_up")
 def _run_up(table: dict, where: str, base: Path) -> Manoeuvre:
-    check_keys(table, ("name", "kind", "drivetrain", "fade_in_s", "orders") + RUN_UP_KEYS, where,
-                RUN_UP_KEYS + ("orders",))
+    check_keys(
+        table, ("name", "kind", "drivetrain", "fade_in_s", "orders") + RUN_UP_KEYS, where, RUN_UP_KEYS + ("orders",)
+    )
     orders = table["orders"]
     if not isinstance(orders, list) or not orders:
         raise ConfigError(f"{where}: 'orders' must be a non-empty array of [[manoeuvre.orders]] tables")
@@ -185,8 +211,14 @@ def _run_up(table: dict, where: str, base: Path) -> Manoeuvre:
         check_keys(entry, ("order", "accel_rad_s2", "phase_rad"), w, ("order", "accel_rad_s2"))
         parsed.append(build(EngineOrder, w, **{k: number(entry, k, w) for k in entry}))
     extra = {"fade_in_s": number(table, "fade_in_s", where)} if "fade_in_s" in table else {}
-    return build(RunUp, where, name=str(table["name"]), orders=tuple(parsed),
-                  **{k: number(table, k, where) for k in RUN_UP_KEYS}, **extra)
+    return build(
+        RunUp,
+        where,
+        name=str(table["name"]),
+        orders=tuple(parsed),
+        **{k: number(table, k, where) for k in RUN_UP_KEYS},
+        **extra,
+    )
 
 
 @manoeuvre_kind("measured")
@@ -207,7 +239,9 @@ def manoeuvre_from_table(table: dict, where: str, base: Path, default_drivetrain
     text(table, "name", where)
     kind = table["kind"]
     if not isinstance(kind, str) or kind not in MANOEUVRE_KINDS:
-        raise ConfigError(f"{where}: unknown manoeuvre kind {shown(kind)} (expected one of {', '.join(MANOEUVRE_KINDS)})")
+        raise ConfigError(
+            f"{where}: unknown manoeuvre kind {shown(kind)} (expected one of {', '.join(MANOEUVRE_KINDS)})"
+        )
     manoeuvre = MANOEUVRE_KINDS[kind](table, where, base)
     drivetrain = default_drivetrain
     if "drivetrain" in table:
@@ -249,15 +283,27 @@ def load_study(path: str | Path) -> Study:
     tables = raw["manoeuvre"]
     if not isinstance(tables, list) or not tables:
         raise ConfigError(f"{where}: 'manoeuvre' must be a non-empty array of [[manoeuvre]] tables")
-    specs = tuple(manoeuvre_from_table(t, f"{where} [[manoeuvre]] #{i}", base, drivetrain)
-                  for i, t in enumerate(tables, start=1))
+    specs = tuple(
+        manoeuvre_from_table(t, f"{where} [[manoeuvre]] #{i}", base, drivetrain) for i, t in enumerate(tables, start=1)
+    )
     names = [s.manoeuvre.name for s in specs]
     if len(set(names)) != len(names):
         raise ConfigError(f"{where}: manoeuvre names must be unique, got {names}")
     sections = {name: parse(raw[name], f"{where} [{name}]") for name, parse in SECTIONS.items() if name in raw}
     scoring = sections.get("scoring", ScoringSettings())
-    search = (search_from_table(raw["search"], f"{where} [search]", scoring.inertia_limit_percent)
-              if "search" in raw else None)
+    search = (
+        search_from_table(raw["search"], f"{where} [search]", scoring.inertia_limit_percent)
+        if "search" in raw
+        else None
+    )
     design = load_design(resolve(base, head["design"], f"{where} [study]", "design")) if "design" in head else None
-    return Study(head["name"], path, drivetrain, specs, design, search=search,
-                 description=head.get("description", ""), **sections)
+    return Study(
+        head["name"],
+        path,
+        drivetrain,
+        specs,
+        design,
+        search=search,
+        description=head.get("description", ""),
+        **sections,
+    )

@@ -19,12 +19,32 @@ from pathlib import Path
 #: Distributions whose versions enter the fingerprint, by their PyPI names.
 PACKAGES = ("numpy", "scipy", "numba", "llvmlite", "scikit-learn", "optuna", "sqlalchemy")
 #: /proc/cpuinfo flags that change numerical kernels (x86 SIMD widths and FMA; ARM NEON/SVE).
-NUMERIC_FLAGS = frozenset({
-    "sse2", "sse4_1", "sse4_2", "avx", "avx2", "fma", "f16c",
-    "avx512f", "avx512dq", "avx512cd", "avx512bw", "avx512vl", "avx512ifma", "avx512vbmi",
-    "avx512_vnni", "avx512_bf16", "avx512_fp16",
-    "asimd", "asimddp", "asimdhp", "sve", "sve2",
-})
+NUMERIC_FLAGS = frozenset(
+    {
+        "sse2",
+        "sse4_1",
+        "sse4_2",
+        "avx",
+        "avx2",
+        "fma",
+        "f16c",
+        "avx512f",
+        "avx512dq",
+        "avx512cd",
+        "avx512bw",
+        "avx512vl",
+        "avx512ifma",
+        "avx512vbmi",
+        "avx512_vnni",
+        "avx512_bf16",
+        "avx512_fp16",
+        "asimd",
+        "asimddp",
+        "asimdhp",
+        "sve",
+        "sve2",
+    }
+)
 CPUINFO = Path("/proc/cpuinfo")
 
 
@@ -42,10 +62,15 @@ def _blas() -> list[dict]:
     import scipy.linalg  # noqa: F401  (and scipy's)
     from threadpoolctl import threadpool_info
 
-    found = {(info.get("internal_api"), info.get("version"), info.get("architecture"))
-             for info in threadpool_info() if info.get("user_api") == "blas"}
-    return [{"internal_api": api, "version": version, "architecture": arch}
-            for api, version, arch in sorted(found, key=lambda t: tuple(str(x) for x in t))]
+    found = {
+        (info.get("internal_api"), info.get("version"), info.get("architecture"))
+        for info in threadpool_info()
+        if info.get("user_api") == "blas"
+    }
+    return [
+        {"internal_api": api, "version": version, "architecture": arch}
+        for api, version, arch in sorted(found, key=lambda t: tuple(str(x) for x in t))
+    ]
 
 
 def cpu_from_cpuinfo(text: str) -> tuple[str | None, list[str]]:

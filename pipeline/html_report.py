@@ -6,16 +6,20 @@ import base64
 import html
 from pathlib import Path
 
-STYLE = ("body{font-family:sans-serif;max-width:1150px;margin:auto;padding:1em}"
-         "table{border-collapse:collapse;margin:0.5em 0}td,th{border:1px solid #bbb;padding:2px 6px;"
-         "font-size:0.9em;text-align:right}img{max-width:100%;border:1px solid #ddd}"
-         "pre{background:#f6f6f6;padding:0.5em;font-size:0.85em;overflow-x:auto}")
+STYLE = (
+    "body{font-family:sans-serif;max-width:1150px;margin:auto;padding:1em}"
+    "table{border-collapse:collapse;margin:0.5em 0}td,th{border:1px solid #bbb;padding:2px 6px;"
+    "font-size:0.9em;text-align:right}img{max-width:100%;border:1px solid #ddd}"
+    "pre{background:#f6f6f6;padding:0.5em;font-size:0.85em;overflow-x:auto}"
+)
 
 
 def head(title: str) -> str:
     """The page's opening up to <body>."""
-    return (f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
-            f"<style>{STYLE}</style></head><body>")
+    return (
+        f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+        f"<style>{STYLE}</style></head><body>"
+    )
 
 
 def table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
@@ -35,8 +39,7 @@ def table(rows: list[dict], columns: list[tuple[str, str, str]]) -> str:
 def figure(path: Path, name: str, caption: str) -> str:
     """A heading and the PNG at ``path`` embedded as base64 (the page needs no other file)."""
     data = base64.b64encode(Path(path).read_bytes()).decode("ascii")
-    return (f"<h2>{html.escape(caption)}</h2><img alt='{html.escape(name)}' "
-            f"src='data:image/png;base64,{data}'>")
+    return f"<h2>{html.escape(caption)}</h2><img alt='{html.escape(name)}' src='data:image/png;base64,{data}'>"
 
 
 __all__ = ["figure", "head", "table"]

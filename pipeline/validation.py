@@ -57,7 +57,7 @@ def check_keys(table: dict, allowed, where: str, required=()) -> None:
 def shown(value, limit: int = 60) -> str:
     """``repr(value)`` shortened to ``limit`` characters (a huge number or a long list stays readable)."""
     text = repr(value)
-    return text if len(text) <= limit else f"{text[:limit - 5]}...{text[-2:]}"
+    return text if len(text) <= limit else f"{text[: limit - 5]}...{text[-2:]}"
 
 
 def number(table: dict, key: str, where: str) -> float:
@@ -81,8 +81,9 @@ MAX_WHOLE = 2**31 - 1
 def whole_number(table: dict, key: str, where: str, minimum: int, maximum: int = MAX_WHOLE) -> int:
     value = number(table, key, where)
     if not value.is_integer() or not minimum <= value <= maximum:
-        raise ConfigError(f"{where}: key {key!r} must be a whole number >= {minimum} and <= {maximum}, "
-                          f"got {shown(table[key])}")
+        raise ConfigError(
+            f"{where}: key {key!r} must be a whole number >= {minimum} and <= {maximum}, got {shown(table[key])}"
+        )
     return int(value)
 
 
@@ -125,5 +126,18 @@ def resolve(base: Path, name, where: str, key: str) -> Path:
     return path if path.is_absolute() else base / path
 
 
-__all__ = ["MAX_WHOLE", "ConfigError", "boolean", "build", "check_keys", "number", "pair", "read_toml", "resolve",
-           "shown", "table_of", "text", "whole_number"]
+__all__ = [
+    "MAX_WHOLE",
+    "ConfigError",
+    "boolean",
+    "build",
+    "check_keys",
+    "number",
+    "pair",
+    "read_toml",
+    "resolve",
+    "shown",
+    "table_of",
+    "text",
+    "whole_number",
+]

@@ -16,6 +16,22 @@ from storage.repository import ConfigChangedError, StageInfo, StudyInfo, StudyRe
 from storage.tables import SCHEMA_VERSION
 from storage.urls import DEFAULT_URL, ENV_VAR, StorageError, create_engine, parse_url, redact, resolve_url
 
-__all__ = ["ConfigChangedError", "DEFAULT_URL", "ENV_VAR", "Reconnect", "SCHEMA_VERSION", "StageInfo",
-           "StorageError", "StudyInfo", "StudyRepository", "UnknownStudyError", "create_engine", "fault_text",
-           "is_done", "optuna_storage", "parse_url", "redact", "resolve_url"]
+__all__ = [
+    "ConfigChangedError",
+    "DEFAULT_URL",
+    "ENV_VAR",
+    "Reconnect",
+    "SCHEMA_VERSION",
+    "StageInfo",
+    "StorageError",
+    "StudyInfo",
+    "StudyRepository",
+    "UnknownStudyError",
+    "create_engine",
+    "fault_text",
+    "is_done",
+    "optuna_storage",
+    "parse_url",
+    "redact",
+    "resolve_url",
+]

@@ -27,9 +27,13 @@ RECONNECT_S = 120.0  # a PostgreSQL restart takes seconds, a managed fail-over u
 FIRST_WAIT_S = 0.5
 MAX_WAIT_S = 10.0
 KEPT = "what is stored is kept: run it again to resume"
-_HINTS = (("database is locked", "another process holds a lock on the file longer than the busy timeout, "
-                                 "sqlite:///FILE?timeout=S"),
-          ("disk I/O error", "a full disk, a file size limit or a failing disk"))
+_HINTS = (
+    (
+        "database is locked",
+        "another process holds a lock on the file longer than the busy timeout, sqlite:///FILE?timeout=S",
+    ),
+    ("disk I/O error", "a full disk, a file size limit or a failing disk"),
+)
 
 
 def database_error(exc: BaseException) -> BaseException | None:
@@ -69,8 +73,15 @@ def fault_text(exc: BaseException, url: str | URL | None) -> str:
 class Reconnect:
     """Run storage calls of one process, reconnecting after a lost connection (see the module docstring)."""
 
-    def __init__(self, url: str | URL | None, who: str, deadline_s: float = RECONNECT_S,
-                 stream=None, sleep: Callable[[float], None] = time.sleep, clock: Callable[[], float] = time.monotonic):
+    def __init__(
+        self,
+        url: str | URL | None,
+        who: str,
+        deadline_s: float = RECONNECT_S,
+        stream=None,
+        sleep: Callable[[float], None] = time.sleep,
+        clock: Callable[[], float] = time.monotonic,
+    ):
         self.url, self.who, self.deadline_s, self.stream = url, who, deadline_s, stream
         self.sleep, self.clock = sleep, clock
 
@@ -92,18 +103,24 @@ class Reconnect:
                 if not attempt:
                     start = now
                 if now - start >= self.deadline_s:
-                    raise StorageError(f"database at {redact(self.url)} unreachable for {now - start:.0f} s: "
-                                       f"{describe(error, self.url)}; {KEPT}") from None
-                wait = min(MAX_WAIT_S, FIRST_WAIT_S * 2 ** attempt, max(self.deadline_s - (now - start), 0.0))
+                    raise StorageError(
+                        f"database at {redact(self.url)} unreachable for {now - start:.0f} s: "
+                        f"{describe(error, self.url)}; {KEPT}"
+                    ) from None
+                wait = min(MAX_WAIT_S, FIRST_WAIT_S * 2**attempt, max(self.deadline_s - (now - start), 0.0))
                 attempt += 1
-                self._say(f"database at {redact(self.url)} unreachable ({describe(error, self.url)}); "
-                          f"reconnecting in {wait:.1f} s (attempt {attempt}, giving up after {self.deadline_s:.0f} s)")
+                self._say(
+                    f"database at {redact(self.url)} unreachable ({describe(error, self.url)}); "
+                    f"reconnecting in {wait:.1f} s (attempt {attempt}, giving up after {self.deadline_s:.0f} s)"
+                )
                 self.sleep(wait)
                 continue
             if attempt:
                 assert self.url is not None  # only a URL's connections are retried
-                self._say(f"database at {redact(self.url)} reachable again after {self.clock() - start:.1f} s "
-                          f"({attempt} attempts); carrying on")
+                self._say(
+                    f"database at {redact(self.url)} reachable again after {self.clock() - start:.1f} s "
+                    f"({attempt} attempts); carrying on"
+                )
             return result
 
 

@@ -35,8 +35,12 @@ CREATE_ATTEMPTS = 5  # opening a new SQLite file concurrently (see optuna_storag
 MAX_RETRY = None
 
 
-def optuna_storage(url: str, heartbeat_interval_s: int = HEARTBEAT_INTERVAL_S,
-                   grace_period_s: int = GRACE_PERIOD_S, max_retry: int | None = MAX_RETRY) -> RDBStorage:
+def optuna_storage(
+    url: str,
+    heartbeat_interval_s: int = HEARTBEAT_INTERVAL_S,
+    grace_period_s: int = GRACE_PERIOD_S,
+    max_retry: int | None = MAX_RETRY,
+) -> RDBStorage:
     """RDBStorage for ``url`` (validated and reachable, else StorageError), heartbeats enabled."""
     parsed = parse_url(url)
     engine = create_engine(parsed)  # reachability, and SQLite's WAL journal mode (persistent) set before Optuna
@@ -46,10 +50,13 @@ def optuna_storage(url: str, heartbeat_interval_s: int = HEARTBEAT_INTERVAL_S,
             try:
                 with warnings.catch_warnings(), schema_lock(engine):  # Optuna creates its tables: one at a time
                     warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-                    storage = RDBStorage(parsed.render_as_string(hide_password=False), engine_kwargs=kwargs,
-                                         heartbeat_interval=int(heartbeat_interval_s),
-                                         grace_period=int(grace_period_s),
-                                         heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry))
+                    storage = RDBStorage(
+                        parsed.render_as_string(hide_password=False),
+                        engine_kwargs=kwargs,
+                        heartbeat_interval=int(heartbeat_interval_s),
+                        grace_period=int(grace_period_s),
+                        heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry),
+                    )
                 break
             except (SQLAlchemyError, optuna.exceptions.StorageInternalError):
                 # SQLite has no advisory lock: workers opening a new file at once race to create the

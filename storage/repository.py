@@ -101,13 +101,28 @@ def _utc(value: datetime | None) -> datetime | None:
 
 
 def _study_info(row: StudyRecord) -> StudyInfo:
-    return StudyInfo(row.name, row.config_path, row.config_text, row.config_hash, _utc(row.created_utc),
-                     _utc(row.updated_utc), row.stage, row.status)
+    return StudyInfo(
+        row.name,
+        row.config_path,
+        row.config_text,
+        row.config_hash,
+        _utc(row.created_utc),
+        _utc(row.updated_utc),
+        row.stage,
+        row.status,
+    )
 
 
 def _stage_info(row: StageProgress) -> StageInfo:
-    return StageInfo(row.stage, row.iteration, row.state, dict(row.payload or {}), _utc(row.started_utc),
-                     _utc(row.updated_utc), _utc(row.finished_utc))
+    return StageInfo(
+        row.stage,
+        row.iteration,
+        row.state,
+        dict(row.payload or {}),
+        _utc(row.started_utc),
+        _utc(row.updated_utc),
+        _utc(row.finished_utc),
+    )
 
 
 class StudyRepository:
@@ -136,8 +151,10 @@ class StudyRepository:
 
             def __exit__(self, exc_type, exc, tb):
                 if exc is not None and isinstance(exc, SQLAlchemyError) and not isinstance(exc, IntegrityError):
-                    raise StorageError(f"database at {redact(repository.engine.url)}: cannot {what}: "
-                                       f"{describe(exc, repository.engine.url)}") from None
+                    raise StorageError(
+                        f"database at {redact(repository.engine.url)}: cannot {what}: "
+                        f"{describe(exc, repository.engine.url)}"
+                    ) from None
                 return False
 
         return _Guard()
@@ -155,11 +172,15 @@ class StudyRepository:
                 except IntegrityError:  # another process recorded it first
                     row = session.get(SchemaVersion, 1)
             if row is not None and row.version > SCHEMA_VERSION:
-                raise StorageError(f"database at {redact(self.engine.url)} has nes schema version {row.version}, "
-                                   f"newer than this nes-pipeline's ({SCHEMA_VERSION}): upgrade nes-pipeline")
+                raise StorageError(
+                    f"database at {redact(self.engine.url)} has nes schema version {row.version}, "
+                    f"newer than this nes-pipeline's ({SCHEMA_VERSION}): upgrade nes-pipeline"
+                )
             if row is not None and row.version < SCHEMA_VERSION:
-                raise StorageError(f"database at {redact(self.engine.url)} has nes schema version {row.version}, "
-                                   f"older than this nes-pipeline's ({SCHEMA_VERSION}) and no migration exists")
+                raise StorageError(
+                    f"database at {redact(self.engine.url)} has nes schema version {row.version}, "
+                    f"older than this nes-pipeline's ({SCHEMA_VERSION}) and no migration exists"
+                )
 
     def schema_version(self) -> int:
         with self._errors("read the schema version"), self._session() as session:
@@ -192,8 +213,14 @@ class StudyRepository:
                 with self._session() as session, session.begin():
                     row = session.scalar(select(StudyRecord).where(StudyRecord.name == name))
                     if row is None:
-                        row = StudyRecord(name=name, config_text=config_text, config_hash=config_hash,
-                                          config_path=config_path, stage=FIRST_STAGE, status="created")
+                        row = StudyRecord(
+                            name=name,
+                            config_text=config_text,
+                            config_hash=config_hash,
+                            config_path=config_path,
+                            stage=FIRST_STAGE,
+                            status="created",
+                        )
                         try:
                             with session.begin_nested():
                                 session.add(row)
@@ -205,7 +232,8 @@ class StudyRepository:
                             f"study {name!r} in {redact(self.engine.url)} was created with a different "
                             f"configuration (from {row.config_path or 'another file'}, "
                             f"{_utc(row.created_utc):%Y-%m-%d %H:%M} UTC); its trials belong to that "
-                            f"configuration: launch the changed one with another --name")
+                            f"configuration: launch the changed one with another --name"
+                        )
                     return _study_info(row)
         raise StorageError(f"could not record study {name!r} in {redact(self.engine.url)}")
 
@@ -219,8 +247,9 @@ class StudyRepository:
 
     # -- stages ------------------------------------------------------------
 
-    def set_stage(self, name: str, stage: str, state: str, payload: dict | None = None,
-                  iteration: int = 0) -> StageInfo:
+    def set_stage(
+        self, name: str, stage: str, state: str, payload: dict | None = None, iteration: int = 0
+    ) -> StageInfo:
         """Record a stage's progress (state "running", "done" or "failed"; payload merged in)."""
         if not isinstance(stage, str) or not STAGE_NAME.match(stage):
             raise ValueError(f"bad stage name {stage!r} (lower-case letters, digits, _; at most 32)")
@@ -230,12 +259,21 @@ class StudyRepository:
             for _attempt in range(2):
                 with self._session() as session, session.begin():
                     study = self._row(session, name)
-                    row = session.scalar(select(StageProgress).where(
-                        StageProgress.study_id == study.id, StageProgress.stage == stage,
-                        StageProgress.iteration == iteration))
+                    row = session.scalar(
+                        select(StageProgress).where(
+                            StageProgress.study_id == study.id,
+                            StageProgress.stage == stage,
+                            StageProgress.iteration == iteration,
+                        )
+                    )
                     if row is None:
-                        row = StageProgress(study_id=study.id, stage=stage, iteration=iteration, state=state,
-                                            payload=dict(payload or {}))
+                        row = StageProgress(
+                            study_id=study.id,
+                            stage=stage,
+                            iteration=iteration,
+                            state=state,
+                            payload=dict(payload or {}),
+                        )
                         try:
                             with session.begin_nested():
                                 session.add(row)
@@ -257,8 +295,9 @@ class StudyRepository:
         """A stage's progress (default: the study's current stage, latest iteration), None if not started."""
         with self._errors("read the stage"), self._session() as session:
             study = self._row(session, name)
-            query = select(StageProgress).where(StageProgress.study_id == study.id,
-                                                StageProgress.stage == (stage or study.stage))
+            query = select(StageProgress).where(
+                StageProgress.study_id == study.id, StageProgress.stage == (stage or study.stage)
+            )
             if iteration is not None:
                 query = query.where(StageProgress.iteration == iteration)
             row = session.scalar(query.order_by(StageProgress.iteration.desc()))
@@ -267,19 +306,41 @@ class StudyRepository:
     def stages(self, name: str) -> list[StageInfo]:
         with self._errors("read the stages"), self._session() as session:
             study = self._row(session, name)
-            rows = session.scalars(select(StageProgress).where(StageProgress.study_id == study.id)
-                                   .order_by(StageProgress.iteration, StageProgress.id))
+            rows = session.scalars(
+                select(StageProgress)
+                .where(StageProgress.study_id == study.id)
+                .order_by(StageProgress.iteration, StageProgress.id)
+            )
             return [_stage_info(r) for r in rows]
 
     # -- surrogates and exports ---------------------------------------------
 
-    def save_surrogate(self, name: str, iteration: int, target: str, n_train: int, cv_r2: float | None,
-                       cv_rmse: float | None, settings: dict, model: bytes) -> None:
+    def save_surrogate(
+        self,
+        name: str,
+        iteration: int,
+        target: str,
+        n_train: int,
+        cv_r2: float | None,
+        cv_rmse: float | None,
+        settings: dict,
+        model: bytes,
+    ) -> None:
         """Store a fitted surrogate (plain data, storage/surrogate_format.py) with its cross-validated quality."""
         with self._errors("store the surrogate"), self._session() as session, session.begin():
             study = self._row(session, name)
-            session.add(SurrogateRecord(study_id=study.id, iteration=iteration, target=target, n_train=n_train,
-                                        cv_r2=cv_r2, cv_rmse=cv_rmse, settings=dict(settings), model=model))
+            session.add(
+                SurrogateRecord(
+                    study_id=study.id,
+                    iteration=iteration,
+                    target=target,
+                    n_train=n_train,
+                    cv_r2=cv_r2,
+                    cv_rmse=cv_rmse,
+                    settings=dict(settings),
+                    model=model,
+                )
+            )
 
     def surrogate(self, name: str, iteration: int | None = None) -> SurrogateInfo | None:
         """The latest stored surrogate (of an iteration, if given) in the plain-data form, None if there is none.
@@ -297,8 +358,16 @@ class StudyRepository:
                     decode_surrogate(row.model)
                 except RefusedSurrogateError:
                     continue
-                return SurrogateInfo(row.iteration, row.target, row.n_train, row.cv_r2, row.cv_rmse,
-                                     dict(row.settings or {}), bytes(row.model), _utc(row.created_utc))
+                return SurrogateInfo(
+                    row.iteration,
+                    row.target,
+                    row.n_train,
+                    row.cv_r2,
+                    row.cv_rmse,
+                    dict(row.settings or {}),
+                    bytes(row.model),
+                    _utc(row.created_utc),
+                )
             return None
 
     def save_export(self, name: str, format: str, content: str) -> None:
@@ -310,11 +379,20 @@ class StudyRepository:
         """The latest stored export in that format, None if there is none."""
         with self._errors("read the export"), self._session() as session:
             study = self._row(session, name)
-            row = session.scalar(select(ExportRecord).where(ExportRecord.study_id == study.id,
-                                                            ExportRecord.format == format)
-                                 .order_by(ExportRecord.id.desc()))
+            row = session.scalar(
+                select(ExportRecord)
+                .where(ExportRecord.study_id == study.id, ExportRecord.format == format)
+                .order_by(ExportRecord.id.desc())
+            )
             return None if row is None else ExportInfo(row.format, row.content, _utc(row.created_utc))
 
 
-__all__ = ["ConfigChangedError", "ExportInfo", "StageInfo", "SurrogateInfo", "StudyInfo", "StudyRepository",
-           "UnknownStudyError"]
+__all__ = [
+    "ConfigChangedError",
+    "ExportInfo",
+    "StageInfo",
+    "SurrogateInfo",
+    "StudyInfo",
+    "StudyRepository",
+    "UnknownStudyError",
+]

@@ -32,8 +32,20 @@ ONE_NETWORK_VERSION = 2  # one network: its fields at the top level
 READABLE = (1, 2, 3)  # 1: written before the permutations (none); 2: one network, its fields at the top level
 ACTIVATIONS = ("identity", "logistic", "tanh", "relu")  # scikit-learn's MLP activations
 _SCALER_KEYS = ("mean", "scale", "var")
-_NETWORK_KEYS = ("log_mask", "hidden_layers", "max_iter", "random_state", "target_ndim",
-         "activation", "out_activation", "x_scaler", "y_scaler", "coefs", "intercepts", "permutations")
+_NETWORK_KEYS = (
+    "log_mask",
+    "hidden_layers",
+    "max_iter",
+    "random_state",
+    "target_ndim",
+    "activation",
+    "out_activation",
+    "x_scaler",
+    "y_scaler",
+    "coefs",
+    "intercepts",
+    "permutations",
+)
 MAX_NETWORKS = 64
 
 
@@ -58,12 +70,12 @@ class PlainSurrogate:
     hidden_layers: tuple[int, ...]
     max_iter: int
     random_state: int | None
-    target_ndim: int                 # 1: fitted on a vector (one output), 2: on a matrix
+    target_ndim: int  # 1: fitted on a vector (one output), 2: on a matrix
     activation: str
     out_activation: str
     x_scaler: Scaler
     y_scaler: Scaler
-    coefs: tuple[np.ndarray, ...]    # layer k: (width k, width k+1)
+    coefs: tuple[np.ndarray, ...]  # layer k: (width k, width k+1)
     intercepts: tuple[np.ndarray, ...]
     permutations: tuple[tuple[int, ...], ...] = ()  # input orders that leave the objective unchanged
 
@@ -71,15 +83,20 @@ class PlainSurrogate:
 def encode(networks: Sequence[PlainSurrogate]) -> bytes:
     """The record's bytes (one entry per network), checked as a read checks them (what is written can be read
     back)."""
+
     def scaler(s: Scaler) -> dict:
         return {k: np.asarray(getattr(s, k), dtype=float).tolist() for k in _SCALER_KEYS}
 
     def network(plain: PlainSurrogate) -> dict:
         return {
             "log_mask": [bool(b) for b in plain.log_mask],
-            "hidden_layers": [int(h) for h in plain.hidden_layers], "max_iter": plain.max_iter,
-            "random_state": plain.random_state, "target_ndim": plain.target_ndim, "activation": plain.activation,
-            "out_activation": plain.out_activation, "x_scaler": scaler(plain.x_scaler),
+            "hidden_layers": [int(h) for h in plain.hidden_layers],
+            "max_iter": plain.max_iter,
+            "random_state": plain.random_state,
+            "target_ndim": plain.target_ndim,
+            "activation": plain.activation,
+            "out_activation": plain.out_activation,
+            "x_scaler": scaler(plain.x_scaler),
             "y_scaler": scaler(plain.y_scaler),
             "coefs": [np.asarray(c, dtype=float).tolist() for c in plain.coefs],
             "intercepts": [np.asarray(b, dtype=float).tolist() for b in plain.intercepts],
@@ -123,8 +140,10 @@ def decode(data: bytes) -> tuple[PlainSurrogate, ...]:
         _refuse(f"a JSON {type(document).__name__}, not an object")
     version = document.get("version")
     if document.get("format") != FORMAT or type(version) is not int or version not in READABLE:
-        _refuse(f"format {document.get('format')!r} version {version!r}, "
-                f"expected {FORMAT!r} version {' or '.join(map(str, READABLE))}")
+        _refuse(
+            f"format {document.get('format')!r} version {version!r}, "
+            f"expected {FORMAT!r} version {' or '.join(map(str, READABLE))}"
+        )
     if version < 3:
         keys = ("format", "version", *(_NETWORK_KEYS if version == ONE_NETWORK_VERSION else _NETWORK_KEYS[:-1]))
         if set(document) != set(keys):
@@ -138,8 +157,10 @@ def decode(data: bytes) -> tuple[PlainSurrogate, ...]:
     plains = []
     for k, network in enumerate(networks):
         if not isinstance(network, dict) or set(network) != set(_NETWORK_KEYS):
-            _refuse(f"network {k}: fields {sorted(network) if isinstance(network, dict) else type(network).__name__}"
-                    f", expected {sorted(_NETWORK_KEYS)}")
+            _refuse(
+                f"network {k}: fields {sorted(network) if isinstance(network, dict) else type(network).__name__}"
+                f", expected {sorted(_NETWORK_KEYS)}"
+            )
         plains.append(_network(network))
     if len({(p.log_mask, p.hidden_layers, p.target_ndim, p.permutations, p.y_scaler.mean.size) for p in plains}) > 1:
         _refuse("networks of different inputs, layers, outputs or permutations")
@@ -164,18 +185,28 @@ def _network(document: dict) -> PlainSurrogate:
         _refuse(f"target of dimension {target_ndim} with {n_outputs} output(s)")
     widths = (len(log_mask), *hidden, n_outputs)
     coefs, intercepts = document["coefs"], document["intercepts"]
-    if not (isinstance(coefs, list) and isinstance(intercepts, list)
-            and len(coefs) == len(intercepts) == len(widths) - 1):
+    if not (
+        isinstance(coefs, list) and isinstance(intercepts, list) and len(coefs) == len(intercepts) == len(widths) - 1
+    ):
         _refuse(f"coefs and intercepts must be lists of {len(widths) - 1} layers")
     orders = _list(document.get("permutations", []), "permutations", list)
     permutations = tuple(tuple(_list(order, "permutation", int)) for order in orders)
     if any(sorted(order) != list(range(len(log_mask))) for order in permutations):
         _refuse(f"a permutation that is not an order of the {len(log_mask)} inputs")
     return PlainSurrogate(
-        log_mask, hidden, max_iter, random_state, target_ndim, activation, out_activation,
-        _scaler(document["x_scaler"], widths[0], "x_scaler"), _scaler(document["y_scaler"], n_outputs, "y_scaler"),
+        log_mask,
+        hidden,
+        max_iter,
+        random_state,
+        target_ndim,
+        activation,
+        out_activation,
+        _scaler(document["x_scaler"], widths[0], "x_scaler"),
+        _scaler(document["y_scaler"], n_outputs, "y_scaler"),
         tuple(_array(c, (widths[k], widths[k + 1]), f"coefs[{k}]") for k, c in enumerate(coefs)),
-        tuple(_array(b, (widths[k + 1],), f"intercepts[{k}]") for k, b in enumerate(intercepts)), permutations)
+        tuple(_array(b, (widths[k + 1],), f"intercepts[{k}]") for k, b in enumerate(intercepts)),
+        permutations,
+    )
 
 
 def _scalar(value, name: str, kind: type):
@@ -192,6 +223,7 @@ def _list(value, name: str, kind: type) -> list:
 
 def _array(value, shape: tuple[int, ...], name: str) -> np.ndarray:
     """A float64 array of exactly that shape from nested JSON lists of finite numbers."""
+
     def check(v, depth: int) -> None:
         if depth == len(shape):
             if type(v) not in (float, int):

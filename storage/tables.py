@@ -100,5 +100,16 @@ class ExportRecord(Base):
     content: Mapped[str] = mapped_column(Text, nullable=False)
 
 
-__all__ = ["Base", "ExportRecord", "SCHEMA_VERSION", "FIRST_STAGE", "STAGE_NAME", "STAGE_STATES", "SchemaVersion",
-           "StageProgress", "StudyRecord", "SurrogateRecord", "utc_now"]
+__all__ = [
+    "Base",
+    "ExportRecord",
+    "SCHEMA_VERSION",
+    "FIRST_STAGE",
+    "STAGE_NAME",
+    "STAGE_STATES",
+    "SchemaVersion",
+    "StageProgress",
+    "StudyRecord",
+    "SurrogateRecord",
+    "utc_now",
+]

@@ -61,9 +61,9 @@ _BEATS = models.TrialHeartbeatModel.__table__
 _STUDIES = models.StudyModel.__table__
 _STUDY_SYSTEM = models.StudySystemAttributeModel.__table__
 LAUNCHER_KEY = "nes:launcher"  # study system attribute: the process running the stages and its last beat
-SERVER_KEY = "nes:server:"     # study system attributes nes:server:HOST:PID: a process running trials, its last beat
+SERVER_KEY = "nes:server:"  # study system attributes nes:server:HOST:PID: a process running trials, its last beat
 RETRY_KEY = "failed_trial"  # system attribute of Optuna's RetryFailedTrialCallback copies: the trial they retry
-STAGE_KEY = "stage"        # user attribute: the stage that made the trial (none: the exploration's)
+STAGE_KEY = "stage"  # user attribute: the stage that made the trial (none: the exploration's)
 EXPLORE = "explore"
 
 
@@ -71,8 +71,11 @@ def in_stages(stages: Sequence[str]):
     """SQL condition on the trials table: the trial belongs to one of ``stages`` (user attribute ``stage``;
     a trial without one is the exploration's, as Optuna's own ask path makes it before tagging it)."""
     tagged = exists().where(_USER.c.trial_id == _T.c.trial_id, _USER.c.key == STAGE_KEY)
-    member = exists().where(_USER.c.trial_id == _T.c.trial_id, _USER.c.key == STAGE_KEY,
-                            _USER.c.value_json.in_([json.dumps(s) for s in stages]))
+    member = exists().where(
+        _USER.c.trial_id == _T.c.trial_id,
+        _USER.c.key == STAGE_KEY,
+        _USER.c.value_json.in_([json.dumps(s) for s in stages]),
+    )
     return or_(member, ~tagged) if EXPLORE in stages else member
 
 
@@ -80,8 +83,9 @@ def _has(key: str, value: object):
     """SQL condition: the trial's user attribute ``key`` is ``value`` (None: it has none)."""
     if value is None:
         return ~exists().where(_USER.c.trial_id == _T.c.trial_id, _USER.c.key == key)
-    return exists().where(_USER.c.trial_id == _T.c.trial_id, _USER.c.key == key,
-                          _USER.c.value_json == json.dumps(value))
+    return exists().where(
+        _USER.c.trial_id == _T.c.trial_id, _USER.c.key == key, _USER.c.value_json == json.dumps(value)
+    )
 
 
 @dataclass
@@ -154,8 +158,10 @@ def _set_user_attrs(c, ids: Sequence[int], user_attrs: Mapping[str, object]) -> 
     """The same user attributes on every trial of ``ids`` (replacing those of the same keys), within ``c``."""
     if user_attrs:
         c.execute(delete(_USER).where(_USER.c.trial_id.in_(list(ids)), _USER.c.key.in_(list(user_attrs))))
-        c.execute(insert(_USER), [{"trial_id": i, "key": k, "value_json": json.dumps(v)}
-                                  for i in ids for k, v in user_attrs.items()])
+        c.execute(
+            insert(_USER),
+            [{"trial_id": i, "key": k, "value_json": json.dumps(v)} for i in ids for k, v in user_attrs.items()],
+        )
 
 
 def _utc_now() -> datetime:
@@ -171,27 +177,44 @@ class TrialBatches:
         self.study_id = int(study_id)
 
     def _lock(self, connection) -> None:
-        connection.execute(update(_STUDIES).where(_STUDIES.c.study_id == self.study_id)
-                           .values(study_name=_STUDIES.c.study_name))
+        connection.execute(
+            update(_STUDIES).where(_STUDIES.c.study_id == self.study_id).values(study_name=_STUDIES.c.study_name)
+        )
 
     def holding(self, connection) -> int:
         """Trials holding a slot of the exploration's budget: its running, queued, complete, or failed by
         their simulation (the later stages' trials never count)."""
         failure = exists().where(_USER.c.trial_id == _T.c.trial_id, _USER.c.key == "failure")
-        return connection.scalar(select(func.count()).select_from(_T).where(
-            _T.c.study_id == self.study_id, in_stages((EXPLORE,)),
-            or_(_T.c.state.in_([TrialState.RUNNING, TrialState.WAITING, TrialState.COMPLETE]),
-                and_(_T.c.state == TrialState.FAIL, failure))))
+        return connection.scalar(
+            select(func.count())
+            .select_from(_T)
+            .where(
+                _T.c.study_id == self.study_id,
+                in_stages((EXPLORE,)),
+                or_(
+                    _T.c.state.in_([TrialState.RUNNING, TrialState.WAITING, TrialState.COMPLETE]),
+                    and_(_T.c.state == TrialState.FAIL, failure),
+                ),
+            )
+        )
 
     def counts(self, stages: Sequence[str] = (EXPLORE,)) -> tuple[dict[TrialState, int], int]:
         """The trials of ``stages`` per state, and how many FAIL ones carry a ``failure`` (one query each)."""
         mine = and_(_T.c.study_id == self.study_id, in_stages(stages))
         with self.engine.connect() as c:
-            per_state = {TrialState[s] if isinstance(s, str) else s: n for s, n in c.execute(
-                select(_T.c.state, func.count()).where(mine).group_by(_T.c.state))}
-            failure = c.scalar(select(func.count()).select_from(_T).where(
-                mine, _T.c.state == TrialState.FAIL,
-                exists().where(_USER.c.trial_id == _T.c.trial_id, _USER.c.key == "failure")))
+            per_state = {
+                TrialState[s] if isinstance(s, str) else s: n
+                for s, n in c.execute(select(_T.c.state, func.count()).where(mine).group_by(_T.c.state))
+            }
+            failure = c.scalar(
+                select(func.count())
+                .select_from(_T)
+                .where(
+                    mine,
+                    _T.c.state == TrialState.FAIL,
+                    exists().where(_USER.c.trial_id == _T.c.trial_id, _USER.c.key == "failure"),
+                )
+            )
         return per_state, int(failure or 0)
 
     def fail_stale(self, grace_s: float, started_before: datetime) -> list[int]:
@@ -201,16 +224,30 @@ class TrialBatches:
         returns the ids failed."""
         with self.engine.begin() as c:
             self._lock(c)
-            running = c.execute(select(_T.c.trial_id, _T.c.number, _T.c.datetime_start).where(
-                _T.c.study_id == self.study_id, _T.c.state == TrialState.RUNNING).with_for_update()).all()
+            running = c.execute(
+                select(_T.c.trial_id, _T.c.number, _T.c.datetime_start)
+                .where(_T.c.study_id == self.study_id, _T.c.state == TrialState.RUNNING)
+                .with_for_update()
+            ).all()
             if not running:
                 return []
             now = c.scalar(select(func.now())).replace(tzinfo=None)
-            beats = dict(c.execute(select(_BEATS.c.trial_id, _BEATS.c.heartbeat).where(
-                _BEATS.c.trial_id.in_([r.trial_id for r in running]))).all())
-            stale = [r for r in running if (now - beats[r.trial_id] > timedelta(seconds=grace_s)
-                                            if beats.get(r.trial_id) is not None
-                                            else r.datetime_start is not None and r.datetime_start < started_before)]
+            beats = dict(
+                c.execute(
+                    select(_BEATS.c.trial_id, _BEATS.c.heartbeat).where(
+                        _BEATS.c.trial_id.in_([r.trial_id for r in running])
+                    )
+                ).all()
+            )
+            stale = [
+                r
+                for r in running
+                if (
+                    now - beats[r.trial_id] > timedelta(seconds=grace_s)
+                    if beats.get(r.trial_id) is not None
+                    else r.datetime_start is not None and r.datetime_start < started_before
+                )
+            ]
             if not stale:
                 return []
             return self._fail_and_copy(c, stale)
@@ -223,8 +260,11 @@ class TrialBatches:
             return []
         with self.engine.begin() as c:
             self._lock(c)
-            running = c.execute(select(_T.c.trial_id, _T.c.number).where(
-                _T.c.trial_id.in_(list(trial_ids)), _T.c.state == TrialState.RUNNING).with_for_update()).all()
+            running = c.execute(
+                select(_T.c.trial_id, _T.c.number)
+                .where(_T.c.trial_id.in_(list(trial_ids)), _T.c.state == TrialState.RUNNING)
+                .with_for_update()
+            ).all()
             return self._fail_and_copy(c, running) if running else []
 
     def prune(self, trial_ids: Sequence[int], user_attrs: Mapping[str, object]) -> list[int]:
@@ -236,19 +276,24 @@ class TrialBatches:
             self._lock(c)
             # the rows locked: on PostgreSQL a claim holding one (FOR UPDATE, not under the study's lock) is
             # waited for, and the row then read again is RUNNING
-            ids = list(c.scalars(select(_T.c.trial_id).where(_T.c.trial_id.in_(list(trial_ids)),
-                                                            _T.c.state == TrialState.WAITING).with_for_update()))
+            ids = list(
+                c.scalars(
+                    select(_T.c.trial_id)
+                    .where(_T.c.trial_id.in_(list(trial_ids)), _T.c.state == TrialState.WAITING)
+                    .with_for_update()
+                )
+            )
             if not ids:
                 return []
-            c.execute(update(_T).where(_T.c.trial_id.in_(ids)).values(state=TrialState.PRUNED,
-                                                                       datetime_complete=_utc_now()))
+            c.execute(
+                update(_T).where(_T.c.trial_id.in_(ids)).values(state=TrialState.PRUNED, datetime_complete=_utc_now())
+            )
             _set_user_attrs(c, ids, user_attrs)
             return ids
 
     def _fail_and_copy(self, c, rows) -> list[int]:
         ids = [r.trial_id for r in rows]
-        c.execute(update(_T).where(_T.c.trial_id.in_(ids)).values(state=TrialState.FAIL,
-                                                                   datetime_complete=_utc_now()))
+        c.execute(update(_T).where(_T.c.trial_id.in_(ids)).values(state=TrialState.FAIL, datetime_complete=_utc_now()))
         self._queue_copies(c, rows)
         return ids
 
@@ -261,23 +306,32 @@ class TrialBatches:
         params: dict[int, list[tuple]] = {}
         user: dict[int, list[tuple]] = {}
         system: dict[int, list[tuple]] = {}
-        for table, into, columns in ((_PARAMS, params, ("param_name", "param_value", "distribution_json")),
-                                     (_USER, user, ("key", "value_json")), (_SYSTEM, system, ("key", "value_json"))):
-            for row in c.execute(select(table.c.trial_id, *(table.c[k] for k in columns))
-                                 .where(table.c.trial_id.in_(ids))):
+        for table, into, columns in (
+            (_PARAMS, params, ("param_name", "param_value", "distribution_json")),
+            (_USER, user, ("key", "value_json")),
+            (_SYSTEM, system, ("key", "value_json")),
+        ):
+            for row in c.execute(
+                select(table.c.trial_id, *(table.c[k] for k in columns)).where(table.c.trial_id.in_(ids))
+            ):
                 into.setdefault(row[0], []).append(tuple(row[1:]))
         base = c.scalar(select(func.count()).select_from(_T).where(_T.c.study_id == self.study_id))
-        c.execute(insert(_T), [{"study_id": self.study_id, "number": base + k, "state": TrialState.WAITING}
-                               for k in range(len(failed))])
-        copies = c.scalars(select(_T.c.trial_id).where(_T.c.study_id == self.study_id, _T.c.number >= base)
-                           .order_by(_T.c.number)).all()
+        c.execute(
+            insert(_T),
+            [{"study_id": self.study_id, "number": base + k, "state": TrialState.WAITING} for k in range(len(failed))],
+        )
+        copies = c.scalars(
+            select(_T.c.trial_id).where(_T.c.study_id == self.study_id, _T.c.number >= base).order_by(_T.c.number)
+        ).all()
         rows: dict[Table, list[dict[str, object]]] = {_PARAMS: [], _USER: [], _SYSTEM: []}
         for original, copy in zip(failed, copies):
             attrs = {k: json.loads(v) for k, v in system.get(original.trial_id, [])}
             attrs = {"failed_trial": original.number, "retry_history": [], **attrs}
             attrs["retry_history"] = [*attrs["retry_history"], original.number]
-            rows[_PARAMS] += [{"trial_id": copy, "param_name": n, "param_value": v, "distribution_json": d}
-                              for n, v, d in params.get(original.trial_id, [])]
+            rows[_PARAMS] += [
+                {"trial_id": copy, "param_name": n, "param_value": v, "distribution_json": d}
+                for n, v, d in params.get(original.trial_id, [])
+            ]
             rows[_USER] += [{"trial_id": copy, "key": k, "value_json": v} for k, v in user.get(original.trial_id, [])]
             rows[_SYSTEM] += [{"trial_id": copy, "key": k, "value_json": json.dumps(v)} for k, v in attrs.items()]
         for table, values in rows.items():
@@ -294,9 +348,14 @@ class TrialBatches:
             n = min(n, budget - self.holding(c))
             if n <= 0:
                 return []
-            copies = c.scalar(select(func.count()).select_from(_T).where(
-                _T.c.study_id == self.study_id,
-                exists().where(_SYSTEM.c.trial_id == _T.c.trial_id, _SYSTEM.c.key == RETRY_KEY)))
+            copies = c.scalar(
+                select(func.count())
+                .select_from(_T)
+                .where(
+                    _T.c.study_id == self.study_id,
+                    exists().where(_SYSTEM.c.trial_id == _T.c.trial_id, _SYSTEM.c.key == RETRY_KEY),
+                )
+            )
             created = self._insert(c, n, TrialState.RUNNING, _utc_now())
             self._write(c, created, [make(t.number - int(copies or 0)) for t in created])
             c.execute(insert(_BEATS), [{"trial_id": t.trial_id} for t in created])  # beat: the database's now
@@ -310,8 +369,11 @@ class TrialBatches:
             return []
         with self.engine.begin() as c:
             self._lock(c)
-            if once is not None and c.scalar(select(func.count()).select_from(_T).where(
-                    _T.c.study_id == self.study_id, *(_has(k, v) for k, v in once.items()))):
+            if once is not None and c.scalar(
+                select(func.count())
+                .select_from(_T)
+                .where(_T.c.study_id == self.study_id, *(_has(k, v) for k, v in once.items()))
+            ):
                 return []
             created = self._insert(c, len(specs), TrialState.WAITING, None)
             self._write(c, created, specs)
@@ -321,11 +383,21 @@ class TrialBatches:
         """n trial rows numbered as Optuna numbers them (the study's lock is held since the transaction's first
         statement, so the numbers from the count on are this transaction's)."""
         base = c.scalar(select(func.count()).select_from(_T).where(_T.c.study_id == self.study_id))
-        c.execute(insert(_T), [{"study_id": self.study_id, "number": base + k, "state": state,
-                                "datetime_start": start} for k in range(n)])
-        return [CreatedTrial(int(i), int(number)) for i, number in c.execute(
-            select(_T.c.trial_id, _T.c.number).where(_T.c.study_id == self.study_id, _T.c.number >= base)
-            .order_by(_T.c.number))]
+        c.execute(
+            insert(_T),
+            [
+                {"study_id": self.study_id, "number": base + k, "state": state, "datetime_start": start}
+                for k in range(n)
+            ],
+        )
+        return [
+            CreatedTrial(int(i), int(number))
+            for i, number in c.execute(
+                select(_T.c.trial_id, _T.c.number)
+                .where(_T.c.study_id == self.study_id, _T.c.number >= base)
+                .order_by(_T.c.number)
+            )
+        ]
 
     def _write(self, c, created: Sequence[CreatedTrial], specs: Sequence[NewTrial]) -> None:
         """Parameters, user and system attributes of the trials just inserted."""
@@ -333,19 +405,27 @@ class TrialBatches:
         for t, spec in zip(created, specs):
             for name, value in spec.params.items():
                 distribution = spec.distributions[name]
-                params.append({"trial_id": t.trial_id, "param_name": name,
-                               "param_value": distribution.to_internal_repr(value),
-                               "distribution_json": distribution_to_json(distribution)})
-            user += [{"trial_id": t.trial_id, "key": k, "value_json": json.dumps(v)}
-                     for k, v in spec.user_attrs.items()]
-            system += [{"trial_id": t.trial_id, "key": k, "value_json": json.dumps(v)}
-                       for k, v in spec.system_attrs.items()]
+                params.append(
+                    {
+                        "trial_id": t.trial_id,
+                        "param_name": name,
+                        "param_value": distribution.to_internal_repr(value),
+                        "distribution_json": distribution_to_json(distribution),
+                    }
+                )
+            user += [
+                {"trial_id": t.trial_id, "key": k, "value_json": json.dumps(v)} for k, v in spec.user_attrs.items()
+            ]
+            system += [
+                {"trial_id": t.trial_id, "key": k, "value_json": json.dumps(v)} for k, v in spec.system_attrs.items()
+            ]
         for table, rows in ((_PARAMS, params), (_USER, user), (_SYSTEM, system)):
             if rows:
                 c.execute(insert(table), rows)
 
-    def claim(self, n: int, user_attrs: Mapping[str, object], stages: Sequence[str], share: int = 1
-              ) -> list[ClaimedTrial]:
+    def claim(
+        self, n: int, user_attrs: Mapping[str, object], stages: Sequence[str], share: int = 1
+    ) -> list[ClaimedTrial]:
         """Take up to ``n`` WAITING trials of ``stages``, lowest numbers first — no more than a ``share``-th of
         the stages' trials waiting or running, so that ``share`` processes split them — RUNNING from now,
         with a heartbeat and ``user_attrs`` (the worker's tags), in one transaction.  A plain read first, so that
@@ -358,9 +438,15 @@ class TrialBatches:
             if self.engine.dialect.name != "postgresql":  # SQLite: the write lock first (see the module)
                 self._lock(c)
             if share > 1:
-                open_ = c.scalar(select(func.count()).select_from(_T).where(
-                    _T.c.study_id == self.study_id, _T.c.state.in_([TrialState.WAITING, TrialState.RUNNING]),
-                    in_stages(stages)))
+                open_ = c.scalar(
+                    select(func.count())
+                    .select_from(_T)
+                    .where(
+                        _T.c.study_id == self.study_id,
+                        _T.c.state.in_([TrialState.WAITING, TrialState.RUNNING]),
+                        in_stages(stages),
+                    )
+                )
                 n = min(n, max(1, -(-int(open_ or 0) // share)))
             query = select(_T.c.trial_id, _T.c.number).where(waiting).order_by(_T.c.number).limit(n)
             if self.engine.dialect.name == "postgresql":  # rows another claim holds are skipped, not waited for
@@ -369,22 +455,25 @@ class TrialBatches:
             if not rows:
                 return []
             ids = [r.trial_id for r in rows]
-            c.execute(update(_T).where(_T.c.trial_id.in_(ids)).values(state=TrialState.RUNNING,
-                                                                       datetime_start=_utc_now()))
+            c.execute(
+                update(_T).where(_T.c.trial_id.in_(ids)).values(state=TrialState.RUNNING, datetime_start=_utc_now())
+            )
             c.execute(delete(_BEATS).where(_BEATS.c.trial_id.in_(ids)))
             c.execute(insert(_BEATS), [{"trial_id": i} for i in ids])
             _set_user_attrs(c, ids, user_attrs)
             params: dict[int, dict[str, object]] = {i: {} for i in ids}
             attrs: dict[int, dict[str, object]] = {i: {} for i in ids}
-            for trial_id, name, value, distribution in c.execute(select(
-                    _PARAMS.c.trial_id, _PARAMS.c.param_name, _PARAMS.c.param_value, _PARAMS.c.distribution_json)
-                    .where(_PARAMS.c.trial_id.in_(ids))):
+            for trial_id, name, value, distribution in c.execute(
+                select(
+                    _PARAMS.c.trial_id, _PARAMS.c.param_name, _PARAMS.c.param_value, _PARAMS.c.distribution_json
+                ).where(_PARAMS.c.trial_id.in_(ids))
+            ):
                 params[trial_id][name] = json_to_distribution(distribution).to_external_repr(value)
-            for trial_id, key, value in c.execute(select(_USER.c.trial_id, _USER.c.key, _USER.c.value_json)
-                                                  .where(_USER.c.trial_id.in_(ids))):
+            for trial_id, key, value in c.execute(
+                select(_USER.c.trial_id, _USER.c.key, _USER.c.value_json).where(_USER.c.trial_id.in_(ids))
+            ):
                 attrs[trial_id][key] = json.loads(value)
-            return [ClaimedTrial(int(r.trial_id), int(r.number), params[r.trial_id], attrs[r.trial_id])
-                    for r in rows]
+            return [ClaimedTrial(int(r.trial_id), int(r.number), params[r.trial_id], attrs[r.trial_id]) for r in rows]
 
     def finish(self, outcomes: Sequence[Outcome]) -> list[int]:
         """Finish the trials that are still RUNNING (all in one transaction); returns the ids finished."""
@@ -395,8 +484,13 @@ class TrialBatches:
             self._lock(c)
             # the rows locked: another process's Optuna call failing one as stale (not under the study's
             # lock) waits, so a trial is either finished here or failed and copied there, never both
-            running = set(c.scalars(select(_T.c.trial_id).where(_T.c.trial_id.in_(ids),
-                                                                _T.c.state == TrialState.RUNNING).with_for_update()))
+            running = set(
+                c.scalars(
+                    select(_T.c.trial_id)
+                    .where(_T.c.trial_id.in_(ids), _T.c.state == TrialState.RUNNING)
+                    .with_for_update()
+                )
+            )
             todo = [o for o in outcomes if o.trial_id in running]
             if not todo:
                 return []
@@ -404,26 +498,37 @@ class TrialBatches:
             done_ids = [o.trial_id for o in todo]
             if keys:
                 c.execute(delete(_USER).where(_USER.c.trial_id.in_(done_ids), _USER.c.key.in_(keys)))
-                c.execute(insert(_USER), [{"trial_id": o.trial_id, "key": k, "value_json": json.dumps(v)}
-                                          for o in todo for k, v in o.user_attrs.items()])
+                c.execute(
+                    insert(_USER),
+                    [
+                        {"trial_id": o.trial_id, "key": k, "value_json": json.dumps(v)}
+                        for o in todo
+                        for k, v in o.user_attrs.items()
+                    ],
+                )
             values = []
             for o in todo:
                 for objective, v in enumerate(o.values or ()):
                     stored, kind = models.TrialValueModel.value_to_stored_repr(float(v))
-                    values.append({"trial_id": o.trial_id, "objective": objective, "value": stored,
-                                   "value_type": kind})
+                    values.append({"trial_id": o.trial_id, "objective": objective, "value": stored, "value_type": kind})
             if values:
                 c.execute(delete(_VALUES).where(_VALUES.c.trial_id.in_(done_ids)))
                 c.execute(insert(_VALUES), values)
             now = _utc_now()
             for state in {o.state for o in todo}:
-                c.execute(update(_T).where(_T.c.trial_id.in_([o.trial_id for o in todo if o.state == state]),
-                                           _T.c.state == TrialState.RUNNING)
-                          .values(state=state, datetime_complete=now))
+                c.execute(
+                    update(_T)
+                    .where(
+                        _T.c.trial_id.in_([o.trial_id for o in todo if o.state == state]),
+                        _T.c.state == TrialState.RUNNING,
+                    )
+                    .values(state=state, datetime_complete=now)
+                )
             return done_ids
 
-    def take_launch(self, holder: str, grace_s: float, dead: Callable[[str], bool] = lambda holder: False
-                    ) -> tuple[str, float] | None:
+    def take_launch(
+        self, holder: str, grace_s: float, dead: Callable[[str], bool] = lambda holder: False
+    ) -> tuple[str, float] | None:
         """Take, or renew, the study's launcher lock for ``holder`` (one transaction under the study's lock):
         it is free, or ``holder``'s, or its holder's beat is more than ``grace_s`` old (the database's clock),
         or ``dead(its holder)``; returns None when taken, else (the holder, the age of its beat in s)."""
@@ -438,9 +543,13 @@ class TrialBatches:
                 if other["holder"] != holder and age <= grace_s and not dead(other["holder"]):
                     return other["holder"], age
                 c.execute(delete(_STUDY_SYSTEM).where(where))
-            c.execute(insert(_STUDY_SYSTEM).values(study_id=self.study_id, key=LAUNCHER_KEY,
-                                                   value_json=json.dumps({"holder": holder,
-                                                                          "beat": now.isoformat()})))
+            c.execute(
+                insert(_STUDY_SYSTEM).values(
+                    study_id=self.study_id,
+                    key=LAUNCHER_KEY,
+                    value_json=json.dumps({"holder": holder, "beat": now.isoformat()}),
+                )
+            )
             return None
 
     def present(self, worker: str, window_s: float, dead: Callable[[str], bool] = lambda worker: False) -> int:
@@ -450,22 +559,37 @@ class TrialBatches:
         with self.engine.begin() as c:
             self._lock(c)
             now = c.scalar(select(func.now())).replace(tzinfo=None)
-            rows = c.execute(select(_STUDY_SYSTEM.c.key, _STUDY_SYSTEM.c.value_json).where(
-                _STUDY_SYSTEM.c.study_id == self.study_id, _STUDY_SYSTEM.c.key.like(SERVER_KEY + "%"))).all()
-            gone = [k for k, v in rows if k == mine or dead(k[len(SERVER_KEY):])
-                    or (now - datetime.fromisoformat(json.loads(v))).total_seconds() > window_s]
+            rows = c.execute(
+                select(_STUDY_SYSTEM.c.key, _STUDY_SYSTEM.c.value_json).where(
+                    _STUDY_SYSTEM.c.study_id == self.study_id, _STUDY_SYSTEM.c.key.like(SERVER_KEY + "%")
+                )
+            ).all()
+            gone = [
+                k
+                for k, v in rows
+                if k == mine
+                or dead(k[len(SERVER_KEY) :])
+                or (now - datetime.fromisoformat(json.loads(v))).total_seconds() > window_s
+            ]
             if gone:
-                c.execute(delete(_STUDY_SYSTEM).where(_STUDY_SYSTEM.c.study_id == self.study_id,
-                                                      _STUDY_SYSTEM.c.key.in_(gone)))
-            c.execute(insert(_STUDY_SYSTEM).values(study_id=self.study_id, key=mine,
-                                                   value_json=json.dumps(now.isoformat())))
+                c.execute(
+                    delete(_STUDY_SYSTEM).where(
+                        _STUDY_SYSTEM.c.study_id == self.study_id, _STUDY_SYSTEM.c.key.in_(gone)
+                    )
+                )
+            c.execute(
+                insert(_STUDY_SYSTEM).values(study_id=self.study_id, key=mine, value_json=json.dumps(now.isoformat()))
+            )
             return len(rows) - len(gone) + 1
 
     def absent(self, worker: str) -> None:
         """``worker`` runs no more trials."""
         with self.engine.begin() as c:
-            c.execute(delete(_STUDY_SYSTEM).where(_STUDY_SYSTEM.c.study_id == self.study_id,
-                                                  _STUDY_SYSTEM.c.key == SERVER_KEY + worker))
+            c.execute(
+                delete(_STUDY_SYSTEM).where(
+                    _STUDY_SYSTEM.c.study_id == self.study_id, _STUDY_SYSTEM.c.key == SERVER_KEY + worker
+                )
+            )
 
     def release_launch(self, holder: str) -> None:
         """Free the launcher lock if ``holder`` holds it."""
@@ -480,9 +604,23 @@ class TrialBatches:
         """Record the heartbeat of running trials (their rows exist: ``create`` or Optuna made them)."""
         if trial_ids:
             with self.engine.begin() as c:
-                c.execute(update(_BEATS).where(_BEATS.c.trial_id.in_(list(trial_ids)))
-                          .values(heartbeat=func.now()))  # as Optuna: the database's clock
+                c.execute(
+                    update(_BEATS).where(_BEATS.c.trial_id.in_(list(trial_ids))).values(heartbeat=func.now())
+                )  # as Optuna: the database's clock
 
 
-__all__ = ["EXPLORE", "LAUNCHER_KEY", "SERVER_KEY", "STAGE_KEY", "ClaimedTrial", "CreatedTrial", "NewTrial", "Outcome",
-           "StudyStorage", "TrialBatches", "in_stages", "storage_id", "study_storage"]
+__all__ = [
+    "EXPLORE",
+    "LAUNCHER_KEY",
+    "SERVER_KEY",
+    "STAGE_KEY",
+    "ClaimedTrial",
+    "CreatedTrial",
+    "NewTrial",
+    "Outcome",
+    "StudyStorage",
+    "TrialBatches",
+    "in_stages",
+    "storage_id",
+    "study_storage",
+]

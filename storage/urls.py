@@ -55,17 +55,22 @@ def parse_url(url: str) -> URL:
     try:
         parsed = make_url(url)
     except (ArgumentError, ValueError) as exc:
-        raise StorageError(f"malformed storage URL {redact(url)!r}: {one_line(exc)} "
-                           f"(expected e.g. sqlite:///nes-studies.db or postgresql://user@host/db)") from None
+        raise StorageError(
+            f"malformed storage URL {redact(url)!r}: {one_line(exc)} "
+            f"(expected e.g. sqlite:///nes-studies.db or postgresql://user@host/db)"
+        ) from None
     backend = parsed.get_backend_name()
     if backend not in BACKENDS:
-        raise StorageError(f"unsupported storage URL {redact(parsed)!r}: backend {backend!r} "
-                           f"(expected {' or '.join(BACKENDS)})")
+        raise StorageError(
+            f"unsupported storage URL {redact(parsed)!r}: backend {backend!r} (expected {' or '.join(BACKENDS)})"
+        )
     if backend == "sqlite":
         database = parsed.database or ""
         if database in ("", ":memory:") or database.startswith("file::memory:"):
-            raise StorageError(f"storage URL {redact(parsed)!r} is an in-memory database, which keeps nothing: "
-                               f"give a file, e.g. sqlite:///nes-studies.db")
+            raise StorageError(
+                f"storage URL {redact(parsed)!r} is an in-memory database, which keeps nothing: "
+                f"give a file, e.g. sqlite:///nes-studies.db"
+            )
         if "\x00" in database:
             raise StorageError(f"storage URL {redact(parsed)!r}: the file name holds a NUL character")
         try:
@@ -161,8 +166,21 @@ def describe(exc: BaseException, url: str | URL | None = None) -> str:
     return text
 
 
-__all__ = ["DEFAULT_URL", "ENV_VAR", "StorageError", "add_sqlite_pragmas", "check_connection", "create_engine",
-           "describe", "engine_kwargs", "is_sqlite", "parse_url", "redact", "resolve_url", "sqlite_timeout_s"]
+__all__ = [
+    "DEFAULT_URL",
+    "ENV_VAR",
+    "StorageError",
+    "add_sqlite_pragmas",
+    "check_connection",
+    "create_engine",
+    "describe",
+    "engine_kwargs",
+    "is_sqlite",
+    "parse_url",
+    "redact",
+    "resolve_url",
+    "sqlite_timeout_s",
+]
 
 
 _SCHEMA_LOCK_KEY = 0x6E657331  # "nes1": PostgreSQL advisory lock serialising table creation

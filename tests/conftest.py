@@ -60,5 +60,12 @@ def run_up() -> RunUp:
     active (active and locked gearbox responses differ by ~4 %), a demanding case
     for the nonlinear integrator.
     """
-    return RunUp("short_run_up", start_rpm=1000.0, end_rpm=2000.0, duration_s=1.0, throttle=0.25,
-                 orders=(EngineOrder(1.5, 12000.0),), fade_in_s=0.2)
+    return RunUp(
+        "short_run_up",
+        start_rpm=1000.0,
+        end_rpm=2000.0,
+        duration_s=1.0,
+        throttle=0.25,
+        orders=(EngineOrder(1.5, 12000.0),),
+        fade_in_s=0.2,
+    )

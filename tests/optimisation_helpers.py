@@ -17,16 +17,25 @@ CONFIGS = REPO_ROOT / "study_configs"
 PG_ADMIN_URL = "postgresql://postgres@127.0.0.1:5432/postgres"
 
 
-def study_file(folder: Path, n_trials: int = 48, batch_size: int = 8, sampler: str = "qmc",
-               extra: str = "", name: str = "fake_study") -> Path:
+def study_file(
+    folder: Path,
+    n_trials: int = 48,
+    batch_size: int = 8,
+    sampler: str = "qmc",
+    extra: str = "",
+    name: str = "fake_study",
+) -> Path:
     """The shipped 1st-gear study with absolute file paths and the given [budget]."""
     text = (CONFIGS / "first_gear_25_throttle.toml").read_text()
     text = text.replace('file = "drivetrains/', f'file = "{CONFIGS}/drivetrains/')
     text = text.replace('design = "designs/', f'design = "{CONFIGS}/designs/')
     text = text.replace('name = "first_gear_25_throttle"\ndescription', f'name = "{name}"\ndescription', 1)
     head, _, _ = text.partition("[budget]")
-    text = head + (f"[budget]\nn_trials = {n_trials}\nbatch_size = {batch_size}\nsampler = \"{sampler}\"\n"
-                   f"seed = 0\n") + extra
+    text = (
+        head
+        + (f'[budget]\nn_trials = {n_trials}\nbatch_size = {batch_size}\nsampler = "{sampler}"\nseed = 0\n')
+        + extra
+    )
     path = folder / f"{name}.toml"
     path.write_text(text)
     return path
@@ -43,9 +52,17 @@ class FakeEvaluator:
     evaluate() returns.
     """
 
-    def __init__(self, manoeuvre: str = "first_gear_25_throttle", sleep_s: float = 0.0, log: str | None = None,
-                 raise_on_batch: int | None = None, hold_at: int | None = None, marker: str | None = None,
-                 release: str | None = None, hold_names: tuple = ()):
+    def __init__(
+        self,
+        manoeuvre: str = "first_gear_25_throttle",
+        sleep_s: float = 0.0,
+        log: str | None = None,
+        raise_on_batch: int | None = None,
+        hold_at: int | None = None,
+        marker: str | None = None,
+        release: str | None = None,
+        hold_names: tuple = (),
+    ):
         self.manoeuvre, self.sleep_s, self.log, self.raise_on_batch = manoeuvre, sleep_s, log, raise_on_batch
         self.hold_at, self.marker, self.release = hold_at, marker, release
         self.hold_names = list(hold_names)
@@ -106,8 +123,9 @@ def hold(marker: str, release: str | None = None) -> None:
 
 def stored_trials(url: str, name: str) -> list:
     """The study's trials, read back through Optuna itself."""
-    from storage import parse_url  # a plain postgresql:// URL names psycopg (3) explicitly
     import optuna
+
+    from storage import parse_url  # a plain postgresql:// URL names psycopg (3) explicitly
 
     url = parse_url(url).render_as_string(hide_password=False)
     return optuna.load_study(study_name=name, storage=url).get_trials(deepcopy=False)
@@ -117,8 +135,11 @@ def check_explored(trials, n_trials: int) -> list:
     """Exactly n_trials counted, nothing left running, no design twice, constraint respected; the counted."""
     from optuna.trial import TrialState
 
-    counted = [t for t in trials if t.state == TrialState.COMPLETE
-               or (t.state == TrialState.FAIL and "failure" in t.user_attrs)]
+    counted = [
+        t
+        for t in trials
+        if t.state == TrialState.COMPLETE or (t.state == TrialState.FAIL and "failure" in t.user_attrs)
+    ]
     assert len(counted) == n_trials
     assert not [t for t in trials if t.state in (TrialState.RUNNING, TrialState.WAITING)]
     keys = [tuple(params_key(t.params)) for t in counted]
@@ -126,7 +147,8 @@ def check_explored(trials, n_trials: int) -> list:
     for t in counted:
         assert t.params["Jn1_percent"] + t.params["Jn2_percent"] <= 15.0 + 1e-9
         assert t.system_attrs["constraints:inertia"] == pytest.approx(
-            t.params["Jn1_percent"] + t.params["Jn2_percent"] - 15.0)
+            t.params["Jn1_percent"] + t.params["Jn2_percent"] - 15.0
+        )
         assert t.user_attrs["stage"] == "explore" and ":" in t.user_attrs["worker"]
     return counted
 
@@ -158,15 +180,26 @@ study.explore(None if {real!r} else fake)
 """
 
 
-def worker_script(config, url, name, sleep_s, log, hold_at=None, marker=None, release=None, start=None,
-                  real=False, heartbeat=(1, 2)) -> str:
+def worker_script(
+    config, url, name, sleep_s, log, hold_at=None, marker=None, release=None, start=None, real=False, heartbeat=(1, 2)
+) -> str:
     """A worker's script; with ``hold_at`` its batch of that number writes ``marker`` and blocks (see FakeEvaluator);
     with ``start``, it opens the study, then waits for that file before exploring; ``real``: the study's own
     objective and simulator instead of the fake evaluator; ``heartbeat``: (interval, grace period) in s."""
-    return WORKER_SCRIPT.format(tests=str(Path(__file__).parent), config=str(config), url=url, name=name,
-                                sleep_s=sleep_s, log=str(log), hold_at=hold_at, marker=_text(marker),
-                                release=_text(release), start=_text(start), real=real,
-                                heartbeat=heartbeat)
+    return WORKER_SCRIPT.format(
+        tests=str(Path(__file__).parent),
+        config=str(config),
+        url=url,
+        name=name,
+        sleep_s=sleep_s,
+        log=str(log),
+        hold_at=hold_at,
+        marker=_text(marker),
+        release=_text(release),
+        start=_text(start),
+        real=real,
+        heartbeat=heartbeat,
+    )
 
 
 def start_held_workers(folder: Path, config, url, name, log, n: int = 2) -> list:
@@ -212,8 +245,15 @@ sys.exit(main(sys.argv[1:]))
 def cli_script(sleep_s, log, hold_at=None, marker=None, release=None, hold_names=()) -> str:
     """A script that runs ``nes ARGS...`` on the fake evaluator (``hold_at``, ``marker``, ``release``,
     ``hold_names``: see FakeEvaluator)."""
-    return CLI_SCRIPT.format(tests=str(Path(__file__).parent), sleep_s=sleep_s, log=str(log), hold_at=hold_at,
-                             marker=_text(marker), release=_text(release), hold_names=tuple(hold_names))
+    return CLI_SCRIPT.format(
+        tests=str(Path(__file__).parent),
+        sleep_s=sleep_s,
+        log=str(log),
+        hold_at=hold_at,
+        marker=_text(marker),
+        release=_text(release),
+        hold_names=tuple(hold_names),
+    )
 
 
 def pg_database():

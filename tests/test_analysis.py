@@ -7,18 +7,29 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from conftest import STUDY_TOML, pixel_std
 from scipy.integrate import cumulative_trapezoid, solve_ivp
 from scipy.linalg import eigvals
 
-from pipeline.analysis import (analyze, clutch_input_power, cumulative_energy, damper_power, eq24_percent,
-                               locked_modes, modal_coordinates, modal_energy, nes_energy,
-                               normalized_effective_damping, physical_coordinates, window_mean)
+from pipeline.analysis import (
+    analyze,
+    clutch_input_power,
+    cumulative_energy,
+    damper_power,
+    eq24_percent,
+    locked_modes,
+    modal_coordinates,
+    modal_energy,
+    nes_energy,
+    normalized_effective_damping,
+    physical_coordinates,
+    window_mean,
+)
 from pipeline.cli.main import main
 from pipeline.config import ScoringSettings, load_study
 from pipeline.manoeuvres import EngineOrder, RunUp
 from pipeline.model import Design, locked_system
 from pipeline.solvers import Simulator
-from conftest import STUDY_TOML, pixel_std
 
 
 @pytest.fixture(scope="module")
@@ -85,8 +96,15 @@ def test_undamped_energy_equals_the_work_of_the_loads(drivetrain, design):
     """All damping zero: modal plus NES energy changes by the work of f1, the frame's inertial load and the road."""
     undamped = replace(drivetrain, zeta=(0.0,) * 7)
     nes = Design.from_arrays([s.kn for s in design.nes], [s.Jn_percent for s in design.nes], [0.0, 0.0])
-    run = RunUp("short", start_rpm=1500.0, end_rpm=2500.0, duration_s=0.5, throttle=0.25,
-                orders=(EngineOrder(1.5, 12000.0),), fade_in_s=0.1)
+    run = RunUp(
+        "short",
+        start_rpm=1500.0,
+        end_rpm=2500.0,
+        duration_s=0.5,
+        throttle=0.25,
+        orders=(EngineOrder(1.5, 12000.0),),
+        fade_in_s=0.1,
+    )
     sim = Simulator.from_options(undamped, dt_s=1 / 12000, fs_hz=12000.0)
     result = sim.run(nes, run, keep_states=True)
     u = sim.inputs(result.flywheel)
@@ -102,8 +120,11 @@ def test_undamped_energy_equals_the_work_of_the_loads(drivetrain, design):
         total = e.sum(axis=1)
         if model == "active":
             dofs = system.nes_dofs
-            total = (total + nes_energy(system.mass[dofs], system.kn, x[:, 0], v[:, 0], x[:, dofs], v[:, dofs]).sum(1)
-                     - 0.5 * system.mass[dofs].sum() * v[:, 0] ** 2)
+            total = (
+                total
+                + nes_energy(system.mass[dofs], system.kn, x[:, 0], v[:, 0], x[:, dofs], v[:, dofs]).sum(1)
+                - 0.5 * system.mass[dofs].sum() * v[:, 0] ** 2
+            )
         # work of the loads in the frame turning with r·φ: ẋᵀ G u = ẋ2 f1 − φ̈ Σ J_j r_j ẋ_j + τ (ẋl + ẋr)
         power = np.einsum("ti,ij,tj->t", v, system.forcing, u)
         work = cumulative_trapezoid(power, t, initial=0.0)
@@ -157,8 +178,7 @@ def test_nes_analyze_writes_a_report_with_figures(tmp_path, capsys):
     # band-level properties only (the active model can be chaotic): the NESs take energy out of the 1.5 EO band
     assert summary["window_s"][0] < summary["window_s"][1]
     assert all(0 < m["energy_ratio"] < 1 for m in summary["modes"][2:5])
-    assert all(n["max_dissipation_percent"] > 0 and n["cumulative_dissipation_percent"] > 0
-               for n in summary["nes"])
+    assert all(n["max_dissipation_percent"] > 0 and n["cumulative_dissipation_percent"] > 0 for n in summary["nes"])
     pngs = sorted(out.glob("*.png"))
     assert len(pngs) == 6
     for png in pngs:

@@ -10,27 +10,36 @@ import numpy as np
 import optuna
 import pytest
 from optimisation_helpers import study_file
+from test_stages import FAST_STAGES, MANOEUVRE, _TwoManoeuvres
 
 from pipeline.cli.main import main
 from pipeline.optimisation import OptimisationStudy
-from test_stages import FAST_STAGES, MANOEUVRE, _TwoManoeuvres
 
 pytestmark = pytest.mark.slow  # a whole study
 
 
 def test_status_query_export_and_report_name_the_same_best(tmp_path, capsys):
-    config = study_file(tmp_path, n_trials=64, batch_size=32, name="multi",
-                        extra=FAST_STAGES.replace("max_iterations = 2", "max_iterations = 1"))
+    config = study_file(
+        tmp_path,
+        n_trials=64,
+        batch_size=32,
+        name="multi",
+        extra=FAST_STAGES.replace("max_iterations = 2", "max_iterations = 1"),
+    )
     text = config.read_text()
-    block = text[text.index("[[manoeuvre]]"):text.index("[solver]")]
-    config.write_text(text.replace("[solver]", block.replace(f'name = "{MANOEUVRE}"', 'name = "second"', 1)
-                                   + "[solver]", 1))
+    block = text[text.index("[[manoeuvre]]") : text.index("[solver]")]
+    config.write_text(
+        text.replace("[solver]", block.replace(f'name = "{MANOEUVRE}"', 'name = "second"', 1) + "[solver]", 1)
+    )
     url = f"sqlite:///{tmp_path}/m.db"
     table = OptimisationStudy.launch(config, url).run(_TwoManoeuvres())
 
     # the rule from its definition: max over designs of min over manoeuvres of value_m / best value_m
-    complete = [t for t in optuna.load_study(study_name="multi", storage=url).get_trials()
-                if t.state == optuna.trial.TrialState.COMPLETE]
+    complete = [
+        t
+        for t in optuna.load_study(study_name="multi", storage=url).get_trials()
+        if t.state == optuna.trial.TrialState.COMPLETE
+    ]
     values = np.array([t.values for t in complete])
     assert (values.max(axis=0) > 0).all()  # the normalisation by the best value per manoeuvre: a plain ratio
     expected = complete[int(np.argmax((values / values.max(axis=0)).min(axis=1)))].number

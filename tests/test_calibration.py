@@ -34,6 +34,7 @@ def eigh_frequencies_hz(drivetrain) -> np.ndarray:
 
 # -- (a) known answer ---------------------------------------------------------
 
+
 def test_perturbed_stiffnesses_calibrate_back_to_the_reference_frequencies(reference):
     target = reference.modes().frequency_hz
     perturbed = replace(reference, **{k: getattr(reference, k) * s for k, s in zip(STIFFNESS_KEYS, PERTURBATION)})
@@ -60,18 +61,22 @@ def test_targets_in_any_order_are_sorted_and_matched_to_sorted_modes(reference):
 
 # -- (b) the shipped reference vs Table 1 ---------------------------------------
 
+
 def test_reference_drivetrain_matches_table1_within_5_percent(reference, capsys):
     f = reference.modes().frequency_hz
     err = f / np.array(PAPER_TABLE1_FREQUENCIES_HZ) - 1
     with capsys.disabled():
-        print(f"\nreference vs Table 1: max |error| {100 * np.max(np.abs(err)):.2f} % "
-              f"(per mode, %: {np.round(100 * err, 2).tolist()})")
+        print(
+            f"\nreference vs Table 1: max |error| {100 * np.max(np.abs(err)):.2f} % "
+            f"(per mode, %: {np.round(100 * err, 2).tolist()})"
+        )
     assert np.max(np.abs(err)) < 0.05
     # it is about 1 %: mode 4 sits at 18.19 Hz for 18 Hz
     assert np.max(np.abs(err)) < 0.011
 
 
 # -- (c) one stiffness, the mode it dominates -----------------------------------
+
 
 def test_fitting_k1_alone_moves_its_mode_to_the_target_and_leaves_the_rest(reference):
     modes = reference.modes()
@@ -104,21 +109,25 @@ def test_inertias_can_be_fitted_within_bounds(reference):
 
 # -- validation -----------------------------------------------------------------
 
-@pytest.mark.parametrize("kwargs, match", [
-    ({"fit": ("eta1",)}, "eta1"),
-    ({"fit": ("k1", "zeta")}, "zeta"),
-    ({"fit": ("c1",)}, "c1"),
-    ({"fit": ()}, "nothing to fit"),
-    ({"fit": ("k1", "k1")}, "twice"),
-    ({"targets_hz": (1.0, 2.0, 3.0)}, "7 target"),
-    ({"targets_hz": (1.0, 2.0, 17.0, 18.0, 60.0, 700.0, 0.0)}, "positive"),
-    ({"targets_hz": {8: 10.0}}, "1..7"),
-    ({"targets_hz": {3: 20.0, 4: 18.0}}, "decrease"),
-    ({"bounds": {"k1": (10.0, 1.0)}}, "lower < upper"),
-    ({"bounds": {"k1": (-1.0, 1.0)}}, "lower bound of k1"),
-    ({"bounds": {"J2": (0.01, 0.1)}}, "not being fitted"),
-    ({"starts": 0}, "starts"),
-])
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"fit": ("eta1",)}, "eta1"),
+        ({"fit": ("k1", "zeta")}, "zeta"),
+        ({"fit": ("c1",)}, "c1"),
+        ({"fit": ()}, "nothing to fit"),
+        ({"fit": ("k1", "k1")}, "twice"),
+        ({"targets_hz": (1.0, 2.0, 3.0)}, "7 target"),
+        ({"targets_hz": (1.0, 2.0, 17.0, 18.0, 60.0, 700.0, 0.0)}, "positive"),
+        ({"targets_hz": {8: 10.0}}, "1..7"),
+        ({"targets_hz": {3: 20.0, 4: 18.0}}, "decrease"),
+        ({"bounds": {"k1": (10.0, 1.0)}}, "lower < upper"),
+        ({"bounds": {"k1": (-1.0, 1.0)}}, "lower bound of k1"),
+        ({"bounds": {"J2": (0.01, 0.1)}}, "not being fitted"),
+        ({"starts": 0}, "starts"),
+    ],
+)
 def test_bad_arguments_raise_one_line_value_errors(reference, kwargs, match):
     with pytest.raises(ValueError, match=match) as info:
         calibrate(reference, **kwargs)
@@ -126,6 +135,7 @@ def test_bad_arguments_raise_one_line_value_errors(reference, kwargs, match):
 
 
 # -- (d) CLI ----------------------------------------------------------------------
+
 
 def test_cli_json_and_out_round_trip(tmp_path, capsys, reference):
     out = tmp_path / "calibrated.toml"
@@ -151,8 +161,9 @@ def test_cli_json_and_out_round_trip(tmp_path, capsys, reference):
 def test_cli_table_for_a_subset_of_modes(capsys, reference):
     """The table's printed k1 puts mode 3 on its target, recomputed with eigh; its other columns agree."""
     target = 1.01 * reference.modes().frequency_hz[2]
-    code = main(["calibrate", str(STUDY), "--targets", f"3:{target}", "--fit", "k1",
-                 "--bounds", "k1=100:2000", "--starts", "2"])
+    code = main(
+        ["calibrate", str(STUDY), "--targets", f"3:{target}", "--fit", "k1", "--bounds", "k1=100:2000", "--starts", "2"]
+    )
     captured = capsys.readouterr()
     assert code == 0, captured.err
     rows = {line.split()[0]: line.split()[1:] for line in captured.out.splitlines()[1:] if line.strip()}
@@ -177,19 +188,22 @@ def test_cli_missed_tolerance_exits_1_with_one_line(tmp_path, capsys):
     assert not out.exists()
 
 
-@pytest.mark.parametrize("argv, match", [
-    (["--fit", "k1,eta1"], "eta1"),
-    (["--fit", "k1,,k2"], "empty entry"),
-    (["--bounds", "k1=300"], "KEY=LOWER:UPPER"),
-    (["--bounds", "k1=3000:300"], "lower < upper"),
-    (["--bounds", "k1=a:3"], "not a number"),
-    (["--bounds", "J2=0.01:0.05"], "not being fitted"),
-    (["--targets", "1,2,17,18,60,700,-1100"], "positive"),
-    (["--targets", "1,2,17"], "7 target"),
-    (["--targets", "3:17,4"], "not both"),
-    (["--tolerance", "0"], "tolerance"),
-    (["--manoeuvre", "nope"], "no manoeuvre"),
-])
+@pytest.mark.parametrize(
+    "argv, match",
+    [
+        (["--fit", "k1,eta1"], "eta1"),
+        (["--fit", "k1,,k2"], "empty entry"),
+        (["--bounds", "k1=300"], "KEY=LOWER:UPPER"),
+        (["--bounds", "k1=3000:300"], "lower < upper"),
+        (["--bounds", "k1=a:3"], "not a number"),
+        (["--bounds", "J2=0.01:0.05"], "not being fitted"),
+        (["--targets", "1,2,17,18,60,700,-1100"], "positive"),
+        (["--targets", "1,2,17"], "7 target"),
+        (["--targets", "3:17,4"], "not both"),
+        (["--tolerance", "0"], "tolerance"),
+        (["--manoeuvre", "nope"], "no manoeuvre"),
+    ],
+)
 def test_cli_bad_input_exits_2_with_one_line(capsys, argv, match):
     code = main(["calibrate", str(STUDY), *argv])
     err = capsys.readouterr().err

@@ -6,27 +6,32 @@ import json
 
 import numpy as np
 import pytest
+from conftest import STUDY_TOML, pixel_std
 from scipy.linalg import eigh
 
 from pipeline.analysis.campbell import campbell, plot_campbell
 from pipeline.cli.main import main
 from pipeline.manoeuvres import EngineOrder, RunUp
-from conftest import STUDY_TOML, pixel_std
 
 
 def _frequencies_hz(drivetrain, extra_kg_m2: float) -> np.ndarray:
-    return np.sqrt(eigh(drivetrain.stiffness_matrix(), drivetrain.inertia_matrix(extra_kg_m2),
-                        eigvals_only=True)) / (2 * np.pi)
+    return np.sqrt(eigh(drivetrain.stiffness_matrix(), drivetrain.inertia_matrix(extra_kg_m2), eigvals_only=True)) / (
+        2 * np.pi
+    )
 
 
 def test_crossings_are_at_60_f_over_o(drivetrain, design):
     """Two orders, two run-ups: every mode's crossing speed is 60·f/o of (Ĵ, K) (locked) and (J, K) (the active
     model linearised: the NES springs have no linear stiffness), flagged inside a run-up by its speed range."""
-    runs = [RunUp("slow", 800.0, 2000.0, 2.0, 0.25, (EngineOrder(1.5, 6000.0), EngineOrder(3.0, 500.0))),
-            RunUp("fast", 3000.0, 6000.0, 2.0, 0.25, (EngineOrder(1.5, 6000.0),))]
+    runs = [
+        RunUp("slow", 800.0, 2000.0, 2.0, 0.25, (EngineOrder(1.5, 6000.0), EngineOrder(3.0, 500.0))),
+        RunUp("fast", 3000.0, 6000.0, 2.0, 0.25, (EngineOrder(1.5, 6000.0),)),
+    ]
     data = campbell(drivetrain, design, runs, scored_order=1.5, max_speed_rpm=1e6)
-    expected = {"locked": _frequencies_hz(drivetrain, design.total_inertia(drivetrain.J3)),
-                "active": _frequencies_hz(drivetrain, 0.0)}
+    expected = {
+        "locked": _frequencies_hz(drivetrain, design.total_inertia(drivetrain.J3)),
+        "active": _frequencies_hz(drivetrain, 0.0),
+    }
     assert data.orders == (1.5, 3.0)
     assert data.speed_ranges_rpm == {"slow": pytest.approx((800.0, 2000.0)), "fast": pytest.approx((3000.0, 6000.0))}
     assert len(data.crossings) == 2 * 7 * 2

@@ -14,10 +14,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import DESIGN_TOML, DRIVETRAIN_TOML, STUDY_TOML
 
 from pipeline.cli.main import main
-
-from conftest import DESIGN_TOML, DRIVETRAIN_TOML, STUDY_TOML
 
 RUN_UP = """
 [[manoeuvre]]
@@ -52,13 +51,20 @@ def drivetrain_table(drop=(), **changes) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_study(tmp_path: Path, drivetrain: str | None = None, design: str | None = None,
-                kind: str = "run_up", name: str = "study.toml") -> Path:
+def write_study(
+    tmp_path: Path,
+    drivetrain: str | None = None,
+    design: str | None = None,
+    kind: str = "run_up",
+    name: str = "study.toml",
+) -> Path:
     design = str(DESIGN_TOML) if design is None else design
-    text = (f'[study]\nname = "bad"\ndesign = {toml_value(design)}\n\n'
-            + (drivetrain if drivetrain is not None else drivetrain_table())
-            + RUN_UP.format(kind=kind)
-            + "\n[solver]\ndt_s = 1.25e-4\nfs_hz = 2000.0\n")
+    text = (
+        f'[study]\nname = "bad"\ndesign = {toml_value(design)}\n\n'
+        + (drivetrain if drivetrain is not None else drivetrain_table())
+        + RUN_UP.format(kind=kind)
+        + "\n[solver]\ndt_s = 1.25e-4\nfs_hz = 2000.0\n"
+    )
     path = tmp_path / name
     path.write_text(text)
     return path
@@ -89,12 +95,12 @@ def case_negative_inertia(tmp_path):
 
 
 def case_file_with_bad_override(tmp_path):
-    table = f'[drivetrain]\nfile = {toml_value(str(DRIVETRAIN_TOML))}\nk4 = -5.0\n'
+    table = f"[drivetrain]\nfile = {toml_value(str(DRIVETRAIN_TOML))}\nk4 = -5.0\n"
     return [str(write_study(tmp_path, table))], ["k4", DRIVETRAIN_TOML.name]
 
 
 def case_missing_drivetrain_file(tmp_path):
-    table = f'[drivetrain]\nfile = {toml_value(str(tmp_path / "no_such_drivetrain.toml"))}\n'
+    table = f"[drivetrain]\nfile = {toml_value(str(tmp_path / 'no_such_drivetrain.toml'))}\n"
     return [str(write_study(tmp_path, table))], ["no_such_drivetrain.toml", "not found"]
 
 
@@ -107,8 +113,10 @@ def case_missing_design_in_study(tmp_path):
 
 
 def case_missing_design_option(tmp_path):
-    return ([str(write_study(tmp_path)), "--design", str(tmp_path / "no_such_design.toml")],
-            ["no_such_design.toml", "not found"])
+    return (
+        [str(write_study(tmp_path)), "--design", str(tmp_path / "no_such_design.toml")],
+        ["no_such_design.toml", "not found"],
+    )
 
 
 def case_bad_design_value(tmp_path):
@@ -182,8 +190,13 @@ def nes_command() -> list[str]:
 def test_no_traceback_reaches_the_terminal(tmp_path):
     """The installed entry point, in a subprocess: one line on stderr, exit code 2."""
     study = write_study(tmp_path, drivetrain_table(drop=("k3",)))
-    proc = subprocess.run([*nes_command(), "simulate", str(study), "--out", str(tmp_path / "out.csv")],
-                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    proc = subprocess.run(
+        [*nes_command(), "simulate", str(study), "--out", str(tmp_path / "out.csv")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
     assert proc.returncode == 2, proc
     assert "Traceback" not in proc.stderr
     lines = proc.stderr.strip("\n").splitlines()
@@ -198,8 +211,13 @@ def test_simulate_writes_the_time_series(tmp_path, capsys):
     assert main(["simulate", str(STUDY_TOML), "--out", str(out)]) == 0
     assert "Traceback" not in capsys.readouterr().err
     frame = pd.read_csv(out)
-    columns = ["time_s", "flywheel_mean_speed_rad_s", "flywheel_oscillation_rad",
-               "gearbox_input_accel_locked_rad_s2", "gearbox_input_accel_active_rad_s2"]
+    columns = [
+        "time_s",
+        "flywheel_mean_speed_rad_s",
+        "flywheel_oscillation_rad",
+        "gearbox_input_accel_locked_rad_s2",
+        "gearbox_input_accel_active_rad_s2",
+    ]
     assert set(columns) <= set(frame.columns), list(frame.columns)
     assert np.isfinite(frame[columns].to_numpy()).all()
 

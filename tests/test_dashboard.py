@@ -90,8 +90,9 @@ def dashboard(url: str, log: Path):
         port = s.getsockname()[1]
     base = f"http://127.0.0.1:{port}"
     with open(log, "w") as out:
-        process = subprocess.Popen([str(DASHBOARD), url, "--host", "127.0.0.1", "--port", str(port)],
-                                   stdout=out, stderr=subprocess.STDOUT)
+        process = subprocess.Popen(
+            [str(DASHBOARD), url, "--host", "127.0.0.1", "--port", str(port)], stdout=out, stderr=subprocess.STDOUT
+        )
     try:
         wait_for(lambda: process.poll() is not None or answers(f"{base}/api/studies"), TIMEOUT_S)
         assert process.poll() is None and answers(f"{base}/api/studies"), log.read_text()
@@ -124,16 +125,16 @@ def select_trial(driver, number: int) -> str:
 
 def trial_detail(text: str, number: int, names) -> dict:
     """State, value, parameters (``names``) and user attributes the Trials page shows for trial ``number``."""
-    detail = text[text.index(f"Trial {number} (trial_id="):].splitlines()
+    detail = text[text.index(f"Trial {number} (trial_id=") :].splitlines()
     state = detail[1]
     value = detail[detail.index("Value") + 1]
     params = {}
-    for line in detail[detail.index("Parameter") + 1:]:
+    for line in detail[detail.index("Parameter") + 1 :]:
         key, _, number_text = line.partition(" ")
         if key not in names:
             break
         params[key] = float(number_text)
-    attrs = dict(line.split(" ", 1) for line in detail[detail.index("User Attributes") + 1:] if " " in line)
+    attrs = dict(line.split(" ", 1) for line in detail[detail.index("User Attributes") + 1 :] if " " in line)
     return {"state": state, "value": None if value == "None" else float(value), "params": params, "attrs": attrs}
 
 
@@ -143,8 +144,9 @@ def screenshot(driver, backend: str, page: str) -> None:
     if folder:
         metrics = driver.execute_cdp_cmd("Page.getLayoutMetrics", {})["cssContentSize"]
         clip = {"x": 0, "y": 0, "width": metrics["width"], "height": metrics["height"], "scale": 1}
-        png = driver.execute_cdp_cmd("Page.captureScreenshot", {"format": "png", "captureBeyondViewport": True,
-                                                                "clip": clip})["data"]
+        png = driver.execute_cdp_cmd(
+            "Page.captureScreenshot", {"format": "png", "captureBeyondViewport": True, "clip": clip}
+        )["data"]
         Path(folder).mkdir(parents=True, exist_ok=True)
         (Path(folder) / f"{backend}-{page}.png").write_bytes(base64.b64decode(png))
 
@@ -162,9 +164,15 @@ def test_dashboard_shows_a_project_study(storage_url, tmp_path, browser):
     # two verify candidates waiting for a worker, as the Verify stage hands them to the storage
     explored = study.optuna_study.get_trials(deepcopy=False)[:2]
     waiting = study_storage(study.optuna_study).batches.enqueue(
-        [NewTrial(t.params, t.distributions, {"stage": "verify", "iteration": 0, "index": k,
-                                              "predicted": {"first_gear_25_throttle": 1234.5}})
-         for k, t in enumerate(explored)])
+        [
+            NewTrial(
+                t.params,
+                t.distributions,
+                {"stage": "verify", "iteration": 0, "index": k, "predicted": {"first_gear_25_throttle": 1234.5}},
+            )
+            for k, t in enumerate(explored)
+        ]
+    )
     stored = optuna.load_study(study_name=NAME, storage=storage_url)
     trials = stored.get_trials(deepcopy=False)
     assert [t.number for t in trials if t.state.name == "WAITING"] == [w.number for w in waiting] == [16, 17]
@@ -174,11 +182,13 @@ def test_dashboard_shows_a_project_study(storage_url, tmp_path, browser):
     backend = storage_url.split(":", 1)[0]
 
     with dashboard(storage_url, tmp_path / "dashboard.log") as base:
-        [study_id] = [s["study_id"] for s in get_json(f"{base}/api/studies")["study_summaries"]
-                      if s["study_name"] == NAME]
+        [study_id] = [
+            s["study_id"] for s in get_json(f"{base}/api/studies")["study_summaries"] if s["study_name"] == NAME
+        ]
         api = get_json(f"{base}/api/studies/{study_id}")["trials"]
         assert [(t["number"], t["state"], t.get("values")) for t in api] == [
-            (t.number, t.state.name.capitalize(), t.values) for t in trials]
+            (t.number, t.state.name.capitalize(), t.values) for t in trials
+        ]
         stages = {t["number"]: a["value"] for t in api for a in t["user_attrs"] if a["key"] == "stage"}
         assert stages == {**{n: "explore" for n in range(N_TRIALS)}, 16: "verify", 17: "verify"}
 
@@ -189,7 +199,8 @@ def test_dashboard_shows_a_project_study(storage_url, tmp_path, browser):
         best = trials[int(best_number)]
         assert float(best_value) == best.value
         assert max(expected_aear(t.params) for t in trials if t.number not in failing) == pytest.approx(
-            float(best_value), rel=1e-12)
+            float(best_value), rel=1e-12
+        )
         screenshot(browser, backend, "study")
 
         browser.get(f"{base}/dashboard/studies/{study_id}/trials")
@@ -210,5 +221,6 @@ def test_dashboard_shows_a_project_study(storage_url, tmp_path, browser):
         assert list(shown["params"]) == names
         assert shown["value"] == pytest.approx(expected_aear(shown["params"]), rel=1e-12)
         assert float(shown["attrs"]["inertia_percent"]) == pytest.approx(
-            shown["params"]["Jn1_percent"] + shown["params"]["Jn2_percent"], rel=1e-12)
+            shown["params"]["Jn1_percent"] + shown["params"]["Jn2_percent"], rel=1e-12
+        )
         screenshot(browser, backend, "trials")

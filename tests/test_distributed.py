@@ -9,14 +9,22 @@ import socket
 import subprocess
 import sys
 import threading
-from datetime import datetime
 from collections import Counter
+from datetime import datetime
 from pathlib import Path
 
 import optuna
 import pytest
-from optimisation_helpers import (REPO_ROOT, FakeEvaluator, cli_script, params_key, pg_url, stored_trials,  # noqa: F401
-                                  study_file, wait_for)
+from optimisation_helpers import (  # noqa: F401
+    REPO_ROOT,
+    FakeEvaluator,
+    cli_script,
+    params_key,
+    pg_url,
+    stored_trials,
+    study_file,
+    wait_for,
+)
 from optuna.distributions import FloatDistribution
 from optuna.trial import TrialState
 
@@ -74,10 +82,22 @@ class _Cli:
     def __init__(self, label: str, folder: Path, args: list, hold_names=(), release=True):
         self.label = label
         script = folder / f"{label}.py"
-        script.write_text(cli_script(0.0, folder / "evaluated.jsonl", marker=f"{folder}/{label}.{{name}}",
-                                     release=f"{folder}/go.{{name}}" if release else None, hold_names=hold_names))
-        self.proc = subprocess.Popen([sys.executable, str(script), *map(str, args)], cwd=REPO_ROOT,
-                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        script.write_text(
+            cli_script(
+                0.0,
+                folder / "evaluated.jsonl",
+                marker=f"{folder}/{label}.{{name}}",
+                release=f"{folder}/go.{{name}}" if release else None,
+                hold_names=hold_names,
+            )
+        )
+        self.proc = subprocess.Popen(
+            [sys.executable, str(script), *map(str, args)],
+            cwd=REPO_ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
 
     def finish(self) -> str:
         out, err = self.proc.communicate(timeout=300)  # a hang guard, not a speed check
@@ -95,8 +115,10 @@ def _check(trials) -> dict:
     keys = [tuple(params_key(t.params)) for t in trials if simulated(t)]
     assert len(keys) == len(set(keys)), "a design was simulated and counted twice"
     assert sum(simulated(t) and t.user_attrs["stage"] == "explore" for t in trials) == N_TRIALS
-    return {stage: Counter(t.user_attrs["worker"] for t in trials if simulated(t) and t.user_attrs["stage"] == stage)
-            for stage in ("explore", "verify", "refine")}
+    return {
+        stage: Counter(t.user_attrs["worker"] for t in trials if simulated(t) and t.user_attrs["stage"] == stage)
+        for stage in ("explore", "verify", "refine")
+    }
 
 
 def test_launcher_and_two_workers_share_every_stage_one_killed(tmp_path, pg_url, single, capsys):  # noqa: F811
@@ -108,8 +130,10 @@ def test_launcher_and_two_workers_share_every_stage_one_killed(tmp_path, pg_url,
     config = _config(tmp_path, name)
     OptimisationStudy.launch(config, pg_url)  # the workers can join before the launcher starts
     names = ("trial", "verify", "refine")
-    procs = [_Cli("worker", tmp_path, ["worker", name, "--storage", pg_url], names),
-             _Cli("launcher", tmp_path, ["study", "launch", config, "--storage", pg_url], names)]
+    procs = [
+        _Cli("worker", tmp_path, ["worker", name, "--storage", pg_url], names),
+        _Cli("launcher", tmp_path, ["study", "launch", config, "--storage", pg_url], names),
+    ]
     victim = None
     try:
         for stage, n in zip(names, (2, 3, 2)):
@@ -131,11 +155,12 @@ def test_launcher_and_two_workers_share_every_stage_one_killed(tmp_path, pg_url,
     ran = _check(trials)
     dead = json.loads((tmp_path / "victim.verify").read_text())
     lost = [t for t in trials if t.state == TrialState.FAIL and "failure" not in t.user_attrs]
-    print(f"\nworker {dead} killed mid-verify, {len(lost)} of its trials failed as stale and run again; trials run "
-          f"per stage and process: {ran}")
+    print(
+        f"\nworker {dead} killed mid-verify, {len(lost)} of its trials failed as stale and run again; trials run "
+        f"per stage and process: {ran}"
+    )
     assert all(len(ran[stage]) >= 2 for stage in ran), ran
-    assert lost and all(t.user_attrs["stage"] == "verify" and t.user_attrs["worker"].endswith(f":{dead}")
-                        for t in lost)
+    assert lost and all(t.user_attrs["stage"] == "verify" and t.user_attrs["worker"].endswith(f":{dead}") for t in lost)
     rerun = {tuple(params_key(t.params)) for t in trials if simulated(t) and t.user_attrs["stage"] == "verify"}
     assert {tuple(params_key(t.params)) for t in lost} <= rerun  # nothing lost
     assert "done; trials run here" in outputs[0]
@@ -218,8 +243,9 @@ def test_a_launcher_whose_lock_was_taken_over_stops_at_the_next_stage(tmp_path):
     stops with one StorageError line before its next stage instead of running the stages twice."""
     from storage import StorageError
 
-    study = OptimisationStudy.launch(_config(tmp_path, "lost"), f"sqlite:///{tmp_path}/lost.db",
-                                     heartbeat_interval_s=1, grace_period_s=2)
+    study = OptimisationStudy.launch(
+        _config(tmp_path, "lost"), f"sqlite:///{tmp_path}/lost.db", heartbeat_interval_s=1, grace_period_s=2
+    )
     batches = TrialBatches(study.optuna_study._storage, study.optuna_study._study_id)
 
     class Stealing(FakeEvaluator):
@@ -247,11 +273,15 @@ def _idle_study(tmp_path, name: str, clock) -> OptimisationStudy:
     study = OptimisationStudy.launch(_config(tmp_path, name), f"sqlite:///{tmp_path}/{name}.db")
     batches = TrialBatches(study.optuna_study._storage, study.optuna_study._study_id)
     dist = {"kn1": FloatDistribution(1.0, 1e6, log=True)}
-    held = batches.create(lambda k: NewTrial({"kn1": 10.0 + k}, dist, {"worker": "other:1", "stage": "explore"}),
-                          N_TRIALS, N_TRIALS)
+    held = batches.create(
+        lambda k: NewTrial({"kn1": 10.0 + k}, dist, {"worker": "other:1", "stage": "explore"}), N_TRIALS, N_TRIALS
+    )
     with batches.engine.begin() as c:
-        c.execute(update(_BEATS).where(_BEATS.c.trial_id.in_([t.trial_id for t in held])).values(
-            heartbeat=datetime(2999, 1, 1)))
+        c.execute(
+            update(_BEATS)
+            .where(_BEATS.c.trial_id.in_([t.trial_id for t in held]))
+            .values(heartbeat=datetime(2999, 1, 1))
+        )
     study.presence = Presence(study_storage(study.optuna_study), study.worker, clock=clock)
     study.dead_workers = DeadWorkers(study.optuna_study, clock=clock)
     study.launch_checks = Paced(study.launch_checks.interval_s, clock)
@@ -278,8 +308,7 @@ def test_a_waiting_launcher_asks_for_the_lock_once_a_heartbeat(tmp_path, monkeyp
         now[0] += 0.5
         return polls[-1] or len(polls) == 40
 
-    why, _server = serve_study(study, study.objective(FakeEvaluator()), lambda line: None, poll_s=0.0,
-                               take_over=poll)
+    why, _server = serve_study(study, study.objective(FakeEvaluator()), lambda line: None, poll_s=0.0, take_over=poll)
     assert why == "launch" and not any(polls) and asked == [0.0, 5.0, 10.0, 15.0]
     batches.release_launch("other:1")
     now[0] += 5.0
@@ -315,8 +344,9 @@ def test_an_idle_worker_fails_stale_trials_once_a_heartbeat_and_writes_nothing_e
 
     event.listen(Engine, "before_cursor_execute", written)
     try:
-        why, server = serve_study(study, study.objective(FakeEvaluator()), lambda line: None, poll_s=0.0,
-                                  take_over=poll)
+        why, server = serve_study(
+            study, study.objective(FakeEvaluator()), lambda line: None, poll_s=0.0, take_over=poll
+        )
     finally:
         event.remove(Engine, "before_cursor_execute", written)
     assert why == "launch" and server.served == {}

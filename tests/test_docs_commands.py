@@ -33,8 +33,11 @@ def commands(parser: argparse.ArgumentParser, path: tuple[str, ...] = ("nes",)):
 
 
 def documented_actions(parser: argparse.ArgumentParser) -> list[argparse.Action]:
-    return [a for a in parser._actions
-            if not isinstance(a, (argparse._HelpAction, argparse._SubParsersAction)) and a.help != argparse.SUPPRESS]
+    return [
+        a
+        for a in parser._actions
+        if not isinstance(a, (argparse._HelpAction, argparse._SubParsersAction)) and a.help != argparse.SUPPRESS
+    ]
 
 
 COMMANDS = [(" ".join(path), parser) for path, parser in commands(build_parser()) if documented_actions(parser)]
@@ -48,7 +51,7 @@ def sections(text: str) -> dict[str, str]:
     for m in headings:
         level = len(m.group(1))
         end = re.compile(rf"^#{{1,{level}}}\s", flags=re.M).search(text, m.end())
-        out[m.group(2)] = text[m.end():end.start() if end else len(text)]
+        out[m.group(2)] = text[m.end() : end.start() if end else len(text)]
     return out
 
 

@@ -40,8 +40,15 @@ def env():
 
 def test_versions_are_the_imported_modules(env):
     """Each version is the imported module's own __version__ (the fingerprint reads the installed metadata)."""
-    modules = {"numpy": numpy, "scipy": scipy, "numba": numba, "llvmlite": llvmlite, "scikit-learn": sklearn,
-               "optuna": optuna, "sqlalchemy": sqlalchemy}
+    modules = {
+        "numpy": numpy,
+        "scipy": scipy,
+        "numba": numba,
+        "llvmlite": llvmlite,
+        "scikit-learn": sklearn,
+        "optuna": optuna,
+        "sqlalchemy": sqlalchemy,
+    }
     assert {name: env[name] for name in modules} == {name: m.__version__ for name, m in modules.items()}
     assert env["python"] == "{}.{}.{}".format(*sys.version_info[:3])
 
@@ -84,8 +91,10 @@ def test_cpu_flags_agree_with_llvm(env):
 
 def test_cpuinfo_parsing_and_fallback(tmp_path):
     """The first processor's model and only the numeric flags; without the file, platform's name and None."""
-    assert cpu_from_cpuinfo(CPUINFO) == ("Example CPU @ 2.00GHz", ["avx", "avx2", "avx512f", "fma", "sse2",
-                                                                   "sse4_1", "sse4_2"])
+    assert cpu_from_cpuinfo(CPUINFO) == (
+        "Example CPU @ 2.00GHz",
+        ["avx", "avx2", "avx512f", "fma", "sse2", "sse4_1", "sse4_2"],
+    )
     path = tmp_path / "cpuinfo"
     path.write_text(CPUINFO)
     assert environment_fingerprint(path)["cpu_model"] == "Example CPU @ 2.00GHz"
@@ -107,8 +116,13 @@ def test_hash_is_canonical_json(env):
 def test_hash_is_the_same_in_another_process(env):
     """No per-process ordering (sets, hash seeds) enters the fingerprint."""
     code = "from pipeline.environment import *; print(fingerprint_hash(environment_fingerprint()))"
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                         env={**os.environ, "PYTHONHASHSEED": "123"}).stdout.strip()
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={**os.environ, "PYTHONHASHSEED": "123"},
+    ).stdout.strip()
     assert out == fingerprint_hash(env)
 
 

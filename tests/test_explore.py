@@ -10,8 +10,18 @@ import sys
 
 import optuna
 import pytest
-from optimisation_helpers import (FakeEvaluator, check_explored, expected_aear, params_key, pg_url,  # noqa: F401
-                                  start_held_workers, stored_trials, study_file, wait_for, worker_script)
+from optimisation_helpers import (  # noqa: F401
+    FakeEvaluator,
+    check_explored,
+    expected_aear,
+    params_key,
+    pg_url,
+    start_held_workers,
+    stored_trials,
+    study_file,
+    wait_for,
+    worker_script,
+)
 from optuna.trial import TrialState
 
 from pipeline.cli.main import main
@@ -41,8 +51,11 @@ def test_search_and_budget_sections(tmp_path):
         with pytest.raises(ConfigError, match=words):
             load_study(path)
     path = study_file(tmp_path, name="bad", extra="")
-    text = path.read_text().replace("Jn1_percent = [0.5, 14.5]", "Jn1_percent = [9.0, 14.5]") \
+    text = (
+        path.read_text()
+        .replace("Jn1_percent = [0.5, 14.5]", "Jn1_percent = [9.0, 14.5]")
         .replace("Jn2_percent = [0.5, 14.5]", "Jn2_percent = [7.0, 14.5]")
+    )
     path.write_text(text)
     with pytest.raises(ConfigError, match="sum to 16 %.*inertia limit"):
         load_study(path)
@@ -91,8 +104,14 @@ def test_explore_records_everything(tmp_path):
     assert len(frame) == 48 and {"kn1", "aear", "constraint", "stage", "worker"} <= set(frame.columns)
     kept = frame[TrialFilter("state == 'COMPLETE' and (Jn1_percent < 5 or aear > 900)").mask(frame)]
     assert len(kept) and all((kept.Jn1_percent < 5) | (kept.aear > 900)) and set(kept.state) == {"COMPLETE"}
-    for evil in ("__import__('os').system('true')", "aear.__class__", "[x for x in aear]", "aear in aear",
-                 "nosuch > 1", "aear >"):
+    for evil in (
+        "__import__('os').system('true')",
+        "aear.__class__",
+        "[x for x in aear]",
+        "aear in aear",
+        "nosuch > 1",
+        "aear >",
+    ):
         with pytest.raises(FilterError):
             TrialFilter(evil).mask(frame)
 
@@ -135,8 +154,11 @@ def test_changed_config_is_refused(tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "different configuration" in err[0] and "--name" in err[0]
     # a changed [budget] is not a changed configuration
-    config.write_text(config.read_text().replace("kn1 = [1.0e3, 1.0e6]", "kn1 = [1.0e3, 1.0e7]")
-                      .replace("batch_size = 8", "batch_size = 4"))
+    config.write_text(
+        config.read_text()
+        .replace("kn1 = [1.0e3, 1.0e6]", "kn1 = [1.0e3, 1.0e7]")
+        .replace("batch_size = 8", "batch_size = 4")
+    )
     OptimisationStudy.launch(config, url)
 
 
@@ -160,16 +182,20 @@ def test_kill_and_resume(tmp_path):
     subprocess.run([sys.executable, str(script)], cwd=REPO, check=True, timeout=60)
     trials = stored_trials(url, "fake_study")
     check_explored(trials, 64)
-    evaluated_again = [tuple(e["design"]) for e in map(json.loads, log.read_text().splitlines())
-                       if e["pid"] not in first_pid]
+    evaluated_again = [
+        tuple(e["design"]) for e in map(json.loads, log.read_text().splitlines()) if e["pid"] not in first_pid
+    ]
     assert not done_before & set(evaluated_again), "a completed design was simulated again"
     retried = [t for t in trials if "failed_trial" in t.system_attrs]
     assert retried and all(t.state != TrialState.RUNNING for t in trials)
     lost = [t for t in trials if t.state == TrialState.FAIL and "failure" not in t.user_attrs]
     assert len(lost) == len(retried)  # every trial of the killed batch came back with its parameters
     by_number = {t.number: t for t in trials}
-    assert all(params_key(by_number[t.system_attrs["failed_trial"]].params) == params_key(t.params)
-               for t in retried if by_number[t.system_attrs["failed_trial"]].params)
+    assert all(
+        params_key(by_number[t.system_attrs["failed_trial"]].params) == params_key(t.params)
+        for t in retried
+        if by_number[t.system_attrs["failed_trial"]].params
+    )
 
 
 def test_same_batch_killed_again_and_again(tmp_path):
@@ -181,8 +207,9 @@ def test_same_batch_killed_again_and_again(tmp_path):
     for kill in range(3):
         marker = tmp_path / f"held_{kill}"
         script = tmp_path / f"held_{kill}.py"
-        script.write_text(worker_script(config, url, "fake_study", 0.0, log, hold_at=2 if kill == 0 else 1,
-                                        marker=marker))
+        script.write_text(
+            worker_script(config, url, "fake_study", 0.0, log, hold_at=2 if kill == 0 else 1, marker=marker)
+        )
         proc = subprocess.Popen([sys.executable, str(script)], cwd=REPO)
         try:
             assert wait_for(marker.exists, 120), f"launch {kill} never reached the batch"
@@ -195,11 +222,13 @@ def test_same_batch_killed_again_and_again(tmp_path):
     trials = stored_trials(url, "fake_study")
     explored = sorted(tuple(params_key(t.params)) for t in check_explored(trials, 16))
     assert max(sum(1 for u in trials if params_key(u.params) == params_key(t.params)) for t in trials) == 4  # 3 copies
-    reference = OptimisationStudy.launch(study_file(tmp_path, n_trials=16, batch_size=8, name="reference"),
-                                         f"sqlite:///{tmp_path}/reference.db")
+    reference = OptimisationStudy.launch(
+        study_file(tmp_path, n_trials=16, batch_size=8, name="reference"), f"sqlite:///{tmp_path}/reference.db"
+    )
     reference.explore(FakeEvaluator())
-    assert explored == sorted(tuple(params_key(t.params)) for t in stored_trials(f"sqlite:///{tmp_path}/reference.db",
-                                                                           "reference"))
+    assert explored == sorted(
+        tuple(params_key(t.params)) for t in stored_trials(f"sqlite:///{tmp_path}/reference.db", "reference")
+    )
 
 
 def test_two_workers_on_postgresql(tmp_path, pg_url):  # noqa: F811
@@ -233,9 +262,22 @@ def test_launch_real_study_end_to_end(tmp_path):
     Optuna's CLI sees it."""
     url = f"sqlite:///{tmp_path}/real.db"
     nes = os.path.join(os.path.dirname(sys.executable), "nes")
-    proc = subprocess.run([nes, "study", "launch", f"{REPO}/study_configs/first_gear_25_throttle.toml",
-                           "--storage", url, "--n-trials", "32", "--explore-only"], capture_output=True, text=True,
-                          timeout=600)  # a hang guard, not a speed check
+    proc = subprocess.run(
+        [
+            nes,
+            "study",
+            "launch",
+            f"{REPO}/study_configs/first_gear_25_throttle.toml",
+            "--storage",
+            url,
+            "--n-trials",
+            "32",
+            "--explore-only",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )  # a hang guard, not a speed check
     assert proc.returncode == 0, proc.stderr
     assert "explore done: 32/32 trials" in proc.stdout
     trials = stored_trials(url, "first_gear_25_throttle")
@@ -243,16 +285,35 @@ def test_launch_real_study_end_to_end(tmp_path):
     assert sum(t.state == TrialState.COMPLETE for t in complete) > 16
     assert all("robust" in t.user_attrs and t.user_attrs["aear"] for t in complete if t.state == TrialState.COMPLETE)
     optuna_cli = os.path.join(os.path.dirname(sys.executable), "optuna")
-    listed = subprocess.run([optuna_cli, "studies", "--storage", url, "-f", "json"], capture_output=True,
-                            text=True, timeout=60)
+    listed = subprocess.run(
+        [optuna_cli, "studies", "--storage", url, "-f", "json"], capture_output=True, text=True, timeout=60
+    )
     assert listed.returncode == 0, listed.stderr
     assert [s["name"] for s in json.loads(listed.stdout)] == ["first_gear_25_throttle"]
-    status = subprocess.run([nes, "study", "status", "first_gear_25_throttle", "--storage", url],
-                            capture_output=True, text=True, timeout=60)
-    assert status.returncode == 0 and "32/32 done" in status.stdout and "best verified design: none yet" in status.stdout
-    query = subprocess.run([nes, "query", "first_gear_25_throttle", "--storage", url, "--top", "3",
-                            "--format", "csv", "--where", "state == 'COMPLETE'"], capture_output=True, text=True,
-                           timeout=60)
+    status = subprocess.run(
+        [nes, "study", "status", "first_gear_25_throttle", "--storage", url], capture_output=True, text=True, timeout=60
+    )
+    assert (
+        status.returncode == 0 and "32/32 done" in status.stdout and "best verified design: none yet" in status.stdout
+    )
+    query = subprocess.run(
+        [
+            nes,
+            "query",
+            "first_gear_25_throttle",
+            "--storage",
+            url,
+            "--top",
+            "3",
+            "--format",
+            "csv",
+            "--where",
+            "state == 'COMPLETE'",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert query.returncode == 0, query.stderr
     lines = query.stdout.strip().splitlines()
     assert len(lines) == 4 and lines[0].startswith("number,state,kn1,Jn1_percent,cn1,kn2")
@@ -261,6 +322,7 @@ def test_launch_real_study_end_to_end(tmp_path):
 def test_tpe_study_is_reproducible_in_one_process(tmp_path):
     """TPE's proposal for trial n is a function of the seed, n and the stored trials: two uninterrupted runs of a
     seeded TPE study, in two processes, propose the same designs, bitwise; another seed proposes others."""
+
     def proposals(name, seed, in_process=True):
         config = study_file(tmp_path, n_trials=40, batch_size=8, sampler="tpe", name=name)
         config.write_text(config.read_text().replace("seed = 0", f"seed = {seed}"))

@@ -9,10 +9,10 @@ from pathlib import Path
 
 import pytest
 from optimisation_helpers import FakeEvaluator, study_file
+from test_stages import FAST_STAGES, MANOEUVRE
 
 from pipeline.optimisation import OptimisationStudy
 from storage import StudyRepository
-from test_stages import FAST_STAGES, MANOEUVRE
 
 pytestmark = pytest.mark.slow  # whole studies
 
@@ -23,8 +23,8 @@ ROBUST = "[robustness]\ndraws = 4\nconfirm_candidates = 2\nconfirm_draws = 8\nch
 def documented() -> dict[str, str]:
     """field -> its description, from the table of the "Export format" section."""
     text = DOC.read_text(encoding="utf-8")
-    section = text[text.index("## Export format"):]
-    section = section[:section.index("\n## ", 3)]
+    section = text[text.index("## Export format") :]
+    section = section[: section.index("\n## ", 3)]
     return dict(re.findall(r"^\| `(\w+)` \| (.*) \|$", section, re.M))
 
 
@@ -41,7 +41,7 @@ def check(export: dict, fields: dict[str, str]) -> None:
             if value is None:
                 assert "null" in text, field
                 continue
-            for item in (value if isinstance(value, list) else [value]):
+            for item in value if isinstance(value, list) else [value]:
                 item = item[name] if name else item
                 assert (set(item) == set(keys)) if exact else set(keys) <= set(item), (field, name, sorted(item))
 
@@ -50,8 +50,13 @@ def check(export: dict, fields: dict[str, str]) -> None:
 def test_a_real_export_has_the_documented_fields(tmp_path, robust):
     fields = documented()
     assert len(fields) >= 15 and "robust" in fields
-    config = study_file(tmp_path, n_trials=64, batch_size=32, name="contract", extra=FAST_STAGES.replace(
-        "max_iterations = 2", "max_iterations = 1") + (ROBUST if robust else ""))
+    config = study_file(
+        tmp_path,
+        n_trials=64,
+        batch_size=32,
+        name="contract",
+        extra=FAST_STAGES.replace("max_iterations = 2", "max_iterations = 1") + (ROBUST if robust else ""),
+    )
     url = f"sqlite:///{tmp_path}/c.db"
     OptimisationStudy.launch(config, url).run(FakeEvaluator())
     export = json.loads(StudyRepository(url).export("contract", "json").content)

@@ -29,8 +29,17 @@ from pathlib import Path
 
 import psycopg2
 import pytest
-from optimisation_helpers import (FakeEvaluator, check_explored, cli_script, params_key, pg_url, stored_trials,  # noqa: F401
-                                  study_file, wait_for, worker_script)
+from optimisation_helpers import (  # noqa: F401
+    FakeEvaluator,
+    check_explored,
+    cli_script,
+    params_key,
+    pg_url,
+    stored_trials,
+    study_file,
+    wait_for,
+    worker_script,
+)
 from optuna.trial import TrialState
 from sqlalchemy import create_engine
 from sqlalchemy.exc import OperationalError
@@ -56,8 +65,11 @@ def _unavailable(message: str):
 
 def _finished(trials) -> dict:
     """The trials that hold a result: number -> (state, values, worker)."""
-    return {t.number: (t.state, t.values, t.user_attrs.get("worker")) for t in trials
-            if t.state == TrialState.COMPLETE or "failure" in t.user_attrs}
+    return {
+        t.number: (t.state, t.values, t.user_attrs.get("worker"))
+        for t in trials
+        if t.state == TrialState.COMPLETE or "failure" in t.user_attrs
+    }
 
 
 def _lines(path: Path) -> list[str]:
@@ -88,8 +100,9 @@ class Process:
             self.proc.wait()
 
     def report(self) -> str:
-        return (f"  {self.name} exit {self.proc.returncode}; stderr:\n" +
-                "".join(f"    {line}\n" for line in _lines(self.err)))
+        return f"  {self.name} exit {self.proc.returncode}; stderr:\n" + "".join(
+            f"    {line}\n" for line in _lines(self.err)
+        )
 
 
 def _nes(name: str, folder: Path, args: list, sleep_s=0.0, hold_at=None, release=None, **popen) -> Process:
@@ -122,12 +135,26 @@ class PrivateServer:
         self.url = f"postgresql://postgres@127.0.0.1:{self.port}/nes"
 
     def _run(self, tool: str, *args) -> None:
-        subprocess.run([*self.as_postgres, str(self.bin / tool), *map(str, args)], check=True,
-                       stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, timeout=120)
+        subprocess.run(
+            [*self.as_postgres, str(self.bin / tool), *map(str, args)],
+            check=True,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.STDOUT,
+            timeout=120,
+        )
 
     def start(self) -> None:
-        self._run("pg_ctl", "-D", self.data, "-l", self.folder / "server.log", "-w", "start", "-o",
-                  f"-p {self.port} -k {self.folder} -c listen_addresses=127.0.0.1 -c fsync=off")
+        self._run(
+            "pg_ctl",
+            "-D",
+            self.data,
+            "-l",
+            self.folder / "server.log",
+            "-w",
+            "start",
+            "-o",
+            f"-p {self.port} -k {self.folder} -c listen_addresses=127.0.0.1 -c fsync=off",
+        )
 
     def stop(self, mode: str = "fast") -> None:
         self._run("pg_ctl", "-D", self.data, "-m", mode, "-w", "stop")
@@ -162,21 +189,33 @@ def test_postgresql_restart_under_a_launcher_and_a_worker(tmp_path, private_serv
     url = private_server.url
     config = study_file(tmp_path, n_trials=96, batch_size=8)
     release = tmp_path / "release"
-    launcher = _nes("launcher", tmp_path, ["study", "launch", config, "--storage", url, "--explore-only"],
-                    sleep_s=0.05, hold_at=3, release=release)
+    launcher = _nes(
+        "launcher",
+        tmp_path,
+        ["study", "launch", config, "--storage", url, "--explore-only"],
+        sleep_s=0.05,
+        hold_at=3,
+        release=release,
+    )
     worker = None
     try:
         assert wait_for((tmp_path / "launcher.held").exists, 120), "the launcher never reached its third batch"
-        worker = _nes("worker", tmp_path, ["worker", "fake_study", "--storage", url, "--max-idle-s", "2"],
-                      sleep_s=0.05, hold_at=3,
-                      release=release)
+        worker = _nes(
+            "worker",
+            tmp_path,
+            ["worker", "fake_study", "--storage", url, "--max-idle-s", "2"],
+            sleep_s=0.05,
+            hold_at=3,
+            release=release,
+        )
         assert wait_for((tmp_path / "worker.held").exists, 120), "the worker never reached its third batch"
         before = _finished(stored_trials(url, "fake_study"))
         private_server.stop(mode)  # both processes are inside a batch: they meet the dead server when they record it
         down = time.monotonic()
         release.touch()
-        assert wait_for(lambda: launcher.says("attempt 2,") and worker.says("attempt 2,"), 60), \
+        assert wait_for(lambda: launcher.says("attempt 2,") and worker.says("attempt 2,"), 60), (
             "a process did not report the lost database twice"
+        )
         private_server.start()
         outage_s = time.monotonic() - down
         codes = launcher.wait(), worker.wait()
@@ -185,22 +224,30 @@ def test_postgresql_restart_under_a_launcher_and_a_worker(tmp_path, private_serv
         for process in (launcher, worker):
             if process is not None:
                 process.stop()
-    print(f"\nfault: PostgreSQL stopped ({mode}) under a launcher and a worker, each held inside a batch, started "
-          f"again {outage_s:.1f} s later\n{launcher.report()}{worker.report()}")
+    print(
+        f"\nfault: PostgreSQL stopped ({mode}) under a launcher and a worker, each held inside a batch, started "
+        f"again {outage_s:.1f} s later\n{launcher.report()}{worker.report()}"
+    )
     assert codes == (0, 0)
     for process in (launcher, worker):
         assert process.says("reachable again") and not process.says("Traceback")
-    relaunch = subprocess.run([sys.executable, str(tmp_path / "launcher.py"), "study", "launch", config,
-                               "--storage", url, "--explore-only"], cwd=REPO, capture_output=True, text=True,
-                              timeout=120)
+    relaunch = subprocess.run(
+        [sys.executable, str(tmp_path / "launcher.py"), "study", "launch", config, "--storage", url, "--explore-only"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert relaunch.returncode == 0 and "explore done: 96/96" in relaunch.stdout, relaunch.stderr
     trials = stored_trials(url, "fake_study")
     check_explored(trials, 96)
     after = _finished(trials)
     assert {n: after.get(n) for n in before} == before  # every trial recorded before the restart, unchanged
     retried = [t for t in trials if t.state == TrialState.FAIL and "failure" not in t.user_attrs]
-    print(f"  before the restart {len(before)} trials recorded, all kept; after: 96 counted, {len(retried)} "
-          f"failed as stale and retried, no design twice")
+    print(
+        f"  before the restart {len(before)} trials recorded, all kept; after: 96 counted, {len(retried)} "
+        f"failed as stale and retried, no design twice"
+    )
 
 
 # -- SQLite: locked, disk full ----------------------------------------------------------------------------------
@@ -238,9 +285,24 @@ def _one_line_error(process: Process, words: tuple[str, ...]) -> str:
 def _resume(tmp_path: Path, config: Path, db: Path, n_trials: int, before: dict) -> None:
     """A launch without the fault finishes the exploration, keeping what was recorded before it."""
     url = f"sqlite:///{db}"
-    resumed = subprocess.run([sys.executable, str(tmp_path / "launcher.py"), "study", "launch", config,
-                              "--storage", url, "--explore-only", "--n-trials", str(n_trials)], cwd=REPO,
-                             capture_output=True, text=True, timeout=120)
+    resumed = subprocess.run(
+        [
+            sys.executable,
+            str(tmp_path / "launcher.py"),
+            "study",
+            "launch",
+            config,
+            "--storage",
+            url,
+            "--explore-only",
+            "--n-trials",
+            str(n_trials),
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert resumed.returncode == 0, resumed.stderr
     trials = stored_trials(url, "fake_study")
     check_explored(trials, n_trials)
@@ -253,8 +315,13 @@ def test_sqlite_locked_by_another_process(tmp_path):
     db = tmp_path / "locked.db"
     config = study_file(tmp_path, n_trials=48, batch_size=8)
     release, locked, unlock = tmp_path / "release", tmp_path / "locked", tmp_path / "unlock"
-    launcher = _nes("launcher", tmp_path, ["study", "launch", config, "--storage", f"sqlite:///{db}?timeout=1",
-                                           "--explore-only"], hold_at=2, release=release)
+    launcher = _nes(
+        "launcher",
+        tmp_path,
+        ["study", "launch", config, "--storage", f"sqlite:///{db}?timeout=1", "--explore-only"],
+        hold_at=2,
+        release=release,
+    )
     locker = None
     try:
         assert wait_for((tmp_path / "launcher.held").exists, 120), "the launcher never reached its second batch"
@@ -271,8 +338,10 @@ def test_sqlite_locked_by_another_process(tmp_path):
         if locker is not None:
             locker.wait(timeout=60)
     line = _one_line_error(launcher, ("database is locked",))
-    print(f"\nfault: another process holds BEGIN EXCLUSIVE on the SQLite file while the launcher records a "
-          f"batch\n  launcher exit {code}: {line}\n  while locked: integrity {check}, {done} trials readable")
+    print(
+        f"\nfault: another process holds BEGIN EXCLUSIVE on the SQLite file while the launcher records a "
+        f"batch\n  launcher exit {code}: {line}\n  while locked: integrity {check}, {done} trials readable"
+    )
     assert code == 2 and check == "ok" and done == len(before) == 8
     _resume(tmp_path, config, db, 48, before)
 
@@ -289,13 +358,19 @@ def test_sqlite_disk_full(tmp_path):
     def file_size_limit():
         resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))  # Python ignores SIGXFSZ: writes get EFBIG
 
-    full = _nes("full", tmp_path, ["study", "launch", config, "--storage", url, "--explore-only", "--n-trials",
-                                   "160"], preexec_fn=file_size_limit)
+    full = _nes(
+        "full",
+        tmp_path,
+        ["study", "launch", config, "--storage", url, "--explore-only", "--n-trials", "160"],
+        preexec_fn=file_size_limit,
+    )
     code = full.wait()
     line = _one_line_error(full, ("disk I/O error", "database or disk is full"))
     check, done = _read_back(db)
-    print(f"\nfault: the launcher extends the study to 160 trials with no file allowed beyond {limit} bytes "
-          f"(RLIMIT_FSIZE)\n  exit {code}: {line}\n  afterwards: integrity {check}, {done} trials readable")
+    print(
+        f"\nfault: the launcher extends the study to 160 trials with no file allowed beyond {limit} bytes "
+        f"(RLIMIT_FSIZE)\n  exit {code}: {line}\n  afterwards: integrity {check}, {done} trials readable"
+    )
     assert code == 2 and check == "ok" and len(before) <= done < 160
     kept = _finished(stored_trials(url, "fake_study"))
     assert {n: kept.get(n) for n in before} == before
@@ -308,8 +383,9 @@ def test_sqlite_disk_full(tmp_path):
 def test_suspended_worker_is_retried_and_not_recorded_twice(tmp_path, pg_url):  # noqa: F811
     config = study_file(tmp_path, n_trials=48, batch_size=8)
     log, marker, release = tmp_path / "evaluated.jsonl", tmp_path / "held", tmp_path / "release"
-    (tmp_path / "a.py").write_text(worker_script(config, pg_url, "suspended", 0.0, log, hold_at=2, marker=marker,
-                                                 release=release))
+    (tmp_path / "a.py").write_text(
+        worker_script(config, pg_url, "suspended", 0.0, log, hold_at=2, marker=marker, release=release)
+    )
     (tmp_path / "b.py").write_text(worker_script(config, pg_url, "suspended", 0.0, log))
     a = subprocess.Popen([sys.executable, str(tmp_path / "a.py")], cwd=REPO)
     try:
@@ -334,10 +410,12 @@ def test_suspended_worker_is_retried_and_not_recorded_twice(tmp_path, pg_url):  
     evaluated = [json.loads(line) for line in log.read_text().splitlines()]
     late = {tuple(e["design"]) for e in evaluated if e["pid"] == pid_a}
     copies = [t for t in trials if t.system_attrs.get("failed_trial") in held]
-    print(f"\nfault: worker A (pid {pid_a}) SIGSTOPped inside a batch of {len(held)} trials, worker B ran to the "
-          f"budget, then A was resumed (SIGCONT)\n  A's trials {held}: "
-          f"{sorted({by_number[n].state.name for n in held})}, retried as {[t.number for t in copies]} by B, "
-          f"A's late results dropped; 48 counted, no design twice")
+    print(
+        f"\nfault: worker A (pid {pid_a}) SIGSTOPped inside a batch of {len(held)} trials, worker B ran to the "
+        f"budget, then A was resumed (SIGCONT)\n  A's trials {held}: "
+        f"{sorted({by_number[n].state.name for n in held})}, retried as {[t.number for t in copies]} by B, "
+        f"A's late results dropped; 48 counted, no design twice"
+    )
     assert len(held) == 8
     for number in held:  # failed as stale, no value of A's late batch recorded on it
         t = by_number[number]
@@ -379,8 +457,9 @@ def _eight_workers(tmp_path: Path, url: str, name: str, worker: str, n_trials: i
     """Run eight workers of ``worker`` (a worker script with a start barrier) at once; the study's trials."""
     n_workers, start = 8, tmp_path / "start"
     (tmp_path / "worker.py").write_text(worker)
-    (tmp_path / "forked.py").write_text(FORKED.format(tests=str(Path(__file__).parent), n=n_workers, warm=warm,
-                                                      worker=str(tmp_path / "worker.py")))
+    (tmp_path / "forked.py").write_text(
+        FORKED.format(tests=str(Path(__file__).parent), n=n_workers, warm=warm, worker=str(tmp_path / "worker.py"))
+    )
     parent = subprocess.Popen([sys.executable, str(tmp_path / "forked.py")], cwd=REPO, start_new_session=True)
     try:
         assert wait_for(lambda: len(glob.glob(f"{start}.*")) == n_workers, 180), "not every worker opened the study"
@@ -395,10 +474,13 @@ def _eight_workers(tmp_path: Path, url: str, name: str, worker: str, n_trials: i
         parent.wait()
     trials = stored_trials(url, name)
     states = Counter(t.state.name for t in trials)
-    per_worker = Counter(t.user_attrs["worker"] for t in trials if t.state == TrialState.COMPLETE
-                         or "failure" in t.user_attrs)
-    print(f"\nload: {n_workers} workers, {n_trials} trials ({name}): {len(trials)} trials stored {dict(states)}; "
-          f"counted per worker {sorted(per_worker.values())}")
+    per_worker = Counter(
+        t.user_attrs["worker"] for t in trials if t.state == TrialState.COMPLETE or "failure" in t.user_attrs
+    )
+    print(
+        f"\nload: {n_workers} workers, {n_trials} trials ({name}): {len(trials)} trials stored {dict(states)}; "
+        f"counted per worker {sorted(per_worker.values())}"
+    )
     check_explored(trials, n_trials)
     assert len(per_worker) == n_workers and len(trials) == n_trials  # every worker took part; nothing pruned
     return trials
@@ -407,8 +489,9 @@ def _eight_workers(tmp_path: Path, url: str, name: str, worker: str, n_trials: i
 def test_eight_workers_on_postgresql(tmp_path, pg_url):  # noqa: F811
     config = study_file(tmp_path, n_trials=256, batch_size=8)
     log = tmp_path / "evaluated.jsonl"
-    _eight_workers(tmp_path, pg_url, "eight", worker_script(config, pg_url, "eight", 0.1, log,
-                                                            start=tmp_path / "start"), 256)
+    _eight_workers(
+        tmp_path, pg_url, "eight", worker_script(config, pg_url, "eight", 0.1, log, start=tmp_path / "start"), 256
+    )
     evaluated = [tuple(e["design"]) for e in map(json.loads, log.read_text().splitlines())]
     assert len(evaluated) == len(set(evaluated)) == 256  # none simulated twice, none lost
 
@@ -419,8 +502,16 @@ def test_eight_workers_with_the_real_evaluator(tmp_path, pg_url, monkeypatch):  
     config = study_file(tmp_path, n_trials=16, batch_size=2)
     # the shipped heartbeat (5 s, grace 20 s): eight real workers share two cores, so a batch may take longer
     # than the fake tests' 2-s grace
-    worker = worker_script(config, pg_url, "eight_real", 0.0, tmp_path / "unused.jsonl", start=tmp_path / "start",
-                           real=True, heartbeat=(HEARTBEAT_INTERVAL_S, GRACE_PERIOD_S))
+    worker = worker_script(
+        config,
+        pg_url,
+        "eight_real",
+        0.0,
+        tmp_path / "unused.jsonl",
+        start=tmp_path / "start",
+        real=True,
+        heartbeat=(HEARTBEAT_INTERVAL_S, GRACE_PERIOD_S),
+    )
     monkeypatch.setenv("NUMBA_NUM_THREADS", "1")  # eight processes on two cores
     trials = _eight_workers(tmp_path, pg_url, "eight_real", worker, 16)
     complete = [t for t in trials if t.state == TrialState.COMPLETE]
@@ -481,8 +572,9 @@ def test_reconnect_backs_off_then_gives_up_with_one_line():
     message = str(raised.value)
     assert "\n" not in message and "unreachable for 20 s" in message and "run it again" in message
     status = stream.getvalue().splitlines()
-    assert len(status) == len(waits) and all(line.startswith("worker test: database at postgresql") and
-                                             "reconnecting in" in line for line in status)
+    assert len(status) == len(waits) and all(
+        line.startswith("worker test: database at postgresql") and "reconnecting in" in line for line in status
+    )
 
 
 def test_reconnect_comes_back_and_keeps_other_errors(tmp_path):
@@ -525,7 +617,8 @@ def test_reconnect_comes_back_and_keeps_other_errors(tmp_path):
 
 def test_sqlite_busy_timeout_from_the_url(tmp_path):
     """``?timeout=S`` is the busy timeout SQLite itself reports; a bad one is one line."""
-    from storage import create_engine as storage_engine, parse_url
+    from storage import create_engine as storage_engine
+    from storage import parse_url
 
     engine = storage_engine(f"sqlite:///{tmp_path}/t.db?timeout=0.25")
     with engine.connect() as c:

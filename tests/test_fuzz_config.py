@@ -25,6 +25,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from conftest import CONFIGS, STUDY_TOML
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
@@ -36,13 +37,10 @@ from pipeline.scoring import Evaluator
 from pipeline.validation import ConfigError
 from storage.urls import StorageError, parse_url, resolve_url
 
-from conftest import CONFIGS, STUDY_TOML
-
 DRIVETRAINS = sorted((CONFIGS / "drivetrains").glob("*.toml"))
 DESIGN_TOML = CONFIGS / "designs" / "paper_table2.toml"
 CONFIG_EXAMPLES = 2000
-FUZZ = settings(deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow,
-                                                                       HealthCheck.filter_too_much])
+FUZZ = settings(deadline=None, database=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
 CSV = "time_s,flywheel_speed_rpm\n" + "".join(f"{0.01 * i:g},{1000 + 50 * i}\n" for i in range(40))
 
 
@@ -51,15 +49,20 @@ def _load(path: Path) -> dict:
         return tomllib.load(fh)
 
 
-ORIGINAL = {"study": _load(STUDY_TOML), "design": _load(DESIGN_TOML),
-            **{f"drivetrains/{p.name}": _load(p) for p in DRIVETRAINS}}
+ORIGINAL = {
+    "study": _load(STUDY_TOML),
+    "design": _load(DESIGN_TOML),
+    **{f"drivetrains/{p.name}": _load(p) for p in DRIVETRAINS},
+}
 
 # -- a TOML writer (inline tables: any nesting, any value) -------------------------------------------------
 
+
 def toml_string(text: str) -> str:
     """A TOML basic string: quotes, backslashes and control characters escaped."""
-    escaped = "".join(f"\\u{ord(c):04x}" if ord(c) < 0x20 or ord(c) == 0x7F else "\\" + c if c in '"\\' else c
-                      for c in text)
+    escaped = "".join(
+        f"\\u{ord(c):04x}" if ord(c) < 0x20 or ord(c) == 0x7F else "\\" + c if c in '"\\' else c for c in text
+    )
     return f'"{escaped}"'
 
 
@@ -87,16 +90,84 @@ def toml_text(table: dict) -> str:
 
 # -- mutations ----------------------------------------------------------------------------------------------
 
-KEY_NAMES = ["file", "road_load", "kind", "name", "design", "orders", "nes", "drivetrain", "search", "solver",
-             "manoeuvre", "study", "zeta1", "zeta8", "kn3", "Jn3_percent", "cn3", "kn0", "kn01", "Jn1", "band_hz",
-             "phase_rad", "fade_in_s", "mean_cutoff_hz", "hidden_layers", "k8", ""]
-PATH_TEXTS = ["record.csv", "study.toml", "reference_fwd_3cyl_1st_gear.toml", "reference_fwd_3cyl_3rd_gear.toml",
-              "drivetrains/reference_fwd_3cyl_3rd_gear.toml", "designs/paper_table2.toml", "designs",
-              "missing.toml", ".", "", "/dev/null", "nul\x00.toml", "x" * 300, "a/" * 2100]
-CHOICE_TEXTS = ["run_up", "measured", "eq18_welch", "order_tracking", "qmc", "random", "tpe", "mean",
-                "quantile", "cvar", "sobol"]
-NUMBERS = [0, -1, 1, 2, 3, 17, -0.0, 0.5, 1e-300, 5e-324, -1e308, 1e308, 2**63 - 1, -(2**63), 10**400,
-           math.nan, math.inf, -math.inf]
+KEY_NAMES = [
+    "file",
+    "road_load",
+    "kind",
+    "name",
+    "design",
+    "orders",
+    "nes",
+    "drivetrain",
+    "search",
+    "solver",
+    "manoeuvre",
+    "study",
+    "zeta1",
+    "zeta8",
+    "kn3",
+    "Jn3_percent",
+    "cn3",
+    "kn0",
+    "kn01",
+    "Jn1",
+    "band_hz",
+    "phase_rad",
+    "fade_in_s",
+    "mean_cutoff_hz",
+    "hidden_layers",
+    "k8",
+    "",
+]
+PATH_TEXTS = [
+    "record.csv",
+    "study.toml",
+    "reference_fwd_3cyl_1st_gear.toml",
+    "reference_fwd_3cyl_3rd_gear.toml",
+    "drivetrains/reference_fwd_3cyl_3rd_gear.toml",
+    "designs/paper_table2.toml",
+    "designs",
+    "missing.toml",
+    ".",
+    "",
+    "/dev/null",
+    "nul\x00.toml",
+    "x" * 300,
+    "a/" * 2100,
+]
+CHOICE_TEXTS = [
+    "run_up",
+    "measured",
+    "eq18_welch",
+    "order_tracking",
+    "qmc",
+    "random",
+    "tpe",
+    "mean",
+    "quantile",
+    "cvar",
+    "sobol",
+]
+NUMBERS = [
+    0,
+    -1,
+    1,
+    2,
+    3,
+    17,
+    -0.0,
+    0.5,
+    1e-300,
+    5e-324,
+    -1e308,
+    1e308,
+    2**63 - 1,
+    -(2**63),
+    10**400,
+    math.nan,
+    math.inf,
+    -math.inf,
+]
 scalars = st.one_of(
     st.sampled_from(NUMBERS),
     st.integers(min_value=-(10**30), max_value=10**30),
@@ -104,13 +175,19 @@ scalars = st.one_of(
     st.booleans(),
     st.sampled_from(PATH_TEXTS + CHOICE_TEXTS + KEY_NAMES),
     st.text(alphabet=st.characters(exclude_categories=("Cs",)), max_size=12),
-    st.just(datetime.datetime(1979, 5, 27, 7, 32, tzinfo=datetime.timezone.utc)),
+    st.just(datetime.datetime(1979, 5, 27, 7, 32, tzinfo=datetime.UTC)),
 )
-values = st.recursive(scalars, lambda inner: st.one_of(
-    st.lists(inner, max_size=3),
-    st.dictionaries(st.sampled_from(KEY_NAMES) | st.text(max_size=5), inner, max_size=3)), max_leaves=6)
-key_names = st.sampled_from(KEY_NAMES) | st.from_regex(r"\A(kn|Jn|cn|zeta|k|J)[0-9]{1,4}(_percent)?\Z") \
-    | st.text(max_size=8)
+values = st.recursive(
+    scalars,
+    lambda inner: st.one_of(
+        st.lists(inner, max_size=3),
+        st.dictionaries(st.sampled_from(KEY_NAMES) | st.text(max_size=5), inner, max_size=3),
+    ),
+    max_leaves=6,
+)
+key_names = (
+    st.sampled_from(KEY_NAMES) | st.from_regex(r"\A(kn|Jn|cn|zeta|k|J)[0-9]{1,4}(_percent)?\Z") | st.text(max_size=8)
+)
 
 
 def nodes(tree, path=()):
@@ -155,8 +232,10 @@ def mutated_files(draw):
     """The study (naming either shipped drivetrain), the drivetrains and the design, with one to three mutations
     in any of them."""
     files = dict(ORIGINAL)
-    files["study"] = {**files["study"], "drivetrain": {
-        "file": f"drivetrains/{draw(st.sampled_from(DRIVETRAINS)).name}"}}
+    files["study"] = {
+        **files["study"],
+        "drivetrain": {"file": f"drivetrains/{draw(st.sampled_from(DRIVETRAINS)).name}"},
+    }
     for _ in range(draw(st.integers(1, 3))):
         name = draw(st.sampled_from(sorted(files)))
         files[name] = draw(mutation(files[name]))
@@ -170,8 +249,9 @@ def write(root: Path, files: dict) -> Path:
     """The files under ``root`` as the shipped layout has them (only those that changed); the study's path."""
     texts = {root / "record.csv": CSV}
     for name, tree in files.items():
-        texts[root / ("study.toml" if name == "study" else "designs/paper_table2.toml" if name == "design"
-                      else name)] = toml_text(tree)
+        texts[
+            root / ("study.toml" if name == "study" else "designs/paper_table2.toml" if name == "design" else name)
+        ] = toml_text(tree)
     for target, text in texts.items():
         if _WRITTEN.get(target) != text or not target.is_file():
             target.parent.mkdir(parents=True, exist_ok=True)
@@ -225,8 +305,10 @@ def test_mutated_configs_fail_in_one_line(root, files):
 
 def test_the_shipped_files_load(root):
     """The unmutated bundle loads and builds its objective (the mutations start from a valid study)."""
-    files = {**ORIGINAL, "study": {**ORIGINAL["study"],
-                                   "drivetrain": {"file": "drivetrains/reference_fwd_3cyl_1st_gear.toml"}}}
+    files = {
+        **ORIGINAL,
+        "study": {**ORIGINAL["study"], "drivetrain": {"file": "drivetrains/reference_fwd_3cyl_1st_gear.toml"}},
+    }
     assert load_everything(write(root, files)).name == "first_gear_25_throttle"
 
 
@@ -244,25 +326,28 @@ def mutate(tree: dict, path: tuple, value=None, delete: bool = False) -> dict:
 STUDY, FIRST = ORIGINAL["study"], "drivetrains/reference_fwd_3cyl_1st_gear.toml"
 
 
-@pytest.mark.parametrize("name, path, value, message", [
-    ("study", ("solver", "dt_s"), 10**400, "[solver]: key 'dt_s' must be finite"),
-    ("study", ("solver",), {"dt_s": 1e-200, "fs_hz": 1e-200}, "1/(fs_hz·dt_s) must be a whole number"),
-    ("study", ("solver", "dt_s"), 1e-200, "1/(fs_hz·dt_s) must be a whole number from 1 to 1,000,000"),
-    ("study", ("search", "kn99999999999"), [1.0, 2.0], "[search]: unknown key 'kn99999999999'"),
-    ("study", ("search", "kn99999"), [1.0, 2.0], "[search]: missing key 'kn3'"),
-    ("study", ("drivetrain", "road_load"), 3, "'road_load' must be a table, got 3"),
-    ("study", ("drivetrain", "road_load"), [], "'road_load' must be a table, got []"),
-    (FIRST, ("road_load",), "wet", "'road_load' must be a table, got 'wet'"),
-    (FIRST, ("file",), "reference_fwd_3cyl_1st_gear.toml", "which is already being read (a cycle)"),
-    (FIRST, ("name",), ["a"], "key 'name' must be a string, got ['a']"),
-    ("design", ("source",), {"x": 1}, "key 'source' must be a string"),
-    ("study", ("drivetrain", "file"), "nul\x00.toml", "not a valid file path"),
-    ("study", ("drivetrain", "file"), "x" * 300, "cannot read: File name too long"),
-    ("study", ("budget", "seed"), 2**40, "[budget]: key 'seed' must be a whole number >= 0 and <= 2147483647"),
-    ("study", ("stages", "hidden_layers"), [10**12], "key 'hidden_layers' must be a list of 1 to 32"),
-    ("study", ("stages", "committee"), 1, "[stages]: key 'committee' must be true or false, got 1"),
-    ("study", ("robustness", "draws"), 10**30, "key 'draws' must be a whole number >= 0 and <= 2147483647"),
-])
+@pytest.mark.parametrize(
+    "name, path, value, message",
+    [
+        ("study", ("solver", "dt_s"), 10**400, "[solver]: key 'dt_s' must be finite"),
+        ("study", ("solver",), {"dt_s": 1e-200, "fs_hz": 1e-200}, "1/(fs_hz·dt_s) must be a whole number"),
+        ("study", ("solver", "dt_s"), 1e-200, "1/(fs_hz·dt_s) must be a whole number from 1 to 1,000,000"),
+        ("study", ("search", "kn99999999999"), [1.0, 2.0], "[search]: unknown key 'kn99999999999'"),
+        ("study", ("search", "kn99999"), [1.0, 2.0], "[search]: missing key 'kn3'"),
+        ("study", ("drivetrain", "road_load"), 3, "'road_load' must be a table, got 3"),
+        ("study", ("drivetrain", "road_load"), [], "'road_load' must be a table, got []"),
+        (FIRST, ("road_load",), "wet", "'road_load' must be a table, got 'wet'"),
+        (FIRST, ("file",), "reference_fwd_3cyl_1st_gear.toml", "which is already being read (a cycle)"),
+        (FIRST, ("name",), ["a"], "key 'name' must be a string, got ['a']"),
+        ("design", ("source",), {"x": 1}, "key 'source' must be a string"),
+        ("study", ("drivetrain", "file"), "nul\x00.toml", "not a valid file path"),
+        ("study", ("drivetrain", "file"), "x" * 300, "cannot read: File name too long"),
+        ("study", ("budget", "seed"), 2**40, "[budget]: key 'seed' must be a whole number >= 0 and <= 2147483647"),
+        ("study", ("stages", "hidden_layers"), [10**12], "key 'hidden_layers' must be a list of 1 to 32"),
+        ("study", ("stages", "committee"), 1, "[stages]: key 'committee' must be true or false, got 1"),
+        ("study", ("robustness", "draws"), 10**30, "key 'draws' must be a whole number >= 0 and <= 2147483647"),
+    ],
+)
 def test_crashes_found_are_one_line_errors(root, name, path, value, message):
     """The inputs the fuzzing found crashing (TypeError, OverflowError, ZeroDivisionError, RecursionError,
     MemoryError, a bare ValueError or OSError), now each a ConfigError naming the file and the key."""
@@ -276,12 +361,45 @@ def test_crashes_found_are_one_line_errors(root, name, path, value, message):
 
 # -- measured records (CSV) ------------------------------------------------------------------------------------
 
-csv_cells = st.one_of(st.sampled_from(["", "nan", "inf", "-1", "1e400", "0", "abc", '"', '"1,2"', "\x00", " 5 ",
-                                       "1e-320", "time_s", "flywheel_speed_rpm"]),
-                      st.floats().map(repr), st.text(max_size=5))
-csv_headers = st.lists(st.sampled_from(["time_s", "flywheel_speed_rpm", "flywheel_speed_rad_s", "flywheel_angle_rad",
-                                        "time_s ", " time_s", "other", ""]) | st.text(max_size=5),
-                       min_size=1, max_size=4)
+csv_cells = st.one_of(
+    st.sampled_from(
+        [
+            "",
+            "nan",
+            "inf",
+            "-1",
+            "1e400",
+            "0",
+            "abc",
+            '"',
+            '"1,2"',
+            "\x00",
+            " 5 ",
+            "1e-320",
+            "time_s",
+            "flywheel_speed_rpm",
+        ]
+    ),
+    st.floats().map(repr),
+    st.text(max_size=5),
+)
+csv_headers = st.lists(
+    st.sampled_from(
+        [
+            "time_s",
+            "flywheel_speed_rpm",
+            "flywheel_speed_rad_s",
+            "flywheel_angle_rad",
+            "time_s ",
+            " time_s",
+            "other",
+            "",
+        ]
+    )
+    | st.text(max_size=5),
+    min_size=1,
+    max_size=4,
+)
 
 
 @st.composite
@@ -304,7 +422,7 @@ def csv_texts(draw):
         elif op == "garble":
             lines.insert(i, draw(st.text(max_size=20)))
         else:
-            del lines[draw(st.integers(0, len(lines))):]
+            del lines[draw(st.integers(0, len(lines))) :]
     return "\n".join(lines) + draw(st.sampled_from(["\n", ""]))
 
 
@@ -315,8 +433,16 @@ def csv_texts(draw):
 @example("time_s,flywheel_speed_rpm\n" + "\n".join(f"{i},1e308" for i in range(40)))
 def test_measured_records_fail_in_one_line(root, text):
     """A measured manoeuvre's CSV mutated: the study loads, or one ConfigError line naming the CSV file."""
-    files = {**ORIGINAL, "study": {**STUDY, "drivetrain": {"file": FIRST}, "manoeuvre": [
-        {"name": "measured", "kind": "measured", "file": "fuzz.csv", "mean_cutoff_hz": 5.0, "fade_in_s": 0.05}]}}
+    files = {
+        **ORIGINAL,
+        "study": {
+            **STUDY,
+            "drivetrain": {"file": FIRST},
+            "manoeuvre": [
+                {"name": "measured", "kind": "measured", "file": "fuzz.csv", "mean_cutoff_hz": 5.0, "fade_in_s": 0.05}
+            ],
+        },
+    }
     (root / "fuzz.csv").write_text(text, errors="surrogatepass")
     outcome = load_everything(write(root, files))
     if isinstance(outcome, ConfigError):
@@ -325,14 +451,16 @@ def test_measured_records_fail_in_one_line(root, text):
 
 # -- the CLI on a sample of refused configurations ----------------------------------------------------------
 
+
 @functools.cache
 def refused_sample(count: int) -> tuple[dict, ...]:
     """``count`` mutated bundles that load_study refuses (drawn reproducibly)."""
     found: list[dict] = []
     strategy = mutated_files()
 
-    @settings(deadline=None, database=None, max_examples=20 * count, derandomize=True,
-              suppress_health_check=list(HealthCheck))
+    @settings(
+        deadline=None, database=None, max_examples=20 * count, derandomize=True, suppress_health_check=list(HealthCheck)
+    )
     @given(strategy)
     def collect(files):
         if len(found) >= count:
@@ -375,14 +503,28 @@ def test_nes_script_refuses_mutated_configs_in_one_line(tmp_path):
 
 # -- nes query --where ----------------------------------------------------------------------------------------
 
-FRAME = pd.DataFrame({"number": [0, 1, 2], "aear": [1.0, math.nan, 3.0], "state": ["COMPLETE", "FAIL", "COMPLETE"],
-                      "kn1": [1e4, 2e5, 3e6]})
+FRAME = pd.DataFrame(
+    {
+        "number": [0, 1, 2],
+        "aear": [1.0, math.nan, 3.0],
+        "state": ["COMPLETE", "FAIL", "COMPLETE"],
+        "kn1": [1e4, 2e5, 3e6],
+    }
+)
 names = st.sampled_from(["number", "aear", "state", "kn1", "missing", "True", "None", "lambda", "__import__"])
-constants = st.one_of(st.integers(min_value=-(10**400), max_value=10**400), st.floats(), st.text(max_size=6),
-                      st.booleans(), st.none(), st.binary(max_size=3), st.complex_numbers(max_magnitude=2),
-                      st.just(...))
-comparisons = st.sampled_from([ast.Eq, ast.NotEq, ast.Lt, ast.LtE, ast.Gt, ast.GtE, ast.In, ast.NotIn, ast.Is,
-                               ast.IsNot])
+constants = st.one_of(
+    st.integers(min_value=-(10**400), max_value=10**400),
+    st.floats(),
+    st.text(max_size=6),
+    st.booleans(),
+    st.none(),
+    st.binary(max_size=3),
+    st.complex_numbers(max_magnitude=2),
+    st.just(...),
+)
+comparisons = st.sampled_from(
+    [ast.Eq, ast.NotEq, ast.Lt, ast.LtE, ast.Gt, ast.GtE, ast.In, ast.NotIn, ast.Is, ast.IsNot]
+)
 unary = st.sampled_from([ast.Not, ast.USub, ast.UAdd, ast.Invert])
 binary = st.sampled_from([ast.Add, ast.Sub, ast.Mult, ast.Div, ast.Pow, ast.BitAnd, ast.BitOr, ast.MatMult])
 
@@ -390,18 +532,28 @@ binary = st.sampled_from([ast.Add, ast.Sub, ast.Mult, ast.Div, ast.Pow, ast.BitA
 def expressions():
     """Random expression trees: mostly the filter's own grammar, some nodes it must refuse."""
     leaves = st.one_of(names.map(lambda n: ast.Name(n, ast.Load())), constants.map(ast.Constant))
-    return st.recursive(leaves, lambda inner: st.one_of(
-        st.builds(lambda op, vs: ast.BoolOp(op(), vs), st.sampled_from([ast.And, ast.Or]),
-                  st.lists(inner, min_size=2, max_size=3)),
-        st.builds(lambda op, v: ast.UnaryOp(op(), v), unary, inner),
-        st.builds(lambda left, pairs: ast.Compare(left, [op() for op, _ in pairs], [v for _, v in pairs]),
-                  inner, st.lists(st.tuples(comparisons, inner), min_size=1, max_size=3)),
-        st.builds(lambda left, op, right: ast.BinOp(left, op(), right), inner, binary, inner),
-        st.builds(lambda f, args: ast.Call(f, args, []), inner, st.lists(inner, max_size=2)),
-        st.builds(lambda v, a: ast.Attribute(v, a, ast.Load()), inner, st.sampled_from(["real", "__class__"])),
-        st.builds(lambda v, i: ast.Subscript(v, i, ast.Load()), inner, inner),
-        st.builds(lambda vs: ast.List(vs, ast.Load()), st.lists(inner, max_size=2)),
-    ), max_leaves=8)
+    return st.recursive(
+        leaves,
+        lambda inner: st.one_of(
+            st.builds(
+                lambda op, vs: ast.BoolOp(op(), vs),
+                st.sampled_from([ast.And, ast.Or]),
+                st.lists(inner, min_size=2, max_size=3),
+            ),
+            st.builds(lambda op, v: ast.UnaryOp(op(), v), unary, inner),
+            st.builds(
+                lambda left, pairs: ast.Compare(left, [op() for op, _ in pairs], [v for _, v in pairs]),
+                inner,
+                st.lists(st.tuples(comparisons, inner), min_size=1, max_size=3),
+            ),
+            st.builds(lambda left, op, right: ast.BinOp(left, op(), right), inner, binary, inner),
+            st.builds(lambda f, args: ast.Call(f, args, []), inner, st.lists(inner, max_size=2)),
+            st.builds(lambda v, a: ast.Attribute(v, a, ast.Load()), inner, st.sampled_from(["real", "__class__"])),
+            st.builds(lambda v, i: ast.Subscript(v, i, ast.Load()), inner, inner),
+            st.builds(lambda vs: ast.List(vs, ast.Load()), st.lists(inner, max_size=2)),
+        ),
+        max_leaves=8,
+    )
 
 
 def check_filter(expression: str) -> None:
@@ -438,9 +590,34 @@ def test_where_strings_fail_in_one_line(expression):
 
 # -- storage URLs ---------------------------------------------------------------------------------------------
 
-url_parts = st.sampled_from(["sqlite://", "sqlite:///", "sqlite:////", "postgresql://", "postgresql+psycopg2://",
-                             "postgresql+foo://", "mysql://", "sqlite+pysqlite:///", "u:p@", "h:5432", "h:xx",
-                             "/db", "?a=1", "%00", "%ff", "\x00", "~", "..", "/", "a" * 300, ":", "@", "#", " "])
+url_parts = st.sampled_from(
+    [
+        "sqlite://",
+        "sqlite:///",
+        "sqlite:////",
+        "postgresql://",
+        "postgresql+psycopg2://",
+        "postgresql+foo://",
+        "mysql://",
+        "sqlite+pysqlite:///",
+        "u:p@",
+        "h:5432",
+        "h:xx",
+        "/db",
+        "?a=1",
+        "%00",
+        "%ff",
+        "\x00",
+        "~",
+        "..",
+        "/",
+        "a" * 300,
+        ":",
+        "@",
+        "#",
+        " ",
+    ]
+)
 
 
 @settings(FUZZ, max_examples=300)

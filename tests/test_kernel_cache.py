@@ -34,18 +34,19 @@ print(json.dumps({"hits": sum(stats.cache_hits.values()), "misses": sum(stats.ca
 def test_a_second_process_compiles_nothing():
     first = subprocess.run([NES, "compile", str(STUDY_TOML)], capture_output=True, text=True, check=True)
     assert "kernel variants ready" in first.stdout
-    second = subprocess.run([sys.executable, "-c", SECOND_PROCESS, str(STUDY_TOML)], capture_output=True,
-                            text=True, check=True)
+    second = subprocess.run(
+        [sys.executable, "-c", SECOND_PROCESS, str(STUDY_TOML)], capture_output=True, text=True, check=True
+    )
     counts = json.loads(second.stdout.splitlines()[-1])
     assert counts["misses"] == 0, second.stderr
     assert counts["hits"] == counts["variants"] == 4  # lanes 1 and 16, locked and active
     assert "compiling" not in second.stderr
 
 
-
 # The same robust evaluation from an empty cache with quick_start (as `nes worker` does): the lone-system
 # variants compile first, the groups of 16 in background processes while the evaluation simulates in lone
-# groups; it waits for them, then evaluates again (now in groups of 16 and one).  Prints what was pending, the member AEARs of both, and numba's counts.
+# groups; it waits for them, then evaluates again (now in groups of 16 and one).  Prints what was pending, the member
+# AEARs of both, and numba's counts.
 COLD_PROCESS = """
 import json, logging, multiprocessing, sys
 logging.basicConfig(level=logging.INFO)
@@ -71,8 +72,9 @@ print(json.dumps({"waiting": waiting, "cached": cached, "pending": sorted(kernel
 
 def test_a_quick_start_scores_in_lone_groups_while_the_wide_kernels_compile(tmp_path):
     env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "numba")}
-    run = subprocess.run([sys.executable, "-c", COLD_PROCESS, str(STUDY_TOML)], capture_output=True, text=True,
-                         check=True, env=env)
+    run = subprocess.run(
+        [sys.executable, "-c", COLD_PROCESS, str(STUDY_TOML)], capture_output=True, text=True, check=True, env=env
+    )
     got = json.loads(run.stdout.splitlines()[-1])
     assert [w[0] for w in got["waiting"]] == [16, 16], run.stderr  # locked and active, in the background
     assert got["cached"] and got["pending"] == []

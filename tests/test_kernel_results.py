@@ -106,8 +106,14 @@ def capture() -> list[tuple[str, tuple[int, int, int], tuple]]:
 def _old_kernels(folder: str):
     """e7bca75's pipeline/solvers/kernels.py from git history, as a module."""
     path = Path(folder) / "kernels_e7bca75.py"
-    path.write_bytes(subprocess.run(["git", "show", f"{COMMIT}:pipeline/solvers/kernels.py"], check=True,
-                                    capture_output=True, cwd=Path(__file__).parent).stdout)
+    path.write_bytes(
+        subprocess.run(
+            ["git", "show", f"{COMMIT}:pipeline/solvers/kernels.py"],
+            check=True,
+            capture_output=True,
+            cwd=Path(__file__).parent,
+        ).stdout
+    )
     spec = importlib.util.spec_from_file_location("kernels_e7bca75", path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
@@ -132,8 +138,14 @@ def write() -> None:
                     kinds.append({"array": key})
                 else:
                     kinds.append(a.item() if isinstance(a, np.generic) else a)
-            index.append({"name": name, "widths": list(widths), "arguments": kinds,
-                          "digests": [_digest(arguments[j]) for j in OUTPUTS]})
+            index.append(
+                {
+                    "name": name,
+                    "widths": list(widths),
+                    "arguments": kinds,
+                    "digests": [_digest(arguments[j]) for j in OUTPUTS],
+                }
+            )
     np.savez_compressed(STORED, index=json.dumps(index), **arrays)
     print(f"wrote {STORED} ({len(index)} kernel calls)", file=sys.stderr)
 

@@ -14,11 +14,17 @@ spec.loader.exec_module(check_lock)
 
 
 def test_every_requirement_is_pinned_in_its_range():
-    """Each dependency and test- or dashboard-extra requirement has a pin that its range admits (else: tools/lock.sh)."""
+    """Each dependency and extra (test, dashboard, lint) requirement has a pin that its range admits (else:
+    tools/lock.sh)."""
     project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
     pins = check_lock.read_lock(REPO / "requirements.lock")
-    requirements = [Requirement(r) for r in project["dependencies"] + project["optional-dependencies"]["test"]
-                    + project["optional-dependencies"]["dashboard"]]
+    requirements = [
+        Requirement(r)
+        for r in project["dependencies"]
+        + project["optional-dependencies"]["test"]
+        + project["optional-dependencies"]["dashboard"]
+        + project["optional-dependencies"]["lint"]
+    ]
     assert len(requirements) >= 12
     for req in requirements:
         name = check_lock.normalise(req.name)

@@ -12,12 +12,11 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import DRIVETRAIN_TOML
 
 from pipeline.config import ConfigError, load_study
 from pipeline.manoeuvres import EngineOrder, MeasuredRecord, RunUp
 from pipeline.solvers import Simulator
-
-from conftest import DRIVETRAIN_TOML
 
 DURATION_S = 2.5
 FADE_S = 0.2
@@ -29,8 +28,15 @@ COLUMNS = ("flywheel_angle_rad", "flywheel_speed_rad_s", "flywheel_speed_rpm")
 
 
 def run_up(fade_in_s: float) -> RunUp:
-    return RunUp("run_up", start_rpm=1000.0, end_rpm=2500.0, duration_s=DURATION_S, throttle=0.25,
-                 orders=ORDERS, fade_in_s=fade_in_s)
+    return RunUp(
+        "run_up",
+        start_rpm=1000.0,
+        end_rpm=2500.0,
+        duration_s=DURATION_S,
+        throttle=0.25,
+        orders=ORDERS,
+        fade_in_s=fade_in_s,
+    )
 
 
 def relative_l2(actual: np.ndarray, expected: np.ndarray) -> float:
@@ -49,9 +55,11 @@ def write_record(path, column: str, t: np.ndarray | None = None) -> None:
     """The fade-less RunUp's θ1 (or θ̇1) at jittered times, in ``column``'s unit."""
     t = sample_times() if t is None else t
     m = run_up(0.0).flywheel(t)
-    values = {"flywheel_angle_rad": m.mean_angle_rad + m.oscillation_rad,
-              "flywheel_speed_rad_s": m.mean_speed_rad_s + m.oscillation_rate_rad_s,
-              "flywheel_speed_rpm": (m.mean_speed_rad_s + m.oscillation_rate_rad_s) / RAD_S_PER_RPM}[column]
+    values = {
+        "flywheel_angle_rad": m.mean_angle_rad + m.oscillation_rad,
+        "flywheel_speed_rad_s": m.mean_speed_rad_s + m.oscillation_rate_rad_s,
+        "flywheel_speed_rpm": (m.mean_speed_rad_s + m.oscillation_rate_rad_s) / RAD_S_PER_RPM,
+    }[column]
     pd.DataFrame({"time_s": t + START_S, column: values}).to_csv(path, index=False)
 
 
@@ -91,8 +99,9 @@ def test_mean_speed_is_the_ramp(records, check_times, column):
     np.testing.assert_allclose(got.mean_accel_rad_s2[inner], a, rtol=0, atol=0.05)
     np.testing.assert_allclose(got.mean_speed_rad_s, w0 + a * t, rtol=0, atol=0.1)
     # the base class's order frequency follows from φ̇
-    np.testing.assert_allclose(records[column].order_frequency_hz(t[inner], 1.5),
-                               1.5 * (w0 + a * t[inner]) / (2 * np.pi), rtol=1e-5)
+    np.testing.assert_allclose(
+        records[column].order_frequency_hz(t[inner], 1.5), 1.5 * (w0 + a * t[inner]) / (2 * np.pi), rtol=1e-5
+    )
 
 
 @pytest.mark.parametrize("column", COLUMNS)
@@ -165,24 +174,37 @@ def csv_text(header: str, rows) -> str:
     return header + "\n" + "\n".join(",".join(str(v) for v in row) for row in rows) + "\n"
 
 
-@pytest.mark.parametrize("text, problem", [
-    (csv_text("time_s,engine_speed", GOOD_ROWS), "no flywheel column"),
-    (csv_text("t,flywheel_speed_rad_s", GOOD_ROWS), "missing column 'time_s'"),
-    (csv_text("time_s,flywheel_speed_rad_s,flywheel_speed_rpm", [(t, w, w) for t, w in GOOD_ROWS]),
-     "ambiguous flywheel columns"),
-    (csv_text("time_s,flywheel_speed_rad_s", GOOD_ROWS[:5] + [(0.002, 1.0)] + GOOD_ROWS[6:]),
-     "'time_s' is not strictly increasing at line 7"),
-    (csv_text("time_s,flywheel_speed_rad_s", GOOD_ROWS[:3] + [(0.003, "nan")] + GOOD_ROWS[4:]),
-     "'flywheel_speed_rad_s' has a non-finite or non-numeric value .* at line 5"),
-    (csv_text("time_s,flywheel_angle_rad", GOOD_ROWS[:3] + [(0.003, "abc")] + GOOD_ROWS[4:]),
-     "'flywheel_angle_rad' has a non-finite or non-numeric value 'abc'"),
-    (csv_text("time_s,flywheel_speed_rad_s", GOOD_ROWS[:3] + [("", 1.0)] + GOOD_ROWS[4:]),
-     "'time_s' has a non-finite"),
-    (csv_text("time_s,flywheel_speed_rad_s", GOOD_ROWS[:4]), "'time_s' has 4 samples"),
-    # fine samples and a long gap: 1e4 s at a 1-ms median step, a uniform grid of 1e7 samples (was 22 GB)
-    (csv_text("time_s,flywheel_speed_rad_s", GOOD_ROWS + [(1e4, 120.0)]), "would need 1e\\+07 samples"),
-    ("", "malformed CSV"),
-])
+@pytest.mark.parametrize(
+    "text, problem",
+    [
+        (csv_text("time_s,engine_speed", GOOD_ROWS), "no flywheel column"),
+        (csv_text("t,flywheel_speed_rad_s", GOOD_ROWS), "missing column 'time_s'"),
+        (
+            csv_text("time_s,flywheel_speed_rad_s,flywheel_speed_rpm", [(t, w, w) for t, w in GOOD_ROWS]),
+            "ambiguous flywheel columns",
+        ),
+        (
+            csv_text("time_s,flywheel_speed_rad_s", GOOD_ROWS[:5] + [(0.002, 1.0)] + GOOD_ROWS[6:]),
+            "'time_s' is not strictly increasing at line 7",
+        ),
+        (
+            csv_text("time_s,flywheel_speed_rad_s", GOOD_ROWS[:3] + [(0.003, "nan")] + GOOD_ROWS[4:]),
+            "'flywheel_speed_rad_s' has a non-finite or non-numeric value .* at line 5",
+        ),
+        (
+            csv_text("time_s,flywheel_angle_rad", GOOD_ROWS[:3] + [(0.003, "abc")] + GOOD_ROWS[4:]),
+            "'flywheel_angle_rad' has a non-finite or non-numeric value 'abc'",
+        ),
+        (
+            csv_text("time_s,flywheel_speed_rad_s", GOOD_ROWS[:3] + [("", 1.0)] + GOOD_ROWS[4:]),
+            "'time_s' has a non-finite",
+        ),
+        (csv_text("time_s,flywheel_speed_rad_s", GOOD_ROWS[:4]), "'time_s' has 4 samples"),
+        # fine samples and a long gap: 1e4 s at a 1-ms median step, a uniform grid of 1e7 samples (was 22 GB)
+        (csv_text("time_s,flywheel_speed_rad_s", GOOD_ROWS + [(1e4, 120.0)]), "would need 1e\\+07 samples"),
+        ("", "malformed CSV"),
+    ],
+)
 def test_bad_csv_is_a_one_line_error_naming_file_and_problem(tmp_path, text, problem):
     path = tmp_path / "bad.csv"
     path.write_text(text)
@@ -204,14 +226,17 @@ def test_missing_file_and_bad_parameters(tmp_path):
         MeasuredRecord("direct", np.r_[0.0, 0.2, 0.1, np.arange(0.3, 1.0, 0.1)], np.zeros(10))
     # increasing as given, but 0.01-s steps after a first time of -2**47 s round to zero once measured from it
     with pytest.raises(ValueError, match="strictly increasing"):
-        MeasuredRecord("direct", np.r_[-2.0**47, np.arange(0.01, 0.4, 0.01)], np.zeros(40))
+        MeasuredRecord("direct", np.r_[-(2.0**47), np.arange(0.01, 0.4, 0.01)], np.zeros(40))
 
 
 # -- study files -------------------------------------------------------------------
 
+
 def study_text(manoeuvre_lines: str) -> str:
-    return (f'[study]\nname = "measured"\n\n[drivetrain]\nfile = "{DRIVETRAIN_TOML}"\n\n'
-            f'[[manoeuvre]]\nname = "track_run"\nkind = "measured"\n{manoeuvre_lines}\n')
+    return (
+        f'[study]\nname = "measured"\n\n[drivetrain]\nfile = "{DRIVETRAIN_TOML}"\n\n'
+        f'[[manoeuvre]]\nname = "track_run"\nkind = "measured"\n{manoeuvre_lines}\n'
+    )
 
 
 def test_study_with_measured_manoeuvre(tmp_path):
@@ -225,14 +250,17 @@ def test_study_with_measured_manoeuvre(tmp_path):
     assert record.duration_s == pytest.approx(DURATION_S, abs=1e-9)
 
 
-@pytest.mark.parametrize("lines, problem", [
-    ('file = "track.csv"\ncutoff_hz = 5.0', "unknown key 'cutoff_hz'"),
-    ('mean_cutoff_hz = 5.0', "missing key 'file'"),
-    ('file = "track.csv"\nmean_cutoff_hz = "high"', "key 'mean_cutoff_hz' must be a number"),
-    ('file = 3', "key 'file' must be a file path"),
-    ('file = "absent.csv"', "absent.csv: file not found"),
-    ('file = "track.csv"\nfade_in_s = 99.0', "fade_in_s"),
-])
+@pytest.mark.parametrize(
+    "lines, problem",
+    [
+        ('file = "track.csv"\ncutoff_hz = 5.0', "unknown key 'cutoff_hz'"),
+        ("mean_cutoff_hz = 5.0", "missing key 'file'"),
+        ('file = "track.csv"\nmean_cutoff_hz = "high"', "key 'mean_cutoff_hz' must be a number"),
+        ("file = 3", "key 'file' must be a file path"),
+        ('file = "absent.csv"', "absent.csv: file not found"),
+        ('file = "track.csv"\nfade_in_s = 99.0', "fade_in_s"),
+    ],
+)
 def test_bad_measured_manoeuvre_is_a_config_error(tmp_path, lines, problem):
     write_record(tmp_path / "track.csv", "flywheel_angle_rad")
     path = tmp_path / "study.toml"

@@ -10,6 +10,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import STUDY_TOML, TABLE1_DAMPING_RATIOS, TABLE1_FREQUENCIES_HZ
 from scipy.linalg import eig, eigh
 
 from pipeline.cli.main import main
@@ -17,10 +18,8 @@ from pipeline.model.drivetrain import DOF_NAMES
 from pipeline.model.systems import active_system, locked_system
 from pipeline.solvers import Simulator
 
-from conftest import STUDY_TOML, TABLE1_DAMPING_RATIOS, TABLE1_FREQUENCIES_HZ
-
-
 # -- hand assembly of Eq. 5, 6 and 16 -----------------------------------------
+
 
 def hand_inertia(d, extra: float = 0.0) -> np.ndarray:
     """Eq. 5 (Eq. 16 with the NES inertias added to J2)."""
@@ -30,15 +29,18 @@ def hand_inertia(d, extra: float = 0.0) -> np.ndarray:
 def hand_stiffness(d) -> np.ndarray:
     """Eq. 6, typed in from the paper row by row."""
     k1, k2, k3, k4, k5, k6, k7, n1, n2 = d.k1, d.k2, d.k3, d.k4, d.k5, d.k6, d.k7, d.eta1, d.eta2
-    return np.array([
-        [k1 + k2, -k2 * n1, 0, 0, 0, 0, 0],
-        [-k2 * n1, k2 * n1**2 + k3, -k3 * n2, 0, 0, 0, 0],
-        [0, -k3 * n2, k3 * n2**2 + k4 + k5, -k4, -k5, 0, 0],
-        [0, 0, -k4, k4 + k6, 0, -k6, 0],
-        [0, 0, -k5, 0, k5 + k7, 0, -k7],
-        [0, 0, 0, -k6, 0, k6, 0],
-        [0, 0, 0, 0, -k7, 0, k7],
-    ], dtype=float)
+    return np.array(
+        [
+            [k1 + k2, -k2 * n1, 0, 0, 0, 0, 0],
+            [-k2 * n1, k2 * n1**2 + k3, -k3 * n2, 0, 0, 0, 0],
+            [0, -k3 * n2, k3 * n2**2 + k4 + k5, -k4, -k5, 0, 0],
+            [0, 0, -k4, k4 + k6, 0, -k6, 0],
+            [0, 0, -k5, 0, k5 + k7, 0, -k7],
+            [0, 0, 0, -k6, 0, k6, 0],
+            [0, 0, 0, 0, -k7, 0, k7],
+        ],
+        dtype=float,
+    )
 
 
 def nes_inertia(design, J3: float) -> np.ndarray:
@@ -58,6 +60,7 @@ def damped_eigenvalues(J: np.ndarray, C: np.ndarray, K: np.ndarray) -> np.ndarra
 
 
 # -- Eq. 5, 6, 16 ---------------------------------------------------------------
+
 
 def test_matrices_match_printed_equations(drivetrain, design):
     d = drivetrain
@@ -115,11 +118,11 @@ def test_rigid_body_rotation_strains_only_the_clutch_damper(drivetrain):
     expected = np.zeros(7)
     expected[0] = d.k1
     np.testing.assert_allclose(hand_stiffness(d) @ r, expected, rtol=1e-12, atol=1e-12 * d.k2)
-    np.testing.assert_allclose(d.stiffness_matrix() @ d.rigid_body_vector(), expected, rtol=1e-12,
-                               atol=1e-12 * d.k2)
+    np.testing.assert_allclose(d.stiffness_matrix() @ d.rigid_body_vector(), expected, rtol=1e-12, atol=1e-12 * d.k2)
 
 
 # -- Eq. 1-3 ----------------------------------------------------------------------
+
 
 @pytest.mark.parametrize("speed_m_s", [10.0, 30.0])
 def test_road_load_matches_eq_1_to_3(drivetrain, speed_m_s):
@@ -161,6 +164,7 @@ def test_simulator_applies_road_load_at_vehicle_speed(drivetrain, run_up):
 
 
 # -- Eq. 9-14: the active system ---------------------------------------------------
+
 
 def test_active_system_matrices(drivetrain, design):
     d = drivetrain
@@ -226,6 +230,7 @@ def test_active_nes_forces_are_cubic_and_equal_and_opposite(drivetrain, design):
 
 # -- nes modes --json ----------------------------------------------------------------
 
+
 def test_nes_modes_json(capsys, drivetrain, design):
     assert main(["modes", str(STUDY_TOML), "--json"]) == 0
     captured = capsys.readouterr()
@@ -233,8 +238,30 @@ def test_nes_modes_json(capsys, drivetrain, design):
     assert {"parameters", "modes", "locked_modes"} <= set(data)
 
     params = data["parameters"]
-    for key in ("J2", "J3", "Jl", "Jr", "k1", "k7", "eta1", "eta2", "c1", "zeta1", "zeta7",
-                "alpha", "beta", "rw", "P", "N", "A", "B", "C", "rho", "CD", "Af"):
+    for key in (
+        "J2",
+        "J3",
+        "Jl",
+        "Jr",
+        "k1",
+        "k7",
+        "eta1",
+        "eta2",
+        "c1",
+        "zeta1",
+        "zeta7",
+        "alpha",
+        "beta",
+        "rw",
+        "P",
+        "N",
+        "A",
+        "B",
+        "C",
+        "rho",
+        "CD",
+        "Af",
+    ):
         assert key in params, key
     assert params["alpha"] == -0.003 and params["rw"] == drivetrain.road_load.rw and params["k2"] == drivetrain.k2
 

@@ -24,21 +24,22 @@ import dataclasses
 
 import numpy as np
 import pytest
+from conftest import CONFIGS
 
-from pipeline.solvers import Simulator
 from pipeline.config import load_study
 from pipeline.model.nes import NES, Design
 from pipeline.scoring import score_simulation
-
-from conftest import CONFIGS
+from pipeline.solvers import Simulator
 
 ENSEMBLE = (0, -1, 1, -2, 2)  # kn scaled by 1 + k·1e-6
 ENGAGED_HZ = 10.0  # an NES "acts" if its effective bands are at least this wide in all
 
 
 def ensemble(design: Design, members=ENSEMBLE) -> list[Design]:
-    return [Design(tuple(NES(n.kn * (1 + 1e-6 * k), n.Jn_percent, n.cn) for n in design.nes), f"{design.name}~{k}")
-            for k in members]
+    return [
+        Design(tuple(NES(n.kn * (1 + 1e-6 * k), n.Jn_percent, n.cn) for n in design.nes), f"{design.name}~{k}")
+        for k in members
+    ]
 
 
 def simulate(study_name: str, variants: dict[str, list[Design]]):
@@ -87,8 +88,11 @@ def test_nes1_alone_acts_at_lower_frequencies_than_nes2_alone(first_gear):
     """Fig. 6a/6b: NES1 (kn = 3.9e4) below NES2 (kn = 9.5e5) in frequency."""
     edges = {}
     for nes in ("NES1", "NES2"):
-        engaged = [s.effective_bands_hz for s, _ in first_gear[nes]
-                   if width_inside(s.effective_bands_hz, 0.0, np.inf) >= ENGAGED_HZ]
+        engaged = [
+            s.effective_bands_hz
+            for s, _ in first_gear[nes]
+            if width_inside(s.effective_bands_hz, 0.0, np.inf) >= ENGAGED_HZ
+        ]
         assert len(engaged) > len(ENSEMBLE) // 2, f"{nes} engages in only {len(engaged)} of {len(ENSEMBLE)}"
         lows = [b[0][0] for b in engaged]
         highs = [b[-1][1] for b in engaged]

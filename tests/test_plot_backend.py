@@ -44,8 +44,9 @@ def test_importing_and_plotting_keep_the_backend(tmp_path, backend):
 
     png = tmp_path / "scores.png"
     env = {**os.environ, "MPLBACKEND": backend}
-    done = subprocess.run([sys.executable, "-c", SCRIPT, str(png)], env=env, capture_output=True, text=True,
-                          timeout=300)
+    done = subprocess.run(
+        [sys.executable, "-c", SCRIPT, str(png)], env=env, capture_output=True, text=True, timeout=300
+    )
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip().lower() == backend
     pixels = mpimg.imread(png)[..., :3]

@@ -53,8 +53,13 @@ def test_study_made_by_nes_on_a_plain_url_is_listed_by_optuna_cli(tmp_path, pg_u
     config = study_file(tmp_path, n_trials=8, batch_size=8, name=NAME)
     OptimisationStudy.launch(config, pg_url, name=NAME).explore(FakeEvaluator())
     optuna_cli = Path(sys.executable).with_name("optuna")
-    done = subprocess.run([str(optuna_cli), "studies", "--storage", pg_url, "-f", "json"], capture_output=True,
-                          text=True, timeout=120, env={**os.environ, "PYTHONWARNINGS": "ignore"})
+    done = subprocess.run(
+        [str(optuna_cli), "studies", "--storage", pg_url, "-f", "json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "PYTHONWARNINGS": "ignore"},
+    )
     assert done.returncode == 0, done.stderr
     listed = {s["name"]: s for s in json.loads(done.stdout)}
     psycopg2_url = pg_url.replace("postgresql://", "postgresql+psycopg2://", 1)

@@ -10,14 +10,14 @@ from collections import Counter
 import numpy as np
 import optuna
 import pytest
+from conftest import pixel_std
 from optimisation_helpers import FakeEvaluator, study_file
 from optuna.trial import TrialState
+from test_stages import FAST_STAGES, MANOEUVRE, _TwoManoeuvres
 
-from conftest import pixel_std
 from pipeline.cli.main import main
 from pipeline.optimisation import OptimisationStudy
 from storage import StudyRepository
-from test_stages import FAST_STAGES, MANOEUVRE, _TwoManoeuvres
 
 pytestmark = pytest.mark.slow  # subprocesses, servers or whole studies: not in `pytest -m "not slow"`
 
@@ -29,8 +29,13 @@ def finished(tmp_path_factory):
     """A fake study run through every stage (explore, surrogate, GA, verify, refine, export)."""
     folder = tmp_path_factory.mktemp("report")
     url = f"sqlite:///{folder}/r.db"
-    config = study_file(folder, n_trials=64, batch_size=32, name=NAME,
-                        extra=FAST_STAGES.replace("max_iterations = 2", "max_iterations = 1"))
+    config = study_file(
+        folder,
+        n_trials=64,
+        batch_size=32,
+        name=NAME,
+        extra=FAST_STAGES.replace("max_iterations = 2", "max_iterations = 1"),
+    )
     table = OptimisationStudy.launch(config, url).run(FakeEvaluator())
     return folder, url, table
 
@@ -48,8 +53,9 @@ def test_report_numbers_equal_the_storage(finished, capsys):
     explored = [t for t in complete if t.user_attrs["stage"] == "explore"]
     assert summary["best_explore"]["score"] == max(t.value for t in explored)
     per_stage = Counter((t.user_attrs["stage"], t.state.name) for t in trials)
-    assert {(s, state): n for s, states in summary["stage_counts"].items() for state, n in states.items()} \
-        == dict(per_stage)
+    assert {(s, state): n for s, states in summary["stage_counts"].items() for state, n in states.items()} == dict(
+        per_stage
+    )
     assert summary["trials"] == len(trials)
     # the surrogate cross-validated again on every completed design: the analytic AEAR is smooth, so it is learnt
     again = summary["cross_validation"]
@@ -78,7 +84,13 @@ def test_report_numbers_equal_the_storage(finished, capsys):
     assert max(imp, key=imp.get) in ("kn1", "kn2")
     assert summary["environment"]["hash"] == stored["environment"]["hash"]
     pngs = sorted(out.glob("*.png"))
-    assert {p.name for p in pngs} == {"convergence.png", "surrogate.png", "importances.png", "designs.png", "design.png"}
+    assert {p.name for p in pngs} == {
+        "convergence.png",
+        "surrogate.png",
+        "importances.png",
+        "designs.png",
+        "design.png",
+    }
     for png in pngs:
         assert pixel_std(png) > 0.05, png.name
     page = (out / "report.html").read_text()
@@ -86,15 +98,19 @@ def test_report_numbers_equal_the_storage(finished, capsys):
     assert f"{stored['nes'][0]['kn']:.4g}" in page
 
 
-@pytest.mark.parametrize("args, words", [
-    (["report", "no_such_study"], "no_such_study"),
-    (["report", NAME, "--storage", "postgresql://postgres:pw@127.0.0.1:1/x"], "cannot reach database"),
-])
+@pytest.mark.parametrize(
+    "args, words",
+    [
+        (["report", "no_such_study"], "no_such_study"),
+        (["report", NAME, "--storage", "postgresql://postgres:pw@127.0.0.1:1/x"], "cannot reach database"),
+    ],
+)
 def test_missing_study_or_storage_is_one_line(finished, args, words):
     folder, url, _ = finished
     full = args + ([] if "--storage" in args else ["--storage", url]) + ["--out", str(folder / "bad")]
-    proc = subprocess.run([sys.executable, "-m", "pipeline.cli.main", *full], capture_output=True, text=True,
-                          timeout=120)
+    proc = subprocess.run(
+        [sys.executable, "-m", "pipeline.cli.main", *full], capture_output=True, text=True, timeout=120
+    )
     assert proc.returncode == 2, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("nes report: error:") and words in lines[0], proc.stderr
@@ -104,13 +120,20 @@ def test_missing_study_or_storage_is_one_line(finished, args, words):
 def test_two_manoeuvres_robust_report_has_pareto_and_robust_figures(tmp_path):
     """Several manoeuvres: the Pareto front is Optuna's best_trials; a robust export: its figures and the
     Confirm stage's re-scored candidates."""
-    config = study_file(tmp_path, n_trials=64, batch_size=32, name="multi", extra=FAST_STAGES.replace(
-        "max_iterations = 2", "max_iterations = 1") + "[robustness]\ndraws = 4\nconfirm_candidates = 2\n"
-        "confirm_draws = 8\ncheck_draws = 8\n")
+    config = study_file(
+        tmp_path,
+        n_trials=64,
+        batch_size=32,
+        name="multi",
+        extra=FAST_STAGES.replace("max_iterations = 2", "max_iterations = 1")
+        + "[robustness]\ndraws = 4\nconfirm_candidates = 2\n"
+        "confirm_draws = 8\ncheck_draws = 8\n",
+    )
     text = config.read_text()
-    block = text[text.index("[[manoeuvre]]"):text.index("[solver]")]
-    config.write_text(text.replace("[solver]", block.replace(f'name = "{MANOEUVRE}"', 'name = "second"', 1)
-                                   + "[solver]", 1))
+    block = text[text.index("[[manoeuvre]]") : text.index("[solver]")]
+    config.write_text(
+        text.replace("[solver]", block.replace(f'name = "{MANOEUVRE}"', 'name = "second"', 1) + "[solver]", 1)
+    )
     url = f"sqlite:///{tmp_path}/m.db"
     table = OptimisationStudy.launch(config, url).run(_TwoManoeuvres())
     out = tmp_path / "out"
@@ -128,7 +151,8 @@ def test_two_manoeuvres_robust_report_has_pareto_and_robust_figures(tmp_path):
 def test_exported_design_simulated_again_is_the_export(tmp_path):
     """A real (tiny, robust) study: the report simulates the exported design again on the Confirm stage's
     members and gets the exported statistic and nominal AEAR bitwise; its spectra/histogram figure is drawn."""
-    from test_reproducible import NAME as TINY, tiny_study
+    from test_reproducible import NAME as TINY
+    from test_reproducible import tiny_study
 
     url = f"sqlite:///{tmp_path}/tiny.db"
     table = OptimisationStudy.launch(tiny_study(tmp_path), url).run()

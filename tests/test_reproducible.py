@@ -56,18 +56,27 @@ def tiny_study(folder: Path, batch_size: int = 8, n_trials: int = 24, max_iterat
     """The shipped 1st-gear study on a 1-s run-up with a small budget, small stages and 2 robust members
     (benchmarks/bench_kills.py uses it too)."""
     text = (CONFIGS / "first_gear_25_throttle.toml").read_text().split("[budget]")[0]
-    text = (text.replace('file = "drivetrains/', f'file = "{CONFIGS}/drivetrains/')
-            .replace('design = "designs/', f'design = "{CONFIGS}/designs/')
-            .replace("duration_s = 8.0", "duration_s = 1.0").replace("end_rpm = 6000.0", "end_rpm = 1800.0")
-            .replace('name = "first_gear_25_throttle"\ndescription', f'name = "{NAME}"\ndescription', 1))
+    text = (
+        text.replace('file = "drivetrains/', f'file = "{CONFIGS}/drivetrains/')
+        .replace('design = "designs/', f'design = "{CONFIGS}/designs/')
+        .replace("duration_s = 8.0", "duration_s = 1.0")
+        .replace("end_rpm = 6000.0", "end_rpm = 1800.0")
+        .replace('name = "first_gear_25_throttle"\ndescription', f'name = "{NAME}"\ndescription', 1)
+    )
     path = folder / f"tiny_{batch_size}.toml"
     path.write_text(text + TINY.format(batch_size=batch_size, n_trials=n_trials, max_iterations=max_iterations))
     return path
 
 
 def nes(*args, env=None, **kwargs):
-    return subprocess.Popen([NES, *map(str, args)], env={**os.environ, **(env or {})}, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, **kwargs)
+    return subprocess.Popen(
+        [NES, *map(str, args)],
+        env={**os.environ, **(env or {})},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        **kwargs,
+    )
 
 
 def finish(proc) -> str:
@@ -89,8 +98,11 @@ def trial_values(url: str) -> dict:
     """Every simulated design (its parameters, exact) -> (stage, its values, its nominal AEAR)."""
     url = parse_url(url).render_as_string(hide_password=False)
     trials = optuna.load_study(study_name=NAME, storage=url).get_trials(deepcopy=False)
-    return {tuple(sorted(t.params.items())): (t.user_attrs["stage"], tuple(t.values), json.dumps(t.user_attrs["aear"]))
-            for t in trials if t.state == TrialState.COMPLETE}
+    return {
+        tuple(sorted(t.params.items())): (t.user_attrs["stage"], tuple(t.values), json.dumps(t.user_attrs["aear"]))
+        for t in trials
+        if t.state == TrialState.COMPLETE
+    }
 
 
 def differences(a, b, path="") -> list[str]:
@@ -124,9 +136,11 @@ def check(reference, url: str, variation: str) -> None:
     table, values = reference
     other = exported(url)
     diff = differences(table, other)
-    print(f"\n{variation}: {len(diff)} of {leaves(table)} exported numbers differ; "
-          f"{len(values)} simulated designs, {sum(values.get(k) != v for k, v in trial_values(url).items())} "
-          f"with other values")
+    print(
+        f"\n{variation}: {len(diff)} of {leaves(table)} exported numbers differ; "
+        f"{len(values)} simulated designs, {sum(values.get(k) != v for k, v in trial_values(url).items())} "
+        f"with other values"
+    )
     assert not diff, "\n".join(diff[:20])
     assert trial_values(url) == values
 
@@ -141,8 +155,7 @@ def test_fresh_cache_one_thread_other_batch_size(reference, tmp_path):
 
 def test_two_threads_other_batch_size(reference, tmp_path):
     url = f"sqlite:///{tmp_path}/threads.db"
-    finish(nes("study", "launch", tiny_study(tmp_path, batch_size=3), "--storage", url,
-               env={"NUMBA_NUM_THREADS": "2"}))
+    finish(nes("study", "launch", tiny_study(tmp_path, batch_size=3), "--storage", url, env={"NUMBA_NUM_THREADS": "2"}))
     check(reference, url, "2 threads, batch size 3")
 
 
@@ -206,8 +219,12 @@ def test_workers_and_launcher_on_postgresql(reference, tmp_path, pg_url):  # noq
     url = parse_url(pg_url).render_as_string(hide_password=False)
     script, marker = tmp_path / "held_worker.py", tmp_path / "held"
     script.write_text(HELD_WORKER)
-    first = subprocess.Popen([sys.executable, str(script), str(marker), "worker", NAME, "--storage", pg_url],
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    first = subprocess.Popen(
+        [sys.executable, str(script), str(marker), "worker", NAME, "--storage", pg_url],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         assert wait_for(lambda: marker.exists() or first.poll() is not None, 900)
         killed = first.poll() is None
@@ -217,9 +234,12 @@ def test_workers_and_launcher_on_postgresql(reference, tmp_path, pg_url):  # noq
     second, launcher = nes("worker", NAME, "--storage", pg_url), nes("study", "launch", config, "--storage", pg_url)
     finish(second), finish(launcher)
     trials = optuna.load_study(study_name=NAME, storage=url).get_trials()
-    explored = Counter(t.user_attrs["worker"] for t in trials if t.user_attrs.get("stage") == "explore"
-                       and simulated(t))
-    print(f"\nfirst worker killed mid-exploration: {killed}; explore trials by process: {dict(explored)}; "
-          f"{sum('failed_trial' in t.system_attrs for t in trials)} trials retried")
+    explored = Counter(
+        t.user_attrs["worker"] for t in trials if t.user_attrs.get("stage") == "explore" and simulated(t)
+    )
+    print(
+        f"\nfirst worker killed mid-exploration: {killed}; explore trials by process: {dict(explored)}; "
+        f"{sum('failed_trial' in t.system_attrs for t in trials)} trials retried"
+    )
     assert killed and len(explored) >= 2  # the first worker alone until it had 8, the others the rest
     check(reference, pg_url, "nes worker killed, a second worker + the launcher, PostgreSQL")

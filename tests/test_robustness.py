@@ -10,18 +10,17 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import CONFIGS
 from optimisation_helpers import FakeEvaluator, study_file
 from scipy import stats as scipy_stats
 
 from pipeline.cli.main import main
 from pipeline.config import ConfigError, load_study
 from pipeline.model.nes import Design
-from pipeline.objectives import OBJECTIVES, NominalAEAR, Robustness, RobustAEAR, make_objective, statistic, trial_record
+from pipeline.objectives import OBJECTIVES, NominalAEAR, RobustAEAR, Robustness, make_objective, statistic, trial_record
 from pipeline.optimisation import OptimisationStudy
 from pipeline.scoring import DesignScore, Evaluator, ManoeuvreScore, excitation_factors
 from storage import StudyRepository
-
-from conftest import CONFIGS
 
 MANOEUVRE = "first_gear_25_throttle"
 DESIGN = Design.from_arrays([3.0e4, 2.0e6], [6.0, 5.0], [1.0e-3, 2.0e-3], "a design")
@@ -54,19 +53,22 @@ def short_study(folder, draws: int):
     """The shipped 1st-gear study on a 1-s run-up (1000 -> 1800 rpm), with ``draws`` robust members."""
     text = (CONFIGS / "first_gear_25_throttle.toml").read_text().split("[robustness]")[0]
     path = folder / "short.toml"
-    path.write_text(text.replace('file = "drivetrains/', f'file = "{CONFIGS}/drivetrains/')
-                    .replace('design = "designs/', f'design = "{CONFIGS}/designs/')
-                    .replace("duration_s = 8.0", "duration_s = 1.0").replace("end_rpm = 6000.0", "end_rpm = 1800.0")
-                    + f"[robustness]\ndraws = {draws}\n")
+    path.write_text(
+        text.replace('file = "drivetrains/', f'file = "{CONFIGS}/drivetrains/')
+        .replace('design = "designs/', f'design = "{CONFIGS}/designs/')
+        .replace("duration_s = 8.0", "duration_s = 1.0")
+        .replace("end_rpm = 6000.0", "end_rpm = 1800.0")
+        + f"[robustness]\ndraws = {draws}\n"
+    )
     return path
 
 
 def test_statistics_known_answers():
     values = np.arange(1.0, 11.0)
     assert statistic(values, "mean") == 5.5
-    assert statistic(values, "quantile", 0.1) == pytest.approx(1.9)   # 1 + 0.1·(10 − 1), linear interpolation
-    assert statistic(values, "cvar", 0.2) == 1.5                       # the worst 2 of 10
-    assert statistic(values, "cvar", 0.25) == 2.0                      # ceil(2.5) = 3 worst
+    assert statistic(values, "quantile", 0.1) == pytest.approx(1.9)  # 1 + 0.1·(10 − 1), linear interpolation
+    assert statistic(values, "cvar", 0.2) == 1.5  # the worst 2 of 10
+    assert statistic(values, "cvar", 0.25) == 2.0  # ceil(2.5) = 3 worst
     # the same, along the last axis of a batch
     np.testing.assert_array_equal(statistic(np.stack([values, 2 * values]), "mean"), [5.5, 11.0])
 
@@ -76,7 +78,7 @@ def test_objective_aggregates_members_not_the_nominal(kind, q, expected):
     objective = RobustAEAR(MemberIndex(), Robustness(draws=16, statistic=kind, quantile=q))
     score = objective.evaluate([DESIGN])[0]
     assert score.ok and score.values[MANOEUVRE] == pytest.approx(expected)
-    assert score.aear[MANOEUVRE] == 0.0                                # member 0: the design as specified
+    assert score.aear[MANOEUVRE] == 0.0  # member 0: the design as specified
     np.testing.assert_array_equal(score.members[MANOEUVRE], np.arange(1.0, 17.0))
     robust = score.attrs["robust"]
     assert robust["mean"][MANOEUVRE] == 8.5 and robust["positive_share"][MANOEUVRE] == 1.0
@@ -85,8 +87,7 @@ def test_objective_aggregates_members_not_the_nominal(kind, q, expected):
 
 
 def test_members_are_common_random_numbers_within_the_tolerances():
-    settings = Robustness(draws=32, kn_tolerance=0.05, cn_tolerance=0.1, Jn_tolerance=0.02,
-                          excitation_range=(0.8, 1.2))
+    settings = Robustness(draws=32, kn_tolerance=0.05, cn_tolerance=0.1, Jn_tolerance=0.02, excitation_range=(0.8, 1.2))
     recorder = Recording()
     other = Design.from_arrays([1.0e5, 5.0e3], [2.0, 9.0], [1.0e-1, 5.0e-4], "another design")
     RobustAEAR(recorder, settings).evaluate([DESIGN, other])
@@ -94,11 +95,15 @@ def test_members_are_common_random_numbers_within_the_tolerances():
     assert [len(v) for v in by_design.values()] == [33, 33]
     ratios = {}
     for name, base in (("a ", DESIGN), ("another", other)):
-        calls = sorted(by_design[name], key=lambda c: int(c[0].name.rsplit(" ", 1)[1]) if "member" in c[0].name
-                       else 0)
-        assert calls[0] == (base, 1.0)                                 # the nominal run, unperturbed
-        ratios[name] = np.array([[m.kn / n.kn, m.Jn_percent / n.Jn_percent, m.cn / n.cn, e]
-                                 for d, e in calls[1:] for m, n in zip(d.nes, base.nes)])
+        calls = sorted(by_design[name], key=lambda c: int(c[0].name.rsplit(" ", 1)[1]) if "member" in c[0].name else 0)
+        assert calls[0] == (base, 1.0)  # the nominal run, unperturbed
+        ratios[name] = np.array(
+            [
+                [m.kn / n.kn, m.Jn_percent / n.Jn_percent, m.cn / n.cn, e]
+                for d, e in calls[1:]
+                for m, n in zip(d.nes, base.nes)
+            ]
+        )
     np.testing.assert_allclose(ratios["a "], ratios["another"], rtol=1e-15)  # the same draws for every design
     r = ratios["a "]
     for column, tol in enumerate((0.05, 0.02, 0.1)):
@@ -135,14 +140,19 @@ def test_robust_score_is_bitwise_the_same_in_any_batch_and_process(tmp_path):
     others = [Design.from_arrays([1e4 * (k + 2), 1e6], [3.0, 4.0], [1e-3, 1e-2], f"other {k}") for k in range(3)]
     alone = objective.evaluate([DESIGN])[0].values[MANOEUVRE]
     batched = objective.evaluate([others[0], DESIGN, *others[1:]])[1].values[MANOEUVRE]
-    script = (f"from pipeline.config import load_study\nfrom pipeline.objectives import make_objective\n"
-              f"from pipeline.model.nes import Design\n"
-              f"d = Design.from_arrays([3.0e4, 2.0e6], [6.0, 5.0], [1.0e-3, 2.0e-3], 'a design')\n"
-              f"print(repr(make_objective(load_study({str(study_path)!r})).evaluate([d])[0].values[{MANOEUVRE!r}]))")
-    other_process = float(subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
-                                         check=True).stdout)
+    script = (
+        f"from pipeline.config import load_study\nfrom pipeline.objectives import make_objective\n"
+        f"from pipeline.model.nes import Design\n"
+        f"d = Design.from_arrays([3.0e4, 2.0e6], [6.0, 5.0], [1.0e-3, 2.0e-3], 'a design')\n"
+        f"print(repr(make_objective(load_study({str(study_path)!r})).evaluate([d])[0].values[{MANOEUVRE!r}]))"
+    )
+    other_process = float(
+        subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout
+    )
     assert math.isfinite(alone)
-    assert alone == batched == other_process, f"alone {alone!r}, in a batch {batched!r}, other process {other_process!r}"
+    assert alone == batched == other_process, (
+        f"alone {alone!r}, in a batch {batched!r}, other process {other_process!r}"
+    )
 
 
 def test_members_of_every_design_share_one_call_and_score_as_alone(tmp_path):
@@ -152,7 +162,7 @@ def test_members_of_every_design_share_one_call_and_score_as_alone(tmp_path):
     other = Design.from_arrays([1.0e5, 5.0e3], [2.0, 9.0], [1.0e-1, 5.0e-4], "another design")
     RobustAEAR(recorder, Robustness(draws=8)).evaluate([DESIGN, other])
     assert recorder.batches == 1 and len(recorder.calls) == 18
-    assert len({f for _, f in recorder.calls}) == 9                   # 1.0 and the 8 members' factors
+    assert len({f for _, f in recorder.calls}) == 9  # 1.0 and the 8 members' factors
     evaluator = Evaluator(load_study(short_study(tmp_path, draws=0)))
     designs = [DESIGN, other, DESIGN, other, DESIGN]
     factors = [1.15, 0.85, 1.0, 1.2, 0.9]
@@ -162,7 +172,7 @@ def test_members_of_every_design_share_one_call_and_score_as_alone(tmp_path):
         got = score.manoeuvres[0]
         assert got.ok and math.isfinite(got.aear)
         assert (got.aear, got.peak_locked, got.peak_active) == (alone.aear, alone.peak_locked, alone.peak_active)
-    assert mixed[0].aear != mixed[2].aear                              # the factor matters
+    assert mixed[0].aear != mixed[2].aear  # the factor matters
 
 
 def test_members_keeping_jn_share_the_locked_model(tmp_path):
@@ -177,7 +187,7 @@ def test_members_keeping_jn_share_the_locked_model(tmp_path):
     a = make_objective(study, shared, keep_members=True).evaluate([DESIGN])[0]
     b = make_objective(study, apart, keep_members=True).evaluate([DESIGN])[0]
     assert a.ok and b.ok
-    assert a.aear == b.aear                                            # member 0, factor 1: the same run
+    assert a.aear == b.aear  # member 0, factor 1: the same run
     np.testing.assert_allclose(a.members[MANOEUVRE], b.members[MANOEUVRE], rtol=1e-9)
     peaks = [[m.manoeuvres[0].peak_locked for m in s.member_scores] for s in (a, b)]
     np.testing.assert_allclose(*peaks, rtol=1e-12)
@@ -217,8 +227,10 @@ max_iterations = 1
 @pytest.mark.slow
 def test_robust_study_exports_the_plateau_nominal_the_peak(tmp_path):
     tables = {}
-    for name, extra in (("nominal", ""), ("robust", "[robustness]\ndraws = 16\nkn_tolerance = 0.4\n"
-                                                    "excitation_range = [1.0, 1.0]\ncheck_draws = 64\n")):
+    for name, extra in (
+        ("nominal", ""),
+        ("robust", "[robustness]\ndraws = 16\nkn_tolerance = 0.4\nexcitation_range = [1.0, 1.0]\ncheck_draws = 64\n"),
+    ):
         path = study_file(tmp_path, n_trials=256, batch_size=64, extra=STAGES + extra, name=name)
         tables[name] = OptimisationStudy.launch(path, f"sqlite:///{tmp_path}/{name}.db").run(PeakBesidePlateau())
     nominal, robust = tables["nominal"], tables["robust"]
@@ -235,28 +247,31 @@ def test_robust_study_exports_the_plateau_nominal_the_peak(tmp_path):
     assert abs(check["value"][MANOEUVRE] - r["value"][MANOEUVRE]) < 4 * check["stderr"][MANOEUVRE] + 1e-9
     assert check["value"][MANOEUVRE] > 0.9 * PLATEAU
     # the plateau's robust value beats what the peak delivers to built units, on the same draws
-    objective = RobustAEAR(PeakBesidePlateau(), Robustness(draws=64, kn_tolerance=0.4, excitation_range=(1, 1),
-                                                           seed=7))
-    at_peak, at_plateau = objective.evaluate([Design.from_arrays([1e6, 1e5], [5, 5], [1e-2, 1e-2]),
-                                              Design.from_arrays([1e4, 1e5], [5, 5], [1e-2, 1e-2])])
+    objective = RobustAEAR(PeakBesidePlateau(), Robustness(draws=64, kn_tolerance=0.4, excitation_range=(1, 1), seed=7))
+    at_peak, at_plateau = objective.evaluate(
+        [Design.from_arrays([1e6, 1e5], [5, 5], [1e-2, 1e-2]), Design.from_arrays([1e4, 1e5], [5, 5], [1e-2, 1e-2])]
+    )
     assert at_plateau.values[MANOEUVRE] > at_peak.values[MANOEUVRE]
 
 
-@pytest.mark.parametrize("table, words", [
-    ("draws = 1", "'draws' must be 0 (nominal) or at least 2"),
-    ("draws = -3", "'draws' must be a whole number >= 0"),
-    ("draws = 2.5", "'draws' must be a whole number"),
-    ("statistic = 'median'", "'statistic' must be one of"),
-    ("statistic = 3", "'statistic' must be a string"),
-    ("quantile = 1.5", "'quantile' must lie in (0, 1)"),
-    ("draws = 8\nstatistic = 'cvar'\nquantile = 0.05", "must be at least 1"),
-    ("excitation_range = [1.2, 0.8]", "'excitation_range' must be [lo, hi] with 0 < lo <= hi"),
-    ("excitation_range = 1.0", "'excitation_range' must be [lo, hi]"),
-    ("kn_tolerance = 1.0", "'kn_tolerance' must lie in [0, 1)"),
-    ("Jn_tolerance = nan", "'Jn_tolerance' must be finite"),
-    ("cn_tolerance = true", "'cn_tolerance' must be a number"),
-    ("seeds = 3", "unknown key 'seeds'"),
-])
+@pytest.mark.parametrize(
+    "table, words",
+    [
+        ("draws = 1", "'draws' must be 0 (nominal) or at least 2"),
+        ("draws = -3", "'draws' must be a whole number >= 0"),
+        ("draws = 2.5", "'draws' must be a whole number"),
+        ("statistic = 'median'", "'statistic' must be one of"),
+        ("statistic = 3", "'statistic' must be a string"),
+        ("quantile = 1.5", "'quantile' must lie in (0, 1)"),
+        ("draws = 8\nstatistic = 'cvar'\nquantile = 0.05", "must be at least 1"),
+        ("excitation_range = [1.2, 0.8]", "'excitation_range' must be [lo, hi] with 0 < lo <= hi"),
+        ("excitation_range = 1.0", "'excitation_range' must be [lo, hi]"),
+        ("kn_tolerance = 1.0", "'kn_tolerance' must lie in [0, 1)"),
+        ("Jn_tolerance = nan", "'Jn_tolerance' must be finite"),
+        ("cn_tolerance = true", "'cn_tolerance' must be a number"),
+        ("seeds = 3", "unknown key 'seeds'"),
+    ],
+)
 def test_bad_robustness_is_one_line(tmp_path, capsys, table, words):
     path = study_file(tmp_path, extra=f"[robustness]\n{table}\n")
     with pytest.raises(ConfigError, match=f"\\[robustness\\]: .*{_escape(words)}"):
@@ -274,8 +289,9 @@ def _escape(text: str) -> str:
 
 def test_nominal_objective_is_the_default_and_draws_zero():
     plain = load_study(CONFIGS / "third_gear_full_throttle.toml")
-    objective = make_objective(dataclasses.replace(plain, robustness=Robustness(draws=0)),
-                               FakeEvaluator("third_gear_full_throttle"))
+    objective = make_objective(
+        dataclasses.replace(plain, robustness=Robustness(draws=0)), FakeEvaluator("third_gear_full_throttle")
+    )
     assert isinstance(objective, NominalAEAR)
     shipped = load_study(CONFIGS / "first_gear_25_throttle.toml")
     assert shipped.robustness.draws >= 8 and isinstance(make_objective(shipped, FakeEvaluator()), RobustAEAR)
@@ -326,20 +342,25 @@ def test_nes_evaluate_shows_the_distribution(tmp_path, capsys):
     import matplotlib.image
 
     image = matplotlib.image.imread(tmp_path / "spectra_robust.png")
-    assert image.shape[0] > 100 and image[..., :3].std() > 0.05          # drawn, not blank
+    assert image.shape[0] > 100 and image[..., :3].std() > 0.05  # drawn, not blank
 
 
 @pytest.mark.slow
 def test_confirm_stage_extends_the_same_members(tmp_path):
     """Member k scores k: the search's value is the mean of 1..16, the confirmed one the mean of 1..64 (the
     same sequence, 48 members more), and the export reports the confirmed one."""
-    path = study_file(tmp_path, n_trials=32, batch_size=16, extra=STAGES.replace("refine_steps = 2", "refine_steps = 0")
-                      + "[robustness]\ndraws = 16\nconfirm_candidates = 3\nconfirm_draws = 64\ncheck_draws = 8\n")
+    path = study_file(
+        tmp_path,
+        n_trials=32,
+        batch_size=16,
+        extra=STAGES.replace("refine_steps = 2", "refine_steps = 0")
+        + "[robustness]\ndraws = 16\nconfirm_candidates = 3\nconfirm_draws = 64\ncheck_draws = 8\n",
+    )
     study = OptimisationStudy.launch(path, f"sqlite:///{tmp_path}/c.db")
     table = study.run(MemberIndex())
     r = table["robust"]
     assert r["search_value"][MANOEUVRE] == 8.5 and r["value"][MANOEUVRE] == 32.5 and r["confirmed"] == 3
-    assert r["out_of_sample"]["value"][MANOEUVRE] == 4.5                   # mean of 1..8
+    assert r["out_of_sample"]["value"][MANOEUVRE] == 4.5  # mean of 1..8
     confirm = StudyRepository(f"sqlite:///{tmp_path}/c.db").stage(study.name, "confirm")
     assert confirm.state == "done" and len(confirm.payload["candidates"]) == 3
 
@@ -357,7 +378,7 @@ def test_environment_recorded_with_the_study_and_its_trials(tmp_path, capsys):
     study.explore(FakeEvaluator())
     assert {t.user_attrs["environment"] for t in study.optuna_study.get_trials()} == {mine}
     other = dict(environment_fingerprint(), numpy="0.0.0")
-    study.optuna_study.set_user_attr("environment", fingerprint_hash(other))   # as if another machine made it
+    study.optuna_study.set_user_attr("environment", fingerprint_hash(other))  # as if another machine made it
     study.optuna_study.set_user_attr(f"environment:{fingerprint_hash(other)}", other)
     again = OptimisationStudy.launch(path, url)
     assert again.environment_note is not None and "numpy" in again.environment_note

@@ -12,19 +12,17 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
+from conftest import DESIGN_TOML, DRIVETRAIN_TOML, STUDY_TOML
 from scipy.signal import get_window, welch
 
 from pipeline.cli.main import main
-from pipeline.solvers import Simulator
 from pipeline.config import ConfigError, ScoringSettings, load_study
 from pipeline.manoeuvres import EngineOrder, RunUp
 from pipeline.manoeuvres.base import FlywheelMotion
 from pipeline.model.nes import NES, Design
 from pipeline.model.systems import CLUTCH, GEARBOX, locked_system
-from pipeline.scoring import (Eq18Welch, OrderTracking, aear, effective_bands, estimator_for, evaluate,
-                              score_simulation)
-
-from conftest import DESIGN_TOML, DRIVETRAIN_TOML, STUDY_TOML
+from pipeline.scoring import Eq18Welch, OrderTracking, aear, effective_bands, estimator_for, evaluate, score_simulation
+from pipeline.solvers import Simulator
 
 FS_HZ = 2000.0
 ORDER = 1.5
@@ -51,11 +49,17 @@ def chirp(motion: FlywheelMotion, amplitude: float = 100.0, phase: float = 0.3) 
 
 # -- order tracking ------------------------------------------------------------
 
+
 def test_order_tracking_is_exact_for_a_constant_amplitude_chirp(sweep):
     """The 1.5 EO of a chirp, among other half orders and the mean acceleration, within 1 %."""
     phi = sweep.mean_angle_rad
-    others = (sweep.mean_accel_rad_s2 + 300 * np.cos(3.0 * phi) + 80 * np.cos(2.0 * phi + 1.0)
-              + 50 * np.cos(0.5 * phi - 0.4) + 120 * np.cos(1.0 * phi))
+    others = (
+        sweep.mean_accel_rad_s2
+        + 300 * np.cos(3.0 * phi)
+        + 80 * np.cos(2.0 * phi + 1.0)
+        + 50 * np.cos(0.5 * phi - 0.4)
+        + 120 * np.cos(1.0 * phi)
+    )
     f, amp = OrderTracking(ORDER).curves(chirp(sweep) + others, sweep)
     assert f[0] >= 25.0 and f[-1] <= 150.0 and f[-1] - f[0] > 110.0  # the sweep, less half a window each end
     np.testing.assert_allclose(np.diff(f), 1.0)
@@ -88,6 +92,7 @@ def test_batch_rows_equal_single_signals(sweep):
 
 # -- Eq. 18 (Welch) --------------------------------------------------------------
 
+
 def test_eq18_on_a_pure_tone_is_its_formula_evaluated_directly():
     """A_i = sqrt(P_i·f_i), P_i the Welch PSD at f_i, evaluated here by hand (and, on a bin, in closed form)."""
     estimator = Eq18Welch(ORDER, window_s=0.25, overlap=0.5, segment_s=0.125)
@@ -102,7 +107,7 @@ def test_eq18_on_a_pure_tone_is_its_formula_evaluated_directly():
         for i in (0, 3, f.size - 1):
             power = []
             for k in range(3):  # sub-segments of 250 samples overlapping by 125 in a 500-sample window
-                seg = x[i * step + k * 125: i * step + k * 125 + segment]
+                seg = x[i * step + k * 125 : i * step + k * 125 + segment]
                 seg = seg - seg.mean()
                 dft = np.sum(w * seg * np.exp(-2j * np.pi * f0 * n / FS_HZ))
                 power.append(2 * abs(dft) ** 2 / (FS_HZ * np.sum(w**2)))
@@ -121,7 +126,7 @@ def test_eq18_psd_equals_scipy_welch():
         x = rng.normal(size=(3, motion.time_s.size))
         f, psd = estimator.psd(x, motion)
         for i in (0, 7, f.size - 1):
-            freqs, ref = welch(x[:, 250 * i: 250 * i + 500], FS_HZ, window="hann", nperseg=250, nfft=nfft)
+            freqs, ref = welch(x[:, 250 * i : 250 * i + 500], FS_HZ, window="hann", nperseg=250, nfft=nfft)
             j = int(np.argmin(np.abs(freqs - f0)))
             assert freqs[j] == pytest.approx(f0)
             np.testing.assert_allclose(psd[:, i], ref[:, j], rtol=1e-10)
@@ -143,6 +148,7 @@ def test_eq18_refuses_frequencies_above_nyquist(sweep):
 
 
 # -- AEAR (Fig. 5) ---------------------------------------------------------------
+
 
 @pytest.mark.parametrize("method", ["eq18_welch", "order_tracking"])
 def test_identical_signals_give_zero_aear(sweep, method):
@@ -188,6 +194,7 @@ def test_band_outside_the_curves_is_refused():
 
 
 # -- on the simulated drivetrain -------------------------------------------------
+
 
 def test_locked_amplitude_is_the_drivetrain_frequency_response(study):
     """The locked model is linear: its tracked 1.5 EO is |H(ω)|·(throttle·a_o), H from (K − ω²M + iωC)⁻¹."""
@@ -263,25 +270,32 @@ def test_scoring_defaults_and_shipped_tables():
 
 
 def test_scoring_table_is_read(tmp_path):
-    study = load_study(write_study(tmp_path, 'method = "order_tracking"\norder = 3\nband_hz = [60, 140]\n'
-                                              "margin = 0.2\nrevolutions = 4\n"))
-    assert study.scoring == ScoringSettings(method="order_tracking", order=3.0, band_hz=(60.0, 140.0), margin=0.2,
-                                            revolutions=4.0)
+    study = load_study(
+        write_study(
+            tmp_path, 'method = "order_tracking"\norder = 3\nband_hz = [60, 140]\nmargin = 0.2\nrevolutions = 4\n'
+        )
+    )
+    assert study.scoring == ScoringSettings(
+        method="order_tracking", order=3.0, band_hz=(60.0, 140.0), margin=0.2, revolutions=4.0
+    )
 
 
-@pytest.mark.parametrize("table, tokens", [
-    ("windw_s = 0.5\n", ["unknown key 'windw_s'"]),
-    ('method = "pwelch"\n', ["'method'", "eq18_welch"]),
-    ("method = 3\n", ["'method'", "string"]),
-    ('order = "1.5"\n', ["'order'", "number"]),
-    ("order = -1.5\n", ["'order'", "positive"]),
-    ("overlap = 1.0\n", ["'overlap'", "[0, 1)"]),
-    ("margin = -0.1\n", ["'margin'"]),
-    ("segment_s = 0.5\nwindow_s = 0.25\n", ["'segment_s'", "'window_s'"]),
-    ("band_hz = [140, 60]\n", ["'band_hz'"]),
-    ("band_hz = [60]\n", ["'band_hz'"]),
-    ('band_hz = [60, "x"]\n', ["'band_hz'", "number"]),
-])
+@pytest.mark.parametrize(
+    "table, tokens",
+    [
+        ("windw_s = 0.5\n", ["unknown key 'windw_s'"]),
+        ('method = "pwelch"\n', ["'method'", "eq18_welch"]),
+        ("method = 3\n", ["'method'", "string"]),
+        ('order = "1.5"\n', ["'order'", "number"]),
+        ("order = -1.5\n", ["'order'", "positive"]),
+        ("overlap = 1.0\n", ["'overlap'", "[0, 1)"]),
+        ("margin = -0.1\n", ["'margin'"]),
+        ("segment_s = 0.5\nwindow_s = 0.25\n", ["'segment_s'", "'window_s'"]),
+        ("band_hz = [140, 60]\n", ["'band_hz'"]),
+        ("band_hz = [60]\n", ["'band_hz'"]),
+        ('band_hz = [60, "x"]\n', ["'band_hz'", "number"]),
+    ],
+)
 def test_bad_scoring_table_is_one_line(tmp_path, capsys, table, tokens):
     path = write_study(tmp_path, table)
     with pytest.raises(ConfigError) as info:
@@ -295,11 +309,14 @@ def test_bad_scoring_table_is_one_line(tmp_path, capsys, table, tokens):
     assert len(err) == 1 and err[0].startswith("nes evaluate: error: ") and tokens[0] in err[0]
 
 
-@pytest.mark.parametrize("table, tokens", [
-    ("band_hz = [200, 300]\n", ["band_hz", "outside"]),
-    ("order = 30\n", ["Nyquist"]),
-    ("segment_s = 0.002\n", ["segment_s", "samples"]),
-])
+@pytest.mark.parametrize(
+    "table, tokens",
+    [
+        ("band_hz = [200, 300]\n", ["band_hz", "outside"]),
+        ("order = 30\n", ["Nyquist"]),
+        ("segment_s = 0.002\n", ["segment_s", "samples"]),
+    ],
+)
 def test_scoring_that_does_not_fit_the_manoeuvre_is_one_line(tmp_path, capsys, table, tokens):
     assert main(["evaluate", write_study(tmp_path, table)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -318,8 +335,9 @@ def test_evaluate_missing_plot_folder(tmp_path, capsys):
 def test_evaluate_outputs(tmp_path, capsys):
     """--json, --curves, --plot and --each on the short run-up."""
     plot, curves = tmp_path / "fig.png", tmp_path / "curves.csv"
-    assert main(["evaluate", write_study(tmp_path), "--json", "--each", "--plot", str(plot),
-                 "--curves", str(curves)]) == 0
+    assert (
+        main(["evaluate", write_study(tmp_path), "--json", "--each", "--plot", str(plot), "--curves", str(curves)]) == 0
+    )
     out = json.loads(capsys.readouterr().out)
     assert out["inertia_percent"] == pytest.approx(15.0) and out["inertia_ok"] is True
     [m] = out["manoeuvres"]
@@ -328,8 +346,14 @@ def test_evaluate_outputs(tmp_path, capsys):
     assert m["band_hz"][0] >= 45.0 and m["band_hz"][1] <= 100.0  # 1.5 EO of 2000-4000 rpm: 50-100 Hz
     assert [e["nes"] for e in out["each"]] == ["NES1", "NES2", "all"]
     frame = pd.read_csv(curves)
-    assert list(frame.columns) == ["design", "nes", "manoeuvre", "frequency_hz", "amplitude_locked_rad_s2",
-                                   "amplitude_active_rad_s2"]
+    assert list(frame.columns) == [
+        "design",
+        "nes",
+        "manoeuvre",
+        "frequency_hz",
+        "amplitude_locked_rad_s2",
+        "amplitude_active_rad_s2",
+    ]
     assert set(frame["nes"]) == {"NES1", "NES2", "all"}
     assert plot.stat().st_size > 20_000 and plot.read_bytes()[:4] == b"\x89PNG"
     assert main(["evaluate", write_study(tmp_path)]) == 0

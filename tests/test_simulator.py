@@ -104,6 +104,7 @@ def test_self_convergence_order(drivetrain, design, run_up, model):
 
 # -- kn → ∞ ----------------------------------------------------------------------
 
+
 def test_active_converges_to_locked_as_kn_grows(drivetrain, design, run_up):
     """A very stiff cubic NES turns with the clutch: the active model becomes the locked one.
 
@@ -153,14 +154,16 @@ def test_active_converges_to_locked_as_kn_grows(drivetrain, design, run_up):
     assert np.all(angle[1:] < angle[:-1] / 3), angle
     assert angle[-1] < 1e-4, angle
 
-    travel = np.array([np.abs(active.states[i][:, 7:n] - active.states[i][:, [0]]).max(axis=0)
-                       for i in range(len(designs))])  # (designs, NESs)
+    travel = np.array(
+        [np.abs(active.states[i][:, 7:n] - active.states[i][:, [0]]).max(axis=0) for i in range(len(designs))]
+    )  # (designs, NESs)
     shrink = travel[:-1] / travel[1:]
     expected = 100.0 ** (1.0 / 3.0)  # 4.64 for kn × 100
     assert np.all((shrink > 0.75 * expected) & (shrink < 1.5 * expected)), shrink
 
 
 # -- energy balance -------------------------------------------------------------
+
 
 @pytest.mark.parametrize("model", MODELS)
 def test_energy_balance(drivetrain, design, run_up, model):
@@ -198,8 +201,15 @@ def test_energy_balance(drivetrain, design, run_up, model):
     p_dissipated = np.einsum("ti,ij,tj->t", v, C, v)
     assert p_dissipated.min() > -1e-12 * p_dissipated.max()
 
-    w = {name: simpson(p, x=t) for name, p in
-         (("flywheel", p_flywheel), ("inertial", p_inertial), ("road", p_road), ("dissipated", p_dissipated))}
+    w = {
+        name: simpson(p, x=t)
+        for name, p in (
+            ("flywheel", p_flywheel),
+            ("inertial", p_inertial),
+            ("road", p_road),
+            ("dissipated", p_dissipated),
+        )
+    }
     throughput = sum(abs(val) for val in w.values())
     residual = (energy[-1] - energy[0]) - (w["flywheel"] + w["inertial"] + w["road"] - w["dissipated"])
     # Every term is exercised: none is negligible in this run.
@@ -214,10 +224,13 @@ def test_energy_balance(drivetrain, design, run_up, model):
 
 # -- batch, blow-up, quasi-static start --------------------------------------------
 
+
 def test_batch_equals_single(drivetrain, design, run_up):
-    designs = [design,
-               Design((NES(2e5, 4.0, 0.01), NES(3e6, 7.0, 0.002)), "b"),
-               Design((NES(5e3, 2.0, 0.0), NES(1e7, 12.0, 0.05)), "c")]
+    designs = [
+        design,
+        Design((NES(2e5, 4.0, 0.01), NES(3e6, 7.0, 0.002)), "b"),
+        Design((NES(5e3, 2.0, 0.0), NES(1e7, 12.0, 0.05)), "c"),
+    ]
     sim = Simulator.from_options(drivetrain, dt_s=DT, fs_hz=FS)
     batch = sim.run(designs, run_up)
     for i, d in enumerate(designs):
@@ -239,8 +252,14 @@ def test_result_does_not_depend_on_group_lane_or_batch(drivetrain, design, run_u
     c = Design((NES(5e3, 2.0, 0.0), NES(1e7, 12.0, 0.05)), "c")
     sim = Simulator.from_options(drivetrain, dt_s=DT, fs_hz=FS)
     alone = sim.run(design, run_up)
-    batches = [[b, design, c], [c, b, b, design], [b] * 5 + [design] + [c] * 3, [c] * 8 + [design],
-               [b, c, c, b, design, c, b], [b] * 10 + [design] + [c] * 6]
+    batches = [
+        [b, design, c],
+        [c, b, b, design],
+        [b] * 5 + [design] + [c] * 3,
+        [c] * 8 + [design],
+        [b, c, c, b, design, c, b],
+        [b] * 10 + [design] + [c] * 6,
+    ]
     # on one thread / two: 9 and 7 in a group of 16 filled with copies / lone; 17 = 16 + 1 on both; 3 and 4 lone
     threads = numba.get_num_threads()
     try:
@@ -275,9 +294,9 @@ def test_shared_locked_model_is_the_direct_run_scaled_and_batch_independent(driv
         a, b = shared.accel("locked")[i], direct.accel("locked")[i]
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * np.abs(b).max())
         assert np.array_equal(shared.accel("active")[i], direct.accel("active")[i])
-    assert np.array_equal(shared.accel("locked")[0], direct.accel("locked")[0])       # f = 1: R1 itself
-    assert np.array_equal(shared.accel("locked")[4], shared.accel("locked")[0])       # kn, cn: same system
-    assert not np.array_equal(shared.accel("locked")[3], shared.accel("locked")[0])   # Jn: another system
+    assert np.array_equal(shared.accel("locked")[0], direct.accel("locked")[0])  # f = 1: R1 itself
+    assert np.array_equal(shared.accel("locked")[4], shared.accel("locked")[0])  # kn, cn: same system
+    assert not np.array_equal(shared.accel("locked")[3], shared.accel("locked")[0])  # Jn: another system
     for i, (d, f) in enumerate(zip(members, factors)):
         alone = sim.run_ensemble([d], run_up, [f], models=("locked",), share_locked=True)
         assert np.array_equal(alone.accel("locked")[0], shared.accel("locked")[i])
@@ -341,6 +360,7 @@ def test_quasi_static_start(drivetrain, design, run_up):
 
 # -- the corrector's weights ---------------------------------------------------------
 
+
 def test_corrector_from_prediction_is_exact_for_polynomial_inputs():
     """η' = λη + F(t) over one step, F a polynomial of degree k: the k-point predictor plus γ times the
     new value's surprise (discretise.py) equals the exact step, against scipy.integrate.quad."""
@@ -355,7 +375,10 @@ def test_corrector_from_prediction_is_exact_for_polynomial_inputs():
     theta, _ = _gauss()
     kernel = np.exp(np.outer(1.0 - theta, z))
     coeffs = np.random.default_rng(1).normal(size=order + 1)  # degree `order` in θ = (t − t_n)/h
-    F = lambda th: np.polyval(coeffs, th)
+
+    def F(th):
+        return np.polyval(coeffs, th)
+
     history = F(-np.arange(order, dtype=float))  # F_n, F_{n-1}, …
     predicted = h * (basis[order - 1] @ kernel).T @ history
     corrected = predicted + h * (omega[order - 1] @ kernel) * (F(1.0) - alpha[order - 1] @ history)
@@ -416,10 +439,11 @@ def test_exchanging_the_nes_leaves_the_response_unchanged(drivetrain, design, ru
     sim = Simulator.from_options(drivetrain, dt_s=DT, fs_hz=FS)
     first, second = design.nes
     kn_only = Design((NES(second.kn, first.Jn_percent, first.cn), NES(first.kn, second.Jn_percent, second.cn)), "kn")
-    ours, theirs, other = (sim.run(d, run_up, models=("active",)).accel("active")[0]
-                           for d in (design, exchanged, kn_only))
+    ours, theirs, other = (
+        sim.run(d, run_up, models=("active",)).accel("active")[0] for d in (design, exchanged, kn_only)
+    )
     assert rel_l2(theirs, ours) < 1e-8  # round-off (the sums run in another order), far below the solver's error
-    assert rel_l2(other, ours) > 1e-3   # exchanging the stiffnesses alone is another drivetrain
+    assert rel_l2(other, ours) > 1e-3  # exchanging the stiffnesses alone is another drivetrain
 
 
 @pytest.mark.parametrize("threads", [1, 2, 3])
@@ -442,6 +466,10 @@ def test_group_plan_takes_the_least_estimated_time(threads):
         assert sum(count for _, _, count in plan) == n
         assert all((groups - 1) * w < count <= groups * w for w, groups, count in plan)
         assert sum(widths) - n < max(widths)  # at most one group's worth of copies
-        best = min(makespan(c) for k in range(1, n + 1) for c in itertools.combinations_with_replacement(LANE_WIDTHS, k)
-                   if n <= sum(c) < n + max(c))
+        best = min(
+            makespan(c)
+            for k in range(1, n + 1)
+            for c in itertools.combinations_with_replacement(LANE_WIDTHS, k)
+            if n <= sum(c) < n + max(c)
+        )
         assert makespan(widths) == pytest.approx(best), (n, plan)

@@ -1,4 +1,5 @@
-"""The stages after exploration: surrogate, genetic search, verify, refine, export, the loop, kill-and-resume, the CLI."""
+"""The stages after exploration: surrogate, genetic search, verify, refine, export, the loop, kill-and-resume,
+the CLI."""
 
 from __future__ import annotations
 
@@ -20,15 +21,22 @@ from sklearn.model_selection import KFold
 
 from pipeline.cli.main import main
 from pipeline.config import ConfigError, load_study
-from pipeline.optimisation import (AEARSurrogate, GeneticSearch, OptimisationStudy, Reporter, StageSettings,
-                                   config_fingerprint, cross_validate)
+from pipeline.objectives import NominalAEAR
+from pipeline.optimisation import (
+    AEARSurrogate,
+    GeneticSearch,
+    OptimisationStudy,
+    Reporter,
+    StageSettings,
+    config_fingerprint,
+    cross_validate,
+)
 from pipeline.optimisation.results.table import from_csv, from_json, to_csv, to_json, to_markdown
+from pipeline.optimisation.runtime.verifier import Verifier
 from pipeline.optimisation.search.genetic import Candidate
 from pipeline.optimisation.search.ranking import non_dominated
 from pipeline.optimisation.search.surrogate import validated
 from pipeline.optimisation.search.trust_region import SEPARATION, TrustRegion
-from pipeline.optimisation.runtime.verifier import Verifier
-from pipeline.objectives import NominalAEAR
 from storage import StudyRepository
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -59,7 +67,9 @@ def _random_points(space, n, seed=0):
     columns = []
     for p in space.parameters:
         u = rng.random(n)
-        columns.append(10 ** (np.log10(p.low) + u * np.log10(p.high / p.low)) if p.log else p.low + u * (p.high - p.low))
+        columns.append(
+            10 ** (np.log10(p.low) + u * np.log10(p.high / p.low)) if p.log else p.low + u * (p.high - p.low)
+        )
     X = np.column_stack(columns)
     jn = [space.names.index("Jn1_percent"), space.names.index("Jn2_percent")]
     keep = X[:, jn].sum(axis=1) <= space.inertia_limit_percent
@@ -72,8 +82,14 @@ def _analytic(space, peaks=(4.0, 6.0)):
 
     def f(X):
         p = {n: X[:, i] for i, n in enumerate(names)}
-        return (1000 - 100 * (np.log10(p["kn1"]) - peaks[0]) ** 2 - 100 * (np.log10(p["kn2"]) - peaks[1]) ** 2
-                + 10 * (p["Jn1_percent"] + p["Jn2_percent"]) - 20 * (np.log10(p["cn1"]) + 1) ** 2)
+        return (
+            1000
+            - 100 * (np.log10(p["kn1"]) - peaks[0]) ** 2
+            - 100 * (np.log10(p["kn2"]) - peaks[1]) ** 2
+            + 10 * (p["Jn1_percent"] + p["Jn2_percent"])
+            - 20 * (np.log10(p["cn1"]) + 1) ** 2
+        )
+
     return f
 
 
@@ -85,13 +101,15 @@ def test_stages_section(tmp_path):
     shipped = load_study(f"{REPO}/study_configs/first_gear_25_throttle.toml").stages
     assert shipped.surrogate_min_r2 == 0.8 and shipped.max_iterations >= 1 and shipped.refine_steps >= 1
     assert load_study(study_file(tmp_path, name="off", extra="[stages]\nrefine_steps = 0\n")).stages.refine_steps == 0
-    for bad, words in (("[stages]\nfoo = 1\n", "unknown key 'foo'"),
-                       ("[stages]\nhidden_layers = [64, 0]\n", "'hidden_layers' must be"),
-                       ("[stages]\npopulation_size = 2.5\n", "'population_size' must be a whole number"),
-                       ("[stages]\nsurrogate_min_r2 = 1.5\n", "'surrogate_min_r2' must be in"),
-                       ("[stages]\nrefine_steps = -1\n", "'refine_steps' must be a whole number >= 0"),
-                       ("[stages]\ntrust_radius = 0\n", r"'trust_radius' must be in \(0, 1\]"),
-                       ("[stages]\ntrust_radius = 0.05\ntrust_min_radius = 0.1\n", "must not exceed trust_radius")):
+    for bad, words in (
+        ("[stages]\nfoo = 1\n", "unknown key 'foo'"),
+        ("[stages]\nhidden_layers = [64, 0]\n", "'hidden_layers' must be"),
+        ("[stages]\npopulation_size = 2.5\n", "'population_size' must be a whole number"),
+        ("[stages]\nsurrogate_min_r2 = 1.5\n", "'surrogate_min_r2' must be in"),
+        ("[stages]\nrefine_steps = -1\n", "'refine_steps' must be a whole number >= 0"),
+        ("[stages]\ntrust_radius = 0\n", r"'trust_radius' must be in \(0, 1\]"),
+        ("[stages]\ntrust_radius = 0.05\ntrust_min_radius = 0.1\n", "must not exceed trust_radius"),
+    ):
         with pytest.raises(ConfigError, match=words):
             load_study(study_file(tmp_path, name="bad", extra=bad))
     # [stages] is part of the fingerprint, like [search]
@@ -140,8 +158,12 @@ def test_genetic_finds_the_constrained_optimum(tmp_path):
     assert not set(keys) & {tuple(c.params.values()) for c in again.candidates}
     # two conflicting objectives: a Pareto front, candidates feasible and mutually non-dominated
     g = _analytic(space, peaks=(5.0, 6.0))
-    multi = GeneticSearch(space, lambda X: np.column_stack([f(X), g(X)]), 2,
-                          StageSettings(population_size=32, generations=15, n_candidates=6)).run(seed=1)
+    multi = GeneticSearch(
+        space,
+        lambda X: np.column_stack([f(X), g(X)]),
+        2,
+        StageSettings(population_size=32, generations=15, n_candidates=6),
+    ).run(seed=1)
     assert multi.front_size > 1
     values = np.array([c.predicted for c in multi.candidates])
     assert non_dominated(values).all()
@@ -164,8 +186,11 @@ def test_verify_never_resimulates(tmp_path):
     study.explore(FakeEvaluator())
     explored = [t for t in study.optuna_study.get_trials() if t.state == TrialState.COMPLETE]
     new = dict(explored[0].params, kn1=explored[0].params["kn1"] * 1.5)
-    candidates = [Candidate(dict(explored[0].params), [1.0], 1.0), Candidate(new, [1234.5], 1.0),
-                  Candidate(dict(new), [1234.5], 1.0)]
+    candidates = [
+        Candidate(dict(explored[0].params), [1.0], 1.0),
+        Candidate(new, [1234.5], 1.0),
+        Candidate(dict(new), [1234.5], 1.0),
+    ]
     fake = _CountingEvaluator()
     verifier = Verifier(study.optuna_study, study.space, NominalAEAR(fake), "me")
     result = verifier.run(candidates, iteration=0)
@@ -194,7 +219,7 @@ def test_trust_region_proposals(tmp_path):
     f = _analytic(space, peaks=(4.0, 7.5))  # kn2's optimum lies beyond its 1e7 bound
     X = _random_points(space, 300)
     best = X[np.argmax(f(X))].copy()
-    best[space.names.index("kn2")] = 10 ** 6.8  # the best simulated design, 0.2 decades below the bound
+    best[space.names.index("kn2")] = 10**6.8  # the best simulated design, 0.2 decades below the bound
     X = np.vstack([X, best])
     Y = f(X)[:, None]
     centre = int(np.argmax(Y[:, 0]))
@@ -205,7 +230,7 @@ def test_trust_region_proposals(tmp_path):
     assert len(candidates) == 12
     P = np.array([[c.params[n] for n in space.names] for c in candidates])
     U = design_space.to_unit(P)
-    assert np.all(np.abs(U - design_space.to_unit(X[centre:centre + 1])) <= radius + 1e-9)
+    assert np.all(np.abs(U - design_space.to_unit(X[centre : centre + 1])) <= radius + 1e-9)
     assert np.all(P >= [p.low for p in space.parameters]) and np.all(P <= [p.high for p in space.parameters])
     assert design_space.feasible(P).all()
     apart = _unit_distance(design_space, P, P) + np.eye(len(P))
@@ -239,10 +264,16 @@ def test_refine_converges_beyond_the_genetic_search(tmp_path):
     known optimum (1150: kn1 = 1e4, kn2 = 1e6, Jn1 + Jn2 = 15 %) and ten times closer than the GA alone; every
     design is feasible, inside the bounds and simulated once; the same config and seed give the same designs."""
     url = f"sqlite:///{tmp_path}/c.db"
-    ga = study_file(tmp_path, n_trials=96, batch_size=32, name="ga",
-                    extra=REFINE_STUDY + "n_candidates = 28\nrefine_steps = 0\n")
-    tr = study_file(tmp_path, n_trials=96, batch_size=32, name="tr",
-                    extra=REFINE_STUDY + "n_candidates = 4\nrefine_steps = 6\nrefine_candidates = 4\n")
+    ga = study_file(
+        tmp_path, n_trials=96, batch_size=32, name="ga", extra=REFINE_STUDY + "n_candidates = 28\nrefine_steps = 0\n"
+    )
+    tr = study_file(
+        tmp_path,
+        n_trials=96,
+        batch_size=32,
+        name="tr",
+        extra=REFINE_STUDY + "n_candidates = 4\nrefine_steps = 6\nrefine_candidates = 4\n",
+    )
     runs = {}
     for name, config in (("ga", ga), ("tr", tr), ("tr_again", tr)):
         study = OptimisationStudy.launch(config, url, name=name)
@@ -253,15 +284,16 @@ def test_refine_converges_beyond_the_genetic_search(tmp_path):
     assert 0 <= gap["tr"] < 0.2 and gap["tr"] < gap["ga"] / 10
     assert runs["tr"][0]["source"]["stage"] == "refine"
     space = _space(tmp_path)
-    for name, (_table, trials, designs) in runs.items():
+    for _table, trials, designs in runs.values():
         assert len(designs) == len(set(designs))
         X = np.array([[t.params[n] for n in space.names] for t in trials])
         assert space.feasible(X).all()
         assert np.all(X >= [p.low for p in space.parameters]) and np.all(X <= [p.high for p in space.parameters])
     refined = [t for t in runs["tr"][1] if t.user_attrs.get("stage") == "refine"]
     assert len(refined) == 2 * 6 * 4 and {t.user_attrs["step"] for t in refined} == set(range(6))
-    assert [t.params for t in refined] == [t.params for t in runs["tr_again"][1]
-                                           if t.user_attrs.get("stage") == "refine"]
+    assert [t.params for t in refined] == [
+        t.params for t in runs["tr_again"][1] if t.user_attrs.get("stage") == "refine"
+    ]
     repo = StudyRepository(url)
     assert repo.stage("ga", "refine", 0) is None and repo.stage("ga", "verify", 1).payload["stop"]
     steps = repo.stage("tr", "refine", 0).payload["steps"]
@@ -283,8 +315,9 @@ def test_full_launch_export_and_round_trips(tmp_path, capsys):
     assert recorded[("explore", 0)] == recorded[("export", 0)] == "done"
     assert all(recorded[(stage, 0)] == "done" for stage in ("surrogate", "genetic", "verify", "refine"))
     trials = study.optuna_study.get_trials()
-    simulated = [tuple(params_key(t.params)) for t in trials
-                 if t.state == TrialState.COMPLETE or "failure" in t.user_attrs]
+    simulated = [
+        tuple(params_key(t.params)) for t in trials if t.state == TrialState.COMPLETE or "failure" in t.user_attrs
+    ]
     assert len(simulated) == len(set(simulated)) == len(fake.designs) == len(set(fake.designs))
     verified = [t for t in trials if t.user_attrs.get("stage") == "verify"]
     assert verified and all("predicted" in t.user_attrs for t in verified)
@@ -294,7 +327,8 @@ def test_full_launch_export_and_round_trips(tmp_path, capsys):
     assert table["inertia_percent"] <= 15.0 and len(table["nes"]) == 2
     source = study.optuna_study.trials[table["source"]["trial"]]  # the exported design is that stored trial's
     assert [(n["kn"], n["Jn_percent"], n["cn"]) for n in table["nes"]] == [
-        (source.params[f"kn{i}"], source.params[f"Jn{i}_percent"], source.params[f"cn{i}"]) for i in (1, 2)]
+        (source.params[f"kn{i}"], source.params[f"Jn{i}_percent"], source.params[f"cn{i}"]) for i in (1, 2)
+    ]
     assert table["aear"][MANOEUVRE] == source.value and table["source"]["stage"] == source.user_attrs["stage"]
     surrogate = repo.surrogate("fake_study")
     assert table["surrogate"]["cv_r2"] == surrogate.cv_r2 and surrogate.n_train >= 64
@@ -310,8 +344,9 @@ def test_full_launch_export_and_round_trips(tmp_path, capsys):
     rows = [line.split("|")[1:-1] for line in md.splitlines() if re.match(r"\| [12] \|", line)]
     shown = [[float(v) for v in row[1:]] for row in rows]  # the Markdown's numbers against the stored trial's
     for i, row in zip((1, 2), shown):
-        assert row == pytest.approx([source.params[f"kn{i}"], source.params[f"Jn{i}_percent"],
-                                     source.params[f"cn{i}"]], rel=1e-3)
+        assert row == pytest.approx(
+            [source.params[f"kn{i}"], source.params[f"Jn{i}_percent"], source.params[f"cn{i}"]], rel=1e-3
+        )
     for fmt in ("md", "csv", "json"):
         out = tmp_path / f"t.{fmt}"
         assert main(["export", "fake_study", "--storage", url, "--format", fmt, "--out", str(out)]) == 0
@@ -329,9 +364,14 @@ def test_full_launch_export_and_round_trips(tmp_path, capsys):
 @pytest.mark.slow
 def test_surrogate_below_the_bar_extends_exploration(tmp_path):
     url = f"sqlite:///{tmp_path}/b.db"
-    config = study_file(tmp_path, n_trials=48, batch_size=16,
-                        extra=FAST_STAGES.replace("surrogate_min_r2 = 0.5", "surrogate_min_r2 = 0.9999")
-                        .replace("max_iterations = 2", "max_iterations = 1"))
+    config = study_file(
+        tmp_path,
+        n_trials=48,
+        batch_size=16,
+        extra=FAST_STAGES.replace("surrogate_min_r2 = 0.5", "surrogate_min_r2 = 0.9999").replace(
+            "max_iterations = 2", "max_iterations = 1"
+        ),
+    )
     study = OptimisationStudy.launch(config, url)
     notes = []
 
@@ -359,9 +399,17 @@ class _TwoManoeuvres:
         for d in designs:
             kn1, kn2 = np.log10(d.nes[0].kn), np.log10(d.nes[1].kn)
             common = 1000 - 100 * (kn2 - 6) ** 2 + 10 * d.inertia_percent
-            scores.append(DesignScore(d, d.inertia_percent, 15.0, [
-                ManoeuvreScore(MANOEUVRE, aear=common - 100 * (kn1 - 4) ** 2),
-                ManoeuvreScore("second", aear=common - 100 * (kn1 - 5) ** 2)]))
+            scores.append(
+                DesignScore(
+                    d,
+                    d.inertia_percent,
+                    15.0,
+                    [
+                        ManoeuvreScore(MANOEUVRE, aear=common - 100 * (kn1 - 4) ** 2),
+                        ManoeuvreScore("second", aear=common - 100 * (kn1 - 5) ** 2),
+                    ],
+                )
+            )
         return scores
 
 
@@ -369,9 +417,10 @@ class _TwoManoeuvres:
 def test_two_manoeuvres_pareto_and_compromise(tmp_path):
     config = study_file(tmp_path, n_trials=128, batch_size=64, extra=FAST_STAGES, name="multi")
     text = config.read_text()
-    block = text[text.index("[[manoeuvre]]"):text.index("[solver]")]
-    config.write_text(text.replace("[solver]", block.replace(f'name = "{MANOEUVRE}"', 'name = "second"', 1)
-                                   + "[solver]", 1))
+    block = text[text.index("[[manoeuvre]]") : text.index("[solver]")]
+    config.write_text(
+        text.replace("[solver]", block.replace(f'name = "{MANOEUVRE}"', 'name = "second"', 1) + "[solver]", 1)
+    )
     study = OptimisationStudy.launch(config, f"sqlite:///{tmp_path}/m.db")
     table = study.run(_TwoManoeuvres())
     assert len(study.optuna_study.directions) == 2 and table["manoeuvres"] == [MANOEUVRE, "second"]
@@ -421,8 +470,16 @@ def test_sigkill_mid_stage_and_resume(tmp_path, stage):
 
     def script(held):
         path = tmp_path / f"run_{held}.py"
-        path.write_text(STAGE_SCRIPT.format(tests=str(Path(__file__).parent), stage=held, config=str(config),
-                                            url=url, log=str(log), marker=str(marker)))
+        path.write_text(
+            STAGE_SCRIPT.format(
+                tests=str(Path(__file__).parent),
+                stage=held,
+                config=str(config),
+                url=url,
+                log=str(log),
+                marker=str(marker),
+            )
+        )
         return path
 
     proc = subprocess.Popen([sys.executable, str(script(stage))], cwd=REPO)
@@ -435,10 +492,12 @@ def test_sigkill_mid_stage_and_resume(tmp_path, stage):
     repo = StudyRepository(url)
     assert repo.stage("fake_study", stage, 0).state == "running"  # killed mid-stage
     assert repo.export("fake_study", "json") is None
+
     def recorded():
         trials = optuna.load_study(study_name="fake_study", storage=url).get_trials()
-        return trials, [tuple(params_key(t.params)) for t in trials
-                        if t.state == TrialState.COMPLETE or "failure" in t.user_attrs]
+        return trials, [
+            tuple(params_key(t.params)) for t in trials if t.state == TrialState.COMPLETE or "failure" in t.user_attrs
+        ]
 
     _trials, done_before = recorded()
     first = len(log.read_text().splitlines()) if log.exists() else 0
@@ -452,8 +511,13 @@ def test_sigkill_mid_stage_and_resume(tmp_path, stage):
     trials, simulated = recorded()
     assert len(simulated) == len(set(simulated)) == len(done_before) + len(again)
     assert not [t for t in trials if t.state == TrialState.RUNNING]
-    assert sum(t.user_attrs.get("stage") == "explore" and (t.state == TrialState.COMPLETE or "failure" in t.user_attrs)
-               for t in trials) == 96
+    assert (
+        sum(
+            t.user_attrs.get("stage") == "explore" and (t.state == TrialState.COMPLETE or "failure" in t.user_attrs)
+            for t in trials
+        )
+        == 96
+    )
     # the export is what an uninterrupted run exports (the trial numbers aside: retries renumber them)
     reference = OptimisationStudy.launch(config, f"sqlite:///{tmp_path}/reference.db").run(FakeEvaluator())
     resumed = from_json(repo.export("fake_study", "json").content)
@@ -462,17 +526,25 @@ def test_sigkill_mid_stage_and_resume(tmp_path, stage):
     assert resumed == reference
     if stage == "refine":  # the killed step went on with the designs it had recorded, not new ones
         step = repo.stage("fake_study", "refine", 0).payload["steps"][0]
-        simulated_step = [params_key(t.params) for t in trials if t.user_attrs.get("stage") == "refine"
-                          and t.user_attrs.get("iteration") == 0 and t.user_attrs.get("step") == 0
-                          and (t.state == TrialState.COMPLETE or "failure" in t.user_attrs)]
+        simulated_step = [
+            params_key(t.params)
+            for t in trials
+            if t.user_attrs.get("stage") == "refine"
+            and t.user_attrs.get("iteration") == 0
+            and t.user_attrs.get("step") == 0
+            and (t.state == TrialState.COMPLETE or "failure" in t.user_attrs)
+        ]
         assert sorted(simulated_step) == sorted(params_key(c["params"]) for c in step["candidates"])
 
 
 def test_unknown_study_is_one_line(tmp_path, capsys):
     url = f"sqlite:///{tmp_path}/u.db"
     OptimisationStudy.launch(study_file(tmp_path), url)
-    for argv in (["export", "nosuch", "--storage", url], ["study", "status", "nosuch", "--storage", url],
-                 ["export", "fake_study", "--storage", url, "--format", "json"]):
+    for argv in (
+        ["export", "nosuch", "--storage", url],
+        ["study", "status", "nosuch", "--storage", url],
+        ["export", "fake_study", "--storage", url, "--format", "json"],
+    ):
         assert main(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and "Traceback" not in err[0]
@@ -485,8 +557,11 @@ def _symmetric(space):
     i = {n: space.names.index(n) for n in space.names}
 
     def h(X, k):
-        return (-100 * (np.log10(X[:, i[f"kn{k}"]]) - 4.5) ** 2 + 10 * X[:, i[f"Jn{k}_percent"]]
-                - 20 * (np.log10(X[:, i[f"cn{k}"]]) + 2) ** 2)
+        return (
+            -100 * (np.log10(X[:, i[f"kn{k}"]]) - 4.5) ** 2
+            + 10 * X[:, i[f"Jn{k}_percent"]]
+            - 20 * (np.log10(X[:, i[f"cn{k}"]]) + 2) ** 2
+        )
 
     return lambda X: 1000 + h(X, 1) + h(X, 2) + 15 * (np.log10(X[:, i["kn1"]]) - np.log10(X[:, i["kn2"]])) ** 2
 
@@ -503,8 +578,10 @@ def test_surrogate_learns_the_nes_exchange(tmp_path):
     log = [p.log for p in space.parameters]
     plain = AEARSurrogate(log, (32, 32)).fit(X, f(X))
     symmetric = AEARSurrogate(log, (32, 32), permutations=[order]).fit(X, f(X))
-    error = {name: float(np.sqrt(np.mean((model.predict(fresh) - f(fresh)) ** 2)))
-             for name, model in (("plain", plain), ("symmetric", symmetric))}
+    error = {
+        name: float(np.sqrt(np.mean((model.predict(fresh) - f(fresh)) ** 2)))
+        for name, model in (("plain", plain), ("symmetric", symmetric))
+    }
     print(f"\nRMSE on 2000 fresh designs, 120 trained: {error}")
     assert error["symmetric"] < 0.9 * error["plain"]
     assert np.allclose(symmetric.predict(fresh[:, order]), symmetric.predict(fresh), rtol=0, atol=1e-9)
@@ -521,19 +598,19 @@ def test_committee_is_its_cross_validation(tmp_path):
     log = [p.log for p in space.parameters]
     committee = AEARSurrogate(log, (16,), random_state=7, folds=3).fit(X, y)
     splits = list(KFold(3, shuffle=True, random_state=7).split(X))
-    singles = [AEARSurrogate(log, (16,), random_state=7 + k).fit(X[train], y[train])
-               for k, (train, _test) in enumerate(splits)]
+    singles = [
+        AEARSurrogate(log, (16,), random_state=7 + k).fit(X[train], y[train]) for k, (train, _test) in enumerate(splits)
+    ]
     oof = np.empty_like(y)
     for single, (_train, test) in zip(singles, splits):
         oof[test] = single.predict(X[test])
     assert np.array_equal(committee.oof_, oof)
     fresh = _random_points(space, 300, seed=3)
-    assert np.allclose(committee.predict(fresh), np.mean([m.predict(fresh) for m in singles], axis=0),
-                       rtol=1e-12, atol=0)
+    assert np.allclose(
+        committee.predict(fresh), np.mean([m.predict(fresh) for m in singles], axis=0), rtol=1e-12, atol=0
+    )
     cv = validated(committee, y)
     assert cv.folds == 3 and cv.n_train == len(X) and cv.r2 == pytest.approx(r2_score(y, oof), rel=1e-12)
     assert cross_validate(committee, X, y).r2 == cv.r2  # a committee cross-validates on its own folds
     copy = AEARSurrogate.from_bytes(committee.to_bytes())
-    assert copy.get_params() == committee.get_params() and np.array_equal(copy.predict(fresh),
-                                                                        committee.predict(fresh))
-
+    assert copy.get_params() == committee.get_params() and np.array_equal(copy.predict(fresh), committee.predict(fresh))

@@ -10,8 +10,18 @@ import pytest
 import sqlalchemy
 from optimisation_helpers import pg_url  # noqa: F401  (fixture)
 
-from storage import (DEFAULT_URL, ConfigChangedError, StorageError, StudyRepository, UnknownStudyError,
-                     create_engine, optuna_storage, parse_url, redact, resolve_url)
+from storage import (
+    DEFAULT_URL,
+    ConfigChangedError,
+    StorageError,
+    StudyRepository,
+    UnknownStudyError,
+    create_engine,
+    optuna_storage,
+    parse_url,
+    redact,
+    resolve_url,
+)
 from storage.tables import SCHEMA_VERSION, SchemaVersion
 
 
@@ -30,13 +40,16 @@ def test_redact_hides_passwords():
     assert "s3cret" not in redact("not a url://user:s3cret@host")
 
 
-@pytest.mark.parametrize("url, words", [
-    ("mysql://u@h/db", "unsupported storage URL"),
-    ("::::", "malformed storage URL"),
-    ("sqlite://", "in-memory"),
-    ("sqlite:////no/such/folder/x.db", "does not exist"),
-    ("postgresql://u:pw@host", "names no database"),
-])
+@pytest.mark.parametrize(
+    "url, words",
+    [
+        ("mysql://u@h/db", "unsupported storage URL"),
+        ("::::", "malformed storage URL"),
+        ("sqlite://", "in-memory"),
+        ("sqlite:////no/such/folder/x.db", "does not exist"),
+        ("postgresql://u:pw@host", "names no database"),
+    ],
+)
 def test_bad_urls_are_one_line_errors(url, words):
     with pytest.raises(StorageError) as info:
         parse_url(url)
@@ -66,11 +79,14 @@ def test_unreachable_server_fails_fast_without_password(monkeypatch):
 
 @pytest.mark.slow
 def test_cli_bad_storage_is_one_line(tmp_path):
-    for args in (["studies", "--storage", "postgresql://postgres:pw@127.0.0.1:1/x"],
-                 ["study", "status", "nothing", "--storage", f"sqlite:///{tmp_path}/s.db"],
-                 ["query", "nothing", "--storage", "oracle://u@h/db"]):
-        proc = subprocess.run([sys.executable, "-m", "pipeline.cli.main", *args], capture_output=True, text=True,
-                              timeout=60)
+    for args in (
+        ["studies", "--storage", "postgresql://postgres:pw@127.0.0.1:1/x"],
+        ["study", "status", "nothing", "--storage", f"sqlite:///{tmp_path}/s.db"],
+        ["query", "nothing", "--storage", "oracle://u@h/db"],
+    ):
+        proc = subprocess.run(
+            [sys.executable, "-m", "pipeline.cli.main", *args], capture_output=True, text=True, timeout=60
+        )
         assert proc.returncode == 2, proc.stderr
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("nes ") and "error:" in lines[0], proc.stderr

@@ -15,7 +15,7 @@ from pipeline.optimisation.stages import STAGES, IterationState
 from storage import StudyRepository
 from storage.surrogate_format import RefusedSurrogateError
 
-LOG_MASK = [True, False, True]          # kn (log), Jn (linear), cn (log)
+LOG_MASK = [True, False, True]  # kn (log), Jn (linear), cn (log)
 FAST_STAGES = """[stages]
 hidden_layers = [16]
 cv_folds = 2
@@ -31,8 +31,9 @@ def _points(n: int, seed: int) -> np.ndarray:
 
 def _targets(X: np.ndarray) -> np.ndarray:
     """Two analytic AEARs: a peak in log10 kn growing with Jn, and a ridge in log10 cn."""
-    return np.column_stack([1000 - 100 * (np.log10(X[:, 0]) - 5) ** 2 + 10 * X[:, 1],
-                            50 * np.sin(np.log10(X[:, 2])) + X[:, 1]])
+    return np.column_stack(
+        [1000 - 100 * (np.log10(X[:, 0]) - 5) ** 2 + 10 * X[:, 1], 50 * np.sin(np.log10(X[:, 2])) + X[:, 1]]
+    )
 
 
 def _fitted(outputs: str) -> AEARSurrogate:
@@ -95,21 +96,32 @@ REFUSED = {
     "wrong weight shape": (lambda: _edited(lambda r: r["coefs"][1].pop()), "coefs[1] is not of shape (16, 8)"),
     "string weight": (lambda: _edited(lambda r: r["coefs"][0][0].__setitem__(0, "1.0")), "holds a str"),
     "NaN": (lambda: _edited(lambda r: r["intercepts"][0].__setitem__(0, float("nan"))), "non-finite"),
-    "overflow": (lambda: _edited(lambda r: r["x_scaler"]["mean"].__setitem__(0, 1e308)).replace(b"1e+308", b"1e999"),
-                 "non-finite"),
+    "overflow": (
+        lambda: _edited(lambda r: r["x_scaler"]["mean"].__setitem__(0, 1e308)).replace(b"1e+308", b"1e999"),
+        "non-finite",
+    ),
     "zero scale": (lambda: _edited(lambda r: r["x_scaler"]["scale"].__setitem__(0, 0.0)), "scale"),
     "unknown activation": (lambda: _edited(lambda r: r.update(activation="eval")), "activations 'eval'"),
-    "mask of another width": (lambda: _edited(lambda r: r["log_mask"].append(True)), "x_scaler.mean is not of shape (4,)"),
+    "mask of another width": (
+        lambda: _edited(lambda r: r["log_mask"].append(True)),
+        "x_scaler.mean is not of shape (4,)",
+    ),
     "old-style pickle": (lambda: pickle.dumps(_fitted("one"), protocol=pickle.HIGHEST_PROTOCOL), "pickle"),
     "not a permutation": (lambda: _edited(lambda r: r.update(permutations=[[0, 0, 2]])), "not an order of the 3"),
     "permutation of strings": (lambda: _edited(lambda r: r.update(permutations=[["2", "1", "0"]])), "must be an int"),
     "version 1 with permutations": (lambda: _edited(lambda r: r.update(version=1)), "fields"),
-    "committee without networks": (lambda: _edited(lambda r: r.update(networks=[]), committee=True),
-                                   "networks must be a list of 1 to 64"),
-    "committee network missing a field": (lambda: _edited(lambda r: r["networks"][1].pop("coefs"), committee=True),
-                                          "network 1: fields"),
-    "committee networks of other layers": (lambda: _edited(lambda r: r["networks"][2].update(
-        hidden_layers=[9]), committee=True), "coefs[0] is not of shape (3, 9)"),
+    "committee without networks": (
+        lambda: _edited(lambda r: r.update(networks=[]), committee=True),
+        "networks must be a list of 1 to 64",
+    ),
+    "committee network missing a field": (
+        lambda: _edited(lambda r: r["networks"][1].pop("coefs"), committee=True),
+        "network 1: fields",
+    ),
+    "committee networks of other layers": (
+        lambda: _edited(lambda r: r["networks"][2].update(hidden_layers=[9]), committee=True),
+        "coefs[0] is not of shape (3, 9)",
+    ),
     "committee with code": (lambda: _edited(lambda r: r.update(code="x"), committee=True), "fields"),
 }
 
@@ -134,7 +146,8 @@ def test_symmetrised_surrogate_round_trip_and_version_1_records():
     old["version"] = 1
     unsymmetrised = AEARSurrogate.from_bytes(json.dumps(old).encode())
     assert unsymmetrised.permutations is None and np.array_equal(
-        unsymmetrised.predict(fresh), fitted.networks_[0].predict(fresh))  # the network alone, no mean over orders
+        unsymmetrised.predict(fresh), fitted.networks_[0].predict(fresh)
+    )  # the network alone, no mean over orders
 
 
 @pytest.mark.parametrize("case", sorted(REFUSED))
@@ -175,8 +188,9 @@ def test_planted_pickle_in_a_study_database_is_never_loaded(tmp_path):
     OptimisationStudy.launch(config, url).explore(FakeEvaluator())
     repository = StudyRepository(url)
     repository.set_stage("fake_study", "surrogate", "done", {"n_train": 32, "cv_r2": 0.99, "accepted": True}, 0)
-    repository.save_surrogate("fake_study", 0, "first_gear_25_throttle", 32, 0.99, 1.0, {},
-                              pickle.dumps(_MakesMarker(str(marker))))
+    repository.save_surrogate(
+        "fake_study", 0, "first_gear_25_throttle", 32, 0.99, 1.0, {}, pickle.dumps(_MakesMarker(str(marker)))
+    )
     assert repository.surrogate("fake_study", 0) is None and repository.surrogate("fake_study") is None
 
     resumed = OptimisationStudy.launch(config, url)

@@ -141,9 +141,11 @@ def test_two_manoeuvres_get_one_column_each(tmp_path):
 
 def test_cli_errors_are_one_line(tmp_path, capsys):
     config = study_file(tmp_path)
-    for args, words in ((["--n", "0", "--out", str(tmp_path / "a.csv")], "--n must be a positive"),
-                        (["--n", "4", "--out", str(tmp_path / "no" / "a.csv")], "does not exist"),
-                        (["--n", "4", "--out", str(tmp_path / "a.csv"), "--manoeuvre", "x"], "no manoeuvre named")):
+    for args, words in (
+        (["--n", "0", "--out", str(tmp_path / "a.csv")], "--n must be a positive"),
+        (["--n", "4", "--out", str(tmp_path / "no" / "a.csv")], "does not exist"),
+        (["--n", "4", "--out", str(tmp_path / "a.csv"), "--manoeuvre", "x"], "no manoeuvre named"),
+    ):
         assert main(["sweep", str(config), *args]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and words in err[0], err
@@ -153,8 +155,22 @@ def test_cli_errors_are_one_line(tmp_path, capsys):
 def test_real_sweep_of_16_designs(tmp_path):
     out = tmp_path / "real.csv"
     nes = os.path.join(os.path.dirname(sys.executable), "nes")
-    proc = subprocess.run([nes, "sweep", f"{REPO}/study_configs/first_gear_25_throttle.toml", "--n", "16",
-                           "--out", str(out), "--batch-size", "8"], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [
+            nes,
+            "sweep",
+            f"{REPO}/study_configs/first_gear_25_throttle.toml",
+            "--n",
+            "16",
+            "--out",
+            str(out),
+            "--batch-size",
+            "8",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     assert "16 designs" in proc.stdout and "designs/s" in proc.stdout and "best: design" in proc.stdout
     rows = _rows(out)
@@ -178,4 +194,3 @@ def test_batches_in_flight_write_the_rows_of_one_batch_at_a_time(tmp_path, monke
         Sweep(study.search, NominalAEAR(Evaluator(study)), batch_size=4).run(14, files[-1])
     assert len(_rows(files[0])) == 14
     assert files[0].read_bytes() == files[1].read_bytes()
-

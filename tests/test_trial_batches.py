@@ -35,8 +35,13 @@ def test_created_and_finished_trials_read_back_as_optuna_writes_them(tmp_path):
     study.tell(study.ask({"x": FloatDistribution(0.0, 1.0)}), 0.5)  # an Optuna trial first: numbering continues
     batches = TrialBatches(study._storage, study._study_id)
     dist = FloatDistribution(1e-3, 1.0, log=True)
-    made = batches.create(lambda n: NewTrial({"x": 0.01 * (n + 1)}, {"x": dist}, {"worker": "w", "stage": "explore"},
-                                             {"constraints:inertia": -1.0 * n}), n=5, budget=4)
+    made = batches.create(
+        lambda n: NewTrial(
+            {"x": 0.01 * (n + 1)}, {"x": dist}, {"worker": "w", "stage": "explore"}, {"constraints:inertia": -1.0 * n}
+        ),
+        n=5,
+        budget=4,
+    )
     assert [t.number for t in made] == [1, 2, 3]  # the budget holds 4 slots, one is taken
     assert batches.create(lambda n: None, n=5, budget=4) == []
     running = study.get_trials(states=(TrialState.RUNNING,))
@@ -46,9 +51,13 @@ def test_created_and_finished_trials_read_back_as_optuna_writes_them(tmp_path):
     assert t.user_attrs == {"worker": "w", "stage": "explore"} and t.system_attrs == {"constraints:inertia": -1.0}
     # another worker fails trial 2 as stale meanwhile: finishing leaves it alone
     study._storage.set_trial_state_values(made[1].trial_id, TrialState.FAIL)
-    done = batches.finish([Outcome(made[0].trial_id, TrialState.COMPLETE, [7.5], {"aear": {"m": 7.5}}),
-                           Outcome(made[1].trial_id, TrialState.COMPLETE, [9.0], {"aear": {"m": 9.0}}),
-                           Outcome(made[2].trial_id, TrialState.FAIL, None, {"failure": "travel limit"})])
+    done = batches.finish(
+        [
+            Outcome(made[0].trial_id, TrialState.COMPLETE, [7.5], {"aear": {"m": 7.5}}),
+            Outcome(made[1].trial_id, TrialState.COMPLETE, [9.0], {"aear": {"m": 9.0}}),
+            Outcome(made[2].trial_id, TrialState.FAIL, None, {"failure": "travel limit"}),
+        ]
+    )
     assert done == [made[0].trial_id, made[2].trial_id]
     trials = {t.number: t for t in study.get_trials()}
     assert trials[1].state == TrialState.COMPLETE and trials[1].value == 7.5 and trials[1].datetime_complete
@@ -64,6 +73,7 @@ def test_batched_trials_get_the_samplers_points(tmp_path):
     config = study_file(tmp_path, n_trials=24, batch_size=8)
     url = f"sqlite:///{tmp_path}/p.db"
     from optimisation_helpers import FakeEvaluator
+
     OptimisationStudy.launch(config, url).explore(FakeEvaluator())
     trials = optuna.load_study(study_name="fake_study", storage=url).get_trials()
     space = load_study(config).search
@@ -97,8 +107,9 @@ def test_new_sqlite_file_opened_by_many_workers_at_once(tmp_path):
     """Workers started together on a new SQLite file race to create Optuna's tables: none may fail."""
     url = f"sqlite:///{tmp_path}/race.db"
     code = f"from storage import optuna_storage; optuna_storage({url!r})"
-    procs = [subprocess.Popen([sys.executable, "-c", code], cwd=REPO, stderr=subprocess.PIPE, text=True)
-             for _ in range(4)]
+    procs = [
+        subprocess.Popen([sys.executable, "-c", code], cwd=REPO, stderr=subprocess.PIPE, text=True) for _ in range(4)
+    ]
     results = [(p.wait(timeout=60), p.stderr.read()) for p in procs]
     assert all(rc == 0 for rc, _ in results), results
 
@@ -115,14 +126,26 @@ def _running(study, n: int) -> list:
     first = study.ask(DIST)
     first.set_user_attr("worker", "dead:1")
     storage.set_trial_system_attr(first._trial_id, "constraints:inertia", [-2.0])
-    study.add_trial(create_trial(state=TrialState.WAITING, params=first.params, distributions=DIST,
-                                 user_attrs={"worker": "dead:1"},
-                                 system_attrs={"failed_trial": 0, "retry_history": [0]}))
+    study.add_trial(
+        create_trial(
+            state=TrialState.WAITING,
+            params=first.params,
+            distributions=DIST,
+            user_attrs={"worker": "dead:1"},
+            system_attrs={"failed_trial": 0, "retry_history": [0]},
+        )
+    )
     popped = study.ask()
     ids = [first._trial_id, popped._trial_id]
     batches = TrialBatches(storage, study._study_id)
-    ids += [t.trial_id for t in batches.create(lambda k: NewTrial({"x": 0.01 * (k + 1)}, DIST, {"worker": "dead:2"},
-                                                                  {"constraints:inertia": [-1.0]}), n - 2, 100)]
+    ids += [
+        t.trial_id
+        for t in batches.create(
+            lambda k: NewTrial({"x": 0.01 * (k + 1)}, DIST, {"worker": "dead:2"}, {"constraints:inertia": [-1.0]}),
+            n - 2,
+            100,
+        )
+    ]
     for trial_id in ids[:2]:
         storage.record_heartbeat(trial_id)
     with batches.engine.begin() as c:
@@ -188,15 +211,20 @@ def test_a_worker_finishing_while_another_fails_its_trials_as_stale(pg_url):  # 
     study = _study(pg_url, "race")
     batches = TrialBatches(study._storage, study._study_id)
     outcomes = []
-    for round_ in range(12):
+    for _round in range(12):
         made = batches.create(lambda k: NewTrial({"x": 0.001 + 1e-3 * k}, DIST), 8, 10_000)
         with batches.engine.begin() as c:
-            c.execute(update(_BEATS).where(_BEATS.c.trial_id.in_([t.trial_id for t in made]))
-                      .values(heartbeat=LONG_AGO))
+            c.execute(
+                update(_BEATS).where(_BEATS.c.trial_id.in_([t.trial_id for t in made])).values(heartbeat=LONG_AGO)
+            )
         start = threading.Barrier(3)
-        calls = [lambda: batches.finish([Outcome(t.trial_id, TrialState.FAIL, None, {"failure": "travel limit"})
-                                         for t in made]),
-                 lambda: batches.fail_stale(2.0, LONG_AGO), lambda: optuna.storages.fail_stale_trials(study)]
+        calls = [
+            lambda: batches.finish(
+                [Outcome(t.trial_id, TrialState.FAIL, None, {"failure": "travel limit"}) for t in made]
+            ),
+            lambda: batches.fail_stale(2.0, LONG_AGO),
+            lambda: optuna.storages.fail_stale_trials(study),
+        ]
         threads = [threading.Thread(target=lambda call=call: (start.wait(), call())) for call in calls]
         for thread in threads:
             thread.start()
@@ -208,8 +236,9 @@ def test_a_worker_finishing_while_another_fails_its_trials_as_stale(pg_url):  # 
     recorded = {n for n, t in trials.items() if "failure" in t.user_attrs and "failed_trial" not in t.system_attrs}
     originals = {t.number for made in outcomes for t in made}
     waiting = {t.system_attrs["failed_trial"] for t in trials.values() if t.state == TrialState.WAITING}
-    print(f"\n12 rounds of 8 trials: {len(recorded)} recorded by their worker, {len(copied)} failed as stale "
-          f"and copied")
+    print(
+        f"\n12 rounds of 8 trials: {len(recorded)} recorded by their worker, {len(copied)} failed as stale and copied"
+    )
     assert recorded.isdisjoint(copied) and recorded | copied == originals
     assert waiting == copied and len(waiting) == len(copied)
 
@@ -219,20 +248,27 @@ def test_enqueued_trials_claimed_in_order_and_outside_the_explorations_budget(tm
     study = _study(f"sqlite:///{tmp_path}/q.db")
     batches = TrialBatches(study._storage, study._study_id)
     dist = {"x": FloatDistribution(1e-3, 1.0, log=True)}
-    queued = batches.enqueue([NewTrial({"x": 0.1 * (k + 1)}, dist, {"stage": "verify", "index": k},
-                                       {"constraints:inertia": -1.0 * k}) for k in range(3)])
+    queued = batches.enqueue(
+        [
+            NewTrial({"x": 0.1 * (k + 1)}, dist, {"stage": "verify", "index": k}, {"constraints:inertia": -1.0 * k})
+            for k in range(3)
+        ]
+    )
     assert [t.number for t in queued] == [0, 1, 2]
     again = [NewTrial({"x": 0.5}, dist, {"stage": "verify"})]
     assert batches.enqueue(again, once={"stage": "verify", "step": None}) == []  # this step is enqueued already
     assert batches.enqueue(again, once={"stage": "verify", "step": 0}) != []  # another step
     study._storage.set_trial_state_values(study.get_trials()[3]._trial_id, TrialState.FAIL)  # out of the way
     waiting = study.get_trials(states=(TrialState.WAITING,))
-    assert [t.params for t in waiting] == [{"x": 0.1 * (k + 1)} for k in range(3)] and waiting[2].constraints == {"inertia": -2.0}
+    assert [t.params for t in waiting] == [{"x": 0.1 * (k + 1)} for k in range(3)] and waiting[2].constraints == {
+        "inertia": -2.0
+    }
     made = batches.create(lambda n: NewTrial({"x": 0.5}, dist, {"stage": "explore"}), n=5, budget=2)
     assert [t.number for t in made] == [4, 5]  # the verify trials hold no slot of the exploration's budget
     claimed = batches.claim(2, {"worker": "w"}, ("verify", "refine"))
     assert [(t.number, t.params, t.user_attrs) for t in claimed] == [
-        (k, {"x": 0.1 * (k + 1)}, {"stage": "verify", "index": k, "worker": "w"}) for k in range(2)]
+        (k, {"x": 0.1 * (k + 1)}, {"stage": "verify", "index": k, "worker": "w"}) for k in range(2)
+    ]
     assert batches.claim(5, {"worker": "w"}, ("explore",)) == []  # no explore trial waits
     trials = study.get_trials()
     assert [t.state for t in trials[:3]] == [TrialState.RUNNING, TrialState.RUNNING, TrialState.WAITING]
@@ -252,8 +288,9 @@ def test_the_explorations_pruning_leaves_later_stages_waiting(tmp_path):
     study.explore(FakeEvaluator())
     batches = TrialBatches(study.optuna_study._storage, study.optuna_study._study_id)
     dist = {"kn1": FloatDistribution(1.0, 1e6, log=True)}
-    batches.enqueue([NewTrial({"kn1": 10.0}, dist, {"stage": "explore"}), NewTrial({"kn1": 20.0}, dist,
-                                                                                     {"stage": "verify"})])
+    batches.enqueue(
+        [NewTrial({"kn1": 10.0}, dist, {"stage": "explore"}), NewTrial({"kn1": 20.0}, dist, {"stage": "verify"})]
+    )
     result = study.explore(FakeEvaluator())  # the budget is met: the exploration's retry left waiting is pruned
     assert result.evaluated_here == 0
     states = {t.user_attrs["stage"]: t.state for t in study.optuna_study.get_trials()[8:]}
@@ -312,5 +349,7 @@ def test_pruning_queued_retries_leaves_one_claimed_meanwhile_to_its_worker(any_u
     assert ran.state == TrialState.COMPLETE and ran.value == 1.5
     assert ran.user_attrs == {"stage": "explore", "worker": "other:2", "aear": {"m": 1.5}}  # no note
     assert pruned.state == TrialState.PRUNED and pruned.datetime_complete is not None
-    assert pruned.user_attrs == {"stage": "explore", "note": "retry queued after the budget of 8 was met; "
-                                                             "not simulated"}
+    assert pruned.user_attrs == {
+        "stage": "explore",
+        "note": "retry queued after the budget of 8 was met; not simulated",
+    }

@@ -60,8 +60,9 @@ def problems(locked: dict[str, str], present: dict[str, str], partial: bool = Fa
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("lock", nargs="?", type=Path,
-                        default=Path(__file__).resolve().parent.parent / "requirements.lock")
+    parser.add_argument(
+        "lock", nargs="?", type=Path, default=Path(__file__).resolve().parent.parent / "requirements.lock"
+    )
     parser.add_argument("--partial", action="store_true", help="locked packages may be missing")
     args = parser.parse_args(argv)
     locked, present = read_lock(args.lock), installed()
@@ -70,8 +71,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{args.lock.name}: the environment ({sys.prefix}) differs from the lock:", file=sys.stderr)
         for line in found:
             print(f"  {line}", file=sys.stderr)
-        print("install with `pip install -c requirements.lock ...`, or regenerate the lock after a dependency "
-              "change (docs/environment.md)", file=sys.stderr)
+        print(
+            "install with `pip install -c requirements.lock ...`, or regenerate the lock after a dependency "
+            "change (docs/environment.md)",
+            file=sys.stderr,
+        )
         return 1
     print(f"{args.lock.name}: {len(set(locked) & set(present))} installed packages equal the lock")
     return 0

@@ -28,10 +28,26 @@ from pipeline.analysis.modal import (
     quasi_static_windup,
 )
 
-__all__ = ["EnergyAnalysis", "analyze", "clutch_input_power", "cumulative_energy", "damper_power",
-           "dissipation_share_percent", "effective_damping", "eq24_percent", "locked_modes", "modal_coordinates",
-           "modal_energy", "nes_energy", "normalized_effective_damping", "order_window", "physical_coordinates",
-           "quasi_static_windup", "window_mean", "write_report"]
+__all__ = [
+    "EnergyAnalysis",
+    "analyze",
+    "clutch_input_power",
+    "cumulative_energy",
+    "damper_power",
+    "dissipation_share_percent",
+    "effective_damping",
+    "eq24_percent",
+    "locked_modes",
+    "modal_coordinates",
+    "modal_energy",
+    "nes_energy",
+    "normalized_effective_damping",
+    "order_window",
+    "physical_coordinates",
+    "quasi_static_windup",
+    "window_mean",
+    "write_report",
+]
 
 
 def write_report(*args, **kwargs):

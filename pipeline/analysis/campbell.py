@@ -59,11 +59,14 @@ class Campbell:
 
     def summary(self) -> dict:
         """JSON-ready: frequencies, orders, ranges and crossings."""
-        return {"frequencies_hz": {k: v.tolist() for k, v in self.frequencies_hz.items()},
-                "nes_modes_hz": self.nes_modes_hz.tolist(), "orders": list(self.orders),
-                "scored_order": self.scored_order,
-                "speed_ranges_rpm": {k: list(v) for k, v in self.speed_ranges_rpm.items()},
-                "crossings": [c.__dict__ for c in self.crossings]}
+        return {
+            "frequencies_hz": {k: v.tolist() for k, v in self.frequencies_hz.items()},
+            "nes_modes_hz": self.nes_modes_hz.tolist(),
+            "orders": list(self.orders),
+            "scored_order": self.scored_order,
+            "speed_ranges_rpm": {k: list(v) for k, v in self.speed_ranges_rpm.items()},
+            "crossings": [c.__dict__ for c in self.crossings],
+        }
 
 
 def crossing_speed_rpm(frequency_hz, order: float) -> np.ndarray:
@@ -91,8 +94,14 @@ def speed_range_rpm(manoeuvre: Manoeuvre) -> tuple[float, float]:
     return float(rpm.min()), float(rpm.max())
 
 
-def campbell(drivetrain: Drivetrain, design: Design, manoeuvres, scored_order: float, title: str = "",
-             max_speed_rpm: float | None = None) -> Campbell:
+def campbell(
+    drivetrain: Drivetrain,
+    design: Design,
+    manoeuvres,
+    scored_order: float,
+    title: str = "",
+    max_speed_rpm: float | None = None,
+) -> Campbell:
     """The Campbell data of a drivetrain with a design, for the manoeuvres driven in it.
 
     The orders are every manoeuvre's engine orders (a run-up's ``orders``) and ``scored_order``; the speed
@@ -112,8 +121,9 @@ def campbell(drivetrain: Drivetrain, design: Design, manoeuvres, scored_order: f
                 if n <= top:
                     inside = any(lo <= n <= hi for lo, hi in ranges.values())
                     crossings.append(Crossing(model, mode, float(fi), order, float(n), inside))
-    return Campbell(title, frequencies, nes, tuple(sorted(orders)), float(scored_order), ranges, float(top),
-                    tuple(crossings))
+    return Campbell(
+        title, frequencies, nes, tuple(sorted(orders)), float(scored_order), ranges, float(top), tuple(crossings)
+    )
 
 
 def plot_campbell(data: Campbell, path: str | Path, dpi: int = 100) -> Path:
@@ -124,12 +134,15 @@ def plot_campbell(data: Campbell, path: str | Path, dpi: int = 100) -> Path:
     ax = fig.subplots()
     for i, (name, (lo, hi)) in enumerate(data.speed_ranges_rpm.items()):
         ax.axvspan(lo, hi, color=f"C{i % 10}", alpha=0.12, label=f"{name}: {lo:.0f}–{hi:.0f} rpm")
-    styles: dict[str, dict[str, Any]] = {"locked": dict(color="black", ls="-", lw=1.1),
-                                         "active": dict(color="#2171b5", ls="--", lw=1.1)}
+    styles: dict[str, dict[str, Any]] = {
+        "locked": dict(color="black", ls="-", lw=1.1),
+        "active": dict(color="#2171b5", ls="--", lw=1.1),
+    }
     above = []
     for model, f in data.frequencies_hz.items():
-        label: str | None = ("locked modes (NES inertia on the clutch)" if model == "locked"
-                             else "active modes, linearised")
+        label: str | None = (
+            "locked modes (NES inertia on the clutch)" if model == "locked" else "active modes, linearised"
+        )
         for fi in f:
             if fi <= top_hz:
                 ax.axhline(fi, label=label, **styles[model])
@@ -139,22 +152,52 @@ def plot_campbell(data: Campbell, path: str | Path, dpi: int = 100) -> Path:
     n = np.array([0.0, data.max_speed_rpm])
     for order in data.orders:
         scored = order == data.scored_order
-        ax.plot(n, order * n / 60.0, color="#cb181d" if scored else "0.45", lw=1.8 if scored else 1.0,
-                label=f"{order:g} EO{' (scored)' if scored else ''}")
-        ax.annotate(f"{order:g}", (n[1], order * n[1] / 60.0), xytext=(3, 0), textcoords="offset points",
-                    fontsize=8, va="center", annotation_clip=False)
+        ax.plot(
+            n,
+            order * n / 60.0,
+            color="#cb181d" if scored else "0.45",
+            lw=1.8 if scored else 1.0,
+            label=f"{order:g} EO{' (scored)' if scored else ''}",
+        )
+        ax.annotate(
+            f"{order:g}",
+            (n[1], order * n[1] / 60.0),
+            xytext=(3, 0),
+            textcoords="offset points",
+            fontsize=8,
+            va="center",
+            annotation_clip=False,
+        )
     for inside in (True, False):
-        pts = [c for c in data.crossings if c.in_run_up == inside and c.model == "locked"
-               and c.frequency_hz <= top_hz]
-        ax.scatter([c.speed_rpm for c in pts], [c.frequency_hz for c in pts], s=42, zorder=3,
-                   facecolors="#cb181d" if inside else "none", edgecolors="#cb181d",
-                   label="crossing in a run-up" if inside else "crossing outside")
+        pts = [c for c in data.crossings if c.in_run_up == inside and c.model == "locked" and c.frequency_hz <= top_hz]
+        ax.scatter(
+            [c.speed_rpm for c in pts],
+            [c.frequency_hz for c in pts],
+            s=42,
+            zorder=3,
+            facecolors="#cb181d" if inside else "none",
+            edgecolors="#cb181d",
+            label="crossing in a run-up" if inside else "crossing outside",
+        )
         for c in pts if inside else ():
-            ax.annotate(f"mode {c.mode}: {c.speed_rpm:.0f} rpm", (c.speed_rpm, c.frequency_hz), xytext=(5, 5),
-                        textcoords="offset points", fontsize=8)
+            ax.annotate(
+                f"mode {c.mode}: {c.speed_rpm:.0f} rpm",
+                (c.speed_rpm, c.frequency_hz),
+                xytext=(5, 5),
+                textcoords="offset points",
+                fontsize=8,
+            )
     active = [c for c in data.crossings if c.model == "active" and c.frequency_hz <= top_hz]
-    ax.scatter([c.speed_rpm for c in active], [c.frequency_hz for c in active], s=18, marker="x", zorder=3,
-               color="#2171b5", lw=0.9, label="crossing, active modes")
+    ax.scatter(
+        [c.speed_rpm for c in active],
+        [c.frequency_hz for c in active],
+        s=18,
+        marker="x",
+        zorder=3,
+        color="#2171b5",
+        lw=0.9,
+        label="crossing, active modes",
+    )
     notes = ["NES: cubic springs, no linear stiffness → free (0 Hz) when linearised; not drawn"]
     if above:
         notes.append("locked modes above the axis: " + ", ".join(f"{f:.0f} Hz" for f in above))
@@ -170,5 +213,12 @@ def plot_campbell(data: Campbell, path: str | Path, dpi: int = 100) -> Path:
     return path
 
 
-__all__ = ["Campbell", "Crossing", "campbell", "crossing_speed_rpm", "linearised_frequencies_hz",
-           "plot_campbell", "speed_range_rpm"]
+__all__ = [
+    "Campbell",
+    "Crossing",
+    "campbell",
+    "crossing_speed_rpm",
+    "linearised_frequencies_hz",
+    "plot_campbell",
+    "speed_range_rpm",
+]

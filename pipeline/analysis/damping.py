@@ -80,8 +80,9 @@ def effective_damping(time_s: np.ndarray, q_dot: np.ndarray) -> np.ndarray:
     return out.reshape(qd.shape)
 
 
-def normalized_effective_damping(time_s: np.ndarray, q_dot: np.ndarray, zeta: np.ndarray,
-                                 omega_rad_s: np.ndarray) -> np.ndarray:
+def normalized_effective_damping(
+    time_s: np.ndarray, q_dot: np.ndarray, zeta: np.ndarray, omega_rad_s: np.ndarray
+) -> np.ndarray:
     """λ_eff,i / λ_i (Eq. 23) with λ_i = ζ_i ω_i the locked system's modal damping.
 
     > 1: the mode loses energy faster than its own damping explains (exports

@@ -52,8 +52,9 @@ def damper_power(cn: np.ndarray, relative_rate_rad_s: np.ndarray) -> np.ndarray:
     return np.asarray(cn, dtype=float) * np.asarray(relative_rate_rad_s, dtype=float) ** 2
 
 
-def eq24_percent(cn, relative_rate_rad_s, k1: float, spring_angle_rad, J2: float, clutch_rate_rad_s,
-                 mean_speed_rad_s=None) -> np.ndarray:
+def eq24_percent(
+    cn, relative_rate_rad_s, k1: float, spring_angle_rad, J2: float, clutch_rate_rad_s, mean_speed_rad_s=None
+) -> np.ndarray:
     """Eq. 24 as printed: 100 c_n (θ̇_n − θ̇_2)² / (k1 (θ1 − θ2)² + J2 θ̇2²), per NES.
 
     Parameters
@@ -87,8 +88,9 @@ def eq24_percent(cn, relative_rate_rad_s, k1: float, spring_angle_rad, J2: float
         return 100.0 * damper_power(cn, relative_rate_rad_s) / denominator[:, None]
 
 
-def clutch_input_power(k1: float, c1: float, flywheel_oscillation_rad, flywheel_oscillation_rate_rad_s,
-                       clutch_rate_rad_s) -> np.ndarray:
+def clutch_input_power(
+    k1: float, c1: float, flywheel_oscillation_rad, flywheel_oscillation_rate_rad_s, clutch_rate_rad_s
+) -> np.ndarray:
     """Power entering the drivetrain's vibration through the clutch damper, f1·ẋ_clutch.
 
     f1 = k1 (θ1 − φ) + c1 (θ̇1 − φ̇) (N·m) is the flywheel's oscillation
@@ -112,8 +114,9 @@ def clutch_input_power(k1: float, c1: float, flywheel_oscillation_rad, flywheel_
     ndarray, (T,)
         Power, W.
     """
-    torque = (k1 * np.asarray(flywheel_oscillation_rad, dtype=float)
-              + c1 * np.asarray(flywheel_oscillation_rate_rad_s, dtype=float))
+    torque = k1 * np.asarray(flywheel_oscillation_rad, dtype=float) + c1 * np.asarray(
+        flywheel_oscillation_rate_rad_s, dtype=float
+    )
     return torque * np.asarray(clutch_rate_rad_s, dtype=float)
 
 

@@ -110,49 +110,69 @@ class EnergyAnalysis:
         e_active = window_mean(t, active.energy_j, w)
         ned_active = window_mean(t, active.normalized_damping, w)
         ned_locked = window_mean(t, locked.normalized_damping, w)
-        above = np.nanmean(np.where(np.isfinite(active.normalized_damping[inside]),
-                                    active.normalized_damping[inside] > 1, np.nan), axis=0)
+        above = np.nanmean(
+            np.where(np.isfinite(active.normalized_damping[inside]), active.normalized_damping[inside] > 1, np.nan),
+            axis=0,
+        )
         modes = []
         for i in range(self.modes.omega.size):
             ned = float(ned_active[i])
-            modes.append({
-                "mode": i + 1, "frequency_hz": float(self.modes.frequency_hz[i]), "zeta": float(self.modes.zeta[i]),
-                "modal_damping_1_s": float(self.modes.zeta[i] * self.modes.omega[i]),
-                "energy_locked_j": float(e_locked[i]), "energy_active_j": float(e_active[i]),
-                "energy_ratio": float(e_active[i] / e_locked[i]) if e_locked[i] > 0 else None,
-                "normalized_effective_damping": _number(ned),
-                "normalized_effective_damping_locked": _number(float(ned_locked[i])),
-                "fraction_of_window_above_one": _number(float(above[i])),
-                "energy_flow": None if not np.isfinite(ned) else ("exports" if ned > 1 else "imports"),
-            })
+            modes.append(
+                {
+                    "mode": i + 1,
+                    "frequency_hz": float(self.modes.frequency_hz[i]),
+                    "zeta": float(self.modes.zeta[i]),
+                    "modal_damping_1_s": float(self.modes.zeta[i] * self.modes.omega[i]),
+                    "energy_locked_j": float(e_locked[i]),
+                    "energy_active_j": float(e_active[i]),
+                    "energy_ratio": float(e_active[i] / e_locked[i]) if e_locked[i] > 0 else None,
+                    "normalized_effective_damping": _number(ned),
+                    "normalized_effective_damping_locked": _number(float(ned_locked[i])),
+                    "fraction_of_window_above_one": _number(float(above[i])),
+                    "energy_flow": None if not np.isfinite(ned) else ("exports" if ned > 1 else "imports"),
+                }
+            )
         last = np.flatnonzero(inside)[-1]
         entering = float(self.entering_j[last])
         nes = []
         for n in self.nes:
             i_max = int(np.nanargmax(np.where(inside, n.eq24_percent, -np.inf)))
-            nes.append({
-                "nes": n.index, "kn_n_m_rad3": n.kn, "inertia_kg_m2": n.inertia_kg_m2, "cn_n_m_s_rad": n.cn,
-                "max_dissipation_percent": float(n.eq24_percent[i_max]),
-                "max_dissipation_time_s": float(t[i_max]),
-                "max_dissipation_percent_absolute_speed": float(np.nanmax(n.eq24_absolute_percent[inside])),
-                "dissipated_j": float(n.dissipated_j[last]),
-                "cumulative_dissipation_percent": _number(float(n.share_percent[last])),
-                "max_relative_angle_rad": float(np.max(np.abs(n.relative_angle_rad[inside]))),
-            })
+            nes.append(
+                {
+                    "nes": n.index,
+                    "kn_n_m_rad3": n.kn,
+                    "inertia_kg_m2": n.inertia_kg_m2,
+                    "cn_n_m_s_rad": n.cn,
+                    "max_dissipation_percent": float(n.eq24_percent[i_max]),
+                    "max_dissipation_time_s": float(t[i_max]),
+                    "max_dissipation_percent_absolute_speed": float(np.nanmax(n.eq24_absolute_percent[inside])),
+                    "dissipated_j": float(n.dissipated_j[last]),
+                    "cumulative_dissipation_percent": _number(float(n.share_percent[last])),
+                    "max_relative_angle_rad": float(np.max(np.abs(n.relative_angle_rad[inside]))),
+                }
+            )
         return {
-            "study": self.study, "design": self.design, "manoeuvre": self.manoeuvre,
-            "window_s": [float(w[0]), float(w[1])], "window_source": self.window_source,
-            "window_order_frequency_hz": [float(np.interp(w[0], t, self.order_frequency_hz)),
-                                          float(np.interp(w[1], t, self.order_frequency_hz))],
+            "study": self.study,
+            "design": self.design,
+            "manoeuvre": self.manoeuvre,
+            "window_s": [float(w[0]), float(w[1])],
+            "window_source": self.window_source,
+            "window_order_frequency_hz": [
+                float(np.interp(w[0], t, self.order_frequency_hz)),
+                float(np.interp(w[1], t, self.order_frequency_hz)),
+            ],
             "effective_bands_hz": [list(b) for b in self.effective_bands_hz],
             "modal_basis": "locked system (J-hat, K), mass-normalised; both models",
             "windup_removed": self.windup_removed,
-            "modes": modes, "nes": nes,
+            "modes": modes,
+            "nes": nes,
             "entering_energy_j": entering,
-            "structural_dissipation_percent": _number(100.0 * float(self.structural_j[last]) / entering
-                                                      if entering > 0 else float("nan")),
-            "nes_total_cumulative_dissipation_percent": _number(sum(x["dissipated_j"] for x in nes) / entering * 100
-                                                                if entering > 0 else float("nan")),
+            "structural_dissipation_percent": _number(
+                100.0 * float(self.structural_j[last]) / entering if entering > 0 else float("nan")
+            ),
+            "nes_total_cumulative_dissipation_percent": _number(
+                sum(x["dissipated_j"] for x in nes) / entering * 100 if entering > 0 else float("nan")
+            ),
         }
 
 
@@ -187,9 +207,15 @@ def order_window(time_s: np.ndarray, order_frequency_hz: np.ndarray, bands_hz) -
     return float(np.interp(lo, f, time_s)), float(np.interp(hi, f, time_s))
 
 
-def analyze(simulator: Simulator, result: SimulationResult, settings: ScoringSettings,
-            window_s: tuple[float, float] | None = None, remove_windup: bool = True, study: str = "",
-            design_index: int = 0) -> EnergyAnalysis:
+def analyze(
+    simulator: Simulator,
+    result: SimulationResult,
+    settings: ScoringSettings,
+    window_s: tuple[float, float] | None = None,
+    remove_windup: bool = True,
+    study: str = "",
+    design_index: int = 0,
+) -> EnergyAnalysis:
     """Section 4 of the paper (Eq. 20-24) for design ``design_index`` of a run kept with ``keep_states=True``.
 
     Parameters
@@ -228,13 +254,16 @@ def analyze(simulator: Simulator, result: SimulationResult, settings: ScoringSet
     if window_s is None:
         bands = score_simulation(result, settings)[design_index].effective_bands_hz
         window_s = order_window(t, f_order, bands)
-        source = (f"effective bands of order {settings.order:g} ({', '.join(f'{a:.1f}-{b:.1f}' for a, b in bands)}"
-                  f" Hz) mapped to time")
+        source = (
+            f"effective bands of order {settings.order:g} ({', '.join(f'{a:.1f}-{b:.1f}' for a, b in bands)}"
+            f" Hz) mapped to time"
+        )
     else:
         source = "given"
         if not (t[0] <= window_s[0] < window_s[1] <= t[-1]):
-            raise ValueError(f"window {window_s[0]:g},{window_s[1]:g} s must lie inside the run, "
-                             f"0-{t[-1]:g} s, and rise")
+            raise ValueError(
+                f"window {window_s[0]:g},{window_s[1]:g} s must lie inside the run, 0-{t[-1]:g} s, and rise"
+            )
     window_s = (float(window_s[0]), float(window_s[1]))
     drivetrain = simulator.drivetrain
     u = simulator.inputs(fly)
@@ -257,32 +286,66 @@ def analyze(simulator: Simulator, result: SimulationResult, settings: ScoringSet
         q = modal_coordinates(x - windup, modes)
         q_dot = modal_coordinates(v - windup_rate, modes)
         models[name] = ModelEnergy(
-            name, q, q_dot, modal_energy(q, q_dot, modes.omega),
+            name,
+            q,
+            q_dot,
+            modal_energy(q, q_dot, modes.omega),
             normalized_effective_damping(t, q_dot, modes.zeta, modes.omega),
-            system.eta1 * v[:, GEARBOX] + fly.mean_speed_rad_s)
+            system.eta1 * v[:, GEARBOX] + fly.mean_speed_rad_s,
+        )
 
     system, states, x, v = raw["active"]
     n = system.n_dof
-    entering = cumulative_energy(t, clutch_input_power(drivetrain.k1, drivetrain.c1, fly.oscillation_rad,
-                                                       fly.oscillation_rate_rad_s, v[:, CLUTCH]),
-                                 window_s[0])
+    entering = cumulative_energy(
+        t,
+        clutch_input_power(drivetrain.k1, drivetrain.c1, fly.oscillation_rad, fly.oscillation_rate_rad_s, v[:, CLUTCH]),
+        window_s[0],
+    )
     structural = cumulative_energy(t, np.einsum("ti,ij,tj->t", v, locked.damping, v), window_s[0])
     rel = states[:, system.nes_dofs] - states[:, [CLUTCH]]
     rel_rate = states[:, n + system.nes_dofs] - states[:, [n + CLUTCH]]
     spring = fly.oscillation_rad - x[:, CLUTCH]
     eq24 = eq24_percent(system.cn, rel_rate, drivetrain.k1, spring, drivetrain.J2, v[:, CLUTCH])
-    eq24_abs = eq24_percent(system.cn, rel_rate, drivetrain.k1, spring, drivetrain.J2, v[:, CLUTCH],
-                            fly.mean_speed_rad_s)
+    eq24_abs = eq24_percent(
+        system.cn, rel_rate, drivetrain.k1, spring, drivetrain.J2, v[:, CLUTCH], fly.mean_speed_rad_s
+    )
     dissipated = cumulative_energy(t, damper_power(system.cn, rel_rate), window_s[0])
     share = dissipation_share_percent(dissipated, entering)
-    nes = [NESDissipation(j + 1, float(system.kn[j]), float(system.mass[dof]), float(system.cn[j]), rel[:, j],
-                          eq24[:, j], eq24_abs[:, j], dissipated[:, j], share[:, j])
-           for j, dof in enumerate(system.nes_dofs)]
+    nes = [
+        NESDissipation(
+            j + 1,
+            float(system.kn[j]),
+            float(system.mass[dof]),
+            float(system.cn[j]),
+            rel[:, j],
+            eq24[:, j],
+            eq24_abs[:, j],
+            dissipated[:, j],
+            share[:, j],
+        )
+        for j, dof in enumerate(system.nes_dofs)
+    ]
     orders = tuple(sorted({float(o.order) for o in getattr(manoeuvre, "orders", ())} | {float(settings.order)}))
     design = result.designs[design_index]
-    return EnergyAnalysis(study, design.name, manoeuvre.name, t, window_s, source, modes, remove_windup, models,
-                          nes, entering, structural, fly.mean_speed_rad_s, f_order, settings.order, list(bands),
-                          orders)
+    return EnergyAnalysis(
+        study,
+        design.name,
+        manoeuvre.name,
+        t,
+        window_s,
+        source,
+        modes,
+        remove_windup,
+        models,
+        nes,
+        entering,
+        structural,
+        fly.mean_speed_rad_s,
+        f_order,
+        settings.order,
+        list(bands),
+        orders,
+    )
 
 
 __all__ = ["EnergyAnalysis", "ModelEnergy", "NESDissipation", "analyze", "order_window"]

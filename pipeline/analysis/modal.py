@@ -188,7 +188,7 @@ def drivetrain_states(system: VibrationSystem, states: np.ndarray) -> tuple[np.n
         Their rates, rad/s.
     """
     n = system.n_dof
-    return states[:, :7], states[:, n:n + 7]
+    return states[:, :7], states[:, n : n + 7]
 
 
 def locked_modes(locked: VibrationSystem) -> Modes:
@@ -212,5 +212,12 @@ def locked_modes(locked: VibrationSystem) -> Modes:
     return Modes(modes.omega, modes.shapes, zeta, modes.inertia)
 
 
-__all__ = ["drivetrain_states", "locked_modes", "modal_coordinates", "modal_energy", "nes_energy",
-           "physical_coordinates", "quasi_static_windup"]
+__all__ = [
+    "drivetrain_states",
+    "locked_modes",
+    "modal_coordinates",
+    "modal_energy",
+    "nes_energy",
+    "physical_coordinates",
+    "quasi_static_windup",
+]

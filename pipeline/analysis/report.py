@@ -42,8 +42,7 @@ def default_zoom_times(analysis: EnergyAnalysis, count: int = 3) -> list[float]:
 
 
 def _shade(ax, analysis: EnergyAnalysis, label: bool = False) -> None:
-    ax.axvspan(*analysis.window_s, color=WINDOW_COLOUR, lw=0, zorder=0,
-               label="NESs effective" if label else None)
+    ax.axvspan(*analysis.window_s, color=WINDOW_COLOUR, lw=0, zorder=0, label="NESs effective" if label else None)
 
 
 def _finish(fig, path: Path, dpi: int) -> Path:
@@ -125,9 +124,11 @@ def plot_modal_energy(analysis: EnergyAnalysis, modes: Sequence[int], path: Path
     axes[-1, 0].set_xlabel("time (s)")
     axes[-1, 0].set_xlim(t[0], t[-1])
     block_ms = 1e3 * (t[-1] - t[0]) / BLOCKS
-    fig.suptitle(f"{analysis.manoeuvre}: modal energies (Eq. 22, locked-system modes"
-                 f"{', windup removed' if analysis.windup_removed else ''}; maximum over {block_ms:.2g}-ms blocks)",
-                 fontsize=10)
+    fig.suptitle(
+        f"{analysis.manoeuvre}: modal energies (Eq. 22, locked-system modes"
+        f"{', windup removed' if analysis.windup_removed else ''}; maximum over {block_ms:.2g}-ms blocks)",
+        fontsize=10,
+    )
     return _finish(fig, path, dpi)
 
 
@@ -162,9 +163,11 @@ def plot_effective_damping(analysis: EnergyAnalysis, path: Path, dpi: int = 100)
     axes[0].legend(fontsize=6.5, loc="upper right", ncol=5)
     axes[-1].set_xlabel("time (s)")
     axes[-1].set_xlim(t[0], t[-1])
-    fig.suptitle(f"{analysis.manoeuvre}: normalised effective damping λ_eff,i/λ_i (Eq. 23); thin: instantaneous, "
-                 f"thick: {SMOOTH_S:g}-s moving mean; y clipped to {DAMPING_YLIM[0]:g}…{DAMPING_YLIM[1]:g}",
-                 fontsize=9)
+    fig.suptitle(
+        f"{analysis.manoeuvre}: normalised effective damping λ_eff,i/λ_i (Eq. 23); thin: instantaneous, "
+        f"thick: {SMOOTH_S:g}-s moving mean; y clipped to {DAMPING_YLIM[0]:g}…{DAMPING_YLIM[1]:g}",
+        fontsize=9,
+    )
     return _finish(fig, path, dpi)
 
 
@@ -183,8 +186,9 @@ def plot_nes_dissipation(analysis: EnergyAnalysis, path: Path, dpi: int = 100) -
         if inside.any():  # Eq. 24's denominator passes near zero: scale to the window's values
             ax.set_ylim(0, 1.15 * float(np.max(nes.eq24_percent[inside])))
         ax.set_xlabel("time (s)", fontsize=8)
-        ax.set_title(f"(a) NES{nes.index}: dissipation, kn = {nes.kn:.3g} N·m/rad³, cn = {nes.cn:.3g} N·m·s/rad",
-                     fontsize=8)
+        ax.set_title(
+            f"(a) NES{nes.index}: dissipation, kn = {nes.kn:.3g} N·m/rad³, cn = {nes.cn:.3g} N·m·s/rad", fontsize=8
+        )
         twin = ax.twinx()
         twin.plot(t, nes.share_percent, color="#08519c", lw=1.4, label="cumulative share of entering energy")
         twin.set_ylabel("cumulative share (%)", fontsize=8, color="#08519c")
@@ -210,8 +214,9 @@ def plot_nes_dissipation(analysis: EnergyAnalysis, path: Path, dpi: int = 100) -
     return _finish(fig, path, dpi)
 
 
-def plot_time_frequency(analysis: EnergyAnalysis, path: Path, dpi: int = 100, max_hz: float | None = None,
-                        segment_s: float = 0.25) -> Path:
+def plot_time_frequency(
+    analysis: EnergyAnalysis, path: Path, dpi: int = 100, max_hz: float | None = None, segment_s: float = 0.25
+) -> Path:
     """Fig. 2 style: spectrogram (dB) of the gearbox input speed's vibration, θ̇3 − φ̇, with the engine orders."""
     t = analysis.time_s
     fs = 1.0 / (t[1] - t[0])
@@ -222,8 +227,9 @@ def plot_time_frequency(analysis: EnergyAnalysis, path: Path, dpi: int = 100, ma
     spectra = {}
     for model in ("locked", "active"):
         signal = analysis.models[model].gearbox_input_speed_rad_s - analysis.flywheel_mean_speed_rad_s
-        f, tt, s = spectrogram(signal - np.mean(signal), fs=fs, nperseg=nper, noverlap=nper * 3 // 4,
-                               scaling="spectrum", mode="magnitude")
+        f, tt, s = spectrogram(
+            signal - np.mean(signal), fs=fs, nperseg=nper, noverlap=nper * 3 // 4, scaling="spectrum", mode="magnitude"
+        )
         spectra[model] = (f, tt + t[0], 20 * np.log10(np.maximum(s, 1e-12)))
     vmax = max(np.max(v[2][v[0] <= top]) for v in spectra.values())
     mesh = None
@@ -236,16 +242,24 @@ def plot_time_frequency(analysis: EnergyAnalysis, path: Path, dpi: int = 100, ma
             fo = o * omega / (2 * np.pi)
             ax.plot(t, fo, color="white", lw=0.8, ls="-" if o in analysis.engine_orders else ":")
             j = int(np.searchsorted(fo, 0.92 * top)) if fo[-1] > 0.92 * top else fo.size - 1
-            ax.text(t[min(j, t.size - 1)], min(fo[min(j, t.size - 1)], 0.95 * top), f" {o:g} EO", color="white",
-                    fontsize=7, va="bottom", ha="right")
+            ax.text(
+                t[min(j, t.size - 1)],
+                min(fo[min(j, t.size - 1)], 0.95 * top),
+                f" {o:g} EO",
+                color="white",
+                fontsize=7,
+                va="bottom",
+                ha="right",
+            )
         ax.set_ylim(0, top)
         ax.set_xlabel("time (s)")
         ax.set_title(f"{model}: gearbox input speed θ̇3 − φ̇", fontsize=9)
     axes[0].set_ylabel("frequency (Hz)")
     assert mesh is not None  # two panels drawn
     fig.colorbar(mesh, ax=axes, label="amplitude (dB re 1 rad/s)")
-    fig.suptitle(f"{analysis.manoeuvre}: spectrogram ({segment_s:g}-s Hann segments); engine orders overlaid",
-                 fontsize=10)
+    fig.suptitle(
+        f"{analysis.manoeuvre}: spectrogram ({segment_s:g}-s Hann segments); engine orders overlaid", fontsize=10
+    )
     return _finish(fig, path, dpi)
 
 
@@ -262,18 +276,26 @@ def _overlay_orders(analysis: EnergyAnalysis, top_hz: float) -> list[float]:
 
 def write_html(analysis: EnergyAnalysis, summary: dict, figures: dict[str, Path], path: Path) -> Path:
     """report.html: the summary tables and every figure embedded as a base64 PNG."""
-    mode_cols = [("mode", "mode", "d"), ("frequency_hz", "f (Hz)", ".1f"), ("zeta", "ζ", ".4g"),
-                 ("energy_locked_j", "mean E locked (J)", ".3g"), ("energy_active_j", "mean E active (J)", ".3g"),
-                 ("energy_ratio", "E active / locked", ".3f"),
-                 ("normalized_effective_damping", "λ_eff/λ active", ".3g"),
-                 ("normalized_effective_damping_locked", "λ_eff/λ locked", ".3g"),
-                 ("energy_flow", "active mode", "")]
-    nes_cols = [("nes", "NES", "d"), ("max_dissipation_percent", "max Eq. 24 (%)", ".3g"),
-                ("max_dissipation_time_s", "at (s)", ".3f"),
-                ("max_dissipation_percent_absolute_speed", "max Eq. 24, absolute θ̇2 (%)", ".3g"),
-                ("dissipated_j", "dissipated (J)", ".3g"),
-                ("cumulative_dissipation_percent", "cumulative share (%)", ".3g"),
-                ("max_relative_angle_rad", "max |θn − θ2| (rad)", ".3g")]
+    mode_cols = [
+        ("mode", "mode", "d"),
+        ("frequency_hz", "f (Hz)", ".1f"),
+        ("zeta", "ζ", ".4g"),
+        ("energy_locked_j", "mean E locked (J)", ".3g"),
+        ("energy_active_j", "mean E active (J)", ".3g"),
+        ("energy_ratio", "E active / locked", ".3f"),
+        ("normalized_effective_damping", "λ_eff/λ active", ".3g"),
+        ("normalized_effective_damping_locked", "λ_eff/λ locked", ".3g"),
+        ("energy_flow", "active mode", ""),
+    ]
+    nes_cols = [
+        ("nes", "NES", "d"),
+        ("max_dissipation_percent", "max Eq. 24 (%)", ".3g"),
+        ("max_dissipation_time_s", "at (s)", ".3f"),
+        ("max_dissipation_percent_absolute_speed", "max Eq. 24, absolute θ̇2 (%)", ".3g"),
+        ("dissipated_j", "dissipated (J)", ".3g"),
+        ("cumulative_dissipation_percent", "cumulative share (%)", ".3g"),
+        ("max_relative_angle_rad", "max |θn − θ2| (rad)", ".3g"),
+    ]
     w = summary["window_s"]
     parts = [
         head(f"Energy analysis: {analysis.manoeuvre}"),
@@ -310,8 +332,9 @@ def _pct(x) -> str:
     return "–" if x is None else f"{x:.3g} %"
 
 
-def write_report(analysis: EnergyAnalysis, out_dir: str | Path, zoom_s: Sequence[float] | None = None,
-                 dpi: int = 100) -> dict[str, Path]:
+def write_report(
+    analysis: EnergyAnalysis, out_dir: str | Path, zoom_s: Sequence[float] | None = None, dpi: int = 100
+) -> dict[str, Path]:
     """Write the figures, summary.json and report.html into out_dir (created if missing); returns the paths."""
     out = Path(out_dir)
     out.mkdir(exist_ok=True)
@@ -332,5 +355,14 @@ def write_report(analysis: EnergyAnalysis, out_dir: str | Path, zoom_s: Sequence
     return paths
 
 
-__all__ = ["FIGURES", "default_zoom_times", "plot_effective_damping", "plot_gearbox_speed", "plot_modal_energy",
-           "plot_nes_dissipation", "plot_time_frequency", "write_html", "write_report"]
+__all__ = [
+    "FIGURES",
+    "default_zoom_times",
+    "plot_effective_damping",
+    "plot_gearbox_speed",
+    "plot_modal_energy",
+    "plot_nes_dissipation",
+    "plot_time_frequency",
+    "write_html",
+    "write_report",
+]

@@ -15,29 +15,46 @@ from __future__ import annotations
 from pathlib import Path
 
 from pipeline.analysis import analyze
-from pipeline.cli.common import (DelayedProgress, UsageError, add_storage_argument, check_output_folder, load_study,
-                                 simulator_for, study_design)
+from pipeline.cli.common import (
+    DelayedProgress,
+    UsageError,
+    add_storage_argument,
+    check_output_folder,
+    load_study,
+    simulator_for,
+    study_design,
+)
 from pipeline.solvers import SimulationError
 
 
 def register(sub) -> None:
-    p = sub.add_parser("analyze", help="energy analysis (section 4): modal energies, effective damping, NES "
-                                       "dissipation, to an HTML report",
-                       description="Modal energy redistribution (Eq. 20-22), normalised effective damping "
-                                   "(Eq. 23) and NES dissipation (Eq. 24) of a design, locked and active, on one "
-                                   "manoeuvre of the study.")
-    p.add_argument("study", metavar="STUDY.toml|NAME",
-                   help="study configuration file, or the name of a stored study whose exported optimum to analyse")
+    p = sub.add_parser(
+        "analyze",
+        help="energy analysis (section 4): modal energies, effective damping, NES dissipation, to an HTML report",
+        description="Modal energy redistribution (Eq. 20-22), normalised effective damping "
+        "(Eq. 23) and NES dissipation (Eq. 24) of a design, locked and active, on one "
+        "manoeuvre of the study.",
+    )
+    p.add_argument(
+        "study",
+        metavar="STUDY.toml|NAME",
+        help="study configuration file, or the name of a stored study whose exported optimum to analyse",
+    )
     add_storage_argument(p, when="with NAME: ")
     p.add_argument("--design", metavar="DESIGN.toml", help="with STUDY.toml: NES design (default: the study's)")
     p.add_argument("--manoeuvre", metavar="NAME", help="manoeuvre of the study (default: the first)")
-    p.add_argument("--window", metavar="T0,T1", help="window of the averages, s (default: the design's effective "
-                                                     "bands mapped to time)")
-    p.add_argument("--zoom", metavar="T,T,...", help="instants of the zoomed speed panels, s (default: three "
-                                                     "inside the window)")
+    p.add_argument(
+        "--window",
+        metavar="T0,T1",
+        help="window of the averages, s (default: the design's effective bands mapped to time)",
+    )
+    p.add_argument(
+        "--zoom", metavar="T,T,...", help="instants of the zoomed speed panels, s (default: three inside the window)"
+    )
     p.add_argument("--fs", type=float, metavar="HZ", help="output sampling rate, Hz (default: the study's)")
-    p.add_argument("--keep-windup", action="store_true",
-                   help="do not subtract the quasi-static windup from the modal coordinates")
+    p.add_argument(
+        "--keep-windup", action="store_true", help="do not subtract the quasi-static windup from the modal coordinates"
+    )
     p.add_argument("--out", required=True, metavar="DIR", help="folder for report.html, the figures, summary.json")
     p.set_defaults(func=run)
 
@@ -87,24 +104,36 @@ def run(args) -> int:
             if not response.ok[0]:
                 raise SimulationError(f"{model} model of design {design.name!r}: {response.reason(0)}")
         progress("analysing ...")
-        analysis = analyze(simulator, result, study.scoring, tuple(window) if window else None,
-                           remove_windup=not args.keep_windup, study=study.name)
+        analysis = analyze(
+            simulator,
+            result,
+            study.scoring,
+            tuple(window) if window else None,
+            remove_windup=not args.keep_windup,
+            study=study.name,
+        )
         progress("writing the figures and the report ...")
         from pipeline.analysis.report import write_report  # matplotlib only here
 
         paths = write_report(analysis, out, zoom)
     summary = analysis.summary()
     w = summary["window_s"]
-    print(f"wrote {paths['report.html']} ({len(paths) - 2} figures, summary.json) for {spec.manoeuvre.name}, "
-          f"design {design.name}; window {w[0]:.2f}-{w[1]:.2f} s")
+    print(
+        f"wrote {paths['report.html']} ({len(paths) - 2} figures, summary.json) for {spec.manoeuvre.name}, "
+        f"design {design.name}; window {w[0]:.2f}-{w[1]:.2f} s"
+    )
     print(f"{'mode':>4} {'f (Hz)':>8} {'E act/lock':>10} {'leff/l act':>10} {'leff/l lock':>11}")
     for m in summary["modes"]:
         ned = m["normalized_effective_damping"]
         nedl = m["normalized_effective_damping_locked"]
-        print(f"{m['mode']:>4} {m['frequency_hz']:>8.1f} {m['energy_ratio']:>10.3f} "
-              f"{ned if ned is None else format(ned, '.3g'):>10} {nedl if nedl is None else format(nedl, '.3g'):>11}")
+        print(
+            f"{m['mode']:>4} {m['frequency_hz']:>8.1f} {m['energy_ratio']:>10.3f} "
+            f"{ned if ned is None else format(ned, '.3g'):>10} {nedl if nedl is None else format(nedl, '.3g'):>11}"
+        )
     for n in summary["nes"]:
         share = n["cumulative_dissipation_percent"]
-        print(f"NES{n['nes']}: max Eq. 24 {n['max_dissipation_percent']:.3g} % at {n['max_dissipation_time_s']:.2f} s; "
-              f"cumulative share of the entering energy {share if share is None else format(share, '.3g')} %")
+        print(
+            f"NES{n['nes']}: max Eq. 24 {n['max_dissipation_percent']:.3g} % at {n['max_dissipation_time_s']:.2f} s; "
+            f"cumulative share of the entering energy {share if share is None else format(share, '.3g')} %"
+        )
     return 0

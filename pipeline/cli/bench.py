@@ -19,8 +19,9 @@ def register(sub) -> None:
 def run(args) -> int:
     if args.repeats < 1:
         raise ValueError("--repeats must be at least 1")
-    figures = benchmark.run(repeats=args.repeats, reference=not args.no_reference,
-                            progress=lambda m: print(m, file=sys.stderr, flush=True))
+    figures = benchmark.run(
+        repeats=args.repeats, reference=not args.no_reference, progress=lambda m: print(m, file=sys.stderr, flush=True)
+    )
     if args.json:
         print(json.dumps(figures, indent=2))
         return 0

@@ -24,24 +24,50 @@ from pipeline.parameter_sets import PAPER_TABLE1_FREQUENCIES_HZ
 
 
 def register(sub) -> None:
-    p = sub.add_parser("calibrate", help="fit drivetrain stiffnesses to target natural frequencies",
-                       description="Fit drivetrain stiffnesses (and optionally inertias) so that the natural "
-                                   "frequencies of (J, K) match target frequencies.")
+    p = sub.add_parser(
+        "calibrate",
+        help="fit drivetrain stiffnesses to target natural frequencies",
+        description="Fit drivetrain stiffnesses (and optionally inertias) so that the natural "
+        "frequencies of (J, K) match target frequencies.",
+    )
     add_study_argument(p)
     p.add_argument("--manoeuvre", metavar="NAME", help="calibrate the drivetrain (gear) of this manoeuvre")
-    p.add_argument("--targets", metavar="HZ,...", default=None,
-                   help="7 target frequencies in Hz (default Table 1: "
-                        + ",".join(f"{f:g}" for f in PAPER_TABLE1_FREQUENCIES_HZ)
-                        + "), or MODE:HZ pairs for a subset, e.g. 3:17,4:18")
-    p.add_argument("--fit", metavar="KEY,...", default=",".join(STIFFNESS_KEYS),
-                   help="parameters to fit among J2..J8, Jl, Jr, k1..k7 (default: k1..k7)")
-    p.add_argument("--bounds", metavar="KEY=LO:HI,...", action="append", default=[],
-                   help="bounds in SI units, overriding current/100..current*100 (stiffness) and "
-                        "current/3..current*3 (inertia); repeatable")
-    p.add_argument("--tolerance", metavar="PERCENT", type=float, default=1.0,
-                   help="largest accepted |error| per mode, percent (default 1)")
-    p.add_argument("--starts", metavar="N", type=int, default=DEFAULT_STARTS,
-                   help=f"optimiser starts: the current values, then random ones (default {DEFAULT_STARTS})")
+    p.add_argument(
+        "--targets",
+        metavar="HZ,...",
+        default=None,
+        help="7 target frequencies in Hz (default Table 1: "
+        + ",".join(f"{f:g}" for f in PAPER_TABLE1_FREQUENCIES_HZ)
+        + "), or MODE:HZ pairs for a subset, e.g. 3:17,4:18",
+    )
+    p.add_argument(
+        "--fit",
+        metavar="KEY,...",
+        default=",".join(STIFFNESS_KEYS),
+        help="parameters to fit among J2..J8, Jl, Jr, k1..k7 (default: k1..k7)",
+    )
+    p.add_argument(
+        "--bounds",
+        metavar="KEY=LO:HI,...",
+        action="append",
+        default=[],
+        help="bounds in SI units, overriding current/100..current*100 (stiffness) and "
+        "current/3..current*3 (inertia); repeatable",
+    )
+    p.add_argument(
+        "--tolerance",
+        metavar="PERCENT",
+        type=float,
+        default=1.0,
+        help="largest accepted |error| per mode, percent (default 1)",
+    )
+    p.add_argument(
+        "--starts",
+        metavar="N",
+        type=int,
+        default=DEFAULT_STARTS,
+        help=f"optimiser starts: the current values, then random ones (default {DEFAULT_STARTS})",
+    )
     p.add_argument("--seed", metavar="N", type=int, default=0, help="seed of the random starts (default 0)")
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.add_argument("--out", metavar="DRIVETRAIN.toml", help="write the calibrated drivetrain to this file")
@@ -49,6 +75,7 @@ def register(sub) -> None:
 
 
 # -- parsing ---------------------------------------------------------------
+
 
 def _float(text: str, what: str) -> float:
     try:
@@ -107,6 +134,7 @@ def parse_bounds(entries: list[str]) -> dict[str, tuple[float, float]]:
 
 # -- output ----------------------------------------------------------------
 
+
 def _toml_string(text: str) -> str:
     return json.dumps(text, ensure_ascii=False)  # JSON string escapes are valid TOML basic-string escapes
 
@@ -141,18 +169,39 @@ def run(args) -> int:
     bounds = parse_bounds(args.bounds)
     study = load_study(args.study)
     spec = study.manoeuvre(args.manoeuvre)
-    result = calibrate(spec.drivetrain, targets, fit=fit, bounds=bounds, starts=args.starts, seed=args.seed,
-                       tolerance=args.tolerance / 100.0)
+    result = calibrate(
+        spec.drivetrain,
+        targets,
+        fit=fit,
+        bounds=bounds,
+        starts=args.starts,
+        seed=args.seed,
+        tolerance=args.tolerance / 100.0,
+    )
 
     if args.json:
-        print(json.dumps({"parameters": result.parameters, "initial": result.initial,
-                          "modes": [{"mode": m, "target_hz": t, "frequency_hz": f, "relative_error": e}
-                                    for m, t, f, e in zip(result.modes, result.targets_hz,
-                                                          result.frequency_hz, result.relative_error)],
-                          "success": result.success, "message": result.message}, indent=2))
+        print(
+            json.dumps(
+                {
+                    "parameters": result.parameters,
+                    "initial": result.initial,
+                    "modes": [
+                        {"mode": m, "target_hz": t, "frequency_hz": f, "relative_error": e}
+                        for m, t, f, e in zip(
+                            result.modes, result.targets_hz, result.frequency_hz, result.relative_error
+                        )
+                    ],
+                    "success": result.success,
+                    "message": result.message,
+                },
+                indent=2,
+            )
+        )
     else:
-        print(f"{study.name} (manoeuvre {spec.manoeuvre.name}): fitted {', '.join(fit)} to "
-              f"{len(result.modes)} target frequencies, {result.message}")
+        print(
+            f"{study.name} (manoeuvre {spec.manoeuvre.name}): fitted {', '.join(fit)} to "
+            f"{len(result.modes)} target frequencies, {result.message}"
+        )
         print(f"{'mode':>4}  {'target (Hz)':>12}  {'achieved (Hz)':>13}  {'error (%)':>9}")
         for m, t, f, e in zip(result.modes, result.targets_hz, result.frequency_hz, result.relative_error):
             print(f"{m:>4}  {t:>12.4f}  {f:>13.4f}  {100 * e:>9.4f}")
@@ -164,20 +213,26 @@ def run(args) -> int:
     if not result.success:
         worst = max(range(len(result.modes)), key=lambda i: abs(result.relative_error[i]))
         note = f"; {args.out} not written" if args.out else ""
-        print(f"nes calibrate: fit misses mode {result.modes[worst]} ({result.targets_hz[worst]:g} Hz) by "
-              f"{100 * abs(result.relative_error[worst]):.3g} %, more than the {args.tolerance:g} % tolerance{note}",
-              file=sys.stderr)
+        print(
+            f"nes calibrate: fit misses mode {result.modes[worst]} ({result.targets_hz[worst]:g} Hz) by "
+            f"{100 * abs(result.relative_error[worst]):.3g} %, more than the {args.tolerance:g} % tolerance{note}",
+            file=sys.stderr,
+        )
         return 1
 
     if args.out:
         out = Path(args.out)
-        header = [f"Drivetrain calibrated by `nes calibrate` from {args.study} (manoeuvre {spec.manoeuvre.name}).",
-                  f"Fitted {', '.join(fit)} (other values as in the study) so that the natural frequencies",
-                  "of (J, K) match the targets: "
-                  + ", ".join(f"mode {m} {t:g} Hz -> {f:.4g} Hz" for m, t, f
-                              in zip(result.modes, result.targets_hz, result.frequency_hz)),
-                  f"({result.message}).",
-                  f"Command: {_command_line(args)}"]
+        header = [
+            f"Drivetrain calibrated by `nes calibrate` from {args.study} (manoeuvre {spec.manoeuvre.name}).",
+            f"Fitted {', '.join(fit)} (other values as in the study) so that the natural frequencies",
+            "of (J, K) match the targets: "
+            + ", ".join(
+                f"mode {m} {t:g} Hz -> {f:.4g} Hz"
+                for m, t, f in zip(result.modes, result.targets_hz, result.frequency_hz)
+            ),
+            f"({result.message}).",
+            f"Command: {_command_line(args)}",
+        ]
         out.write_text(drivetrain_toml(result.drivetrain, out.stem, f"nes calibrate of {args.study}", header))
         if not args.json:
             print(f"wrote {out}")

@@ -24,8 +24,11 @@ def add_study_argument(parser) -> None:
 
 def add_storage_argument(parser, when: str = "") -> None:
     """``--storage URL``; ``when`` opens its help (e.g. "with NAME: ")."""
-    parser.add_argument("--storage", metavar="URL", help=f"{when}SQLAlchemy URL of the study storage "
-                                                         f"(default: ${ENV_VAR}, else {DEFAULT_URL})")
+    parser.add_argument(
+        "--storage",
+        metavar="URL",
+        help=f"{when}SQLAlchemy URL of the study storage (default: ${ENV_VAR}, else {DEFAULT_URL})",
+    )
 
 
 def study_design(study: Study, path: str | None) -> Design:
@@ -41,8 +44,9 @@ def simulator_for(study: Study, drivetrain, fs_hz: float | None = None) -> Simul
     """The study's simulator, with the output rate of a command's --fs if given."""
     if not fs_hz:
         return Simulator(drivetrain, study.solver)
-    settings = build(lambda: dataclasses.replace(study.solver, fs_hz=fs_hz),
-                     f"--fs {fs_hz:g} with {study.path} [solver]")
+    settings = build(
+        lambda: dataclasses.replace(study.solver, fs_hz=fs_hz), f"--fs {fs_hz:g} with {study.path} [solver]"
+    )
     return Simulator(drivetrain, settings)
 
 
@@ -107,5 +111,14 @@ def check_output_folder(option: str, path: str | None) -> None:
             raise UsageError(f"{option} {path}: folder {folder} does not exist")
 
 
-__all__ = ["DelayedProgress", "ProgressBar", "UsageError", "add_storage_argument", "add_study_argument",
-           "check_output_folder", "load_study", "simulator_for", "study_design"]
+__all__ = [
+    "DelayedProgress",
+    "ProgressBar",
+    "UsageError",
+    "add_storage_argument",
+    "add_study_argument",
+    "check_output_folder",
+    "load_study",
+    "simulator_for",
+    "study_design",
+]

@@ -13,12 +13,15 @@ from pipeline.solvers import kernels
 
 
 def register(sub) -> None:
-    p = sub.add_parser("compile", help="compile the simulation kernels of studies into numba's cache (for images "
-                                       "and new machines; a first run does it anyway)")
-    p.add_argument("studies", nargs="*", metavar="STUDY.toml",
-                   help="study files (default: the shipped studies)")
-    p.add_argument("--processes", type=int, default=None,
-                   help="parallel compiling processes (default: the CPU's cores)")
+    p = sub.add_parser(
+        "compile",
+        help="compile the simulation kernels of studies into numba's cache (for images "
+        "and new machines; a first run does it anyway)",
+    )
+    p.add_argument("studies", nargs="*", metavar="STUDY.toml", help="study files (default: the shipped studies)")
+    p.add_argument(
+        "--processes", type=int, default=None, help="parallel compiling processes (default: the CPU's cores)"
+    )
     p.set_defaults(func=run)
 
 
@@ -47,6 +50,8 @@ def run(args) -> int:
         widths += Evaluator(study).kernel_widths(designs)
     compiled = kernels.compile_variants(widths, args.processes)
     variants = list(dict.fromkeys(widths))
-    print(f"{len(variants)} kernel variants ready ({len(compiled)} compiled, {len(variants) - len(compiled)} "
-          f"from the cache) in {time.perf_counter() - t0:.1f} s; cache: {kernels.cache_dir()}")
+    print(
+        f"{len(variants)} kernel variants ready ({len(compiled)} compiled, {len(variants) - len(compiled)} "
+        f"from the cache) in {time.perf_counter() - t0:.1f} s; cache: {kernels.cache_dir()}"
+    )
     return 0

@@ -15,20 +15,26 @@ import json
 
 import pandas as pd
 
-from pipeline.cli.common import (DelayedProgress, add_study_argument, check_output_folder, load_study,
-                                 study_design)
+from pipeline.cli.common import DelayedProgress, add_study_argument, check_output_folder, load_study, study_design
 from pipeline.objectives import make_objective
 from pipeline.scoring import AEAR_UNITS, DesignScore, Evaluator, amplitude_units
 
 
 def register(sub) -> None:
-    p = sub.add_parser("evaluate", help="score a design: order amplitude locked vs active, AEAR, effective bands",
-                       description="Simulate a design on the study's manoeuvres, locked and active, and score "
-                                   "it with the study's [scoring] settings (paper Eq. 18, Fig. 5).")
+    p = sub.add_parser(
+        "evaluate",
+        help="score a design: order amplitude locked vs active, AEAR, effective bands",
+        description="Simulate a design on the study's manoeuvres, locked and active, and score "
+        "it with the study's [scoring] settings (paper Eq. 18, Fig. 5).",
+    )
     add_study_argument(p)
     p.add_argument("--design", metavar="DESIGN.toml", help="NES design (default: the study's)")
-    p.add_argument("--manoeuvre", metavar="NAME", action="append",
-                   help="score only this manoeuvre (repeatable; default: all of the study's)")
+    p.add_argument(
+        "--manoeuvre",
+        metavar="NAME",
+        action="append",
+        help="score only this manoeuvre (repeatable; default: all of the study's)",
+    )
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.add_argument("--plot", metavar="FILE.png", help="write the locked and active spectra, AEAR shaded")
     p.add_argument("--curves", metavar="FILE.csv", help="write the locked and active curves")
@@ -61,8 +67,9 @@ def run(args) -> int:
     objective = make_objective(study, evaluator, keep_members=bool(args.plot))
     variants = [design.only(i) for i in range(len(design.nes))] if args.each and len(design.nes) > 1 else []
     with DelayedProgress() as progress:
-        progress(f"simulating {len(variants) + 1} design(s) by {objective.label} on "
-                 f"{', '.join(objective.manoeuvres)} ...")
+        progress(
+            f"simulating {len(variants) + 1} design(s) by {objective.label} on {', '.join(objective.manoeuvres)} ..."
+        )
         results = objective.evaluate([*variants, design])
     scores = [r.nominal for r in results]
     robust = objective.name != "nominal"
@@ -71,24 +78,41 @@ def run(args) -> int:
     units = amplitude_units(settings)
 
     if args.json:
-        out = {"study": study.name, "design": design.name, "method": settings.method, "order": settings.order,
-               "amplitude_units": units, "aear_units": AEAR_UNITS, "margin": settings.margin,
-               **whole.to_dict()}
+        out = {
+            "study": study.name,
+            "design": design.name,
+            "method": settings.method,
+            "order": settings.order,
+            "amplitude_units": units,
+            "aear_units": AEAR_UNITS,
+            "margin": settings.margin,
+            **whole.to_dict(),
+        }
         if args.each:
             out["each"] = [{"nes": _variant_label(s, whole), **s.to_dict()} for s in ordered]
         if robust:
-            out["robust"] = {**objective.describe(), "value": results[-1].values,
-                             **results[-1].attrs.get("robust", {}), "ok": results[-1].ok,
-                             "reason": results[-1].reason or None}
+            out["robust"] = {
+                **objective.describe(),
+                "value": results[-1].values,
+                **results[-1].attrs.get("robust", {}),
+                "ok": results[-1].ok,
+                "reason": results[-1].reason or None,
+            }
         print(json.dumps(out, indent=2))
     else:
         verdict = "ok" if whole.inertia_ok else "EXCEEDS the limit"
-        print(f"{study.name}, design {design.name}: NES inertia {whole.inertia_percent:.3g} % of J3 "
-              f"(limit {settings.inertia_limit_percent:g} %: {verdict})")
-        print(f"order {settings.order:g} amplitude by {settings.method}, in {units}; AEAR in {AEAR_UNITS}; "
-              f"effective where active < {1 - settings.margin:.3g} x locked")
-        head = (f"{'manoeuvre':<26} {'NESs':<5} {'AEAR':>10} {'band (Hz)':>13} {'peak locked @ Hz':>17} "
-                f"{'peak active @ Hz':>17}  effective bands (Hz)")
+        print(
+            f"{study.name}, design {design.name}: NES inertia {whole.inertia_percent:.3g} % of J3 "
+            f"(limit {settings.inertia_limit_percent:g} %: {verdict})"
+        )
+        print(
+            f"order {settings.order:g} amplitude by {settings.method}, in {units}; AEAR in {AEAR_UNITS}; "
+            f"effective where active < {1 - settings.margin:.3g} x locked"
+        )
+        head = (
+            f"{'manoeuvre':<26} {'NESs':<5} {'AEAR':>10} {'band (Hz)':>13} {'peak locked @ Hz':>17} "
+            f"{'peak active @ Hz':>17}  effective bands (Hz)"
+        )
         print(head)
         for i, spec in enumerate(evaluator.specs):
             for s in ordered:
@@ -98,35 +122,62 @@ def run(args) -> int:
                     print(f"{spec.manoeuvre.name:<26} {label:<5} simulation failed: {m.reason}")
                     continue
                 band = f"{m.band_hz[0]:.1f}-{m.band_hz[1]:.1f}"
-                print(f"{spec.manoeuvre.name:<26} {label:<5} {m.aear:>10.4g} {band:>13} "
-                      f"{m.peak_locked:>8.4g} @ {m.peak_locked_hz:>5.1f} {m.peak_active:>8.4g} @ "
-                      f"{m.peak_active_hz:>5.1f}  {_bands_text(m.effective_bands_hz)}")
+                print(
+                    f"{spec.manoeuvre.name:<26} {label:<5} {m.aear:>10.4g} {band:>13} "
+                    f"{m.peak_locked:>8.4g} @ {m.peak_locked_hz:>5.1f} {m.peak_active:>8.4g} @ "
+                    f"{m.peak_active_hz:>5.1f}  {_bands_text(m.effective_bands_hz)}"
+                )
         if robust:
             _print_robust(objective, results[-1])
 
     if args.curves:
-        frames = [pd.DataFrame({"design": s.design.name, "nes": _variant_label(s, whole), "manoeuvre": m.manoeuvre,
-                                "frequency_hz": m.frequency_hz, "amplitude_locked_rad_s2": m.locked,
-                                "amplitude_active_rad_s2": m.active})
-                  for s in ordered for m in s.manoeuvres if m.ok]
+        frames = [
+            pd.DataFrame(
+                {
+                    "design": s.design.name,
+                    "nes": _variant_label(s, whole),
+                    "manoeuvre": m.manoeuvre,
+                    "frequency_hz": m.frequency_hz,
+                    "amplitude_locked_rad_s2": m.locked,
+                    "amplitude_active_rad_s2": m.active,
+                }
+            )
+            for s in ordered
+            for m in s.manoeuvres
+            if m.ok
+        ]
         columns = ["design", "nes", "manoeuvre", "frequency_hz", "amplitude_locked_rad_s2", "amplitude_active_rad_s2"]
-        (pd.concat(frames) if frames else pd.DataFrame(columns=columns)).to_csv(args.curves, index=False,
-                                                                                 float_format="%.6g")
+        (pd.concat(frames) if frames else pd.DataFrame(columns=columns)).to_csv(
+            args.curves, index=False, float_format="%.6g"
+        )
     if args.plot:
         from pipeline.scoring.plots import plot_scores  # matplotlib only when a plot is asked for
 
-        panels = [[(_panel_title(_variant_label(s, whole), len(design.nes), spec.manoeuvre.name), s.manoeuvres[i])
-                   for s in ordered] for i, spec in enumerate(evaluator.specs)]
-        plot_scores(panels, args.plot, f"order {settings.order:g} amplitude, {units}",
-                    f"order {settings.order:g} frequency (Hz)",
-                    title=f"{study.name}, design {design.name} ({settings.method})")
+        panels = [
+            [
+                (_panel_title(_variant_label(s, whole), len(design.nes), spec.manoeuvre.name), s.manoeuvres[i])
+                for s in ordered
+            ]
+            for i, spec in enumerate(evaluator.specs)
+        ]
+        plot_scores(
+            panels,
+            args.plot,
+            f"order {settings.order:g} amplitude, {units}",
+            f"order {settings.order:g} frequency (Hz)",
+            title=f"{study.name}, design {design.name} ({settings.method})",
+        )
         if robust:
             from pipeline.objectives.plots import plot_ensemble
 
             path = args.plot.rsplit(".", 1)[0] + "_robust.png"
-            plot_ensemble(results[-1], path, objective.label, f"order {settings.order:g} amplitude, {units}",
-                          title=f"{study.name}, design {design.name}: {objective.label} over "
-                                f"{objective.settings.draws} members")
+            plot_ensemble(
+                results[-1],
+                path,
+                objective.label,
+                f"order {settings.order:g} amplitude, {units}",
+                title=f"{study.name}, design {design.name}: {objective.label} over {objective.settings.draws} members",
+            )
             print(f"wrote {args.plot} and {path}")
     return 0 if all(r.ok for r in results) else 1
 
@@ -134,14 +185,18 @@ def run(args) -> int:
 def _print_robust(objective, result) -> None:
     """The ensemble's figures: the statistic, mean ± std, P10 and the share of members with AEAR > 0."""
     s = objective.settings
-    print(f"robust: {s.draws} members (kn ±{100 * s.kn_tolerance:g} %, cn ±{100 * s.cn_tolerance:g} %, "
-          f"Jn ±{100 * s.Jn_tolerance:g} %, excitation x{s.excitation_range[0]:g}-{s.excitation_range[1]:g}, "
-          f"seed {s.seed}); design scored by {objective.label}")
+    print(
+        f"robust: {s.draws} members (kn ±{100 * s.kn_tolerance:g} %, cn ±{100 * s.cn_tolerance:g} %, "
+        f"Jn ±{100 * s.Jn_tolerance:g} %, excitation x{s.excitation_range[0]:g}-{s.excitation_range[1]:g}, "
+        f"seed {s.seed}); design scored by {objective.label}"
+    )
     if not result.ok:
         print(f"robust: failed: {result.reason}")
         return
     stats = result.attrs["robust"]
     for m in objective.manoeuvres:
-        print(f"{m:<26} {objective.label} {result.values[m]:.5g} {AEAR_UNITS}; mean {stats['mean'][m]:.5g} ± "
-              f"{stats['std'][m]:.4g}, P10 {stats['p10'][m]:.5g}, AEAR > 0 in {100 * stats['positive_share'][m]:.0f} %"
-              f" of members; nominal {result.aear[m]:.5g}")
+        print(
+            f"{m:<26} {objective.label} {result.values[m]:.5g} {AEAR_UNITS}; mean {stats['mean'][m]:.5g} ± "
+            f"{stats['std'][m]:.4g}, P10 {stats['p10'][m]:.5g}, AEAR > 0 in {100 * stats['positive_share'][m]:.0f} %"
+            f" of members; nominal {result.aear[m]:.5g}"
+        )

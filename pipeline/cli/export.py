@@ -11,10 +11,13 @@ _STORED = {"md": "md", "csv": "csv", "json": "json"}
 
 
 def register(sub) -> None:
-    p = sub.add_parser("export", help="a study's optimal NES table (Table 2 form) as Markdown, CSV or JSON",
-                       description="The exported optimum of a study whose stages are done (`nes study launch`): "
-                                   "per NES kn (N·m/rad³), Jn (% of J3), cn (N·m·s/rad), with AEAR, total inertia, "
-                                   "the manoeuvres and the surrogate's quality.")
+    p = sub.add_parser(
+        "export",
+        help="a study's optimal NES table (Table 2 form) as Markdown, CSV or JSON",
+        description="The exported optimum of a study whose stages are done (`nes study launch`): "
+        "per NES kn (N·m/rad³), Jn (% of J3), cn (N·m·s/rad), with AEAR, total inertia, "
+        "the manoeuvres and the surrogate's quality.",
+    )
     p.add_argument("name", metavar="NAME")
     add_storage_argument(p)
     p.add_argument("--format", choices=tuple(_STORED), default="md")
@@ -29,8 +32,10 @@ def run(args) -> int:
     info = repository.study(args.name)  # UnknownStudyError: one line
     stored = repository.export(args.name, _STORED[args.format])
     if stored is None:
-        raise UsageError(f"study {info.name!r} in {redact(url)} has no export yet (stage: {info.status}); "
-                         f"run `nes study launch` to finish its stages")
+        raise UsageError(
+            f"study {info.name!r} in {redact(url)} has no export yet (stage: {info.status}); "
+            f"run `nes study launch` to finish its stages"
+        )
     if args.out:
         Path(args.out).write_text(stored.content, encoding="utf-8")
     else:

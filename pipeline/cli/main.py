@@ -7,13 +7,20 @@ import logging
 import sys
 
 from nes_text import one_line
-from pipeline.cli import bench, calibrate, evaluate, modes, simulate
-from pipeline.cli import query, study
-from pipeline.cli import analyze
-from pipeline.cli import export
-from pipeline.cli import sweep
-from pipeline.cli import report
-from pipeline.cli import compile_kernels
+from pipeline.cli import (
+    analyze,
+    bench,
+    calibrate,
+    compile_kernels,
+    evaluate,
+    export,
+    modes,
+    query,
+    report,
+    simulate,
+    study,
+    sweep,
+)
 from pipeline.cli.common import UsageError
 from pipeline.config import ConfigError
 from pipeline.solvers import SimulationError

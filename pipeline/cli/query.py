@@ -8,12 +8,21 @@ from pipeline.optimisation.results.query import TrialFilter, trials_frame
 
 
 def register(sub) -> None:
-    p = sub.add_parser("query", help="a study's trials: params, AEAR, constraint, stage, worker",
-                       description="The study's trials.  --where filters on the columns with comparisons and "
-                                   "and/or/not, e.g. \"state == 'COMPLETE' and Jn1_percent < 8\".")
+    p = sub.add_parser(
+        "query",
+        help="a study's trials: params, AEAR, constraint, stage, worker",
+        description="The study's trials.  --where filters on the columns with comparisons and "
+        "and/or/not, e.g. \"state == 'COMPLETE' and Jn1_percent < 8\".",
+    )
     p.add_argument("name", metavar="NAME")
     add_storage_argument(p)
-    p.add_argument("--top", type=int, metavar="N", help="only the N best by the study's ranking (the score column: the objective; with several manoeuvres the compromise of the export)")
+    p.add_argument(
+        "--top",
+        type=int,
+        metavar="N",
+        help="only the N best by the study's ranking (the score column: the objective; with several manoeuvres "
+        "the compromise of the export)",
+    )
     p.add_argument("--where", metavar="EXPR", help="filter, e.g. \"aear > 1000 and worker == 'host:123'\"")
     p.add_argument("--format", choices=("table", "csv", "json"), default="table")
     p.set_defaults(func=run)

@@ -6,24 +6,30 @@ from pipeline.cli.common import DelayedProgress, add_storage_argument, check_out
 
 
 def register(sub) -> None:
-    p = sub.add_parser("report", help="a stored study as an HTML report: convergence, surrogate, importances, "
-                                      "designs, Pareto front, robust figures, configuration, timings",
-                       description="Writes DIR/report.html (every figure embedded), the figures as PNG and "
-                                   "summary.json for a study in the storage (finished or not).")
+    p = sub.add_parser(
+        "report",
+        help="a stored study as an HTML report: convergence, surrogate, importances, "
+        "designs, Pareto front, robust figures, configuration, timings",
+        description="Writes DIR/report.html (every figure embedded), the figures as PNG and "
+        "summary.json for a study in the storage (finished or not).",
+    )
     p.add_argument("name", metavar="NAME")
     add_storage_argument(p)
     p.add_argument("--out", metavar="DIR", required=True, help="folder to write (created if missing)")
-    p.add_argument("--no-simulate", action="store_true",
-                   help="read the storage only: neither simulate the exported design again (its spectra and "
-                        "members' histogram) nor cross-validate the surrogate again (its left panel); the "
-                        "launch's config files are not needed and nothing is written to the storage")
+    p.add_argument(
+        "--no-simulate",
+        action="store_true",
+        help="read the storage only: neither simulate the exported design again (its spectra and "
+        "members' histogram) nor cross-validate the surrogate again (its left panel); the "
+        "launch's config files are not needed and nothing is written to the storage",
+    )
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
     check_output_folder("--out", args.out)
-    from pipeline.optimisation.results.report import cross_validated, read_report, simulate_export
     from pipeline.optimisation.results.figures import write_report  # matplotlib only here
+    from pipeline.optimisation.results.report import cross_validated, read_report, simulate_export
     from pipeline.optimisation.study import OptimisationStudy
 
     report = read_report(args.name, args.storage)

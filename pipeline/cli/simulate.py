@@ -52,7 +52,9 @@ def run(args) -> int:
     frame = time_series(result)
     frame.to_csv(args.out, index=False, float_format="%.9g")
     peak = {m: float(np.max(np.abs(result.accel(m)[0]))) for m in result.responses}
-    print(f"wrote {args.out}: {len(frame)} samples at {simulator.fs_hz:g} Hz over {spec.manoeuvre.duration_s:g} s "
-          f"({spec.manoeuvre.name}, design {design.name}); peak gearbox-input acceleration "
-          + ", ".join(f"{m} {v:.1f} rad/s²" for m, v in peak.items()))
+    print(
+        f"wrote {args.out}: {len(frame)} samples at {simulator.fs_hz:g} Hz over {spec.manoeuvre.duration_s:g} s "
+        f"({spec.manoeuvre.name}, design {design.name}); peak gearbox-input acceleration "
+        + ", ".join(f"{m} {v:.1f} rad/s²" for m, v in peak.items())
+    )
     return 0

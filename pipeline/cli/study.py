@@ -27,18 +27,27 @@ from storage import StudyRepository, is_done, optuna_storage, redact, resolve_ur
 
 
 def register(sub) -> None:
-    p = sub.add_parser("study", help="launch a persisted, resumable optimisation study, or show its status",
-                       description="Persisted optimisation studies (Optuna storage + the project's tables).")
+    p = sub.add_parser(
+        "study",
+        help="launch a persisted, resumable optimisation study, or show its status",
+        description="Persisted optimisation studies (Optuna storage + the project's tables).",
+    )
     ssub = p.add_subparsers(dest="study_command", required=True, metavar="ACTION")
-    launch = ssub.add_parser("launch", help="run (or resume) a study's stages",
-                             description="Run the study's stages; killed and launched again, it continues "
-                                         "where it stopped, and prints the optimal NES table (Table 2 form).")
+    launch = ssub.add_parser(
+        "launch",
+        help="run (or resume) a study's stages",
+        description="Run the study's stages; killed and launched again, it continues "
+        "where it stopped, and prints the optimal NES table (Table 2 form).",
+    )
     add_study_argument(launch)
     add_storage_argument(launch)
     launch.add_argument("--name", help="study name in the storage (default: [study] name)")
     launch.add_argument("--n-trials", type=int, metavar="N", help="exploration budget (overrides [budget] n_trials)")
-    launch.add_argument("--explore-only", action="store_true",
-                        help="stop after the Explore stage (a later launch continues with the other stages)")
+    launch.add_argument(
+        "--explore-only",
+        action="store_true",
+        help="stop after the Explore stage (a later launch continues with the other stages)",
+    )
     launch.set_defaults(func=run_launch)
     status = ssub.add_parser("status", help="a study's stage, trials, best AEAR, rate and ETA")
     status.add_argument("name", metavar="NAME")
@@ -49,13 +58,20 @@ def register(sub) -> None:
     add_storage_argument(p)
     p.set_defaults(func=run_studies)
 
-    p = sub.add_parser("worker", help="an extra worker for a study's simulation stages",
-                       description="Join a launched study and run its trials — the exploration's, then whatever "
-                                   "the verify and refine stages enqueue — until its export is done.")
+    p = sub.add_parser(
+        "worker",
+        help="an extra worker for a study's simulation stages",
+        description="Join a launched study and run its trials — the exploration's, then whatever "
+        "the verify and refine stages enqueue — until its export is done.",
+    )
     p.add_argument("name", metavar="NAME")
     add_storage_argument(p)
-    p.add_argument("--max-idle-s", type=float, metavar="S",
-                   help="leave after S seconds without a trial to run (default: stay until the study is done)")
+    p.add_argument(
+        "--max-idle-s",
+        type=float,
+        metavar="S",
+        help="leave after S seconds without a trial to run (default: stay until the study is done)",
+    )
     p.set_defaults(func=run_worker)
 
 
@@ -99,19 +115,24 @@ def _params_text(params: dict) -> str:
 def _explore(study: OptimisationStudy, wait_for_others: bool) -> int:
     bars = _StageBars(study.name)
     try:
-        result = study.explore(progress=lambda counts: bars.explore(counts, study.budget.n_trials),
-                               wait_for_others=wait_for_others)
+        result = study.explore(
+            progress=lambda counts: bars.explore(counts, study.budget.n_trials), wait_for_others=wait_for_others
+        )
     finally:
         bars.close()
     c = result.counts
     rate = result.evaluated_here / result.elapsed_s if result.elapsed_s > 0 else math.nan
-    print(f"study {study.name} ({redact(study.url)}): explore {'done' if c.done >= study.budget.n_trials else 'open'}"
-          f": {c.done}/{study.budget.n_trials} trials ({c.complete} complete, {c.failed} failed), "
-          f"{result.evaluated_here} evaluated by this worker in {result.elapsed_s:.1f} s ({rate:.1f} trials/s)")
+    print(
+        f"study {study.name} ({redact(study.url)}): explore {'done' if c.done >= study.budget.n_trials else 'open'}"
+        f": {c.done}/{study.budget.n_trials} trials ({c.complete} complete, {c.failed} failed), "
+        f"{result.evaluated_here} evaluated by this worker in {result.elapsed_s:.1f} s ({rate:.1f} trials/s)"
+    )
     label = study.objective().label if result.best else ""
     for trial in result.best[:3]:
-        print(f"best explored: trial {trial.number}: " + ", ".join(
-            f"{label} {m} = {v:.6g} {AEAR_UNITS}" for m, v in zip(study.manoeuvres, trial.values)))
+        print(
+            f"best explored: trial {trial.number}: "
+            + ", ".join(f"{label} {m} = {v:.6g} {AEAR_UNITS}" for m, v in zip(study.manoeuvres, trial.values))
+        )
         print(f"  {_params_text(trial.params)} (Jn total {trial.user_attrs.get('inertia_percent', math.nan):.3g} %)")
     return 0
 
@@ -129,16 +150,19 @@ def run_launch(args) -> int:
         table = study.run(reporter=bars)
     except (ExploreError, VerifyError) as exc:  # the evaluator keeps failing: what is stored stays stored
         bars.close()
-        print(f"nes study: error: {one_line(exc)} (stored results are kept; launch again to resume)",
-              file=sys.stderr)
+        print(f"nes study: error: {one_line(exc)} (stored results are kept; launch again to resume)", file=sys.stderr)
         return 1
     finally:
         bars.close()
-    print(f"study {study.name} ({redact(study.url)}): all stages done ({time.monotonic() - start:.1f} s in this "
-          f"launch); `nes export {study.name}` writes this table as md, csv or json\n")
+    print(
+        f"study {study.name} ({redact(study.url)}): all stages done ({time.monotonic() - start:.1f} s in this "
+        f"launch); `nes export {study.name}` writes this table as md, csv or json\n"
+    )
     print(to_markdown(table), end="")
-    print(f"\nreport (convergence, surrogate, importances, designs, timings): nes report {study.name} "
-          f"--storage {shlex.quote(redact(study.url))} --out {study.name}-report")
+    print(
+        f"\nreport (convergence, surrogate, importances, designs, timings): nes report {study.name} "
+        f"--storage {shlex.quote(redact(study.url))} --out {study.name}-report"
+    )
     return 0
 
 
@@ -158,17 +182,20 @@ def run_worker(args) -> int:
     try:
         objective = study.objective()
         objective.evaluator.quick_start = True  # the wider kernels compiled in the background: its first trial sooner
-        why, server = serve_study(study, objective, lambda line: print(line, file=sys.stderr, flush=True),
-                                  args.max_idle_s)
+        why, server = serve_study(
+            study, objective, lambda line: print(line, file=sys.stderr, flush=True), args.max_idle_s
+        )
     except (ExploreError, VerifyError) as exc:
         print(f"nes worker: error: {one_line(exc)} (stored results are kept)", file=sys.stderr)
         return 1
     finally:
         study.presence.leave()
     ran = ", ".join(f"{stage} {n}" for stage, n in server.served.items()) or "none"
-    print(f"worker {study.worker}: study {study.name} "
-          f"{'done' if why == 'done' else f'idle for {args.max_idle_s:g} s'}; trials run here: {ran} "
-          f"({time.monotonic() - start:.1f} s)")
+    print(
+        f"worker {study.worker}: study {study.name} "
+        f"{'done' if why == 'done' else f'idle for {args.max_idle_s:g} s'}; trials run here: {ran} "
+        f"({time.monotonic() - start:.1f} s)"
+    )
     return 0
 
 
@@ -193,26 +220,43 @@ def run_status(args) -> int:
     stage = repository.stage(args.name, "explore")
     budget = (stage.payload.get("n_trials") if stage else None) or 0
     print(f"study {info.name} ({redact(repository.url)})")
-    print(f"  config: {info.config_path} (sha256 {info.config_hash[:12]}), created {info.created_utc:%Y-%m-%d %H:%M} UTC")
+    print(
+        f"  config: {info.config_path} (sha256 {info.config_hash[:12]}), created {info.created_utc:%Y-%m-%d %H:%M} UTC"
+    )
     env = study_environments(study)
     if env["fingerprint"]:
         others = [h for h in env["processes"] if h != env["hash"]]
-        print(f"  environment: {environment_text(env['hash'], env['fingerprint'])}"
-              + (f"; other environments that wrote trials: {', '.join(others)}" if others else ""))
+        print(
+            f"  environment: {environment_text(env['hash'], env['fingerprint'])}"
+            + (f"; other environments that wrote trials: {', '.join(others)}" if others else "")
+        )
     current = repository.stage(args.name)
-    where = (f"{current.stage} {current.state}" + (f" (iteration {current.iteration})"
-                                                    if current.stage not in ("explore", "export") else "")
-             if current else "not started")
+    where = (
+        f"{current.stage} {current.state}"
+        + (f" (iteration {current.iteration})" if current.stage not in ("explore", "export") else "")
+        if current
+        else "not started"
+    )
     explore = "" if current and current.stage == "explore" else f"; explore {stage.state if stage else 'not started'}"
     print(f"  stage: {where}{explore}")
-    print(f"  trials: {counts.done}/{budget} done (the exploration: {counts.complete} complete, {counts.failed} "
-          f"failed), "
-          f"{counts.running} running, {counts.waiting} queued for retry, {counts.retried} lost to dead workers "
-          f"(retried), {counts.pruned} pruned over budget")
+    print(
+        f"  trials: {counts.done}/{budget} done (the exploration: {counts.complete} complete, {counts.failed} "
+        f"failed), "
+        f"{counts.running} running, {counts.waiting} queued for retry, {counts.retried} lost to dead workers "
+        f"(retried), {counts.pruned} pruned over budget"
+    )
     for line in _stage_lines(trials):
         print(line)
-    finished = sorted((t for t in trials if t.datetime_complete is not None and t.state.name in ("COMPLETE", "FAIL")
-                       and t.user_attrs.get("stage") == "explore"), key=lambda t: t.datetime_complete)
+    finished = sorted(
+        (
+            t
+            for t in trials
+            if t.datetime_complete is not None
+            and t.state.name in ("COMPLETE", "FAIL")
+            and t.user_attrs.get("stage") == "explore"
+        ),
+        key=lambda t: t.datetime_complete,
+    )
     recent = finished[-256:]
     rate = math.nan
     if recent:  # trials finished per second since the first of them started
@@ -221,8 +265,10 @@ def run_status(args) -> int:
     remaining = max(budget - counts.done, 0)
     active = counts.running > 0 and remaining > 0
     eta = remaining / rate if active and rate > 0 else (0.0 if remaining == 0 else math.nan)
-    print(f"  exploration rate: {rate:.1f} trials/s (last {len(recent)} finished); ETA: "
-          f"{_duration(eta) if remaining else 'done'}{'' if active or not remaining else ' (no worker running)'}")
+    print(
+        f"  exploration rate: {rate:.1f} trials/s (last {len(recent)} finished); ETA: "
+        f"{_duration(eta) if remaining else 'done'}{'' if active or not remaining else ' (no worker running)'}"
+    )
     names = manoeuvre_names(info)
     explored = [t for t in trials if t.state.name == "COMPLETE" and t.user_attrs.get("stage") == "explore"]
     verified = [t for t in trials if t.state.name == "COMPLETE" and t.user_attrs.get("stage") in ("verify", "refine")]
@@ -235,27 +281,35 @@ def run_status(args) -> int:
     def best_line(label, group):
         best = group[ranking.best_index(np.array([t.values for t in group]), reference)]
         values = ", ".join(f"{m} {v:.6g}" for m, v in zip(names, best.values))
-        nominal = (" (nominal AEAR " + ", ".join(f"{best.user_attrs['aear'][m]:.6g}" for m in names) + ")"
-                   if robust else "")
+        nominal = (
+            " (nominal AEAR " + ", ".join(f"{best.user_attrs['aear'][m]:.6g}" for m in names) + ")" if robust else ""
+        )
         what = "robust score" if robust else "AEAR"
-        return (f"  best {label} {what}: trial {best.number}: {values} {AEAR_UNITS}{nominal}; "
-                f"{_params_text(best.params)}")
+        return (
+            f"  best {label} {what}: trial {best.number}: {values} {AEAR_UNITS}{nominal}; {_params_text(best.params)}"
+        )
 
     if explored:
         print(best_line("explored", explored))
     surrogate = repository.surrogate(args.name)
     if surrogate is not None:
-        print(f"  surrogate (iteration {surrogate.iteration}): cross-validated R² {surrogate.cv_r2:.3f}, RMSE "
-              f"{surrogate.cv_rmse:.4g} {AEAR_UNITS}, {surrogate.n_train} training trials")
+        print(
+            f"  surrogate (iteration {surrogate.iteration}): cross-validated R² {surrogate.cv_r2:.3f}, RMSE "
+            f"{surrogate.cv_rmse:.4g} {AEAR_UNITS}, {surrogate.n_train} training trials"
+        )
     else:
         print("  surrogate: not trained yet")
     if verified:
         n_verify = len([t for t in trials if t.user_attrs.get("stage") == "verify" and simulated(t)])
         n_refine = len([t for t in trials if t.user_attrs.get("stage") == "refine" and simulated(t)])
-        print(best_line("verified", verified) + f" ({n_verify} candidates verified, {n_refine} trust-region "
-                                                f"designs simulated)")
-        print(best_line("simulated", complete) + " (the study's ranking: the export's optimum unless a Confirm "
-                                                 "stage re-scores the best)")
+        print(
+            best_line("verified", verified) + f" ({n_verify} candidates verified, {n_refine} trust-region "
+            f"designs simulated)"
+        )
+        print(
+            best_line("simulated", complete) + " (the study's ranking: the export's optimum unless a Confirm "
+            "stage re-scores the best)"
+        )
     else:
         print("  best verified design: none yet")
     return 0
@@ -270,11 +324,18 @@ def _stage_lines(trials) -> list[str]:
         c = count_trials(trials, stage)
         if not (c.done or c.running or c.waiting or c.retried):
             continue
-        workers = Counter(t.user_attrs["worker"] for t in trials if t.user_attrs.get("stage", "explore") == stage
-                          and t.state.name in ("COMPLETE", "FAIL", "RUNNING") and t.user_attrs.get("worker"))
+        workers = Counter(
+            t.user_attrs["worker"]
+            for t in trials
+            if t.user_attrs.get("stage", "explore") == stage
+            and t.state.name in ("COMPLETE", "FAIL", "RUNNING")
+            and t.user_attrs.get("worker")
+        )
         ran = ", ".join(f"{w} {n}" for w, n in sorted(workers.items())) or "none"
-        lines.append(f"  {stage}: {c.waiting} waiting, {c.running} running, {c.done} done "
-                     f"({c.failed} failed by their simulation, {c.retried} lost to dead workers); run by: {ran}")
+        lines.append(
+            f"  {stage}: {c.waiting} waiting, {c.running} running, {c.done} done "
+            f"({c.failed} failed by their simulation, {c.retried} lost to dead workers); run by: {ran}"
+        )
     return lines
 
 
@@ -292,8 +353,10 @@ def run_studies(args) -> int:
     for info in infos:
         summary = summaries.get(info.name)
         n = summary.n_trials if summary else 0
-        print(f"  {info.name}: {info.status}, {n} trials, created {info.created_utc:%Y-%m-%d %H:%M} UTC, "
-              f"from {info.config_path}")
+        print(
+            f"  {info.name}: {info.status}, {n} trials, created {info.created_utc:%Y-%m-%d %H:%M} UTC, "
+            f"from {info.config_path}"
+        )
     return 0
 
 

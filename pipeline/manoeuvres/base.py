@@ -106,8 +106,14 @@ class ScaledExcitation(Manoeuvre):
             Each field (T,), SI units.
         """
         m = self.base.flywheel(time_s)
-        return FlywheelMotion(m.time_s, m.mean_angle_rad, m.mean_speed_rad_s, m.mean_accel_rad_s2,
-                              self.factor * m.oscillation_rad, self.factor * m.oscillation_rate_rad_s)
+        return FlywheelMotion(
+            m.time_s,
+            m.mean_angle_rad,
+            m.mean_speed_rad_s,
+            m.mean_accel_rad_s2,
+            self.factor * m.oscillation_rad,
+            self.factor * m.oscillation_rate_rad_s,
+        )
 
     def scaled(self, factor: float) -> Manoeuvre:
         return self.base.scaled(self.factor * factor)

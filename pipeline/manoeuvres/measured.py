@@ -82,16 +82,19 @@ class MeasuredRecord(Manoeuvre):
         t = np.array(self.time_s, dtype=float)
         theta = np.array(self.angle_rad, dtype=float)
         if t.ndim != 1 or theta.shape != t.shape:
-            raise ValueError(f"record time_s and angle_rad must be 1-D arrays of one length, "
-                             f"got shapes {t.shape} and {theta.shape}")
+            raise ValueError(
+                f"record time_s and angle_rad must be 1-D arrays of one length, got shapes {t.shape} and {theta.shape}"
+            )
         if t.size < MIN_SAMPLES:
             raise ValueError(f"record needs at least {MIN_SAMPLES} samples, got {t.size}")
         if not (np.all(np.isfinite(t)) and np.all(np.isfinite(theta))):
             raise ValueError("record time_s and angle_rad must be finite")
         t = t - t[0]  # before the check: a huge first time can make the shifted steps round to zero
         if not np.all(np.diff(t) > 0):
-            raise ValueError("record time_s must be strictly increasing (its steps, measured from its first time, "
-                             "must not round to zero)")
+            raise ValueError(
+                "record time_s must be strictly increasing (its steps, measured from its first time, "
+                "must not round to zero)"
+            )
         for a in (t, theta):
             a.flags.writeable = False
         object.__setattr__(self, "time_s", t)
@@ -99,16 +102,21 @@ class MeasuredRecord(Manoeuvre):
         object.__setattr__(self, "duration_s", float(t[-1]))
         median_step = float(np.median(np.diff(t)))
         if self.duration_s / median_step > MAX_GRID:
-            raise ValueError(f"record sampling: its median step {median_step:g} s over its {self.duration_s:g} s "
-                             f"would need {self.duration_s / median_step:.3g} samples on a uniform grid (at most "
-                             f"{MAX_GRID:g}); resample the record or cut its gaps")
+            raise ValueError(
+                f"record sampling: its median step {median_step:g} s over its {self.duration_s:g} s "
+                f"would need {self.duration_s / median_step:.3g} samples on a uniform grid (at most "
+                f"{MAX_GRID:g}); resample the record or cut its gaps"
+            )
         nyquist_hz = 0.5 / median_step
         if not (np.isfinite(self.mean_cutoff_hz) and 0 < self.mean_cutoff_hz < nyquist_hz):
-            raise ValueError(f"record mean_cutoff_hz must lie in (0, {nyquist_hz:g}) Hz "
-                             f"(half the median sampling rate), got {self.mean_cutoff_hz!r}")
+            raise ValueError(
+                f"record mean_cutoff_hz must lie in (0, {nyquist_hz:g}) Hz "
+                f"(half the median sampling rate), got {self.mean_cutoff_hz!r}"
+            )
         if not (np.isfinite(self.fade_in_s) and 0 <= self.fade_in_s < self.duration_s):
-            raise ValueError(f"record fade_in_s must lie in [0, duration_s = {self.duration_s:g}), "
-                             f"got {self.fade_in_s!r}")
+            raise ValueError(
+                f"record fade_in_s must lie in [0, duration_s = {self.duration_s:g}), got {self.fade_in_s!r}"
+            )
         angle = make_interp_spline(t, theta, k=SPLINE_DEGREE)
         object.__setattr__(self, "_angle", angle)
         object.__setattr__(self, "_speed", angle.derivative())
@@ -130,13 +138,11 @@ class MeasuredRecord(Manoeuvre):
         end, end_curvature = _reflection(grid[::-1][:window], rest(grid[::-1][:window]))
         times = np.concatenate([-h * np.arange(pad, 0, -1), grid, grid[-1] + h * np.arange(1, pad + 1)])
         values = rest(times)
-        for centre, curvature, beyond in ((start, start_curvature, times < start),
-                                          (end, end_curvature, times > end)):
+        for centre, curvature, beyond in ((start, start_curvature, times < start), (end, end_curvature, times > end)):
             mirrored = np.clip(2.0 * centre - times[beyond], 0.0, self.duration_s)
-            values[beyond] = (2.0 * rest(centre) - rest(mirrored)
-                              + curvature * (times[beyond] - centre) ** 2)
+            values[beyond] = 2.0 * rest(centre) - rest(mirrored) + curvature * (times[beyond] - centre) ** 2
         sos = butter(FILTER_ORDER, self.mean_cutoff_hz, fs=1.0 / h, output="sos")
-        mean = sosfiltfilt(sos, values, padtype=None)[pad:pad + n]
+        mean = sosfiltfilt(sos, values, padtype=None)[pad : pad + n]
         return make_interp_spline(grid, trend(grid) + mean, k=SPLINE_DEGREE)
 
     def flywheel(self, time_s: np.ndarray) -> FlywheelMotion:
@@ -159,8 +165,9 @@ class MeasuredRecord(Manoeuvre):
         """
         t = np.asarray(time_s, dtype=float)
         if t.size and (t.min() < -TIME_TOLERANCE_S or t.max() > self.duration_s + TIME_TOLERANCE_S):
-            raise ValueError(f"record {self.name!r} spans [0, {self.duration_s:g}] s, "
-                             f"asked for [{t.min():g}, {t.max():g}] s")
+            raise ValueError(
+                f"record {self.name!r} spans [0, {self.duration_s:g}] s, asked for [{t.min():g}, {t.max():g}] s"
+            )
         phi = self._mean(t)
         phi_dot = self._mean(t, 1)
         phi_ddot = self._mean(t, 2)
@@ -170,8 +177,14 @@ class MeasuredRecord(Manoeuvre):
         return FlywheelMotion(t, phi, phi_dot, phi_ddot, ramp * osc, ramp_dot * osc + ramp * osc_dot)
 
     @classmethod
-    def from_csv(cls, path: str | Path, name: str | None = None, mean_cutoff_hz: float = 5.0,
-                 fade_in_s: float = 0.2, time_column: str = "time_s") -> MeasuredRecord:
+    def from_csv(
+        cls,
+        path: str | Path,
+        name: str | None = None,
+        mean_cutoff_hz: float = 5.0,
+        fade_in_s: float = 0.2,
+        time_column: str = "time_s",
+    ) -> MeasuredRecord:
         """Read a record: ``time_column`` (s) and one of FLYWHEEL_COLUMNS.
 
         A speed (rad/s or rpm) is integrated to the angle exactly through its
@@ -201,16 +214,17 @@ class MeasuredRecord(Manoeuvre):
         given = [c for c in FLYWHEEL_COLUMNS if c in frame.columns]
         if len(given) != 1:
             problem = "no flywheel column" if not given else f"ambiguous flywheel columns {given}"
-            raise ValueError(f"{path}: {problem}: give exactly one of {', '.join(FLYWHEEL_COLUMNS)} "
-                             f"(found: {found})")
+            raise ValueError(f"{path}: {problem}: give exactly one of {', '.join(FLYWHEEL_COLUMNS)} (found: {found})")
         column = given[0]
         t, values = (_column(frame, c, path) for c in (time_column, column))
         if t.size < MIN_SAMPLES:
             raise ValueError(f"{path}: column {time_column!r} has {t.size} samples, need at least {MIN_SAMPLES}")
         bad = np.flatnonzero(np.diff(t) <= 0)
         if bad.size:
-            raise ValueError(f"{path}: column {time_column!r} is not strictly increasing at line {bad[0] + 3} "
-                             f"({t[bad[0]]!r} then {t[bad[0] + 1]!r})")
+            raise ValueError(
+                f"{path}: column {time_column!r} is not strictly increasing at line {bad[0] + 3} "
+                f"({t[bad[0]]!r} then {t[bad[0] + 1]!r})"
+            )
         values = values * FLYWHEEL_COLUMNS[column]
         if column == "flywheel_angle_rad":
             angle = values
@@ -230,8 +244,9 @@ def _column(frame: pd.DataFrame, column: str, path: Path) -> np.ndarray:
     bad = np.flatnonzero(~np.isfinite(values))
     if bad.size:
         raw = frame[column].iloc[bad[0]]
-        raise ValueError(f"{path}: column {column!r} has a non-finite or non-numeric value {raw!r} "
-                         f"at line {bad[0] + 2}")
+        raise ValueError(
+            f"{path}: column {column!r} has a non-finite or non-numeric value {raw!r} at line {bad[0] + 2}"
+        )
     return values
 
 

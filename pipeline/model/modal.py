@@ -41,7 +41,11 @@ def modal_table(inertia: np.ndarray, damping: np.ndarray, stiffness: np.ndarray,
     dominant = Modes.of(inertia, stiffness, np.zeros(n)).dominant_dofs(names=dof_names)
     rows = []
     for i in range(n):
-        rows.append({"frequency_hz": float(np.abs(lam[i]) / (2 * np.pi)),
-                     "damping_ratio": float(-np.real(lam[i]) / np.abs(lam[i])),
-                     "dominant_dofs": dominant[i]})
+        rows.append(
+            {
+                "frequency_hz": float(np.abs(lam[i]) / (2 * np.pi)),
+                "damping_ratio": float(-np.real(lam[i]) / np.abs(lam[i])),
+                "dominant_dofs": dominant[i],
+            }
+        )
     return rows

@@ -202,8 +202,19 @@ def locked_system(drivetrain: Drivetrain, design: Design) -> VibrationSystem:
     G = _forcing_matrix(Jhat, r)
     empty = np.zeros(0)
     return VibrationSystem(
-        "locked", DOF_NAMES, Jhat, drivetrain.caughey_damping(design.total_inertia(J3)), K, r, G,
-        empty, np.zeros(0, dtype=np.int64), empty, drivetrain.eta1, K, G,
+        "locked",
+        DOF_NAMES,
+        Jhat,
+        drivetrain.caughey_damping(design.total_inertia(J3)),
+        K,
+        r,
+        G,
+        empty,
+        np.zeros(0, dtype=np.int64),
+        empty,
+        drivetrain.eta1,
+        K,
+        G,
     )
 
 
@@ -246,7 +257,17 @@ def active_system(drivetrain: Drivetrain, design: Design, locked: VibrationSyste
     r = np.concatenate([locked.rigid, np.ones(m)])
     names = DOF_NAMES + tuple(f"thetan{j + 1}" for j in range(m))
     return VibrationSystem(
-        "active", names, mass, C, K, r, _forcing_matrix(mass, r),
-        np.array([s.kn for s in design.nes]), nes_dofs, cn, drivetrain.eta1,
-        locked.stiffness, locked.forcing,
+        "active",
+        names,
+        mass,
+        C,
+        K,
+        r,
+        _forcing_matrix(mass, r),
+        np.array([s.kn for s in design.nes]),
+        nes_dofs,
+        cn,
+        drivetrain.eta1,
+        locked.stiffness,
+        locked.forcing,
     )

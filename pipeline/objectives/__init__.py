@@ -22,6 +22,19 @@ from pipeline.objectives.nominal import NominalAEAR
 from pipeline.objectives.robust import RobustAEAR, standard_error, statistic
 from pipeline.objectives.settings import Robustness
 
-__all__ = ["NominalAEAR", "OBJECTIVES", "Objective", "ObjectiveScore", "Robustness", "RobustAEAR", "TrialRecord",
-           "failure_reason", "make_objective", "objective_name", "register", "standard_error", "statistic",
-           "trial_record"]
+__all__ = [
+    "NominalAEAR",
+    "OBJECTIVES",
+    "Objective",
+    "ObjectiveScore",
+    "Robustness",
+    "RobustAEAR",
+    "TrialRecord",
+    "failure_reason",
+    "make_objective",
+    "objective_name",
+    "register",
+    "standard_error",
+    "statistic",
+    "trial_record",
+]

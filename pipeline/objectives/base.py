@@ -154,14 +154,29 @@ def trial_record(score: ObjectiveScore, manoeuvres: Sequence[str]) -> TrialRecor
     per manoeuvre, the objective's own attributes, and ``failure`` when it failed)."""
     aear = {m: float(score.aear.get(m, math.nan)) for m in manoeuvres}
     values = [float(score.values.get(m, math.nan)) for m in manoeuvres]
-    attrs = {"inertia_percent": float(score.inertia_percent),
-             "aear": {m: _finite_or_none(v) for m, v in aear.items()}, **score.attrs}
-    reason = score.reason if not score.ok else ("" if all(map(math.isfinite, values))
-                                                else f"non-finite value {dict(zip(manoeuvres, values))}")
+    attrs = {
+        "inertia_percent": float(score.inertia_percent),
+        "aear": {m: _finite_or_none(v) for m, v in aear.items()},
+        **score.attrs,
+    }
+    reason = (
+        score.reason
+        if not score.ok
+        else ("" if all(map(math.isfinite, values)) else f"non-finite value {dict(zip(manoeuvres, values))}")
+    )
     if score.ok and not reason:
         return TrialRecord(True, values, attrs)
     return TrialRecord(False, None, {**attrs, "failure": reason or "simulation failed"})
 
 
-__all__ = ["OBJECTIVES", "Objective", "ObjectiveScore", "TrialRecord", "failure_reason", "make_objective",
-           "objective_name", "register", "trial_record"]
+__all__ = [
+    "OBJECTIVES",
+    "Objective",
+    "ObjectiveScore",
+    "TrialRecord",
+    "failure_reason",
+    "make_objective",
+    "objective_name",
+    "register",
+    "trial_record",
+]

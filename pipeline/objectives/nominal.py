@@ -19,8 +19,17 @@ class NominalAEAR(Objective):
         scores = []
         for score in self.evaluator.evaluate(designs):
             reason = failure_reason(score)
-            scores.append(ObjectiveScore(score.design, score.inertia_percent, dict(score.aear), dict(score.aear),
-                                         ok=not reason, reason=reason, nominal=score))
+            scores.append(
+                ObjectiveScore(
+                    score.design,
+                    score.inertia_percent,
+                    dict(score.aear),
+                    dict(score.aear),
+                    ok=not reason,
+                    reason=reason,
+                    nominal=score,
+                )
+            )
         return scores
 
 

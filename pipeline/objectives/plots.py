@@ -14,8 +14,9 @@ from pipeline.objectives.base import ObjectiveScore
 from pipeline.scoring.evaluate import AEAR_UNITS
 
 
-def plot_ensemble(score: ObjectiveScore, path: str | Path, label: str, amplitude_label: str,
-                  title: str | None = None, dpi: int = 100) -> Path:
+def plot_ensemble(
+    score: ObjectiveScore, path: str | Path, label: str, amplitude_label: str, title: str | None = None, dpi: int = 100
+) -> Path:
     """Per manoeuvre (a row): the locked spectrum of the nominal design against the median and P10-P90 band of
     the members' active spectra; and the histogram of the members' AEAR with the nominal AEAR and the
     statistic (``label``) marked.  Needs ``score.member_scores`` (an objective built with keep_members)."""

@@ -31,8 +31,8 @@ from pipeline.model.nes import NES, Design
 from pipeline.objectives.base import Objective, ObjectiveScore, failure_reason, register
 from pipeline.objectives.settings import Robustness
 
-MAX_CALL = 256          # members per evaluator call (bounds the memory of one batch's time series)
-BOOTSTRAP = 2000        # resamples of the standard error of a quantile or CVaR
+MAX_CALL = 256  # members per evaluator call (bounds the memory of one batch's time series)
+BOOTSTRAP = 2000  # resamples of the standard error of a quantile or CVaR
 
 
 def statistic(values: np.ndarray, kind: str, quantile: float = 0.1) -> np.ndarray:
@@ -98,14 +98,17 @@ class RobustAEAR(Objective):
         return self.settings.label
 
     def describe(self) -> dict:
-        return {**super().describe(), "statistic": self.settings.statistic, "draws": self.settings.draws,
-                **({"quantile": self.settings.quantile} if self.settings.statistic != "mean" else {}),
-                "seed": self.settings.seed}
+        return {
+            **super().describe(),
+            "statistic": self.settings.statistic,
+            "draws": self.settings.draws,
+            **({"quantile": self.settings.quantile} if self.settings.statistic != "mean" else {}),
+            "seed": self.settings.seed,
+        }
 
     def with_draws(self, draws: int, seed: int) -> RobustAEAR:
         """The same uncertainty with other members (the out-of-sample check)."""
-        return RobustAEAR(self.evaluator, dataclasses.replace(self.settings, draws=draws, seed=seed),
-                          self.keep_members)
+        return RobustAEAR(self.evaluator, dataclasses.replace(self.settings, draws=draws, seed=seed), self.keep_members)
 
     def members(self, design: Design) -> list[tuple[Design, float]]:
         """(member design, excitation factor) of members 1..draws (member 0 is the design itself at 1)."""
@@ -115,10 +118,14 @@ class RobustAEAR(Objective):
         for k, u in enumerate(unit_draws(s.draws, len(design.nes), s.seed), start=1):
             nes = []
             for i, n in enumerate(design.nes):
-                a, b, c = 2.0 * u[1 + 3 * i: 4 + 3 * i] - 1.0
-                nes.append(NES(float(n.kn * (1.0 + s.kn_tolerance * a)),
-                               float(n.Jn_percent * (1.0 + s.Jn_tolerance * b)),
-                               float(n.cn * (1.0 + s.cn_tolerance * c))))
+                a, b, c = 2.0 * u[1 + 3 * i : 4 + 3 * i] - 1.0
+                nes.append(
+                    NES(
+                        float(n.kn * (1.0 + s.kn_tolerance * a)),
+                        float(n.Jn_percent * (1.0 + s.Jn_tolerance * b)),
+                        float(n.cn * (1.0 + s.cn_tolerance * c)),
+                    )
+                )
             out.append((Design(tuple(nes), f"{design.name} member {k}"), float(lo + u[0] * (hi - lo))))
         return out
 
@@ -128,11 +135,11 @@ class RobustAEAR(Objective):
         flat = [member for row in rows for member in row]
         scores = []
         for start in range(0, len(flat), MAX_CALL):  # every design's members together, in lockstep
-            part = flat[start:start + MAX_CALL]
+            part = flat[start : start + MAX_CALL]
             scores += self.evaluator.evaluate([d for d, _ in part], excitation=[f for _, f in part])
         out, start = [], 0
         for design, row in zip(designs, rows):
-            out.append(self._score(design, scores[start:start + len(row)]))
+            out.append(self._score(design, scores[start : start + len(row)]))
             start += len(row)
         return out
 
@@ -141,23 +148,37 @@ class RobustAEAR(Objective):
         names = self.manoeuvres
         nominal = runs[0]
         aear = {m: float(nominal.aear.get(m, math.nan)) for m in names}
-        reasons = [f"member {k}: {r}" if k else r for k, r in ((k, failure_reason(run)) for k, run in enumerate(runs))
-                   if r]
+        reasons = [
+            f"member {k}: {r}" if k else r for k, r in ((k, failure_reason(run)) for k, run in enumerate(runs)) if r
+        ]
         A = {m: np.array([run.aear.get(m, math.nan) for run in runs[1:]], dtype=float) for m in names}
         kept = runs if self.keep_members else None
         if reasons:
             failed = len(reasons)
-            return ObjectiveScore(design, nominal.inertia_percent, {m: math.nan for m in names}, aear, ok=False,
-                                  reason=f"{failed} of {len(runs)} runs failed, first {reasons[0]}",
-                                  attrs={"robust": {"failed_runs": failed}}, nominal=nominal, members=A,
-                                  member_scores=kept)
+            return ObjectiveScore(
+                design,
+                nominal.inertia_percent,
+                {m: math.nan for m in names},
+                aear,
+                ok=False,
+                reason=f"{failed} of {len(runs)} runs failed, first {reasons[0]}",
+                attrs={"robust": {"failed_runs": failed}},
+                nominal=nominal,
+                members=A,
+                member_scores=kept,
+            )
         values = {m: float(statistic(a, s.statistic, s.quantile)) for m, a in A.items()}
-        attrs = {"robust": {"mean": {m: float(a.mean()) for m, a in A.items()},
-                            "std": {m: float(a.std(ddof=1)) for m, a in A.items()},
-                            "p10": {m: float(statistic(a, "quantile", 0.1)) for m, a in A.items()},
-                            "positive_share": {m: float(np.mean(a > 0)) for m, a in A.items()}}}
-        return ObjectiveScore(design, nominal.inertia_percent, values, aear, attrs=attrs, nominal=nominal, members=A,
-                              member_scores=kept)
+        attrs = {
+            "robust": {
+                "mean": {m: float(a.mean()) for m, a in A.items()},
+                "std": {m: float(a.std(ddof=1)) for m, a in A.items()},
+                "p10": {m: float(statistic(a, "quantile", 0.1)) for m, a in A.items()},
+                "positive_share": {m: float(np.mean(a > 0)) for m, a in A.items()},
+            }
+        }
+        return ObjectiveScore(
+            design, nominal.inertia_percent, values, aear, attrs=attrs, nominal=nominal, members=A, member_scores=kept
+        )
 
     def check(self, design: Design, draws: int | None = None) -> dict:
         """The out-of-sample check of a design: the statistic on ``draws`` (default [robustness]
@@ -167,11 +188,17 @@ class RobustAEAR(Objective):
         score = self.with_draws(draws, s.seed + 1).evaluate([design])[0]
         assert score.members is not None  # every score of this objective has its members
         if not score.ok:
-            return {"draws": draws, "value": {m: None for m in self.manoeuvres},
-                    "stderr": {m: None for m in self.manoeuvres}, "failure": score.reason}
-        return {"draws": draws, "value": {m: score.values[m] for m in self.manoeuvres},
-                "stderr": {m: standard_error(score.members[m], s.statistic, s.quantile, s.seed)
-                           for m in self.manoeuvres}}
+            return {
+                "draws": draws,
+                "value": {m: None for m in self.manoeuvres},
+                "stderr": {m: None for m in self.manoeuvres},
+                "failure": score.reason,
+            }
+        return {
+            "draws": draws,
+            "value": {m: score.values[m] for m in self.manoeuvres},
+            "stderr": {m: standard_error(score.members[m], s.statistic, s.quantile, s.seed) for m in self.manoeuvres},
+        }
 
 
 __all__ = ["RobustAEAR", "standard_error", "statistic", "unit_draws"]

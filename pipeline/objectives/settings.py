@@ -44,15 +44,18 @@ class Robustness:
         if not 0 < lo <= hi:
             raise ValueError(f"key 'excitation_range' must be [lo, hi] with 0 < lo <= hi, got {[lo, hi]!r}")
         if self.statistic not in STATISTICS:
-            raise ValueError(f"key 'statistic' must be one of {', '.join(map(repr, STATISTICS))}, "
-                             f"got {self.statistic!r}")
+            raise ValueError(
+                f"key 'statistic' must be one of {', '.join(map(repr, STATISTICS))}, got {self.statistic!r}"
+            )
         if not 0 < self.quantile < 1:
             raise ValueError(f"key 'quantile' must lie in (0, 1), got {self.quantile!r}")
         if self.draws and self.confirm_candidates and self.confirm_draws < self.draws:
             raise ValueError(f"key 'confirm_draws' ({self.confirm_draws}) must be at least 'draws' ({self.draws})")
         if self.draws and self.statistic != "mean" and self.quantile * self.draws < 1:
-            raise ValueError(f"key 'quantile' ({self.quantile:g}) times 'draws' ({self.draws}) must be at least 1: "
-                             f"the {self.statistic} needs one member in its tail")
+            raise ValueError(
+                f"key 'quantile' ({self.quantile:g}) times 'draws' ({self.draws}) must be at least 1: "
+                f"the {self.statistic} needs one member in its tail"
+            )
 
     @property
     def enabled(self) -> bool:

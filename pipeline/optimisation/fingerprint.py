@@ -33,10 +33,13 @@ def config_fingerprint(study: Study) -> str:
     (the files they name included), [solver], [scoring], [search], [stages], [robustness].  Not [study] (name,
     description, default design) nor [budget], which may change between launches (e.g. to extend a study)."""
     content = {
-        "manoeuvres": [{"manoeuvre": _canonical(s.manoeuvre), "drivetrain": _canonical(s.drivetrain)}
-                       for s in study.manoeuvres],
-        "solver": _canonical(study.solver), "scoring": _canonical(study.scoring),
-        "search": _canonical(study.search), "stages": _canonical(study.stages),
+        "manoeuvres": [
+            {"manoeuvre": _canonical(s.manoeuvre), "drivetrain": _canonical(s.drivetrain)} for s in study.manoeuvres
+        ],
+        "solver": _canonical(study.solver),
+        "scoring": _canonical(study.scoring),
+        "search": _canonical(study.search),
+        "stages": _canonical(study.stages),
         "robustness": _canonical(study.robustness),
     }
     return hashlib.sha256(json.dumps(content, sort_keys=True, default=str).encode()).hexdigest()

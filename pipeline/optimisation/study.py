@@ -43,8 +43,16 @@ from storage.trial_batches import study_storage
 class OptimisationStudy:
     """One study in one storage: config, repository (project tables) and the Optuna exploration study."""
 
-    def __init__(self, config: Study, name: str, url: str, repository: StudyRepository, optuna_study: optuna.Study,
-                 budget: Budget, worker: str):
+    def __init__(
+        self,
+        config: Study,
+        name: str,
+        url: str,
+        repository: StudyRepository,
+        optuna_study: optuna.Study,
+        budget: Budget,
+        worker: str,
+    ):
         self.config, self.name, self.url = config, name, url
         self.repository, self.optuna_study, self.budget, self.worker = repository, optuna_study, budget, worker
         self.space = config.search_space()
@@ -76,8 +84,10 @@ class OptimisationStudy:
         if first == mine:
             return mine, None
         differ = differences(attrs.get(f"environment:{first}", {}), env)
-        return mine, (f"this process's environment ({mine}) differs from the study's ({first}) in "
-                      f"{', '.join(differ) or 'its fingerprint'}: results may differ in the last bits")
+        return mine, (
+            f"this process's environment ({mine}) differs from the study's ({first}) in "
+            f"{', '.join(differ) or 'its fingerprint'}: results may differ in the last bits"
+        )
 
     def environments(self) -> dict:
         """The study's environment and those of every process that wrote to it (``study_environments``)."""
@@ -94,14 +104,22 @@ class OptimisationStudy:
             self._objective = self._objective or make_objective(self.config)
             objective = self._objective
         if list(objective.manoeuvres) != self.manoeuvres:
-            raise ValueError(f"study {self.name!r}: the objective scores {list(objective.manoeuvres)}, the study "
-                             f"has the manoeuvres {self.manoeuvres}")
+            raise ValueError(
+                f"study {self.name!r}: the objective scores {list(objective.manoeuvres)}, the study "
+                f"has the manoeuvres {self.manoeuvres}"
+            )
         return objective
 
     @classmethod
-    def launch(cls, config_path, url: str | None = None, name: str | None = None, n_trials: int | None = None,
-               heartbeat_interval_s: int = HEARTBEAT_INTERVAL_S, grace_period_s: int = GRACE_PERIOD_S
-               ) -> "OptimisationStudy":
+    def launch(
+        cls,
+        config_path,
+        url: str | None = None,
+        name: str | None = None,
+        n_trials: int | None = None,
+        heartbeat_interval_s: int = HEARTBEAT_INTERVAL_S,
+        grace_period_s: int = GRACE_PERIOD_S,
+    ) -> OptimisationStudy:
         config = load_study(config_path)
         config.search_space()  # a study to optimise needs [search]: said before anything is stored
         budget = config.budget.with_trials(n_trials)
@@ -113,8 +131,13 @@ class OptimisationStudy:
         return cls._open(config, name, url, repository, budget, heartbeat_interval_s, grace_period_s, create=True)
 
     @classmethod
-    def attach(cls, name: str, url: str | None = None, heartbeat_interval_s: int = HEARTBEAT_INTERVAL_S,
-               grace_period_s: int = GRACE_PERIOD_S) -> "OptimisationStudy":
+    def attach(
+        cls,
+        name: str,
+        url: str | None = None,
+        heartbeat_interval_s: int = HEARTBEAT_INTERVAL_S,
+        grace_period_s: int = GRACE_PERIOD_S,
+    ) -> OptimisationStudy:
         """An existing study, for an extra worker: its config file must be where the launch read it, unchanged."""
         url = resolve_url(url)
         repository = StudyRepository(url)
@@ -134,37 +157,64 @@ class OptimisationStudy:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
             if create:
-                study = optuna.create_study(storage=storage, study_name=name, directions=directions,
-                                            sampler=sampler, load_if_exists=True)
+                study = optuna.create_study(
+                    storage=storage, study_name=name, directions=directions, sampler=sampler, load_if_exists=True
+                )
             else:
                 study = optuna.load_study(study_name=name, storage=storage, sampler=sampler)
         if len(study.directions) != len(directions):
-            raise StorageError(f"Optuna study {name!r} has {len(study.directions)} objectives, the config "
-                               f"{len(directions)}: launch it with another --name")
+            raise StorageError(
+                f"Optuna study {name!r} has {len(study.directions)} objectives, the config "
+                f"{len(directions)}: launch it with another --name"
+            )
         return cls(config, name, url, repository, study, budget, worker)
 
     def explorer(self, evaluator=None, first_batch: int | None = None) -> Explorer:
         """The Explore stage's worker, on the study's objective (see ``objective``)."""
-        return Explorer(self.optuna_study, self.space, self.budget, self.objective(evaluator), self.worker,
-                        environment=self.environment_hash, presence=self.presence, dead_workers=self.dead_workers,
-                        first_batch=first_batch)
+        return Explorer(
+            self.optuna_study,
+            self.space,
+            self.budget,
+            self.objective(evaluator),
+            self.worker,
+            environment=self.environment_hash,
+            presence=self.presence,
+            dead_workers=self.dead_workers,
+            first_batch=first_batch,
+        )
 
-    def explore(self, evaluator=None, progress=None, wait_for_others: bool = True,
-                n_trials: int | None = None, first_batch: int | None = None) -> ExploreResult:
+    def explore(
+        self,
+        evaluator=None,
+        progress=None,
+        wait_for_others: bool = True,
+        n_trials: int | None = None,
+        first_batch: int | None = None,
+    ) -> ExploreResult:
         """Run (or resume, or help) the Explore stage until its budget (``n_trials``: a raised one) is met;
         records its progress.  first_batch: at most this many trials in the first batch (Explorer)."""
         if n_trials is not None:
             self.budget = dataclasses.replace(self.budget, n_trials=n_trials)
-        payload = {"n_trials": self.budget.n_trials, "batch_size": self.budget.batch_size,
-                   "sampler": self.budget.sampler, "seed": self.budget.seed}
+        payload = {
+            "n_trials": self.budget.n_trials,
+            "batch_size": self.budget.batch_size,
+            "sampler": self.budget.sampler,
+            "seed": self.budget.seed,
+        }
         stage = self.repository.stage(self.name, StageName.EXPLORE)
         recorded = stage is not None and stage.state == "running" and payload.items() <= stage.payload.items()
         if not recorded and (not is_done(stage) or stage.payload.get("n_trials") != self.budget.n_trials):
-            self.repository.set_stage(self.name, StageName.EXPLORE, "running", payload)  # once: nes worker asks every poll
+            self.repository.set_stage(
+                self.name, StageName.EXPLORE, "running", payload
+            )  # once: nes worker asks every poll
         result = self.explorer(evaluator, first_batch).run(progress, wait_for_others)
         if result.counts.done >= self.budget.n_trials:
-            self.repository.set_stage(self.name, StageName.EXPLORE, "done", {**payload, "complete": result.counts.complete,
-                                                                  "failed": result.counts.failed})
+            self.repository.set_stage(
+                self.name,
+                StageName.EXPLORE,
+                "done",
+                {**payload, "complete": result.counts.complete, "failed": result.counts.failed},
+            )
         return result
 
     def explore_target(self) -> int:
@@ -175,7 +225,8 @@ class OptimisationStudy:
     # -- the stages --------------------------------------------------------------
 
     def run(self, evaluator=None, reporter: Reporter | None = None, explore_only: bool = False) -> dict | None:
-        """Run (or resume) every stage (``pipeline.optimisation.stages``); returns the exported optimum table (``results.table``), or
+        """Run (or resume) every stage (``pipeline.optimisation.stages``); returns the exported optimum table
+        (``results.table``), or
         None after the exploration with ``explore_only``."""
         reporter = reporter or Reporter()
         stored = self._stored_export()
@@ -186,9 +237,11 @@ class OptimisationStudy:
             STAGES[StageName.EXPLORE]().run(self, None, IterationState(), objective, reporter)
             return None
         while (held := self.take_launch()) is not None:
-            reporter.note(f"study {self.name}: launcher {held[0]} runs its stages (last beat {held[1]:.0f} s ago); "
-                          f"running their trials as a worker until it ends, or its beat is "
-                          f"{self._grace_s():g} s old and this process takes over")
+            reporter.note(
+                f"study {self.name}: launcher {held[0]} runs its stages (last beat {held[1]:.0f} s ago); "
+                f"running their trials as a worker until it ends, or its beat is "
+                f"{self._grace_s():g} s old and this process takes over"
+            )
             why, _server = serve_study(self, objective, reporter.note, take_over=self.launch_is_free)
             if why == "done":
                 return self._stored_export()
@@ -208,8 +261,10 @@ class OptimisationStudy:
     def _check_launch(self) -> None:
         """Another process took the launcher's lock over (this one stalled beyond the grace): stop."""
         if self._lost is not None:
-            raise StorageError(f"study {self.name!r}: launcher {self._lost[0]} took the study over while this "
-                               f"process had stopped beating; stopping here (that launcher goes on)")
+            raise StorageError(
+                f"study {self.name!r}: launcher {self._lost[0]} took the study over while this "
+                f"process had stopped beating; stopping here (that launcher goes on)"
+            )
 
     def _run_stages(self, objective: Objective, reporter: Reporter) -> dict:
         STAGES[StageName.EXPLORE]().run(self, None, IterationState(), objective, reporter)
@@ -276,8 +331,11 @@ class OptimisationStudy:
         and the trials, sorted by the designs' parameters — not by trial number, which depends on how the
         study ran (retries of killed workers, several workers), so that what the stages fit and choose
         does not."""
-        trials = [t for t in self.optuna_study.get_trials(deepcopy=False)
-                  if t.state.name == "COMPLETE" and all(n in t.params for n in self.space.names)]
+        trials = [
+            t
+            for t in self.optuna_study.get_trials(deepcopy=False)
+            if t.state.name == "COMPLETE" and all(n in t.params for n in self.space.names)
+        ]
         trials.sort(key=lambda t: self.space.key(t.params))
         X = np.array([self.space.key(t.params) for t in trials], dtype=float).reshape(len(trials), -1)
         Y = np.array([t.values for t in trials], dtype=float).reshape(len(trials), -1)
@@ -311,9 +369,13 @@ class OptimisationStudy:
         improvement = relative_improvement(before, after)
         last = iteration + 1 >= self.stage_settings.max_iterations
         stop = bool(improvement < self.stage_settings.min_improvement or last)
-        reason = ("max_iterations reached" if last and improvement >= self.stage_settings.min_improvement else
-                  f"improvement {improvement:.3g} below min_improvement {self.stage_settings.min_improvement:g}" if stop
-                  else "")
+        reason = (
+            "max_iterations reached"
+            if last and improvement >= self.stage_settings.min_improvement
+            else f"improvement {improvement:.3g} below min_improvement {self.stage_settings.min_improvement:g}"
+            if stop
+            else ""
+        )
         return stop, reason, improvement
 
 

@@ -26,6 +26,21 @@ from pipeline.scoring.evaluate import (
 from pipeline.scoring.order_amplitude import Eq18Welch, OrderAmplitude, OrderTracking
 from pipeline.scoring.settings import ScoringSettings
 
-__all__ = ["AEAR_UNITS", "DesignScore", "Eq18Welch", "Evaluator", "ManoeuvreScore", "OrderAmplitude",
-           "OrderTracking", "ScoringSettings", "aear", "amplitude_units", "band_curves", "effective_bands",
-           "estimator_for", "evaluate", "excitation_factors", "score_simulation"]
+__all__ = [
+    "AEAR_UNITS",
+    "DesignScore",
+    "Eq18Welch",
+    "Evaluator",
+    "ManoeuvreScore",
+    "OrderAmplitude",
+    "OrderTracking",
+    "ScoringSettings",
+    "aear",
+    "amplitude_units",
+    "band_curves",
+    "effective_bands",
+    "estimator_for",
+    "evaluate",
+    "excitation_factors",
+    "score_simulation",
+]

@@ -42,16 +42,17 @@ def band_curves(frequency_hz, locked, active, band_hz=None) -> tuple[np.ndarray,
     locked = np.atleast_2d(np.asarray(locked, dtype=float))
     active = np.atleast_2d(np.asarray(active, dtype=float))
     if f.ndim != 1 or f.size < 2 or locked.shape != active.shape or locked.shape[-1] != f.size:
-        raise ValueError(f"curves must share one frequency grid of at least 2 points: frequency {f.shape}, "
-                         f"locked {locked.shape}, active {active.shape}")
+        raise ValueError(
+            f"curves must share one frequency grid of at least 2 points: frequency {f.shape}, "
+            f"locked {locked.shape}, active {active.shape}"
+        )
     if not np.all(np.diff(f) > 0):
         raise ValueError("the order frequency must rise strictly along the curves (a run-up)")
     if band_hz is None:
         return f, locked, active
     lo, hi = max(float(band_hz[0]), f[0]), min(float(band_hz[1]), f[-1])
     if not lo < hi:
-        raise ValueError(f"band_hz {band_hz[0]:g}-{band_hz[1]:g} Hz lies outside the curves' "
-                         f"{f[0]:.4g}-{f[-1]:.4g} Hz")
+        raise ValueError(f"band_hz {band_hz[0]:g}-{band_hz[1]:g} Hz lies outside the curves' {f[0]:.4g}-{f[-1]:.4g} Hz")
     inner = (f > lo) & (f < hi)
     grid = np.concatenate([[lo], f[inner], [hi]])
 

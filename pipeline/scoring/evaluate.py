@@ -89,14 +89,22 @@ class ManoeuvreScore:
 
     def to_dict(self) -> dict:
         """JSON-ready (NaN as None), without the curves."""
+
         def number(x):
             return None if x is None or not math.isfinite(x) else float(x)
 
-        return {"name": self.manoeuvre, "ok": self.ok, "reason": self.reason or None, "aear": number(self.aear),
-                "band_hz": list(self.band_hz) if self.band_hz else None,
-                "effective_bands_hz": [list(b) for b in self.effective_bands_hz],
-                "peak_locked": number(self.peak_locked), "peak_locked_hz": number(self.peak_locked_hz),
-                "peak_active": number(self.peak_active), "peak_active_hz": number(self.peak_active_hz)}
+        return {
+            "name": self.manoeuvre,
+            "ok": self.ok,
+            "reason": self.reason or None,
+            "aear": number(self.aear),
+            "band_hz": list(self.band_hz) if self.band_hz else None,
+            "effective_bands_hz": [list(b) for b in self.effective_bands_hz],
+            "peak_locked": number(self.peak_locked),
+            "peak_locked_hz": number(self.peak_locked_hz),
+            "peak_active": number(self.peak_active),
+            "peak_active_hz": number(self.peak_active_hz),
+        }
 
 
 @dataclass
@@ -134,13 +142,18 @@ class DesignScore:
         return {m.manoeuvre: m.aear for m in self.manoeuvres}
 
     def to_dict(self) -> dict:
-        return {"design": self.design.name, "inertia_percent": self.inertia_percent,
-                "inertia_limit_percent": self.inertia_limit_percent, "inertia_ok": self.inertia_ok,
-                "manoeuvres": [m.to_dict() for m in self.manoeuvres]}
+        return {
+            "design": self.design.name,
+            "inertia_percent": self.inertia_percent,
+            "inertia_limit_percent": self.inertia_limit_percent,
+            "inertia_ok": self.inertia_ok,
+            "manoeuvres": [m.to_dict() for m in self.manoeuvres],
+        }
 
 
-def score_simulation(result: SimulationResult, settings: ScoringSettings,
-                     estimator: OrderAmplitude | None = None) -> list[ManoeuvreScore]:
+def score_simulation(
+    result: SimulationResult, settings: ScoringSettings, estimator: OrderAmplitude | None = None
+) -> list[ManoeuvreScore]:
     """Score every design of a simulated batch (both models) in one call: AEAR (Fig. 5), bands, peaks.
 
     Parameters
@@ -164,8 +177,10 @@ def score_simulation(result: SimulationResult, settings: ScoringSettings,
     missing = [m for m in MODELS if m not in result.responses]
     if missing:
         raise ValueError(f"scoring needs both models simulated, missing {', '.join(missing)}")
-    failed = ["; ".join(f"{m} model: {result.responses[m].reason(d)}" for m in MODELS
-                        if not result.responses[m].ok[d]) for d in range(len(result.designs))]
+    failed = [
+        "; ".join(f"{m} model: {result.responses[m].reason(d)}" for m in MODELS if not result.responses[m].ok[d])
+        for d in range(len(result.designs))
+    ]
     good = np.array([not reason for reason in failed])
     curves = {}
     for model in MODELS:
@@ -183,11 +198,21 @@ def score_simulation(result: SimulationResult, settings: ScoringSettings,
             scores.append(ManoeuvreScore(name, ok=False, reason=reason))
             continue
         il, ia = int(np.argmax(locked[d])), int(np.argmax(active[d]))
-        scores.append(ManoeuvreScore(name, aear=float(areas[d]), band_hz=(float(f[0]), float(f[-1])),
-                                     effective_bands_hz=bands[d], peak_locked=float(locked[d, il]),
-                                     peak_locked_hz=float(f[il]), peak_active=float(active[d, ia]),
-                                     peak_active_hz=float(f[ia]), frequency_hz=f, locked=locked[d],
-                                     active=active[d]))
+        scores.append(
+            ManoeuvreScore(
+                name,
+                aear=float(areas[d]),
+                band_hz=(float(f[0]), float(f[-1])),
+                effective_bands_hz=bands[d],
+                peak_locked=float(locked[d, il]),
+                peak_locked_hz=float(f[il]),
+                peak_active=float(active[d, ia]),
+                peak_active_hz=float(f[ia]),
+                frequency_hz=f,
+                locked=locked[d],
+                active=active[d],
+            )
+        )
     return scores
 
 
@@ -202,9 +227,14 @@ class Evaluator:
     #: scores the same (the surrogate uses it, ``SearchSpace.nes_permutations``).
     exchangeable_nes = True
 
-    def __init__(self, study: Study, settings: ScoringSettings | None = None,
-                 manoeuvres: Sequence[str] | None = None, share_locked: bool | None = None,
-                 quick_start: bool = False):
+    def __init__(
+        self,
+        study: Study,
+        settings: ScoringSettings | None = None,
+        manoeuvres: Sequence[str] | None = None,
+        share_locked: bool | None = None,
+        quick_start: bool = False,
+    ):
         self.study = study
         self.quick_start = quick_start
         robust = study.robustness
@@ -247,8 +277,12 @@ class Evaluator:
     def manoeuvre_names(self) -> tuple[str, ...]:
         return tuple(spec.manoeuvre.name for spec in self.specs)
 
-    def evaluate(self, designs: Design | Sequence[Design], progress: Callable[[str], None] | None = None,
-                 excitation: float | Sequence[float] = 1.0) -> list[DesignScore]:
+    def evaluate(
+        self,
+        designs: Design | Sequence[Design],
+        progress: Callable[[str], None] | None = None,
+        excitation: float | Sequence[float] = 1.0,
+    ) -> list[DesignScore]:
         """One DesignScore per design, in order; manoeuvres in the study's order.  ``excitation``: a factor
         on every manoeuvre's oscillation θ1 − φ (1: as configured), one for all designs or one per design.
         Every batch runs in lockstep (Simulator.run_ensemble): a design's score is bitwise the same in any
@@ -264,15 +298,19 @@ class Evaluator:
             for indices in groups.values():
                 batch = [designs[i] for i in indices]
                 if progress:
-                    progress(f"simulating {spec.manoeuvre.name} ({spec.manoeuvre.duration_s:g} s) for "
-                             f"{len(batch)} design{'s' * (len(batch) > 1)}, locked and active ...")
-                result = simulator.run_ensemble(batch, spec.manoeuvre, [factors[i] for i in indices],
-                                                share_locked=self.share_locked)
+                    progress(
+                        f"simulating {spec.manoeuvre.name} ({spec.manoeuvre.duration_s:g} s) for "
+                        f"{len(batch)} design{'s' * (len(batch) > 1)}, locked and active ..."
+                    )
+                result = simulator.run_ensemble(
+                    batch, spec.manoeuvre, [factors[i] for i in indices], share_locked=self.share_locked
+                )
                 try:
                     scores = score_simulation(result, self.settings, self.estimator)
                 except ValueError as exc:  # the [scoring] settings do not fit this manoeuvre
-                    raise ConfigError(f"{self.study.path} [scoring], manoeuvre {spec.manoeuvre.name!r}: "
-                                      f"{exc}") from None
+                    raise ConfigError(
+                        f"{self.study.path} [scoring], manoeuvre {spec.manoeuvre.name!r}: {exc}"
+                    ) from None
                 for i, score in zip(indices, scores):
                     per_design[i].append(score)
         limit = self.settings.inertia_limit_percent
@@ -290,8 +328,12 @@ def excitation_factors(excitation: float | Sequence[float], n_designs: int) -> l
     return factors
 
 
-def evaluate(study: Study, designs: Design | Sequence[Design], settings: ScoringSettings | None = None,
-             manoeuvres: Sequence[str] | None = None, progress: Callable[[str], None] | None = None
-             ) -> list[DesignScore]:
+def evaluate(
+    study: Study,
+    designs: Design | Sequence[Design],
+    settings: ScoringSettings | None = None,
+    manoeuvres: Sequence[str] | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> list[DesignScore]:
     """Evaluate designs on a study in one call (see Evaluator)."""
     return Evaluator(study, settings, manoeuvres).evaluate(designs, progress)

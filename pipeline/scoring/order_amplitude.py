@@ -55,9 +55,14 @@ class _Operator:
 
     def __post_init__(self):
         m = self.matrix
-        parts = sparse.csr_matrix((np.concatenate([m.data.real, m.data.imag]), np.concatenate([m.indices] * 2),
-                                   np.concatenate([m.indptr[:-1], m.indptr + m.indptr[-1]])),
-                                  shape=(2 * m.shape[0], m.shape[1]))
+        parts = sparse.csr_matrix(
+            (
+                np.concatenate([m.data.real, m.data.imag]),
+                np.concatenate([m.indices] * 2),
+                np.concatenate([m.indptr[:-1], m.indptr + m.indptr[-1]]),
+            ),
+            shape=(2 * m.shape[0], m.shape[1]),
+        )
         object.__setattr__(self, "parts", parts)
 
     def apply(self, accel: np.ndarray) -> np.ndarray:
@@ -122,8 +127,10 @@ class OrderAmplitude(ABC):
         single = a.ndim == 1
         a = np.atleast_2d(a)
         if a.ndim != 2 or a.shape[1] != motion.time_s.size:
-            raise ValueError(f"signals must be (designs, {motion.time_s.size}) samples like the motion's "
-                             f"time_s, got shape {np.shape(accel)}")
+            raise ValueError(
+                f"signals must be (designs, {motion.time_s.size}) samples like the motion's "
+                f"time_s, got shape {np.shape(accel)}"
+            )
         op = self._operator(motion)
         amplitude = self._amplitude(op, op.apply(a))
         return op.frequency_hz.copy(), amplitude[0] if single else amplitude
@@ -199,8 +206,7 @@ class Eq18Welch(OrderAmplitude):
     method = "eq18_welch"
     units = "rad/s² (Eq. 18: sqrt(P·f))"
 
-    def __init__(self, order: float = 1.5, window_s: float = 0.25, overlap: float = 0.5,
-                 segment_s: float = 0.125):
+    def __init__(self, order: float = 1.5, window_s: float = 0.25, overlap: float = 0.5, segment_s: float = 0.125):
         super().__init__(order)
         if not (np.isfinite(window_s) and window_s > 0 and np.isfinite(segment_s) and 0 < segment_s <= window_s):
             raise ValueError(f"need 0 < segment_s <= window_s, got segment_s = {segment_s!r}, window_s = {window_s!r}")
@@ -213,8 +219,10 @@ class Eq18Welch(OrderAmplitude):
         window = int(round(self.window_s * fs_hz))
         segment = int(round(self.segment_s * fs_hz))
         if segment < MIN_SEGMENT_SAMPLES:
-            raise ValueError(f"segment_s = {self.segment_s:g} s is {segment} samples at {fs_hz:g} Hz; "
-                             f"need at least {MIN_SEGMENT_SAMPLES}")
+            raise ValueError(
+                f"segment_s = {self.segment_s:g} s is {segment} samples at {fs_hz:g} Hz; "
+                f"need at least {MIN_SEGMENT_SAMPLES}"
+            )
         return window, max(1, int(round(window * (1.0 - self.overlap)))), segment
 
     def hann(self, fs_hz: float) -> np.ndarray:
@@ -263,8 +271,10 @@ class Eq18Welch(OrderAmplitude):
         centre_s = t[0] + (starts + (window - 1) / 2.0) / fs_hz
         freq = self.order * np.interp(centre_s, t, motion.mean_speed_rad_s) / (2.0 * np.pi)
         if not (np.all(freq > 0) and np.all(freq < fs_hz / 2)):
-            raise ValueError(f"order {self.order:g} spans {freq.min():g}..{freq.max():g} Hz: "
-                             f"it must lie in (0, {fs_hz / 2:g}) Hz (the Nyquist frequency)")
+            raise ValueError(
+                f"order {self.order:g} spans {freq.min():g}..{freq.max():g} Hz: "
+                f"it must lie in (0, {fs_hz / 2:g}) Hz (the Nyquist frequency)"
+            )
         w = self.hann(fs_hz)
         n = np.arange(segment)
         kernel = w * np.exp(-2j * np.pi * freq[:, None] * n / fs_hz)  # (W, S)
@@ -341,16 +351,18 @@ class OrderTracking(OrderAmplitude):
         t, phi, speed = motion.time_s, motion.mean_angle_rad, motion.mean_speed_rad_s
         f = self.order_frequency_hz(motion)
         if not np.all(np.diff(f) > 0):
-            raise ValueError("order tracking needs a run-up: the order frequency must rise strictly "
-                             "through the record")
+            raise ValueError("order tracking needs a run-up: the order frequency must rise strictly through the record")
         if f[-1] >= fs_hz / 2:
-            raise ValueError(f"order {self.order:g} reaches {f[-1]:g} Hz, beyond the Nyquist frequency "
-                             f"{fs_hz / 2:g} Hz")
+            raise ValueError(
+                f"order {self.order:g} reaches {f[-1]:g} Hz, beyond the Nyquist frequency {fs_hz / 2:g} Hz"
+            )
         half = np.pi * self.revolutions
         inside = (phi - phi[0] >= half) & (phi[-1] - phi >= half)
         if not inside.any():
-            raise ValueError(f"the record turns through {(phi[-1] - phi[0]) / (2 * np.pi):.3g} revolutions, "
-                             f"fewer than the {self.revolutions:g} of the tracking window")
+            raise ValueError(
+                f"the record turns through {(phi[-1] - phi[0]) / (2 * np.pi):.3g} revolutions, "
+                f"fewer than the {self.revolutions:g} of the tracking window"
+            )
         lo_hz, hi_hz = f[inside][0], f[inside][-1]
         res = self.resolution_hz
         grid = np.arange(np.ceil(lo_hz / res), np.floor(hi_hz / res) + 1) * res
@@ -361,8 +373,10 @@ class OrderTracking(OrderAmplitude):
         stop = np.searchsorted(phi, centre + half, side="left")
         counts = stop - first
         if counts.min() < MIN_SEGMENT_SAMPLES:
-            raise ValueError(f"a tracking window of {self.revolutions:g} revolutions holds only {counts.min()} "
-                             f"samples at {fs_hz:g} Hz; need at least {MIN_SEGMENT_SAMPLES}")
+            raise ValueError(
+                f"a tracking window of {self.revolutions:g} revolutions holds only {counts.min()} "
+                f"samples at {fs_hz:g} Hz; need at least {MIN_SEGMENT_SAMPLES}"
+            )
         indptr = np.concatenate([[0], np.cumsum(counts)])
         rows = np.repeat(np.arange(grid.size), counts)
         cols = np.arange(indptr[-1]) - indptr[rows] + first[rows]

@@ -23,9 +23,14 @@ AEAR_COLOUR, ABOVE_COLOUR, ABOVE_EDGE = "#9ecae1", "#fdd0c2", "#ef3b2c"
 ACTIVE_COLOUR, BAND_COLOUR = "0.45", "#08519c"
 
 
-def plot_scores(panels: Sequence[Sequence[tuple[str, ManoeuvreScore]]], path: str | Path,
-                amplitude_label: str, frequency_label: str = "order frequency (Hz)", title: str | None = None,
-                dpi: int = 100) -> Path:
+def plot_scores(
+    panels: Sequence[Sequence[tuple[str, ManoeuvreScore]]],
+    path: str | Path,
+    amplitude_label: str,
+    frequency_label: str = "order frequency (Hz)",
+    title: str | None = None,
+    dpi: int = 100,
+) -> Path:
     """Write a grid of spectra, panels[row][col] = (panel title, score), to ``path``; returns it.
 
     The y axis is scaled to the upper 3/4 of the band, where the NESs act:
@@ -42,13 +47,16 @@ def plot_scores(panels: Sequence[Sequence[tuple[str, ManoeuvreScore]]], path: st
                 continue
             name, score = row[c]
             _panel(ax, name, score, amplitude_label if c == 0 else None, frequency_label)
-    handles = [Patch(color=AEAR_COLOUR, label="AEAR: active below locked"),
-               Patch(facecolor=ABOVE_COLOUR, edgecolor=ABOVE_EDGE, hatch="///", label="active above locked"),
-               Line2D([], [], color="black", lw=1.2, label="locked"),
-               Line2D([], [], color=ACTIVE_COLOUR, ls="--", lw=1.2, label="active"),
-               Line2D([], [], color=BAND_COLOUR, lw=3, label="effective bands")]
-    fig.legend(handles=handles, loc="outside lower center", ncol=len(handles) if cols > 1 else 3, fontsize=7,
-               frameon=False)
+    handles = [
+        Patch(color=AEAR_COLOUR, label="AEAR: active below locked"),
+        Patch(facecolor=ABOVE_COLOUR, edgecolor=ABOVE_EDGE, hatch="///", label="active above locked"),
+        Line2D([], [], color="black", lw=1.2, label="locked"),
+        Line2D([], [], color=ACTIVE_COLOUR, ls="--", lw=1.2, label="active"),
+        Line2D([], [], color=BAND_COLOUR, lw=3, label="effective bands"),
+    ]
+    fig.legend(
+        handles=handles, loc="outside lower center", ncol=len(handles) if cols > 1 else 3, fontsize=7, frameon=False
+    )
     if title:
         fig.suptitle(title, fontsize=10)
     path = Path(path)
@@ -63,15 +71,32 @@ def _panel(ax, name: str, score: ManoeuvreScore, ylabel: str | None, xlabel: str
         ax.set_ylabel(ylabel, fontsize=8)
     ax.tick_params(labelsize=7)
     if not score.ok:
-        ax.text(0.5, 0.5, f"simulation failed:\n{score.reason}", ha="center", va="center", fontsize=8,
-                transform=ax.transAxes, wrap=True)
+        ax.text(
+            0.5,
+            0.5,
+            f"simulation failed:\n{score.reason}",
+            ha="center",
+            va="center",
+            fontsize=8,
+            transform=ax.transAxes,
+            wrap=True,
+        )
         return
     f, locked, active = score.frequency_hz, score.locked, score.active
     assert f is not None and locked is not None and active is not None  # an ok score has its curves
     below = active < locked
     ax.fill_between(f, active, locked, where=below, interpolate=True, color=AEAR_COLOUR, lw=0)
-    ax.fill_between(f, active, locked, where=~below, interpolate=True, facecolor=ABOVE_COLOUR, hatch="///",
-                    edgecolor=ABOVE_EDGE, lw=0)
+    ax.fill_between(
+        f,
+        active,
+        locked,
+        where=~below,
+        interpolate=True,
+        facecolor=ABOVE_COLOUR,
+        hatch="///",
+        edgecolor=ABOVE_EDGE,
+        lw=0,
+    )
     ax.plot(f, locked, "-", color="black", lw=1.2)
     ax.plot(f, active, "--", color=ACTIVE_COLOUR, lw=1.2)
     view = f >= f[0] + 0.25 * (f[-1] - f[0])

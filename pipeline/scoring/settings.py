@@ -40,8 +40,9 @@ class ScoringSettings:
 
     def __post_init__(self):
         if self.method not in SCORING_METHODS:
-            raise ValueError(f"key 'method' must be one of {', '.join(map(repr, SCORING_METHODS))}, "
-                             f"got {self.method!r}")
+            raise ValueError(
+                f"key 'method' must be one of {', '.join(map(repr, SCORING_METHODS))}, got {self.method!r}"
+            )
         for key in ("order", "window_s", "segment_s", "revolutions", "resolution_hz", "inertia_limit_percent"):
             value = getattr(self, key)
             if not (math.isfinite(value) and value > 0):
@@ -51,8 +52,7 @@ class ScoringSettings:
             if not (math.isfinite(value) and 0 <= value < 1):
                 raise ValueError(f"key {key!r} must lie in [0, 1), got {value!r}")
         if self.segment_s > self.window_s:
-            raise ValueError(f"key 'segment_s' ({self.segment_s:g} s) must not exceed "
-                             f"'window_s' ({self.window_s:g} s)")
+            raise ValueError(f"key 'segment_s' ({self.segment_s:g} s) must not exceed 'window_s' ({self.window_s:g} s)")
         if self.band_hz is not None:
             band = tuple(self.band_hz)
             if not (len(band) == 2 and all(math.isfinite(b) for b in band) and 0 <= band[0] < band[1]):

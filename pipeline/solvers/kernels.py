@@ -165,9 +165,40 @@ def _add_history(w_re, w_im, o, h_re, h_im, newest, qc, n, out_re, out_im):
 
 
 @njit(cache=True, nogil=True)
-def _integrate_group(lanes, qc_modes, q, prop_re, prop_im, pred_re, pred_im, gam_re, gam_im, extra, in_re, in_im,
-                     rows_re, rows_im, kn, acc_re, acc_im, acc_input, rec_re, rec_im, eta_re0, eta_im0, u, du,
-                     scale, decimation, limit, acc_out, states_out, keep_states, status, stop_index):
+def _integrate_group(
+    lanes,
+    qc_modes,
+    q,
+    prop_re,
+    prop_im,
+    pred_re,
+    pred_im,
+    gam_re,
+    gam_im,
+    extra,
+    in_re,
+    in_im,
+    rows_re,
+    rows_im,
+    kn,
+    acc_re,
+    acc_im,
+    acc_input,
+    rec_re,
+    rec_im,
+    eta_re0,
+    eta_im0,
+    u,
+    du,
+    scale,
+    decimation,
+    limit,
+    acc_out,
+    states_out,
+    keep_states,
+    status,
+    stop_index,
+):
     """Integrate one group of ``lanes`` systems of ``q`` modes, the first ``qc_modes`` complex, over the inputs u
     (scaled per lane by ``scale``) in lockstep; the three widths are literal (compile-time) constants.
 
@@ -300,18 +331,49 @@ def _integrate_group(lanes, qc_modes, q, prop_re, prop_im, pred_re, pred_im, gam
 
 
 #: The kernel's arguments after the widths: ndim of each array (float64, C order) or a scalar type.
-_ARGUMENTS = (1, 1, 3, 3, 2, 2, 2, 2, 2, 2, 2, 1, 1, 1, 2, 2, 2, 1, 1, 2, 2, 2, types.int64, types.float64, 2, 3,
-              types.boolean, "status", "status")
+_ARGUMENTS = (
+    1,
+    1,
+    3,
+    3,
+    2,
+    2,
+    2,
+    2,
+    2,
+    2,
+    2,
+    1,
+    1,
+    1,
+    2,
+    2,
+    2,
+    1,
+    1,
+    2,
+    2,
+    2,
+    types.int64,
+    types.float64,
+    2,
+    3,
+    types.boolean,
+    "status",
+    "status",
+)
 #: Arguments of a batch that every group shares (the others have the groups on their leading axis).
 SHARED = frozenset({6, 19, 20, 22, 23, 26})
 
 
 def signature(lanes: int, qc: int, q: int) -> tuple:
     """The argument types of the variant for these widths (literal widths, then the arrays and scalars)."""
+
     def one(a):
         if a == "status":
             return types.Array(types.int64, 1, "C")
         return types.Array(types.float64, a, "C") if isinstance(a, int) else a
+
     return (types.IntegerLiteral(lanes), types.IntegerLiteral(qc), types.IntegerLiteral(q), *map(one, _ARGUMENTS))
 
 
@@ -321,8 +383,11 @@ def variant(lanes: int, qc: int, q: int):
     numba's cache, else compiled (and cached) in this process."""
     sig = signature(lanes, qc, q)
     if not is_cached(lanes, qc, q):
-        log.info("compiling the simulation kernel for %s (once per machine; cached in %s) ...",
-                 describe((lanes, qc, q)), cache_dir())
+        log.info(
+            "compiling the simulation kernel for %s (once per machine; cached in %s) ...",
+            describe((lanes, qc, q)),
+            cache_dir(),
+        )
     return _integrate_group.compile(sig)
 
 
@@ -366,8 +431,9 @@ def pending() -> frozenset[tuple[int, int, int]]:
         return frozenset(_pending)
 
 
-def compile_variants(widths: list[tuple[int, int, int]], processes: int | None = None,
-                     defer=()) -> list[tuple[int, int, int]]:
+def compile_variants(
+    widths: list[tuple[int, int, int]], processes: int | None = None, defer=()
+) -> list[tuple[int, int, int]]:
     """Load every variant of ``widths``; compile the missing ones first, each once, in up to ``processes``
     parallel processes (default: the CPU's cores) that write numba's cache.  Missing variants in ``defer`` are
     compiled by background processes instead, while this one goes on; they are ``pending()`` until cached.
@@ -380,8 +446,14 @@ def compile_variants(widths: list[tuple[int, int, int]], processes: int | None =
     if now:
         t0 = time.perf_counter()
         n = min(processes, len(now))
-        log.info("compiling %d simulation kernel%s on %d process%s (once per machine; cached in %s) ...",
-                 len(now), "s" * (len(now) > 1), n, "es" * (n > 1), cache_dir())
+        log.info(
+            "compiling %d simulation kernel%s on %d process%s (once per machine; cached in %s) ...",
+            len(now),
+            "s" * (len(now) > 1),
+            n,
+            "es" * (n > 1),
+            cache_dir(),
+        )
         if n == 1:
             for w in now:
                 _compile_in_child(w)
@@ -404,8 +476,12 @@ def _compile_in_background(widths: list[tuple[int, int, int]], processes: int) -
     clear them from pending() when each process is done, whether it compiled or failed."""
     with _pending_lock:
         _pending.update(widths)
-    log.info("compiling %d more simulation kernel%s in the background (%s); simulating meanwhile", len(widths),
-             "s" * (len(widths) > 1), ", ".join(describe(w) for w in widths))
+    log.info(
+        "compiling %d more simulation kernel%s in the background (%s); simulating meanwhile",
+        len(widths),
+        "s" * (len(widths) > 1),
+        ", ".join(describe(w) for w in widths),
+    )
     t0 = time.perf_counter()
     context = get_context("spawn")
     for share in (widths[i::processes] for i in range(processes)):
@@ -417,11 +493,17 @@ def _compile_in_background(widths: list[tuple[int, int, int]], processes: int) -
             with _pending_lock:
                 _pending.difference_update(share)
             if child.exitcode == 0:
-                log.info("compiled %s in the background in %.0f s", ", ".join(describe(w) for w in share),
-                         time.perf_counter() - t0)
+                log.info(
+                    "compiled %s in the background in %.0f s",
+                    ", ".join(describe(w) for w in share),
+                    time.perf_counter() - t0,
+                )
             else:
-                log.warning("compiling %s in the background failed (exit code %s); compiling on first use",
-                            ", ".join(describe(w) for w in share), child.exitcode)
+                log.warning(
+                    "compiling %s in the background failed (exit code %s); compiling on first use",
+                    ", ".join(describe(w) for w in share),
+                    child.exitcode,
+                )
 
         threading.Thread(target=watch, daemon=True, name="nes-compile-watch").start()
 
@@ -433,8 +515,9 @@ def _check(arguments: tuple) -> None:
             dtype = np.int64 if kind == "status" else np.float64
             ndim = (1 if kind == "status" else kind) + (i not in SHARED)
             if not (isinstance(a, np.ndarray) and a.dtype == dtype and a.ndim == ndim and a.flags.c_contiguous):
-                raise TypeError(f"kernel argument {i}: expected a C-contiguous {np.dtype(dtype)} array of {ndim} "
-                                f"dimensions")
+                raise TypeError(
+                    f"kernel argument {i}: expected a C-contiguous {np.dtype(dtype)} array of {ndim} dimensions"
+                )
 
 
 def integrate_batch(calls: list[tuple[tuple[int, int, int], tuple]], threads: int) -> None:
@@ -444,8 +527,11 @@ def integrate_batch(calls: list[tuple[tuple[int, int, int], tuple]], threads: in
     not depend on its thread or order."""
     for _, arguments in calls:
         _check(arguments)
-    tasks = [(widths, arguments, g) for widths, arguments in sorted(calls, key=lambda c: -c[0][0])
-             for g in range(arguments[0].shape[0])]
+    tasks = [
+        (widths, arguments, g)
+        for widths, arguments in sorted(calls, key=lambda c: -c[0][0])
+        for g in range(arguments[0].shape[0])
+    ]
     kernels = {widths: variant(*widths) for widths, _ in calls}
 
     def run(task):

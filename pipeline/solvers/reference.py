@@ -56,9 +56,16 @@ def right_hand_side(system: VibrationSystem, simulator: Simulator, manoeuvre: Ma
     return rhs
 
 
-def reference_gearbox_accel(system: VibrationSystem, simulator: Simulator, manoeuvre: Manoeuvre,
-                            time_s: np.ndarray, method: str = "DOP853", rtol: float = 1e-10,
-                            atol: float | None = None, inputs: str = "exact") -> np.ndarray:
+def reference_gearbox_accel(
+    system: VibrationSystem,
+    simulator: Simulator,
+    manoeuvre: Manoeuvre,
+    time_s: np.ndarray,
+    method: str = "DOP853",
+    rtol: float = 1e-10,
+    atol: float | None = None,
+    inputs: str = "exact",
+) -> np.ndarray:
     """Absolute gearbox-input acceleration θ̈3 at ``time_s`` from solve_ivp.
 
     Parameters

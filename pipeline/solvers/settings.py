@@ -26,10 +26,8 @@ class SolverSettings:
             raise ValueError("dt_s and fs_hz must be positive")
         product = self.fs_hz * self.dt_s
         decimation = 1.0 / product if product > 0 else math.inf  # 0 when both are tiny
-        if (not decimation <= MAX_DECIMATION or abs(decimation - round(decimation)) > 1e-9
-                or round(decimation) < 1):
-            raise ValueError(f"1/(fs_hz·dt_s) must be a whole number from 1 to {MAX_DECIMATION:,}, "
-                             f"got {decimation:g}")
+        if not decimation <= MAX_DECIMATION or abs(decimation - round(decimation)) > 1e-9 or round(decimation) < 1:
+            raise ValueError(f"1/(fs_hz·dt_s) must be a whole number from 1 to {MAX_DECIMATION:,}, got {decimation:g}")
         if not self.nes_travel_limit_rad > 0:
             raise ValueError("nes_travel_limit_rad must be positive")
         if not (float(self.order).is_integer() and 1 <= self.order <= 16):

@@ -97,7 +97,7 @@ def input_surprise(u: np.ndarray, order: int) -> np.ndarray:
         du[n] -= extrapolation_weights(n + 1) @ u[n::-1]
     alpha = extrapolation_weights(order)
     for j, a in enumerate(alpha):
-        du[order - 1:] -= a * u[order - 1 - j: len(u) - 1 - j]
+        du[order - 1 :] -= a * u[order - 1 - j : len(u) - 1 - j]
     return du
 
 
@@ -135,8 +135,10 @@ class Simulator:
         """The kernel variants (lanes, complex modes, modes) that batches of designs with ``design``'s number of
         NESs (and its modal structure) can use, for each model."""
         locked = locked_system(self.drivetrain, design)
-        steps = {"locked": (locked, 1.0 / self.fs_hz), "active": (active_system(self.drivetrain, design, locked),
-                                                                  self.dt_s)}
+        steps = {
+            "locked": (locked, 1.0 / self.fs_hz),
+            "active": (active_system(self.drivetrain, design, locked), self.dt_s),
+        }
         widths = []
         for model in models:
             try:
@@ -175,8 +177,10 @@ class Simulator:
         idx = np.arange(n_out) * self.decimation
         flywheel = FlywheelMotion(*(getattr(at_steps, f)[idx] for f in FlywheelMotion.__dataclass_fields__))
         locked = np.ascontiguousarray(u[:: self.decimation])  # linear: stepped exactly at the output interval
-        grids: dict[str, StepGrid] = {"active": (u, input_surprise(u, self.order), self.dt_s, self.decimation),
-                 "locked": (locked, input_surprise(locked, self.order), 1.0 / self.fs_hz, 1)}
+        grids: dict[str, StepGrid] = {
+            "active": (u, input_surprise(u, self.order), self.dt_s, self.decimation),
+            "locked": (locked, input_surprise(locked, self.order), 1.0 / self.fs_hz, 1),
+        }
         self._inputs_cache = (manoeuvre, flywheel, grids)
         return flywheel, grids
 
@@ -186,8 +190,9 @@ class Simulator:
         base, factor = _excitation(manoeuvre)
         return self._run(designs, manoeuvre, base, [factor] * len(designs), models, keep_states)
 
-    def run_ensemble(self, designs, manoeuvre: Manoeuvre, excitations, models=MODELS,
-                     share_locked: bool = False) -> SimulationResult:
+    def run_ensemble(
+        self, designs, manoeuvre: Manoeuvre, excitations, models=MODELS, share_locked: bool = False
+    ) -> SimulationResult:
         """Simulate design i under ``manoeuvre`` with its excitation scaled by excitations[i], all in one batch
         (a robust objective's members); design i's response is bitwise that of run(designs[i],
         manoeuvre.scaled(excitations[i])).  The result's manoeuvre and flywheel are the unscaled ones.
@@ -200,8 +205,7 @@ class Simulator:
         if len(excitations) != len(designs):
             raise SimulationError(f"{len(excitations)} excitation factors for {len(designs)} designs")
         base, factor = _excitation(manoeuvre)
-        return self._run(designs, base, base, [factor * float(f) for f in excitations], models, False,
-                         share_locked)
+        return self._run(designs, base, base, [factor * float(f) for f in excitations], models, False, share_locked)
 
     def _run(self, designs, manoeuvre, base, factors, models, keep_states, share_locked=False) -> SimulationResult:
         """Simulate designs[i] under ``base`` with its oscillation θ1 − φ scaled by factors[i] (u's first
@@ -212,8 +216,11 @@ class Simulator:
         flywheel, grids = self._step_inputs(base, n_out)
         if manoeuvre is not base:
             f = manoeuvre.factor
-            flywheel = dataclasses.replace(flywheel, oscillation_rad=f * flywheel.oscillation_rad,
-                                           oscillation_rate_rad_s=f * flywheel.oscillation_rate_rad_s)
+            flywheel = dataclasses.replace(
+                flywheel,
+                oscillation_rad=f * flywheel.oscillation_rad,
+                oscillation_rate_rad_s=f * flywheel.oscillation_rate_rad_s,
+            )
         u0, du0 = self.initial_loads(base)
         scales = [np.array([f, 1.0, 1.0]) for f in factors]
         loads = [(u0 * sc, du0 * sc) for sc in scales]
@@ -224,13 +231,13 @@ class Simulator:
                 raise SimulationError(f"unknown model {model!r}: expected one of {', '.join(MODELS)}")
             if locked is None:
                 locked = [locked_system(self.drivetrain, d) for d in designs]
-            systems = locked if model == "locked" else [active_system(self.drivetrain, d, s)
-                                                        for d, s in zip(designs, locked)]
+            systems = (
+                locked if model == "locked" else [active_system(self.drivetrain, d, s) for d, s in zip(designs, locked)]
+            )
             if model == "locked" and share_locked and not keep_states:
                 result.responses[model] = self._shared_locked(systems, grids[model], factors, u0, du0, flywheel)
             else:
-                result.responses[model] = self._integrate(systems, *grids[model], loads, scales, flywheel,
-                                                          keep_states)
+                result.responses[model] = self._integrate(systems, *grids[model], loads, scales, flywheel, keep_states)
         return result
 
     def _shared_locked(self, systems, grid, factors, u0, du0, flywheel) -> ModelResponse:
@@ -247,12 +254,25 @@ class Simulator:
 
         def runs(indices, scale, fly):
             sc = np.asarray(scale, dtype=float)
-            return self._integrate([systems[i] for i in indices], *grid, [(u0 * sc, du0 * sc)] * len(indices),
-                                   [sc] * len(indices), fly, False)
+            return self._integrate(
+                [systems[i] for i in indices],
+                *grid,
+                [(u0 * sc, du0 * sc)] * len(indices),
+                [sc] * len(indices),
+                fly,
+                False,
+            )
 
         unit = runs(first, [1.0, 1.0, 1.0], flywheel)
-        osc = runs(scaled, [1.0, 0.0, 0.0], dataclasses.replace(
-            flywheel, mean_accel_rad_s2=np.zeros_like(flywheel.mean_accel_rad_s2))) if scaled else None
+        osc = (
+            runs(
+                scaled,
+                [1.0, 0.0, 0.0],
+                dataclasses.replace(flywheel, mean_accel_rad_s2=np.zeros_like(flywheel.mean_accel_rad_s2)),
+            )
+            if scaled
+            else None
+        )
         accel, status, stop = [], [], []
         for k, f in zip(keys, factors):
             r = row[k]
@@ -298,8 +318,27 @@ class Simulator:
         waiting = kernels.pending()  # compiled in the background: not used until they are cached
         usable = tuple(w for w in LANE_WIDTHS if (w, qc, q) not in waiting) or LANE_WIDTHS
         for lanes, groups, count in group_plan(D, threads, usable):
-            calls.append(self._groups(lanes, groups, range(start, start + count), systems, discs, eta0, u, du,
-                                      decimation, scales, n_out, s2, keep_states, acc, states, status, stop))
+            calls.append(
+                self._groups(
+                    lanes,
+                    groups,
+                    range(start, start + count),
+                    systems,
+                    discs,
+                    eta0,
+                    u,
+                    du,
+                    decimation,
+                    scales,
+                    n_out,
+                    s2,
+                    keep_states,
+                    acc,
+                    states,
+                    status,
+                    stop,
+                )
+            )
             start += count
         with _KERNEL_LOCK:
             kernels.integrate_batch([(widths, arguments) for widths, arguments, _ in calls], threads)
@@ -310,8 +349,26 @@ class Simulator:
         stop_time = flywheel.time_s[np.clip(stop, 0, n_out - 1)]  # where the failure was seen
         return ModelResponse(systems, gearbox, status, stop_time, states if keep_states else None)
 
-    def _groups(self, lanes, groups, members, systems, discs, eta0, u, du, decimation, scales, n_out, s2,
-                keep_states, acc_all, states_all, status_all, stop_all):
+    def _groups(
+        self,
+        lanes,
+        groups,
+        members,
+        systems,
+        discs,
+        eta0,
+        u,
+        du,
+        decimation,
+        scales,
+        n_out,
+        s2,
+        keep_states,
+        acc_all,
+        states_all,
+        status_all,
+        stop_all,
+    ):
         """The kernel arguments of the systems ``members`` (a range of indices) in ``groups`` groups of ``lanes``,
         the last group filled with copies of the last system: (widths, arguments, finish), finish() putting
         their outputs into the rows ``members`` of the *_all arrays once the kernel has run."""
@@ -334,22 +391,43 @@ class Simulator:
         n = len(members)
         direct = n == groups * lanes  # no copies: the kernel writes the rows ``members`` in place
         if direct:
-            acc = acc_all[members.start: members.stop].reshape(groups, lanes, n_out)
-            status = status_all[members.start: members.stop].reshape(groups, lanes)
-            stop = stop_all[members.start: members.stop].reshape(groups, lanes)
-            states = (states_all[members.start: members.stop].reshape(groups, lanes, n_out, s2) if keep_states
-                      else np.empty((groups, lanes, 1, 1)))
+            acc = acc_all[members.start : members.stop].reshape(groups, lanes, n_out)
+            status = status_all[members.start : members.stop].reshape(groups, lanes)
+            stop = stop_all[members.start : members.stop].reshape(groups, lanes)
+            states = (
+                states_all[members.start : members.stop].reshape(groups, lanes, n_out, s2)
+                if keep_states
+                else np.empty((groups, lanes, 1, 1))
+            )
         else:
             acc = np.empty((groups, lanes, n_out))
             states = np.empty((groups, lanes, n_out, s2) if keep_states else (groups, lanes, 1, 1))
             status = np.empty((groups, lanes), dtype=np.int64)
             stop = np.empty((groups, lanes), dtype=np.int64)
         arguments = (
-            *split("propagator"), *split("predictor"), *split("corrector"), discs[0].extrapolation,
-            *split("input_modal", transpose=True), *split("nes_rows"), grouped([s.kn for s in systems], modal=True),
-            *split("accel_row"), grouped([d.accel_input for d in discs]), *split("reconstruct"),
-            np.ascontiguousarray(eta.real), np.ascontiguousarray(eta.imag), u, du, grouped(scales),
-            decimation, self.nes_travel_limit_rad, acc, states, keep_states, status, stop)
+            *split("propagator"),
+            *split("predictor"),
+            *split("corrector"),
+            discs[0].extrapolation,
+            *split("input_modal", transpose=True),
+            *split("nes_rows"),
+            grouped([s.kn for s in systems], modal=True),
+            *split("accel_row"),
+            grouped([d.accel_input for d in discs]),
+            *split("reconstruct"),
+            np.ascontiguousarray(eta.real),
+            np.ascontiguousarray(eta.imag),
+            u,
+            du,
+            grouped(scales),
+            decimation,
+            self.nes_travel_limit_rad,
+            acc,
+            states,
+            keep_states,
+            status,
+            stop,
+        )
 
         def finish():
             if direct:
@@ -379,8 +457,7 @@ def group_plan(n_systems: int, threads: int, lane_widths: tuple[int, ...] = LANE
     threads = max(threads, 1)
     best: list[tuple[float, tuple[int, ...]]] = [(0.0, ())]  # best[r]: the cheapest widths for r systems
     for r in range(1, min(n_systems, lane_widths[-1]) + 1):
-        best.append(min((GROUP_COST[w] + best[max(r - w, 0)][0], (w, *best[max(r - w, 0)][1]))
-                        for w in lane_widths))
+        best.append(min((GROUP_COST[w] + best[max(r - w, 0)][0], (w, *best[max(r - w, 0)][1])) for w in lane_widths))
     candidates = []
     for lanes in lane_widths:
         full, left = divmod(n_systems, lanes)

@@ -14,18 +14,22 @@ from pipeline.optimisation.names import SIMULATING, StageName
 from pipeline.optimisation.results.report import StudyReport
 from pipeline.optimisation.results.table import environment_text, to_markdown
 
-STAGE_COLOURS = {StageName.EXPLORE: "#9ecae1", StageName.VERIFY: "#e6550d", StageName.REFINE: "#31a354",
-                 StageName.CONFIRM: "#756bb1"}
+STAGE_COLOURS = {
+    StageName.EXPLORE: "#9ecae1",
+    StageName.VERIFY: "#e6550d",
+    StageName.REFINE: "#31a354",
+    StageName.CONFIRM: "#756bb1",
+}
 FIGURES = {
     "convergence.png": "Convergence: every simulated design's score by trial number, coloured by stage",
     "surrogate.png": "Surrogate check: out-of-fold predictions against every simulated design (cross-validated "
-                     "again on what is stored now) and predicted against simulated on the verified GA candidates",
+    "again on what is stored now) and predicted against simulated on the verified GA candidates",
     "importances.png": "Parameter importances (fANOVA, Optuna)",
     "designs.png": "Explored designs in the (kn1, kn2) and (Jn1, Jn2) planes, coloured by score",
     "pareto.png": "Several manoeuvres: the objectives of every design and the Pareto front",
     "robust.png": "The exported design's robust figures: nominal, members' mean ± std and P10, out of sample",
     "design.png": "The exported design simulated again: its order spectra, locked against active (with a robust "
-                  "objective the members' median and P10–P90 band), and the histogram of its members' AEAR",
+    "objective the members' median and P10–P90 band), and the histogram of its members' AEAR",
 }
 
 
@@ -35,12 +39,19 @@ def plot_design(score, objective, path: Path, dpi: int = 100) -> Path:
     if score.member_scores:
         from pipeline.objectives.plots import plot_ensemble
 
-        return plot_ensemble(score, path, objective.label, amplitude, dpi=dpi,
-                             title=f"exported optimum: {objective.label} over {len(score.member_scores) - 1} members")
+        return plot_ensemble(
+            score,
+            path,
+            objective.label,
+            amplitude,
+            dpi=dpi,
+            title=f"exported optimum: {objective.label} over {len(score.member_scores) - 1} members",
+        )
     from pipeline.scoring.plots import plot_scores
 
-    return plot_scores([[(m.manoeuvre, m)] for m in score.nominal.manoeuvres], path, amplitude,
-                       title="exported optimum", dpi=dpi)
+    return plot_scores(
+        [[(m.manoeuvre, m)] for m in score.nominal.manoeuvres], path, amplitude, title="exported optimum", dpi=dpi
+    )
 
 
 def _save(fig: Figure, path: Path, dpi: int) -> Path:
@@ -57,8 +68,14 @@ def plot_convergence(report: StudyReport, path: Path, dpi: int = 100) -> Path:
         rows = done[done["stage"] == stage]
         if not rows.empty:
             ax.scatter(rows["number"], rows["score"], s=10, color=STAGE_COLOURS[stage], label=stage, zorder=2)
-    ax.step(done["number"], np.fmax.accumulate(done["score"].to_numpy(dtype=float)), where="post", color="black",
-            lw=1.3, label="best so far")
+    ax.step(
+        done["number"],
+        np.fmax.accumulate(done["score"].to_numpy(dtype=float)),
+        where="post",
+        color="black",
+        lw=1.3,
+        label="best so far",
+    )
     explore = done[done["stage"] == StageName.EXPLORE]
     if not explore.empty:
         ax.axhline(explore["score"].max(), color="#3182bd", ls="--", lw=1.0, label="best of the exploration")
@@ -67,8 +84,14 @@ def plot_convergence(report: StudyReport, path: Path, dpi: int = 100) -> Path:
         x0 = done["number"].max() + 1 if not done.empty else 0
         pts = [(x0 + k, c["value"][m]) for k, c in enumerate(report.confirmed) if c.get("value", {}).get(m) is not None]
         if pts:
-            ax.scatter(*zip(*pts), marker="D", s=22, color=STAGE_COLOURS["confirm"],
-                       label="confirm (re-scored on more members)", zorder=3)
+            ax.scatter(
+                *zip(*pts),
+                marker="D",
+                s=22,
+                color=STAGE_COLOURS["confirm"],
+                label="confirm (re-scored on more members)",
+                zorder=3,
+            )
     ax.set_xlabel("trial number (simulated designs)")
     ax.set_ylabel(_score_label(report))
     ax.legend(fontsize=8, loc="lower right")
@@ -95,7 +118,7 @@ def plot_surrogate(report: StudyReport, path: Path, dpi: int = 100, cross_valida
     if cross_validated is not None:
         simulated, predicted, r2 = cross_validated
         ax = axes[0]
-        for i, m in enumerate(report.manoeuvres[:simulated.shape[1]]):
+        for i, m in enumerate(report.manoeuvres[: simulated.shape[1]]):
             ax.scatter(simulated[:, i], predicted[:, i], s=6, alpha=0.5, color=f"C{i}", label=m)
         _diagonal(ax)
         ax.set_title(f"cross-validated on {len(simulated)} simulated designs: R² {r2:.3f}", fontsize=9)
@@ -133,8 +156,13 @@ def plot_importances(report: StudyReport, path: Path, dpi: int = 100) -> Path:
         names = sorted({p for imp in report.importances.values() for p in imp})
         width = 0.8 / len(report.importances)
         for i, (m, imp) in enumerate(report.importances.items()):
-            ax.barh(np.arange(len(names)) + i * width, [imp.get(p, 0.0) for p in names], height=width,
-                    color=f"C{i}", label=m)
+            ax.barh(
+                np.arange(len(names)) + i * width,
+                [imp.get(p, 0.0) for p in names],
+                height=width,
+                color=f"C{i}",
+                label=m,
+            )
         ax.set_yticks(np.arange(len(names)) + 0.4 - width / 2, names)
         ax.set_xlabel("importance (share of the variance, fANOVA)")
         ax.legend(fontsize=8)
@@ -155,8 +183,16 @@ def plot_designs(report: StudyReport, path: Path, dpi: int = 100) -> Path:
     for ax, (x, y, unit, key) in zip(axes, planes):
         points = ax.scatter(done[x], done[y], c=done["score"], s=12, cmap="viridis")
         if export:
-            ax.scatter([export["nes"][0][key]], [export["nes"][1][key]], marker="*", s=260, color="#cb181d",
-                       edgecolors="black", zorder=3, label="exported optimum")
+            ax.scatter(
+                [export["nes"][0][key]],
+                [export["nes"][1][key]],
+                marker="*",
+                s=260,
+                color="#cb181d",
+                edgecolors="black",
+                zorder=3,
+                label="exported optimum",
+            )
         ax.set_xlabel(f"{x} — {unit}")
         ax.set_ylabel(f"{y} — {unit}")
     axes[0].set_xscale("log")
@@ -182,8 +218,16 @@ def plot_pareto(report: StudyReport, path: Path, dpi: int = 100) -> Path:
     ax.plot(front[a], front[b], "o-", color="#cb181d", ms=5, label="Pareto front")
     if report.export:
         m = report.manoeuvres
-        ax.scatter([report.export["value"][m[0]]], [report.export["value"][m[1]]], marker="*", s=260,
-                   color="#cb181d", edgecolors="black", zorder=3, label="exported (compromise)")
+        ax.scatter(
+            [report.export["value"][m[0]]],
+            [report.export["value"][m[1]]],
+            marker="*",
+            s=260,
+            color="#cb181d",
+            edgecolors="black",
+            zorder=3,
+            label="exported (compromise)",
+        )
     ax.set_xlabel(report.manoeuvres[0])
     ax.set_ylabel(report.manoeuvres[1])
     ax.legend(fontsize=8)
@@ -198,14 +242,28 @@ def plot_robust(report: StudyReport, path: Path, dpi: int = 100) -> Path:
     ax = fig.subplots()
     for k, m in enumerate(export["manoeuvres"]):
         y = -k
-        ax.errorbar([r["mean"][m]], [y + 0.15], xerr=[r["std"][m]], fmt="o", color="#08519c", capsize=4,
-                    label="members' mean ± std" if k == 0 else None)
+        ax.errorbar(
+            [r["mean"][m]],
+            [y + 0.15],
+            xerr=[r["std"][m]],
+            fmt="o",
+            color="#08519c",
+            capsize=4,
+            label="members' mean ± std" if k == 0 else None,
+        )
         ax.plot([r["p10"][m]], [y], "v", color="#e6550d", label="P10" if k == 0 else None)
         ax.plot([export["aear"][m]], [y], "ks", label="nominal AEAR" if k == 0 else None)
         oos = r["out_of_sample"]["value"].get(m)
         if oos is not None:
-            ax.errorbar([oos], [y - 0.15], xerr=[r["out_of_sample"]["stderr"].get(m) or 0.0], fmt="D",
-                        color="#756bb1", capsize=4, label="out of sample ± stderr" if k == 0 else None)
+            ax.errorbar(
+                [oos],
+                [y - 0.15],
+                xerr=[r["out_of_sample"]["stderr"].get(m) or 0.0],
+                fmt="D",
+                color="#756bb1",
+                capsize=4,
+                label="out of sample ± stderr" if k == 0 else None,
+            )
     ax.set_yticks([-k for k in range(len(export["manoeuvres"]))], export["manoeuvres"])
     ax.set_xlabel(f"AEAR ({export.get('aear_units', '')})")
     ax.legend(fontsize=8, loc="best")
@@ -213,17 +271,20 @@ def plot_robust(report: StudyReport, path: Path, dpi: int = 100) -> Path:
     return _save(fig, path, dpi)
 
 
-def write_report(report: StudyReport, out_dir: str | Path, dpi: int = 100, simulated=None,
-                 cross_validated=None) -> dict[str, Path]:
+def write_report(
+    report: StudyReport, out_dir: str | Path, dpi: int = 100, simulated=None, cross_validated=None
+) -> dict[str, Path]:
     """DIR/report.html (figures embedded), the PNGs and summary.json; returns their paths.  ``simulated``: the
     (ObjectiveScore, Objective) of simulate_export, drawn as design.png and compared with the export;
     ``cross_validated``: report.cross_validated's arrays, the surrogate figure's left panel."""
     out = Path(out_dir)
     out.mkdir(exist_ok=True)
-    figures = {"convergence.png": plot_convergence(report, out / "convergence.png", dpi),
-               "surrogate.png": plot_surrogate(report, out / "surrogate.png", dpi, cross_validated),
-               "importances.png": plot_importances(report, out / "importances.png", dpi),
-               "designs.png": plot_designs(report, out / "designs.png", dpi)}
+    figures = {
+        "convergence.png": plot_convergence(report, out / "convergence.png", dpi),
+        "surrogate.png": plot_surrogate(report, out / "surrogate.png", dpi, cross_validated),
+        "importances.png": plot_importances(report, out / "importances.png", dpi),
+        "designs.png": plot_designs(report, out / "designs.png", dpi),
+    }
     if report.pareto and len(report.manoeuvres) > 1:
         figures["pareto.png"] = plot_pareto(report, out / "pareto.png", dpi)
     if report.export and report.export.get("robust"):
@@ -234,8 +295,12 @@ def write_report(report: StudyReport, out_dir: str | Path, dpi: int = 100, simul
     if simulated is not None:
         score, objective = simulated
         figures["design.png"] = plot_design(score, objective, out / "design.png", dpi)
-        summary["simulated"] = {"value": score.values, "aear": score.aear, "ok": score.ok,
-                                "members": len(score.member_scores or [1]) - 1}
+        summary["simulated"] = {
+            "value": score.values,
+            "aear": score.aear,
+            "ok": score.ok,
+            "members": len(score.member_scores or [1]) - 1,
+        }
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str), encoding="utf-8")
     paths = {**figures, "summary.json": out / "summary.json"}
     paths["report.html"] = _write_html(report, summary, figures, out / "report.html")
@@ -249,14 +314,17 @@ def _write_html(report: StudyReport, summary: dict, figures: dict[str, Path], pa
     states = sorted({s for c in summary["stage_counts"].values() for s in c})
     timing = [{"stage": stage, **t} for stage, t in summary["timings"]["stages"].items()]
     env = summary["environment"]
-    parts = [head(f"Study report: {report.name}"),
-             f"<h1>Study report — {esc(report.name)}</h1>",
-             f"<p>Storage {esc(report.storage)}; stage <b>{esc(report.status)}</b>; {summary['trials']} trials on "
-             f"{esc(', '.join(report.manoeuvres))}. Best score {_num(best and best['score'])} (trial "
-             f"{best['trial'] if best else '–'}); best of the exploration alone {_num(explore and explore['score'])}"
-             f". Surrogate on {check['n']} verified candidates: R² {_num(check['r2'], '.3f')}, bias (predicted − "
-             f"simulated) {_num(check['bias'])}, RMSE {_num(check['rmse'])}.</p>",
-             "<h2>Trials per stage</h2>", table(counts, [("stage", "stage", "")] + [(s, s, "d") for s in states])]
+    parts = [
+        head(f"Study report: {report.name}"),
+        f"<h1>Study report — {esc(report.name)}</h1>",
+        f"<p>Storage {esc(report.storage)}; stage <b>{esc(report.status)}</b>; {summary['trials']} trials on "
+        f"{esc(', '.join(report.manoeuvres))}. Best score {_num(best and best['score'])} (trial "
+        f"{best['trial'] if best else '–'}); best of the exploration alone {_num(explore and explore['score'])}"
+        f". Surrogate on {check['n']} verified candidates: R² {_num(check['r2'], '.3f')}, bias (predicted − "
+        f"simulated) {_num(check['bias'])}, RMSE {_num(check['rmse'])}.</p>",
+        "<h2>Trials per stage</h2>",
+        table(counts, [("stage", "stage", "")] + [(s, s, "d") for s in states]),
+    ]
     if report.export:
         parts += ["<h2>Exported optimum (Table 2 form)</h2>", f"<pre>{esc(to_markdown(report.export))}</pre>"]
     else:
@@ -268,19 +336,35 @@ def _write_html(report: StudyReport, summary: dict, figures: dict[str, Path], pa
         parts.append(f"<p>{esc(report.importance_note)}</p>")
     if "simulated" in summary:
         again = summary["simulated"]
-        parts.append(f"<p>The exported design simulated again ({again['members']} members): "
-                     + ", ".join(f"{esc(m)} {_num(v)} (exported {_num(report.export['value'].get(m))})"
-                                 for m, v in again["value"].items()) + ".</p>")
-    parts += ["<h2>Timings</h2>",
-              table(timing, [("stage", "stage", ""), ("trials", "trials", "d"), ("first_start", "first start", ""),
-                             ("last_complete", "last complete", ""), ("wall_s", "wall (s)", ".1f"),
-                             ("trial_s", "summed trial durations (s; the designs of a batch each count its time)", ".1f")]),
-              "<h2>Environment</h2>",
-              f"<p>{esc(environment_text(env['hash'], env['fingerprint']) if env.get('fingerprint') else 'not recorded')}"
-              f"; environments that wrote trials: {esc(', '.join(env.get('processes', [])) or '–')}</p>",
-              "<h2>Configuration</h2>",
-              f"<p>{esc(report.config_path)} (fingerprint {esc(report.config_hash)})</p>",
-              f"<pre>{esc(report.config_text)}</pre>", "</body></html>"]
+        parts.append(
+            f"<p>The exported design simulated again ({again['members']} members): "
+            + ", ".join(
+                f"{esc(m)} {_num(v)} (exported {_num(report.export['value'].get(m))})"
+                for m, v in again["value"].items()
+            )
+            + ".</p>"
+        )
+    parts += [
+        "<h2>Timings</h2>",
+        table(
+            timing,
+            [
+                ("stage", "stage", ""),
+                ("trials", "trials", "d"),
+                ("first_start", "first start", ""),
+                ("last_complete", "last complete", ""),
+                ("wall_s", "wall (s)", ".1f"),
+                ("trial_s", "summed trial durations (s; the designs of a batch each count its time)", ".1f"),
+            ],
+        ),
+        "<h2>Environment</h2>",
+        f"<p>{esc(environment_text(env['hash'], env['fingerprint']) if env.get('fingerprint') else 'not recorded')}"
+        f"; environments that wrote trials: {esc(', '.join(env.get('processes', [])) or '–')}</p>",
+        "<h2>Configuration</h2>",
+        f"<p>{esc(report.config_path)} (fingerprint {esc(report.config_hash)})</p>",
+        f"<pre>{esc(report.config_text)}</pre>",
+        "</body></html>",
+    ]
     path.write_text("\n".join(parts), encoding="utf-8")
     return path
 
@@ -289,5 +373,13 @@ def _num(value, spec: str = ".5g") -> str:
     return "–" if value is None else format(value, spec)
 
 
-__all__ = ["FIGURES", "plot_convergence", "plot_designs", "plot_importances", "plot_pareto", "plot_robust",
-           "plot_surrogate", "write_report"]
+__all__ = [
+    "FIGURES",
+    "plot_convergence",
+    "plot_designs",
+    "plot_importances",
+    "plot_pareto",
+    "plot_robust",
+    "plot_surrogate",
+    "write_report",
+]

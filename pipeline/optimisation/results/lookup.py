@@ -9,8 +9,8 @@ import optuna
 
 from pipeline.config import ConfigError, Study, load_study
 from pipeline.model.nes import Design
-from pipeline.optimisation.results import table as optimum_table
 from pipeline.optimisation.fingerprint import config_fingerprint
+from pipeline.optimisation.results import table as optimum_table
 from storage import StorageError, StudyRepository, optuna_storage, redact, resolve_url
 
 
@@ -19,20 +19,27 @@ def study_environments(optuna_study) -> dict:
     hashes of every process's environment that recorded one."""
     attrs = optuna_study.user_attrs
     first = attrs.get("environment")
-    return {"hash": first, "fingerprint": attrs.get(f"environment:{first}"),
-            "processes": sorted(k.split(":", 1)[1] for k in attrs if k.startswith("environment:"))}
+    return {
+        "hash": first,
+        "fingerprint": attrs.get(f"environment:{first}"),
+        "processes": sorted(k.split(":", 1)[1] for k in attrs if k.startswith("environment:")),
+    }
 
 
 def launch_config(info) -> Study:
     """The configuration a stored study was launched with: its file, where and as it was then."""
     path = Path(info.config_path)
     if not path.is_file():
-        raise ConfigError(f"study {info.name!r} was launched from {path}, which this machine does not have "
-                          f"(the same study_configs are needed)")
+        raise ConfigError(
+            f"study {info.name!r} was launched from {path}, which this machine does not have "
+            f"(the same study_configs are needed)"
+        )
     config = load_study(path)
     if config_fingerprint(config) != info.config_hash:
-        raise StorageError(f"study {info.name!r}: {path} (or a file it names) has changed since the study was "
-                           f"launched; use the launch's configuration")
+        raise StorageError(
+            f"study {info.name!r}: {path} (or a file it names) has changed since the study was "
+            f"launched; use the launch's configuration"
+        )
     return config
 
 
@@ -43,12 +50,15 @@ def exported_optimum(name: str, url: str | None = None) -> tuple[Study, Design]:
     info = repository.study(name)
     stored = repository.export(name, "json")
     if stored is None:
-        raise StorageError(f"study {name!r} in {redact(url)} has no export yet (stage: {info.status}); "
-                           f"run `nes study launch` to finish its stages")
+        raise StorageError(
+            f"study {name!r} in {redact(url)} has no export yet (stage: {info.status}); "
+            f"run `nes study launch` to finish its stages"
+        )
     table = optimum_table.from_json(stored.content)
     nes = table["nes"]
-    design = Design.from_arrays([n["kn"] for n in nes], [n["Jn_percent"] for n in nes], [n["cn"] for n in nes],
-                                name=f"{name} optimum")
+    design = Design.from_arrays(
+        [n["kn"] for n in nes], [n["Jn_percent"] for n in nes], [n["cn"] for n in nes], name=f"{name} optimum"
+    )
     return launch_config(info), design
 
 
@@ -61,8 +71,9 @@ def open_existing(name: str, url: str | None = None):
     try:
         study = optuna.load_study(study_name=name, storage=storage)
     except KeyError:
-        raise StorageError(f"study {name!r} has no Optuna study in {redact(url)} (its exploration never started)") \
-            from None
+        raise StorageError(
+            f"study {name!r} has no Optuna study in {redact(url)} (its exploration never started)"
+        ) from None
     return repository, info, study
 
 

@@ -11,7 +11,6 @@ from __future__ import annotations
 import ast
 import math
 import operator
-import re
 
 import numpy as np
 import optuna
@@ -21,8 +20,14 @@ from nes_text import one_line
 from pipeline.optimisation.names import TrialAttr, manoeuvre_columns
 from pipeline.optimisation.search import ranking
 
-_COMPARE = {ast.Eq: operator.eq, ast.NotEq: operator.ne, ast.Lt: operator.lt, ast.LtE: operator.le,
-            ast.Gt: operator.gt, ast.GtE: operator.ge}
+_COMPARE = {
+    ast.Eq: operator.eq,
+    ast.NotEq: operator.ne,
+    ast.Lt: operator.lt,
+    ast.LtE: operator.le,
+    ast.Gt: operator.gt,
+    ast.GtE: operator.ge,
+}
 
 
 _MAX_INT = 2**1023  # beyond it an integer cannot be compared with a float column
@@ -58,17 +63,33 @@ def trials_frame(study: optuna.Study, manoeuvres) -> pd.DataFrame:
         constraint = next((v for k, v in t.system_attrs.items() if k.startswith("constraints")), None)
         if isinstance(constraint, (list, tuple)):
             constraint = constraint[0] if constraint else None
-        row = {"number": t.number, "state": t.state.name, **t.params,
-               **dict(zip(value_columns, t.values if t.values is not None else [math.nan] * len(manoeuvres))),
-               **{c: (aear.get(m) if aear.get(m) is not None else math.nan) for c, m in zip(aear_columns, manoeuvres)},
-               "inertia_percent": t.user_attrs.get("inertia_percent", math.nan),
-               "constraint": constraint if constraint is not None else math.nan,
-               "stage": t.user_attrs.get(TrialAttr.STAGE, ""), "worker": t.user_attrs.get(TrialAttr.WORKER, ""),
-               "failure": t.user_attrs.get("failure", ""),
-               "duration_s": t.duration.total_seconds() if t.duration is not None else math.nan}
+        row = {
+            "number": t.number,
+            "state": t.state.name,
+            **t.params,
+            **dict(zip(value_columns, t.values if t.values is not None else [math.nan] * len(manoeuvres))),
+            **{c: (aear.get(m) if aear.get(m) is not None else math.nan) for c, m in zip(aear_columns, manoeuvres)},
+            "inertia_percent": t.user_attrs.get("inertia_percent", math.nan),
+            "constraint": constraint if constraint is not None else math.nan,
+            "stage": t.user_attrs.get(TrialAttr.STAGE, ""),
+            "worker": t.user_attrs.get(TrialAttr.WORKER, ""),
+            "failure": t.user_attrs.get("failure", ""),
+            "duration_s": t.duration.total_seconds() if t.duration is not None else math.nan,
+        }
         rows.append(row)
-    columns = ["number", "state", *param_names, *value_columns, *aear_columns, "inertia_percent", "constraint",
-               "stage", "worker", "failure", "duration_s"]
+    columns = [
+        "number",
+        "state",
+        *param_names,
+        *value_columns,
+        *aear_columns,
+        "inertia_percent",
+        "constraint",
+        "stage",
+        "worker",
+        "failure",
+        "duration_s",
+    ]
     frame = pd.DataFrame(rows, columns=columns)
     values = np.array(frame[value_columns], dtype=float)
     values[(frame["state"] != "COMPLETE").to_numpy()] = math.nan
@@ -100,14 +121,17 @@ class TrialFilter:
             self._check(node.operand)
         elif isinstance(node, ast.UnaryOp) and isinstance(node.op, ast.USub):
             if isinstance(node.operand, ast.Constant) and not _is_number(node.operand.value):
-                raise FilterError(f"--where {self.expression!r}: minus needs a number, got "
-                                  f"{ast.unparse(node.operand)!r}")
+                raise FilterError(
+                    f"--where {self.expression!r}: minus needs a number, got {ast.unparse(node.operand)!r}"
+                )
             self._check(node.operand)
         elif isinstance(node, ast.Compare):
             for op in node.ops:
                 if type(op) not in _COMPARE:
-                    raise FilterError(f"--where {self.expression!r}: operator {type(op).__name__} not allowed "
-                                      f"(use == != < <= > >=, and, or, not)")
+                    raise FilterError(
+                        f"--where {self.expression!r}: operator {type(op).__name__} not allowed "
+                        f"(use == != < <= > >=, and, or, not)"
+                    )
             for operand in (node.left, *node.comparators):
                 self._check(operand)
         elif isinstance(node, ast.Name):
@@ -116,8 +140,10 @@ class TrialFilter:
             if isinstance(node.value, int) and not isinstance(node.value, bool) and abs(node.value) > _MAX_INT:
                 raise FilterError(f"--where {self.expression!r}: number {_short(node.value)} is too large")
         else:
-            raise FilterError(f"--where {self.expression!r}: {ast.unparse(node)!r} is not allowed "
-                              f"(only column names, numbers, strings, comparisons, and/or/not)")
+            raise FilterError(
+                f"--where {self.expression!r}: {ast.unparse(node)!r} is not allowed "
+                f"(only column names, numbers, strings, comparisons, and/or/not)"
+            )
 
     def mask(self, frame: pd.DataFrame) -> pd.Series:
         try:
@@ -141,8 +167,9 @@ class TrialFilter:
             try:
                 return -operand
             except TypeError:  # a column of text
-                raise FilterError(f"--where {self.expression!r}: minus needs numbers, "
-                                  f"got {ast.unparse(node.operand)!r}") from None
+                raise FilterError(
+                    f"--where {self.expression!r}: minus needs numbers, got {ast.unparse(node.operand)!r}"
+                ) from None
         if isinstance(node, ast.Compare):
             left = self._eval(node.left, frame)
             result = None
@@ -157,8 +184,9 @@ class TrialFilter:
             return result
         if isinstance(node, ast.Name):
             if node.id not in frame.columns:
-                raise FilterError(f"--where {self.expression!r}: unknown column {node.id!r} "
-                                  f"(columns: {', '.join(frame.columns)})")
+                raise FilterError(
+                    f"--where {self.expression!r}: unknown column {node.id!r} (columns: {', '.join(frame.columns)})"
+                )
             return frame[node.id]
         return node.value
 

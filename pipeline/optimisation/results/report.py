@@ -21,7 +21,6 @@ from pipeline.optimisation.names import SIMULATING, StageName, TrialAttr
 from pipeline.optimisation.results import table as optimum_table
 from pipeline.optimisation.results.lookup import manoeuvre_names, open_existing, study_environments
 from pipeline.optimisation.results.query import trials_frame
-from pipeline.optimisation.search import ranking
 from storage import redact, resolve_url
 
 IMPORTANCE_SEED = 0
@@ -72,42 +71,69 @@ class StudyReport:
         pred = np.array([[p[m] for m in self.manoeuvres] for p in rows["predicted"]], dtype=float).ravel()
         sim = rows[self.value_columns()].to_numpy(dtype=float).ravel()
         err = pred - sim
-        return {"n": len(rows), "r2": float(r2_score(sim, pred)) if len(sim) > 1 else None,
-                "bias": float(err.mean()), "rmse": float(np.sqrt(np.mean(err ** 2)))}
+        return {
+            "n": len(rows),
+            "r2": float(r2_score(sim, pred)) if len(sim) > 1 else None,
+            "bias": float(err.mean()),
+            "rmse": float(np.sqrt(np.mean(err**2))),
+        }
 
     def stage_counts(self) -> dict[str, dict[str, int]]:
         """Trials per stage and state (confirm: the re-scored candidates)."""
-        out = {stage: {state: int(n) for state, n in group["state"].value_counts().items()}
-               for stage, group in self.frame.groupby("stage")}
+        out = {
+            stage: {state: int(n) for state, n in group["state"].value_counts().items()}
+            for stage, group in self.frame.groupby("stage")
+        }
         if self.confirmed:
             out["confirm"] = {"RESCORED": len(self.confirmed)}
         return dict(sorted(out.items(), key=lambda kv: _stage_rank(kv[0])))
 
     def timings(self) -> dict:
         """Per stage: first start, last completion, wall span and summed trial durations (s); and the whole study."""
+
         def span(rows):
             start, end = rows["start"].dropna(), rows["complete"].dropna()
             if start.empty or end.empty:
-                return {"trials": len(rows), "first_start": None, "last_complete": None, "wall_s": None,
-                        "trial_s": None}
-            return {"trials": len(rows), "first_start": start.min().isoformat(),
-                    "last_complete": end.max().isoformat(),
-                    "wall_s": (end.max() - start.min()).total_seconds(),
-                    "trial_s": float(np.nansum(rows["duration_s"].to_numpy(dtype=float)))}
+                return {
+                    "trials": len(rows),
+                    "first_start": None,
+                    "last_complete": None,
+                    "wall_s": None,
+                    "trial_s": None,
+                }
+            return {
+                "trials": len(rows),
+                "first_start": start.min().isoformat(),
+                "last_complete": end.max().isoformat(),
+                "wall_s": (end.max() - start.min()).total_seconds(),
+                "trial_s": float(np.nansum(rows["duration_s"].to_numpy(dtype=float))),
+            }
+
         stages = {stage: span(rows) for stage, rows in self.frame.groupby("stage")}
         return {"study": span(self.frame), "stages": dict(sorted(stages.items(), key=lambda kv: _stage_rank(kv[0])))}
 
     def summary(self) -> dict:
         """summary.json: the numbers the report shows."""
         best = self.best()
-        return {"study": self.name, "storage": self.storage, "status": self.status, "manoeuvres": self.manoeuvres,
-                "trials": len(self.frame), "stage_counts": self.stage_counts(),
-                "best": best, "best_explore": self.best(StageName.EXPLORE),
-                "surrogate_check": self.surrogate_check(), "importances": self.importances,
-                "importance_note": self.importance_note or None, "pareto_trials": self.pareto,
-                "export": self.export, "confirmed": self.confirmed,
-                "config": {"path": self.config_path, "hash": self.config_hash},
-                "environment": self.environments, "timings": self.timings()}
+        return {
+            "study": self.name,
+            "storage": self.storage,
+            "status": self.status,
+            "manoeuvres": self.manoeuvres,
+            "trials": len(self.frame),
+            "stage_counts": self.stage_counts(),
+            "best": best,
+            "best_explore": self.best(StageName.EXPLORE),
+            "surrogate_check": self.surrogate_check(),
+            "importances": self.importances,
+            "importance_note": self.importance_note or None,
+            "pareto_trials": self.pareto,
+            "export": self.export,
+            "confirmed": self.confirmed,
+            "config": {"path": self.config_path, "hash": self.config_hash},
+            "environment": self.environments,
+            "timings": self.timings(),
+        }
 
 
 def simulate_export(study, export: dict):
@@ -122,8 +148,9 @@ def simulate_export(study, export: dict):
     if robust:
         objective = objective.with_draws(int(robust["draws"]), int(robust["seed"]))
     nes = export["nes"]
-    design = Design.from_arrays([n["kn"] for n in nes], [n["Jn_percent"] for n in nes], [n["cn"] for n in nes],
-                                "exported optimum")
+    design = Design.from_arrays(
+        [n["kn"] for n in nes], [n["Jn_percent"] for n in nes], [n["cn"] for n in nes], "exported optimum"
+    )
     return objective.evaluate([design])[0], objective
 
 
@@ -137,8 +164,11 @@ def cross_validated(study) -> tuple[np.ndarray, np.ndarray, float]:
 
     stored = study.repository.surrogate(study.name)
     settings = study.stage_settings
-    estimator = (clone(AEARSurrogate.from_bytes(stored.model)) if stored is not None
-                 else study_surrogate(study.space, settings, study.objective().exchangeable_nes))
+    estimator = (
+        clone(AEARSurrogate.from_bytes(stored.model))
+        if stored is not None
+        else study_surrogate(study.space, settings, study.objective().exchangeable_nes)
+    )
     X, Y, _trials = study.training_data()
     y = Y[:, 0] if Y.shape[1] == 1 else Y
     cv = cross_validate(estimator, X, y, settings.cv_folds, settings.seed)
@@ -162,11 +192,19 @@ def read_report(name: str, url: str | None = None) -> StudyReport:
     frame["complete"] = pd.to_datetime([by_number[n].datetime_complete for n in frame["number"]])
     stored = repository.export(name, "json")
     confirm = repository.stage(name, StageName.CONFIRM)
-    report = StudyReport(name, redact(url), manoeuvres, frame,
-                         optimum_table.from_json(stored.content) if stored is not None else None,
-                         info.config_path, info.config_text, info.config_hash, info.status,
-                         study_environments(study),
-                         confirmed=list(confirm.payload.get("candidates", [])) if confirm is not None else [])
+    report = StudyReport(
+        name,
+        redact(url),
+        manoeuvres,
+        frame,
+        optimum_table.from_json(stored.content) if stored is not None else None,
+        info.config_path,
+        info.config_text,
+        info.config_hash,
+        info.status,
+        study_environments(study),
+        confirmed=list(confirm.payload.get("candidates", [])) if confirm is not None else [],
+    )
     report.importances, report.importance_note = importances(study, manoeuvres)
     if len(study.directions) > 1:
         report.pareto = sorted(t.number for t in study.best_trials)
@@ -185,15 +223,19 @@ def importances(study: optuna.Study, manoeuvres: list[str]) -> tuple[dict, str]:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 found = optuna.importance.get_param_importances(
-                    study, evaluator=evaluator, target=lambda t, i=i: t.values[i] if t.values else math.nan)
+                    study, evaluator=evaluator, target=lambda t, i=i: t.values[i] if t.values else math.nan
+                )
             out[m] = {k: float(v) for k, v in found.items()}
     except Exception as exc:  # fANOVA refuses studies it cannot fit (one distinct value, changed spaces, ...)
         return {}, f"parameter importances not available: {type(exc).__name__}: {one_line(exc)}"
     ranked = {p for imp in out.values() for p in imp}
     left = [p for p in dict.fromkeys(k for t in complete for k in t.params) if p not in ranked]
-    note = (f"not ranked: {', '.join(left)} (its range differs between trials — the last NES's inertia is "
-            f"capped by the inertia limit — and Optuna's importance evaluators take only fixed ranges)"
-            if left else "")
+    note = (
+        f"not ranked: {', '.join(left)} (its range differs between trials — the last NES's inertia is "
+        f"capped by the inertia limit — and Optuna's importance evaluators take only fixed ranges)"
+        if left
+        else ""
+    )
     return out, note
 
 

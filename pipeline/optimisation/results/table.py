@@ -34,21 +34,25 @@ def from_json(text: str) -> dict:
 def _robust_lines(table: dict, units: str) -> list[str]:
     r = table["robust"]
     check = r["out_of_sample"]
-    lines = [f"- robust objective: {r['statistic']} over common-random-number members (manufacturing tolerances "
-             f"and excitation, see docs/robustness.md): {r['search_draws']} per design in the search"
-             + (f", the best {r['confirmed']} re-scored on {r['draws']}" if r.get("confirmed") else "")]
+    lines = [
+        f"- robust objective: {r['statistic']} over common-random-number members (manufacturing tolerances "
+        f"and excitation, see docs/robustness.md): {r['search_draws']} per design in the search"
+        + (f", the best {r['confirmed']} re-scored on {r['draws']}" if r.get("confirmed") else "")
+    ]
     for m in table["manoeuvres"]:
         oos = check["value"].get(m)
         err = check["stderr"].get(m)
-        shift = (f", {100 * (oos / r['value'][m] - 1):+.1f} % from in-sample"
-                 if oos is not None and r["value"][m] else "")
-        search = (f" (search: {_fmt(r['search_value'][m], '.5g')} on {r['search_draws']})"
-                  if r.get("confirmed") else "")
-        lines.append(f"- {m}: {r['statistic']} {_fmt(r['value'][m], '.5g')} {units} on {r['draws']} members{search}; "
-                     f"mean {_fmt(r['mean'][m], '.5g')}"
-                     f" ± {_fmt(r['std'][m], '.4g')} (std), P10 {_fmt(r['p10'][m], '.5g')}; nominal AEAR "
-                     f"{_fmt(table['aear'][m], '.5g')}; out of sample ({check['draws']} fresh members): "
-                     f"{_fmt(oos, '.5g')} ± {_fmt(err, '.3g')} (standard error){shift}")
+        shift = (
+            f", {100 * (oos / r['value'][m] - 1):+.1f} % from in-sample" if oos is not None and r["value"][m] else ""
+        )
+        search = f" (search: {_fmt(r['search_value'][m], '.5g')} on {r['search_draws']})" if r.get("confirmed") else ""
+        lines.append(
+            f"- {m}: {r['statistic']} {_fmt(r['value'][m], '.5g')} {units} on {r['draws']} members{search}; "
+            f"mean {_fmt(r['mean'][m], '.5g')}"
+            f" ± {_fmt(r['std'][m], '.4g')} (std), P10 {_fmt(r['p10'][m], '.5g')}; nominal AEAR "
+            f"{_fmt(table['aear'][m], '.5g')}; out of sample ({check['draws']} fresh members): "
+            f"{_fmt(oos, '.5g')} ± {_fmt(err, '.3g')} (standard error){shift}"
+        )
     if check.get("failure"):
         lines.append(f"- out-of-sample check FAILED: {check['failure']}")
     return lines
@@ -57,8 +61,12 @@ def _robust_lines(table: dict, units: str) -> list[str]:
 def to_markdown(table: dict) -> str:
     units = table.get("aear_units", AEAR_UNITS)
     label = table["objective"]["label"]
-    lines = [f"Optimal NES of study {table['study']} (Table 2 form), on {', '.join(table['manoeuvres'])}", "",
-             "| NES | kn (N·m/rad³) | Jn (% of J3) | cn (N·m·s/rad) |", "| --- | --- | --- | --- |"]
+    lines = [
+        f"Optimal NES of study {table['study']} (Table 2 form), on {', '.join(table['manoeuvres'])}",
+        "",
+        "| NES | kn (N·m/rad³) | Jn (% of J3) | cn (N·m·s/rad) |",
+        "| --- | --- | --- | --- |",
+    ]
     for i, nes in enumerate(table["nes"], start=1):
         lines.append(f"| {i} | {nes['kn']:.4g} | {nes['Jn_percent']:.3f} | {nes['cn']:.4g} |")
     lines.append("")
@@ -70,35 +78,48 @@ def to_markdown(table: dict) -> str:
         model = "trust-region model" if table["source"].get("stage") == "refine" else "surrogate"
         extra = f"; {model} predicted {_fmt(predicted, '.6g')}" if predicted is not None else ""
         lines.append(f"- {label} {m}: {_fmt(v, '.6g')} {units} (best explored {_fmt(explored, '.6g')}{extra})")
-    lines.append(f"- total NES inertia: {table['inertia_percent']:.3f} % of J3 "
-                 f"(limit {table['inertia_limit_percent']:g} %)")
+    lines.append(
+        f"- total NES inertia: {table['inertia_percent']:.3f} % of J3 (limit {table['inertia_limit_percent']:g} %)"
+    )
     src = table["source"]
-    lines.append(f"- design: trial {src['trial']}, {src['stage']}"
-                 + (f" iteration {src['iteration']}" if src.get("iteration") is not None else "")
-                 + " (every trial is a full simulation)")
+    lines.append(
+        f"- design: trial {src['trial']}, {src['stage']}"
+        + (f" iteration {src['iteration']}" if src.get("iteration") is not None else "")
+        + " (every trial is a full simulation)"
+    )
     s = table.get("surrogate")
     if s:
         verdict = "accepted" if s["accepted"] else f"BELOW the quality bar R² ≥ {s['min_r2']:g}"
-        lines.append(f"- surrogate (MLP, iteration {s['iteration']}): cross-validated R² {_fmt(s['cv_r2'], '.3f')}, "
-                     f"RMSE {_fmt(s['cv_rmse'], '.4g')} {units} on {s['n_train']} trials, {verdict}")
+        lines.append(
+            f"- surrogate (MLP, iteration {s['iteration']}): cross-validated R² {_fmt(s['cv_r2'], '.3f')}, "
+            f"RMSE {_fmt(s['cv_rmse'], '.4g')} {units} on {s['n_train']} trials, {verdict}"
+        )
     e = table.get("verify_error") or {}
     if e.get("n"):
-        lines.append(f"- surrogate vs simulation on {e['n']} verified candidates: RMSE {_fmt(e['rmse'], '.4g')}, "
-                     f"mean (predicted − simulated) {_fmt(e['bias'], '.4g')} {units}")
+        lines.append(
+            f"- surrogate vs simulation on {e['n']} verified candidates: RMSE {_fmt(e['rmse'], '.4g')}, "
+            f"mean (predicted − simulated) {_fmt(e['bias'], '.4g')} {units}"
+        )
     if table.get("compromise"):
         lines.append(f"- compromise: {table['compromise']}")
     env = table.get("environment") or {}
     if env.get("fingerprint"):
-        lines.append(f"- environment: {environment_text(env['hash'], env['fingerprint'])}"
-                     + (f"; {len(env['processes'])} environments wrote trials: {', '.join(env['processes'])}"
-                        if len(env.get("processes", [])) > 1 else ""))
+        lines.append(
+            f"- environment: {environment_text(env['hash'], env['fingerprint'])}"
+            + (
+                f"; {len(env['processes'])} environments wrote trials: {', '.join(env['processes'])}"
+                if len(env.get("processes", [])) > 1
+                else ""
+            )
+        )
     return "\n".join(lines) + "\n"
 
 
 def environment_text(digest: str, env: dict) -> str:
     """An environment fingerprint in one line: its hash, the numerical packages, the CPU."""
-    packages = ", ".join(f"{k} {env[k]}" for k in ("python", "numpy", "scipy", "numba", "scikit-learn", "optuna")
-                         if env.get(k))
+    packages = ", ".join(
+        f"{k} {env[k]}" for k in ("python", "numpy", "scipy", "numba", "scikit-learn", "optuna") if env.get(k)
+    )
     return f"{digest} ({packages}; {env.get('cpu_model')}, {env.get('llvm_cpu')})"
 
 
@@ -108,26 +129,53 @@ def to_csv(table: dict) -> str:
     names = table["manoeuvres"]
     robust = table.get("robust")
     value_columns = [f"value_{m}" for m in names]
-    robust_columns = [f"{k}_{m}" for k in ("mean", "std", "p10", "out_of_sample", "out_of_sample_stderr")
-                      for m in names] if robust else []
+    robust_columns = (
+        [f"{k}_{m}" for k in ("mean", "std", "p10", "out_of_sample", "out_of_sample_stderr") for m in names]
+        if robust
+        else []
+    )
     s = table.get("surrogate") or {}
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
-    writer.writerow([*_CSV_NES, *[f"aear_{m}" for m in names], *value_columns, *robust_columns, "objective",
-                     "inertia_percent", "inertia_limit_percent", "study", "trial", "stage", "surrogate_cv_r2",
-                     "surrogate_cv_rmse"])
+    writer.writerow(
+        [
+            *_CSV_NES,
+            *[f"aear_{m}" for m in names],
+            *value_columns,
+            *robust_columns,
+            "objective",
+            "inertia_percent",
+            "inertia_limit_percent",
+            "study",
+            "trial",
+            "stage",
+            "surrogate_cv_r2",
+            "surrogate_cv_rmse",
+        ]
+    )
     figures = [*[table["aear"][m] for m in names], *[table["value"][m] for m in names]]
     if robust:
         check = robust["out_of_sample"]
         figures += [robust[k][m] for k in ("mean", "std", "p10") for m in names]
         figures += [check[k][m] for k in ("value", "stderr") for m in names]
     for i, nes in enumerate(table["nes"], start=1):
-        writer.writerow([i, repr(nes["kn"]), repr(nes["Jn_percent"]), repr(nes["cn"]),
-                         *["" if v is None else repr(v) for v in figures], table["objective"]["name"],
-                         repr(table["inertia_percent"]), repr(table["inertia_limit_percent"]), table["study"],
-                         table["source"]["trial"], table["source"]["stage"],
-                         "" if s.get("cv_r2") is None else repr(s["cv_r2"]),
-                         "" if s.get("cv_rmse") is None else repr(s["cv_rmse"])])
+        writer.writerow(
+            [
+                i,
+                repr(nes["kn"]),
+                repr(nes["Jn_percent"]),
+                repr(nes["cn"]),
+                *["" if v is None else repr(v) for v in figures],
+                table["objective"]["name"],
+                repr(table["inertia_percent"]),
+                repr(table["inertia_limit_percent"]),
+                table["study"],
+                table["source"]["trial"],
+                table["source"]["stage"],
+                "" if s.get("cv_r2") is None else repr(s["cv_r2"]),
+                "" if s.get("cv_rmse") is None else repr(s["cv_rmse"]),
+            ]
+        )
     return out.getvalue()
 
 
@@ -137,17 +185,26 @@ def from_csv(text: str) -> dict:
     if not rows:
         raise ValueError("CSV export holds no NES row")
     first = rows[0]
-    manoeuvres = [c[len("aear_"):] for c in first if c.startswith("aear_")]
-    return {"study": first["study"], "manoeuvres": manoeuvres,
-            "nes": [{"kn": float(r["kn_N_m_per_rad3"]), "Jn_percent": float(r["Jn_percent_of_J3"]),
-                     "cn": float(r["cn_N_m_s_per_rad"])} for r in rows],
-            "aear": {m: float(first[f"aear_{m}"]) for m in manoeuvres},
-            "value": {m: float(first[f"value_{m}"]) for m in manoeuvres},
-            "objective": first["objective"],
-            "inertia_percent": float(first["inertia_percent"]),
-            "inertia_limit_percent": float(first["inertia_limit_percent"]),
-            "source": {"trial": int(first["trial"]), "stage": first["stage"]},
-            "surrogate_cv_r2": float(first["surrogate_cv_r2"]) if first["surrogate_cv_r2"] else None}
+    manoeuvres = [c[len("aear_") :] for c in first if c.startswith("aear_")]
+    return {
+        "study": first["study"],
+        "manoeuvres": manoeuvres,
+        "nes": [
+            {
+                "kn": float(r["kn_N_m_per_rad3"]),
+                "Jn_percent": float(r["Jn_percent_of_J3"]),
+                "cn": float(r["cn_N_m_s_per_rad"]),
+            }
+            for r in rows
+        ],
+        "aear": {m: float(first[f"aear_{m}"]) for m in manoeuvres},
+        "value": {m: float(first[f"value_{m}"]) for m in manoeuvres},
+        "objective": first["objective"],
+        "inertia_percent": float(first["inertia_percent"]),
+        "inertia_limit_percent": float(first["inertia_limit_percent"]),
+        "source": {"trial": int(first["trial"]), "stage": first["stage"]},
+        "surrogate_cv_r2": float(first["surrogate_cv_r2"]) if first["surrogate_cv_r2"] else None,
+    }
 
 
 RENDER = {"md": to_markdown, "csv": to_csv, "json": to_json}

@@ -13,7 +13,8 @@ stale) do not count: a copy with the same parameters is queued and
 evaluated by the next worker that asks.  Trials asked beyond the budget by
 concurrent workers are pruned before any simulation (user attribute
 ``note``).  User attributes of every trial: ``worker`` (host:pid),
-``environment`` (the hash of its process's environment fingerprint), ``stage`` ("explore") and those of ``pipeline.objectives.trial_record``
+``environment`` (the hash of its process's environment fingerprint), ``stage``
+("explore") and those of ``pipeline.objectives.trial_record``
 (``aear``: the nominal AEAR {manoeuvre: rad/s²·Hz}, ``inertia_percent``,
 the objective's own, ``failure`` when it failed).
 
@@ -40,8 +41,8 @@ import os
 import socket
 import time
 import warnings
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
 
 import optuna
 from optuna.trial import TrialState
@@ -74,11 +75,11 @@ class ExploreCounts:
     """The exploration's trials by outcome (see the module docstring)."""
 
     complete: int = 0
-    failed: int = 0      # simulation failed: counts toward the budget
+    failed: int = 0  # simulation failed: counts toward the budget
     running: int = 0
-    waiting: int = 0     # queued retries of trials whose worker died
-    retried: int = 0     # failed because their worker died (not counted)
-    pruned: int = 0      # asked beyond the budget, never simulated
+    waiting: int = 0  # queued retries of trials whose worker died
+    retried: int = 0  # failed because their worker died (not counted)
+    pruned: int = 0  # asked beyond the budget, never simulated
 
     @property
     def done(self) -> int:
@@ -118,10 +119,20 @@ class ExploreResult:
 class Explorer:
     """Runs the Explore stage of one study on one worker (any number may share the study)."""
 
-    def __init__(self, study: optuna.Study, space: SearchSpace, budget: Budget, objective: Objective,
-                 worker: str | None = None, batched: bool = True, environment: str | None = None,
-                 reconnect_s: float = RECONNECT_S, presence: Presence | None = None,
-                 dead_workers: DeadWorkers | None = None, first_batch: int | None = None):
+    def __init__(
+        self,
+        study: optuna.Study,
+        space: SearchSpace,
+        budget: Budget,
+        objective: Objective,
+        worker: str | None = None,
+        batched: bool = True,
+        environment: str | None = None,
+        reconnect_s: float = RECONNECT_S,
+        presence: Presence | None = None,
+        dead_workers: DeadWorkers | None = None,
+        first_batch: int | None = None,
+    ):
         """batched=False: Optuna's per-call path for every trial (the baseline of benchmarks/bench_explore.py);
         environment: the hash of this process's environment fingerprint, recorded on its trials;
         reconnect_s: how long a lost database connection is retried before giving up;
@@ -135,17 +146,22 @@ class Explorer:
         self.objective = objective
         self.manoeuvres = objective.manoeuvres
         self.worker = worker or worker_id()
-        self.tags = {TrialAttr.WORKER: self.worker, TrialAttr.STAGE: STAGE,
-                     **({TrialAttr.ENVIRONMENT: environment} if environment else {})}
+        self.tags = {
+            TrialAttr.WORKER: self.worker,
+            TrialAttr.STAGE: STAGE,
+            **({TrialAttr.ENVIRONMENT: environment} if environment else {}),
+        }
         self._handle = study_storage(study)
         self._storage, self._heartbeat_s = self._handle.storage, self._handle.heartbeat_s
         self._batches = self._handle.batches if batched else None
         self._storage_call = Reconnect(self._handle.url, f"worker {self.worker}", reconnect_s)
         sampler = study.sampler
         self._indexed = sampler if isinstance(sampler, IndexedSampler) else None
-        self._presence = (presence if batched and presence is not None else
-                          Presence(self._handle if batched else dataclasses.replace(self._handle, batches=None),
-                                   self.worker))
+        self._presence = (
+            presence
+            if batched and presence is not None
+            else Presence(self._handle if batched else dataclasses.replace(self._handle, batches=None), self.worker)
+        )
         self._dead_workers = dead_workers or DeadWorkers(study)
         self._share = 1
         self._first_batch = first_batch
@@ -160,15 +176,23 @@ class Explorer:
             return count_trials(self.trials())
         per_state, failure = self._batches.counts((STAGE,))  # two aggregate queries instead of reading the trials
         fail = per_state.get(TrialState.FAIL, 0)
-        return ExploreCounts(complete=per_state.get(TrialState.COMPLETE, 0), failed=failure,
-                             running=per_state.get(TrialState.RUNNING, 0),
-                             waiting=per_state.get(TrialState.WAITING, 0), retried=fail - failure,
-                             pruned=per_state.get(TrialState.PRUNED, 0))
+        return ExploreCounts(
+            complete=per_state.get(TrialState.COMPLETE, 0),
+            failed=failure,
+            running=per_state.get(TrialState.RUNNING, 0),
+            waiting=per_state.get(TrialState.WAITING, 0),
+            retried=fail - failure,
+            pruned=per_state.get(TrialState.PRUNED, 0),
+        )
 
     # -- the loop ----------------------------------------------------------
 
-    def run(self, progress: Callable[[ExploreCounts], None] | None = None, wait_for_others: bool = True,
-            poll_s: float | None = None) -> ExploreResult:
+    def run(
+        self,
+        progress: Callable[[ExploreCounts], None] | None = None,
+        wait_for_others: bool = True,
+        poll_s: float | None = None,
+    ) -> ExploreResult:
         """Evaluate batches until the budget is met; returns the counts and the best trials.
 
         wait_for_others: when every remaining slot is held by another
@@ -219,8 +243,11 @@ class Explorer:
         """Retries still queued once the budget is met — queued after a concurrent worker had filled the slot
         their stale trial freed — are pruned, so that nothing is left waiting (with a relational storage, one
         another worker claimed meanwhile is left to it)."""
-        queued = [storage_id(t) for t in self.study.get_trials(deepcopy=False, states=(TrialState.WAITING,))
-                  if t.user_attrs.get(TrialAttr.STAGE, STAGE) == STAGE]  # not a later stage's design waiting to be run
+        queued = [
+            storage_id(t)
+            for t in self.study.get_trials(deepcopy=False, states=(TrialState.WAITING,))
+            if t.user_attrs.get(TrialAttr.STAGE, STAGE) == STAGE
+        ]  # not a later stage's design waiting to be run
         note = {"note": f"retry queued after the budget of {self.budget.n_trials} was met; not simulated"}
         if self._handle.batches is not None:
             self._handle.batches.prune(queued, note)
@@ -238,8 +265,10 @@ class Explorer:
         connection, a take that had created trials leaves them RUNNING without a worker: their heartbeat goes
         stale and they are retried like a dead worker's."""
         if self._batches is not None and waiting:
-            return [Pending(t.trial_id, t.number, t.params)
-                    for t in self._batches.claim(min(n, waiting), self.tags, (STAGE,))]
+            return [
+                Pending(t.trial_id, t.number, t.params)
+                for t in self._batches.claim(min(n, waiting), self.tags, (STAGE,))
+            ]
         if self._batches is not None and self._indexed is not None:
             return self._create(n)  # never beyond the budget
         asked = self._ask(n, queued=waiting > 0)
@@ -272,8 +301,9 @@ class Explorer:
         keep = self._within_budget(asked)
         for trial in asked:
             if trial not in keep:
-                trial.set_user_attr("note", f"asked beyond the budget of {self.budget.n_trials} by a "
-                                            f"concurrent worker; not simulated")
+                trial.set_user_attr(
+                    "note", f"asked beyond the budget of {self.budget.n_trials} by a concurrent worker; not simulated"
+                )
                 self.study.tell(trial, state=TrialState.PRUNED)
         for trial in keep:
             for key, value in self.tags.items():
@@ -289,8 +319,9 @@ class Explorer:
             point = point_trial(self._indexed, index)
             params = self.space.suggest(point)
             specs[index] = params
-            return NewTrial(params, point.distributions, self.tags,
-                            {f"constraints:{CONSTRAINT_KEY}": self.space.constraint(params)})
+            return NewTrial(
+                params, point.distributions, self.tags, {f"constraints:{CONSTRAINT_KEY}": self.space.constraint(params)}
+            )
 
         created = self._batches.create(make, n, self.budget.n_trials)
         return [Pending(t.trial_id, t.number, params) for t, params in zip(created, specs.values())]
@@ -315,11 +346,17 @@ class Explorer:
 
     def _within_budget(self, asked: list[optuna.trial.Trial]) -> list[optuna.trial.Trial]:
         """The asked trials that hold one of the budget's slots (retries first, then by number)."""
-        live = [t for t in self.trials() if t.user_attrs.get(TrialAttr.STAGE, STAGE) == STAGE and (
+        live = [
+            t
+            for t in self.trials()
+            if t.user_attrs.get(TrialAttr.STAGE, STAGE) == STAGE
+            and (
                 t.state in (TrialState.RUNNING, TrialState.WAITING, TrialState.COMPLETE)
-                or (t.state == TrialState.FAIL and "failure" in t.user_attrs))]
+                or (t.state == TrialState.FAIL and "failure" in t.user_attrs)
+            )
+        ]
         live.sort(key=lambda t: ("failed_trial" not in t.system_attrs, t.number))
-        holding = {t.number for t in live[:self.budget.n_trials]}
+        holding = {t.number for t in live[: self.budget.n_trials]}
         return [t for t in asked if t.number in holding]
 
     def _evaluate(self, trials: list[Pending]) -> None:

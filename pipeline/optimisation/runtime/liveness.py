@@ -14,8 +14,8 @@ import socket
 import threading
 import time
 import warnings
-from datetime import datetime, timedelta, timezone
-from typing import Callable
+from collections.abc import Callable
+from datetime import UTC, datetime, timedelta
 
 import numpy as np
 import optuna
@@ -105,7 +105,7 @@ def fail_dead_workers(study: optuna.Study, handle) -> None:
     if not handle.heartbeat_s:
         return
     if handle.batches is not None:  # failed and copied in one transaction (storage.trial_batches)
-        cutoff_utc = datetime.now(timezone.utc).replace(tzinfo=None) - timedelta(seconds=handle.grace_s)
+        cutoff_utc = datetime.now(UTC).replace(tzinfo=None) - timedelta(seconds=handle.grace_s)
         handle.batches.fail_stale(handle.grace_s, cutoff_utc)
         return
     with warnings.catch_warnings():

@@ -17,9 +17,9 @@ claim takes.  An evaluator that raises gives its batch back the same way
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from contextlib import nullcontext
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 import optuna
 from optuna.trial import TrialState
@@ -47,8 +47,13 @@ class Pending:
     name: str = ""
 
 
-def simulate(objective: Objective, space: SearchSpace, trials: Sequence[Pending],
-             beat: Callable[[list[int]], None], heartbeat_s: float | None) -> list:
+def simulate(
+    objective: Objective,
+    space: SearchSpace,
+    trials: Sequence[Pending],
+    beat: Callable[[list[int]], None],
+    heartbeat_s: float | None,
+) -> list:
     """The scores of a batch (ONE ``objective.evaluate`` call), its trials' heartbeat recorded meanwhile;
     raises what the evaluator raises, or RuntimeError on a wrong number of scores."""
     designs = [space.design(t.params, name=t.name or f"trial {t.number}") for t in trials]
@@ -69,9 +74,17 @@ class Server:
     """Claims, simulates and records the WAITING trials of the served stages (one process; ``presence`` and
     ``dead_workers``: the process's, when it has them already)."""
 
-    def __init__(self, study: optuna.Study, space: SearchSpace, objective: Objective, worker: str,
-                 environment: str | None = None, reconnect_s: float = RECONNECT_S,
-                 presence: Presence | None = None, dead_workers: DeadWorkers | None = None):
+    def __init__(
+        self,
+        study: optuna.Study,
+        space: SearchSpace,
+        objective: Objective,
+        worker: str,
+        environment: str | None = None,
+        reconnect_s: float = RECONNECT_S,
+        presence: Presence | None = None,
+        dead_workers: DeadWorkers | None = None,
+    ):
         self.study, self.space, self.objective = study, space, objective
         self.handle = study_storage(study)
         if self.handle.batches is None:
@@ -103,14 +116,22 @@ class Server:
         claimed = self._call(self.batches.claim, n, self.tags, stages, share)
         if not claimed:
             return 0
-        trials = [Pending(t.trial_id, t.number, t.params, f"{t.user_attrs.get(TrialAttr.STAGE, StageName.EXPLORE)} trial {t.number}")
-                  for t in claimed]
+        trials = [
+            Pending(
+                t.trial_id,
+                t.number,
+                t.params,
+                f"{t.user_attrs.get(TrialAttr.STAGE, StageName.EXPLORE)} trial {t.number}",
+            )
+            for t in claimed
+        ]
         try:
             scores = simulate(self.objective, self.space, trials, self.batches.beat, self.handle.heartbeat_s)
         except Exception as exc:
             self._call(self.batches.requeue, [t.trial_id for t in trials])
-            raise VerifyError(f"evaluator raised {type(exc).__name__}: {one_line(exc)} (its designs are queued "
-                              f"again)") from exc
+            raise VerifyError(
+                f"evaluator raised {type(exc).__name__}: {one_line(exc)} (its designs are queued again)"
+            ) from exc
         manoeuvres = self.objective.manoeuvres
         self._call(self.batches.finish, [outcome(t.trial_id, s, manoeuvres) for t, s in zip(trials, scores)])
         for t in claimed:
@@ -118,8 +139,13 @@ class Server:
             self.served[stage] = self.served.get(stage, 0) + 1
         return len(claimed)
 
-    def serve_until_done(self, stages: Sequence[str], batch_size: int, progress: Callable[[int], None] | None = None,
-                         poll_s: float = POLL_S) -> None:
+    def serve_until_done(
+        self,
+        stages: Sequence[str],
+        batch_size: int,
+        progress: Callable[[int], None] | None = None,
+        poll_s: float = POLL_S,
+    ) -> None:
         """Serve the waiting trials of ``stages`` until none is waiting or running (other processes' included:
         polled every ``poll_s``, dead ones' trials failed and copied after the grace); ``progress(n)`` gets
         the number in flight."""

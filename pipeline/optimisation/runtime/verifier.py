@@ -22,8 +22,8 @@ stage="refine").run(candidates, iteration, step=k)``).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
 
 import numpy as np
 import optuna
@@ -44,16 +44,23 @@ def simulated(trial: optuna.trial.FrozenTrial) -> bool:
 
 @dataclass
 class VerifyResult:
-    trials: list[optuna.trial.FrozenTrial] = field(default_factory=list)   # this iteration's verify trials
+    trials: list[optuna.trial.FrozenTrial] = field(default_factory=list)  # this iteration's verify trials
     evaluated_here: int = 0
-    skipped: int = 0                                                       # already simulated
+    skipped: int = 0  # already simulated
 
 
 class Verifier:
     """Simulates candidates not simulated yet and records them as trials of ``stage`` (verify or refine)."""
 
-    def __init__(self, study: optuna.Study, space: SearchSpace, objective: Objective, worker: str = "",
-                 stage: str = StageName.VERIFY, environment: str | None = None):
+    def __init__(
+        self,
+        study: optuna.Study,
+        space: SearchSpace,
+        objective: Objective,
+        worker: str = "",
+        stage: str = StageName.VERIFY,
+        environment: str | None = None,
+    ):
         self.study, self.space, self.objective = study, space, objective
         self.manoeuvres = objective.manoeuvres
         self.worker = worker
@@ -68,12 +75,20 @@ class Verifier:
     def mine(self, trial: optuna.trial.FrozenTrial, iteration: int, step: int | None) -> bool:
         """The trial is one of this stage's, iteration's and step's."""
         a = trial.user_attrs
-        return (a.get(TrialAttr.STAGE) == self.stage and a.get(TrialAttr.ITERATION) == iteration
-                and a.get(TrialAttr.STEP) == step)
+        return (
+            a.get(TrialAttr.STAGE) == self.stage
+            and a.get(TrialAttr.ITERATION) == iteration
+            and a.get(TrialAttr.STEP) == step
+        )
 
-    def run(self, candidates: Sequence[Candidate], iteration: int,
-            progress: Callable[[int, int], None] | None = None, batch_size: int = 64,
-            step: int | None = None) -> VerifyResult:
+    def run(
+        self,
+        candidates: Sequence[Candidate],
+        iteration: int,
+        progress: Callable[[int, int], None] | None = None,
+        batch_size: int = 64,
+        step: int | None = None,
+    ) -> VerifyResult:
         trials = self.study.get_trials(deepcopy=False)
         queued = {self.space.key(t.params) for t in trials if self.mine(t, iteration, step)}
         done = {self.space.key(t.params) for t in trials if simulated(t) and not self.mine(t, iteration, step)}
@@ -89,35 +104,51 @@ class Verifier:
                 new.append(self._waiting(c, fixed, iteration, step, total))
             total += 1
         server = Server(self.study, self.space, self.objective, self.worker, self.environment)
-        server.enqueue(new, once={TrialAttr.STAGE: self.stage, TrialAttr.ITERATION: int(iteration), TrialAttr.STEP: step})
-        server.serve_until_done((self.stage,), batch_size,
-                                progress and (lambda left: progress(total - left, total)))
+        server.enqueue(
+            new, once={TrialAttr.STAGE: self.stage, TrialAttr.ITERATION: int(iteration), TrialAttr.STEP: step}
+        )
+        server.serve_until_done((self.stage,), batch_size, progress and (lambda left: progress(total - left, total)))
         mine = [t for t in self.study.get_trials(deepcopy=False) if self.mine(t, iteration, step) and simulated(t)]
         return VerifyResult(mine, server.served.get(self.stage, 0), skipped)
 
-    def _waiting(self, candidate: Candidate, fixed: StandInTrial, iteration: int, step: int | None,
-                 index: int) -> NewTrial:
+    def _waiting(
+        self, candidate: Candidate, fixed: StandInTrial, iteration: int, step: int | None, index: int
+    ) -> NewTrial:
         """The candidate's trial, waiting to be run."""
-        user_attrs = {TrialAttr.STAGE: self.stage, TrialAttr.ITERATION: int(iteration), TrialAttr.INDEX: int(index),
-                      TrialAttr.PREDICTED: dict(zip(self.manoeuvres, map(float, candidate.predicted)))}
+        user_attrs = {
+            TrialAttr.STAGE: self.stage,
+            TrialAttr.ITERATION: int(iteration),
+            TrialAttr.INDEX: int(index),
+            TrialAttr.PREDICTED: dict(zip(self.manoeuvres, map(float, candidate.predicted))),
+        }
         if step is not None:
             user_attrs[TrialAttr.STEP] = int(step)
-        return NewTrial(fixed.params, fixed.distributions, user_attrs,
-                        {f"constraints:{CONSTRAINT_KEY}": self.space.constraint(fixed.params)})
+        return NewTrial(
+            fixed.params,
+            fixed.distributions,
+            user_attrs,
+            {f"constraints:{CONSTRAINT_KEY}": self.space.constraint(fixed.params)},
+        )
 
 
 def prediction_error(trials: Sequence[optuna.trial.FrozenTrial], manoeuvres: Sequence[str]) -> dict:
     """Prediction against simulation of the objective on verified trials: n, RMSE, mean (predicted −
     simulated); summed in the order the designs were proposed (not the trial numbers, which retries change),
     so that the figures are bitwise those of a single uninterrupted process."""
-    order = sorted(trials, key=lambda t: tuple(t.user_attrs.get(k, -1) for k in (TrialAttr.ITERATION, TrialAttr.STEP, TrialAttr.INDEX)))
-    errors = [t.user_attrs[TrialAttr.PREDICTED][m] - value
-              for t in order if t.state == TrialState.COMPLETE and TrialAttr.PREDICTED in t.user_attrs
-              for m, value in zip(manoeuvres, t.values)]
+    order = sorted(
+        trials,
+        key=lambda t: tuple(t.user_attrs.get(k, -1) for k in (TrialAttr.ITERATION, TrialAttr.STEP, TrialAttr.INDEX)),
+    )
+    errors = [
+        t.user_attrs[TrialAttr.PREDICTED][m] - value
+        for t in order
+        if t.state == TrialState.COMPLETE and TrialAttr.PREDICTED in t.user_attrs
+        for m, value in zip(manoeuvres, t.values)
+    ]
     if not errors:
         return {"n": 0, "rmse": None, "bias": None}
     e = np.asarray(errors, dtype=float)
-    return {"n": len(e) // max(len(manoeuvres), 1), "rmse": float(np.sqrt(np.mean(e ** 2))), "bias": float(e.mean())}
+    return {"n": len(e) // max(len(manoeuvres), 1), "rmse": float(np.sqrt(np.mean(e**2))), "bias": float(e.mean())}
 
 
 __all__ = ["VerifyResult", "Verifier", "prediction_error", "simulated"]

@@ -5,7 +5,7 @@ trials, polling (every ``POLL_S``) while the launcher fits and searches, until t
 from __future__ import annotations
 
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from pipeline.objectives import Objective
 from pipeline.optimisation.names import StageName, TrialAttr
@@ -18,14 +18,27 @@ from storage import is_done
 FIRST_BATCH = 16
 
 
-def serve_study(study, objective: Objective, say: Callable[[str], None], max_idle_s: float | None = None,
-                poll_s: float = POLL_S, take_over: Callable[[], bool] | None = None) -> tuple[str, Server]:
+def serve_study(
+    study,
+    objective: Objective,
+    say: Callable[[str], None],
+    max_idle_s: float | None = None,
+    poll_s: float = POLL_S,
+    take_over: Callable[[], bool] | None = None,
+) -> tuple[str, Server]:
     """``nes worker``: explore while the exploration's budget is not met, then run the later stages' waiting
     trials; between them poll, saying (``say``) where the study stands whenever that changes.  Returns
     ("done", ...) once the export is done, ("idle", ...) after ``max_idle_s`` s without work, ("launch", ...)
     when ``take_over()`` (asked while nothing waits) took the launcher's lock."""
-    server = Server(study.optuna_study, study.space, objective, study.worker, study.environment_hash,
-                    presence=study.presence, dead_workers=study.dead_workers)
+    server = Server(
+        study.optuna_study,
+        study.space,
+        objective,
+        study.worker,
+        study.environment_hash,
+        presence=study.presence,
+        dead_workers=study.dead_workers,
+    )
     repository, last, idle_since = study.repository, None, time.monotonic()
     while True:
         if server.serve_batch(study.budget.batch_size):  # the later stages' trials first: the launcher waits
@@ -44,8 +57,12 @@ def serve_study(study, objective: Objective, say: Callable[[str], None], max_idl
                 continue
         server.fail_dead_workers()
         current = repository.stage(study.name)
-        where = ("not started" if current is None else f"{current.stage} {current.state}"
-                 + ("" if current.iteration is None else f" (iteration {current.iteration})"))
+        where = (
+            "not started"
+            if current is None
+            else f"{current.stage} {current.state}"
+            + ("" if current.iteration is None else f" (iteration {current.iteration})")
+        )
         if where != last:
             say(f"worker {server.tags[TrialAttr.WORKER]}: nothing waiting; study {study.name} at {where}")
             last = where

@@ -18,8 +18,8 @@ compromise of ``compromise``), excluding points already simulated.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 import numpy as np
 import optuna
@@ -36,8 +36,8 @@ MIN_SEPARATION = 0.01  # candidates differ by at least this in some parameter (f
 @dataclass
 class Candidate:
     params: dict[str, float]
-    predicted: list[float]          # the surrogate's objective value per manoeuvre
-    score: float                    # compromise of the prediction
+    predicted: list[float]  # the surrogate's objective value per manoeuvre
+    score: float  # compromise of the prediction
 
 
 @dataclass
@@ -51,8 +51,15 @@ class GeneticResult:
 class GeneticSearch:
     """NSGA-II over a SearchSpace, objective = ``predict(X (n, d)) -> (n, M)`` (a surrogate)."""
 
-    def __init__(self, space: SearchSpace, predict: Callable[[np.ndarray], np.ndarray], n_objectives: int,
-                 settings: StageSettings, name: str = "genetic", reference: Sequence[float] | None = None):
+    def __init__(
+        self,
+        space: SearchSpace,
+        predict: Callable[[np.ndarray], np.ndarray],
+        n_objectives: int,
+        settings: StageSettings,
+        name: str = "genetic",
+        reference: Sequence[float] | None = None,
+    ):
         self.space = space
         self.predict = predict
         self.n_objectives = n_objectives
@@ -61,17 +68,23 @@ class GeneticSearch:
         self.reference = np.asarray(reference if reference is not None else np.ones(n_objectives), dtype=float)
         self.distributions = {p.name: FloatDistribution(p.low, p.high, log=p.log) for p in space.parameters}
 
-    def run(self, seeds: Sequence[dict] = (), exclude: Sequence[Sequence[float]] = (),
-            progress: Callable[[int, int], None] | None = None, seed: int | None = None) -> GeneticResult:
+    def run(
+        self,
+        seeds: Sequence[dict] = (),
+        exclude: Sequence[Sequence[float]] = (),
+        progress: Callable[[int, int], None] | None = None,
+        seed: int | None = None,
+    ) -> GeneticResult:
         s = self.settings
         seed = s.seed if seed is None else seed
         sampler = optuna.samplers.NSGAIISampler(population_size=s.population_size, seed=seed)
         optuna.logging.set_verbosity(optuna.logging.WARNING)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-            study = optuna.create_study(study_name=self.name, sampler=sampler,
-                                        directions=["maximize"] * self.n_objectives)
-        for params in list(seeds)[:s.population_size]:
+            study = optuna.create_study(
+                study_name=self.name, sampler=sampler, directions=["maximize"] * self.n_objectives
+            )
+        for params in list(seeds)[: s.population_size]:
             study.enqueue_trial({k: params[k] for k in self.space.names}, skip_if_exists=True)
         names = self.space.names
         all_x, all_y = [], []

@@ -13,8 +13,10 @@ from __future__ import annotations
 import numpy as np
 
 #: The rule in words, as the export states it for a study of several manoeuvres.
-COMPROMISE = ("several manoeuvres: the exported design maximises min over manoeuvres of AEAR_m / best_m "
-              "(best_m the best simulated AEAR of manoeuvre m) among the simulated designs")
+COMPROMISE = (
+    "several manoeuvres: the exported design maximises min over manoeuvres of AEAR_m / best_m "
+    "(best_m the best simulated AEAR of manoeuvre m) among the simulated designs"
+)
 
 
 def compromise(values: np.ndarray, reference: np.ndarray) -> np.ndarray:

@@ -70,8 +70,9 @@ class IndexedSampler(BaseSampler):
     def sample_independent(self, study, trial, param_name: str, param_distribution: BaseDistribution):
         if param_name not in self.names or not isinstance(param_distribution, FloatDistribution):
             return self._fallback.sample_independent(study, trial, param_name, param_distribution)
-        return self.value(trial.number, param_name, param_distribution.low, param_distribution.high,
-                          param_distribution.log)
+        return self.value(
+            trial.number, param_name, param_distribution.low, param_distribution.high, param_distribution.log
+        )
 
     def value(self, number: int, name: str, low: float, high: float, log: bool) -> float:
         """Parameter ``name`` of point ``number`` mapped onto [low, high] (log or linear)."""
@@ -85,8 +86,8 @@ class IndexedSampler(BaseSampler):
 
 def point_trial(sampler: IndexedSampler, number: int) -> StandInTrial:
     """A stand-in trial answering from point ``number`` of ``sampler``: ``space.suggest(point_trial(sampler,
-    n))`` gives exactly the parameters the exploration's n-th new design gets from that sampler, without a storage (``nes
-    sweep`` and the Explore stage's batched trials use it)."""
+    n))`` gives exactly the parameters the exploration's n-th new design gets from that sampler, without a
+    storage (``nes sweep`` and the Explore stage's batched trials use it)."""
     return StandInTrial(lambda name, low, high, log: sampler.value(number, name, low, high, log))
 
 

@@ -23,8 +23,8 @@ from __future__ import annotations
 
 import itertools
 import re
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Callable, Mapping
 
 import numpy as np
 from optuna.distributions import FloatDistribution
@@ -54,7 +54,7 @@ class StandInTrial:
         self.distributions: dict[str, FloatDistribution] = {}
 
     @classmethod
-    def fixed(cls, values: Mapping[str, float]) -> "StandInTrial":
+    def fixed(cls, values: Mapping[str, float]) -> StandInTrial:
         """A trial that suggests the given parameters (a candidate of the genetic or refine stage)."""
         return cls(lambda name, _low, _high, _log: values[name])
 
@@ -98,8 +98,9 @@ class SearchSpace:
     def jn_high(self, i: int, previous_total: float) -> float:
         """Upper bound of Jn_i given the Jn of the NESs before it (all % of J3)."""
         later_lows = sum(self.parameter(parameter_name("Jn", j)).low for j in range(i + 1, self.n_nes + 1))
-        return min(self.parameter(parameter_name("Jn", i)).high,
-                   self.inertia_limit_percent - previous_total - later_lows)
+        return min(
+            self.parameter(parameter_name("Jn", i)).high, self.inertia_limit_percent - previous_total - later_lows
+        )
 
     def suggest(self, trial) -> dict[str, float]:
         """Suggest every parameter on an Optuna trial (or anything with its ``suggest_float``); returns the
@@ -116,9 +117,12 @@ class SearchSpace:
 
     def design(self, params: Mapping[str, float], name: str = "design") -> Design:
         n = range(1, self.n_nes + 1)
-        return Design.from_arrays([params[parameter_name("kn", i)] for i in n],
-                                  [params[parameter_name("Jn", i)] for i in n],
-                                  [params[parameter_name("cn", i)] for i in n], name)
+        return Design.from_arrays(
+            [params[parameter_name("kn", i)] for i in n],
+            [params[parameter_name("Jn", i)] for i in n],
+            [params[parameter_name("cn", i)] for i in n],
+            name,
+        )
 
     def key(self, params: Mapping[str, float]) -> tuple[float, ...]:
         """The parameters as a tuple in the space's order (a design's identity among trials)."""
@@ -145,8 +149,7 @@ class SearchSpace:
         """Points of the unit cube (clipped to it) → designs (n, d) in parameter order, inside the bounds."""
         log, low, high = self._scale()
         V = low + np.clip(np.asarray(U, dtype=float), 0.0, 1.0) * (high - low)
-        return np.clip(np.where(log, 10.0 ** V, V), [p.low for p in self.parameters],
-                       [p.high for p in self.parameters])
+        return np.clip(np.where(log, 10.0**V, V), [p.low for p in self.parameters], [p.high for p in self.parameters])
 
     def nes_permutations(self) -> list[list[int]]:
         """Column orders (of the parameter order) that exchange whole NESs, identity excluded: the NESs all
@@ -184,8 +187,9 @@ def search_from_table(table, where: str, inertia_limit_percent: float) -> Search
         raise ConfigError(f"{where}: no parameter given (expected kn1, Jn1_percent, cn1, ...)")
     n_nes = max(indices)
     if 3 * n_nes > len(table):  # some NES below n_nes lacks a parameter: name the first (kn99999999 included)
-        missing = next(name for i in range(1, n_nes + 1) for name in (parameter_name(s, i) for s in SYMBOLS)
-                       if name not in table)
+        missing = next(
+            name for i in range(1, n_nes + 1) for name in (parameter_name(s, i) for s in SYMBOLS) if name not in table
+        )
         raise ConfigError(f"{where}: missing key {missing!r}")
     required = [parameter_name(s, i) for i in range(1, n_nes + 1) for s in SYMBOLS]
     check_keys(table, required, where, required)
@@ -194,15 +198,26 @@ def search_from_table(table, where: str, inertia_limit_percent: float) -> Search
         unit, log = SYMBOLS[_KEY.match(name)[1]]
         low, high = pair(table, name, where, f"in {unit}")
         if not 0 < low < high:
-            raise ConfigError(f"{where}: key {name!r} must be [lo, hi] with 0 < lo < hi ({unit}), "
-                              f"got {shown(table[name])}")
+            raise ConfigError(
+                f"{where}: key {name!r} must be [lo, hi] with 0 < lo < hi ({unit}), got {shown(table[name])}"
+            )
         parameters.append(ParameterRange(name, low, high, log, unit))
     space = SearchSpace(n_nes, tuple(parameters), inertia_limit_percent)
     lows = sum(space.parameter(parameter_name("Jn", i)).low for i in range(1, n_nes + 1))
     if lows >= inertia_limit_percent:
-        raise ConfigError(f"{where}: the lower bounds of Jn<i>_percent sum to {lows:g} %, not below the "
-                          f"inertia limit ({inertia_limit_percent:g} % of J3, [scoring] inertia_limit_percent)")
+        raise ConfigError(
+            f"{where}: the lower bounds of Jn<i>_percent sum to {lows:g} %, not below the "
+            f"inertia limit ({inertia_limit_percent:g} % of J3, [scoring] inertia_limit_percent)"
+        )
     return space
 
 
-__all__ = ["CONSTRAINT_KEY", "ParameterRange", "SYMBOLS", "SearchSpace", "StandInTrial", "parameter_name", "search_from_table"]
+__all__ = [
+    "CONSTRAINT_KEY",
+    "ParameterRange",
+    "SYMBOLS",
+    "SearchSpace",
+    "StandInTrial",
+    "parameter_name",
+    "search_from_table",
+]

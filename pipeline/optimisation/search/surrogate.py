@@ -30,8 +30,8 @@ biases, scalers: storage/surrogate_format.py), never as a pickle.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
 
 import numpy as np
 from sklearn.base import BaseEstimator, RegressorMixin, clone
@@ -76,9 +76,15 @@ class AEARSurrogate(RegressorMixin, BaseEstimator):
     log scale (its log10 is the network's input).
     """
 
-    def __init__(self, log_mask: Sequence[bool] = (), hidden_layers: Sequence[int] = (64, 64),
-                 max_iter: int = 500, random_state: int = 0, permutations: Sequence[Sequence[int]] | None = None,
-                 folds: int | None = None):
+    def __init__(
+        self,
+        log_mask: Sequence[bool] = (),
+        hidden_layers: Sequence[int] = (64, 64),
+        max_iter: int = 500,
+        random_state: int = 0,
+        permutations: Sequence[Sequence[int]] | None = None,
+        folds: int | None = None,
+    ):
         self.log_mask = log_mask
         self.hidden_layers = hidden_layers
         self.max_iter = max_iter
@@ -92,9 +98,13 @@ class AEARSurrogate(RegressorMixin, BaseEstimator):
         # scikit-learn divides the penalty by the number of samples: scaled by the copies of each design, it
         # weighs on the network as it does without them
         alpha = L2_PENALTY * (1 + len(self._orders()))
-        mlp = MLPRegressor(hidden_layer_sizes=tuple(self.hidden_layers), solver="lbfgs", alpha=alpha,
-                           max_iter=self.max_iter, random_state=self.random_state if random_state is None
-                           else random_state)
+        mlp = MLPRegressor(
+            hidden_layer_sizes=tuple(self.hidden_layers),
+            solver="lbfgs",
+            alpha=alpha,
+            max_iter=self.max_iter,
+            random_state=self.random_state if random_state is None else random_state,
+        )
         return TransformedTargetRegressor(make_pipeline(inputs, StandardScaler(), mlp), transformer=StandardScaler())
 
     def _orders(self) -> list[list[int]]:
@@ -159,22 +169,38 @@ class AEARSurrogate(RegressorMixin, BaseEstimator):
         for network in self.networks_:
             _inputs, x_scaler, mlp = (step for _name, step in network.regressor_.steps)
             random_state = None if mlp.random_state is None else int(mlp.random_state)
-            plains.append(PlainSurrogate(
-                tuple(bool(b) for b in self.log_mask), tuple(int(h) for h in self.hidden_layers), int(self.max_iter),
-                random_state, int(network._training_dim), mlp.activation, mlp.out_activation_,
-                _scaler_state(x_scaler), _scaler_state(network.transformer_),
-                tuple(mlp.coefs_), tuple(mlp.intercepts_), orders))
+            plains.append(
+                PlainSurrogate(
+                    tuple(bool(b) for b in self.log_mask),
+                    tuple(int(h) for h in self.hidden_layers),
+                    int(self.max_iter),
+                    random_state,
+                    int(network._training_dim),
+                    mlp.activation,
+                    mlp.out_activation_,
+                    _scaler_state(x_scaler),
+                    _scaler_state(network.transformer_),
+                    tuple(mlp.coefs_),
+                    tuple(mlp.intercepts_),
+                    orders,
+                )
+            )
         return surrogate_format.encode(plains)
 
     @staticmethod
-    def from_bytes(data: bytes) -> "AEARSurrogate":
+    def from_bytes(data: bytes) -> AEARSurrogate:
         """The model ``to_bytes`` wrote, rebuilt (bitwise the same predictions); anything else is refused with
         a one-line RefusedSurrogateError (a ValueError), never unpickled."""
         plains = surrogate_format.decode(data)
         first = plains[0]
-        model = AEARSurrogate(list(first.log_mask), first.hidden_layers, first.max_iter, first.random_state,
-                              [list(order) for order in first.permutations] or None,
-                              folds=len(plains) if len(plains) > 1 else None)
+        model = AEARSurrogate(
+            list(first.log_mask),
+            first.hidden_layers,
+            first.max_iter,
+            first.random_state,
+            [list(order) for order in first.permutations] or None,
+            folds=len(plains) if len(plains) > 1 else None,
+        )
         model.networks_ = [model._rebuild(plain) for plain in plains]
         model.n_outputs_ = len(first.y_scaler.mean)
         return model
@@ -200,9 +226,13 @@ class AEARSurrogate(RegressorMixin, BaseEstimator):
 def study_surrogate(space: SearchSpace, settings: StageSettings, exchangeable_nes: bool) -> AEARSurrogate:
     """A study's MLP ([stages] settings), symmetric in the NESs where the objective's score is
     (``exchangeable_nes``: every permutation of the NESs is a copy of each design)."""
-    return AEARSurrogate([p.log for p in space.parameters], settings.hidden_layers, random_state=settings.seed,
-                         permutations=space.nes_permutations() if exchangeable_nes else None,
-                         folds=settings.cv_folds if settings.committee else None)
+    return AEARSurrogate(
+        [p.log for p in space.parameters],
+        settings.hidden_layers,
+        random_state=settings.seed,
+        permutations=space.nes_permutations() if exchangeable_nes else None,
+        folds=settings.cv_folds if settings.committee else None,
+    )
 
 
 def _scaler_state(scaler: StandardScaler) -> Scaler:
@@ -217,15 +247,16 @@ def _restore_scaler(scaler: StandardScaler, state: Scaler) -> StandardScaler:
 
 @dataclass(frozen=True)
 class CrossValidation:
-    r2: float       # out-of-fold R², averaged over the outputs
-    rmse: float     # out-of-fold RMSE over all outputs (units of y)
+    r2: float  # out-of-fold R², averaged over the outputs
+    rmse: float  # out-of-fold RMSE over all outputs (units of y)
     folds: int
     n_train: int
     predicted: np.ndarray | None = field(default=None, repr=False, compare=False)  # the out-of-fold predictions
 
 
-def cross_validate(estimator: AEARSurrogate, X, y, folds: int = 5, seed: int = 0,
-                   progress: Callable[[int, int], None] | None = None) -> CrossValidation:
+def cross_validate(
+    estimator: AEARSurrogate, X, y, folds: int = 5, seed: int = 0, progress: Callable[[int, int], None] | None = None
+) -> CrossValidation:
     """K-fold (shuffled, seeded) out-of-fold predictions of clones of ``estimator``: R² and RMSE."""
     X = np.asarray(X, dtype=float)
     y = np.asarray(y, dtype=float)
@@ -255,5 +286,12 @@ def _scores(y: np.ndarray, predicted: np.ndarray, folds: int) -> CrossValidation
     return CrossValidation(r2, rmse, folds, len(y), predicted)
 
 
-__all__ = ["AEARSurrogate", "CrossValidation", "RefusedSurrogateError", "cross_validate", "one_blas_thread", "study_surrogate",
-           "validated"]
+__all__ = [
+    "AEARSurrogate",
+    "CrossValidation",
+    "RefusedSurrogateError",
+    "cross_validate",
+    "one_blas_thread",
+    "study_surrogate",
+    "validated",
+]

@@ -24,10 +24,10 @@ import math
 import os
 import time
 from collections import deque
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
 
 import numba
 
@@ -48,8 +48,7 @@ class SweepError(ValueError):
 
 def sweep_columns(space: SearchSpace, manoeuvres: Sequence[str], robust: bool = False) -> list[str]:
     values = manoeuvre_columns(manoeuvres, "value") if robust else []
-    return ["index", *space.names, "inertia_percent", *manoeuvre_columns(manoeuvres, "aear"), *values, "ok",
-            "reason"]
+    return ["index", *space.names, "inertia_percent", *manoeuvre_columns(manoeuvres, "aear"), *values, "ok", "reason"]
 
 
 def sweep_params(space: SearchSpace, seed: int, start: int, stop: int) -> list[dict[str, float]]:
@@ -69,11 +68,11 @@ def _cell(value: float) -> str:
 @dataclass
 class SweepResult:
     path: Path
-    n: int                       # rows in the file
-    evaluated_here: int          # rows this run added
+    n: int  # rows in the file
+    evaluated_here: int  # rows this run added
     elapsed_s: float
-    failed: int                  # rows with ok False (whole file)
-    best: dict | None = None     # the best ok row (first objective column), as written
+    failed: int  # rows with ok False (whole file)
+    best: dict | None = None  # the best ok row (first objective column), as written
     columns: list[str] = field(default_factory=list)
 
     @property
@@ -101,7 +100,7 @@ class Sweep:
         """The rows of a file to continue, checked to be this sweep's (None: empty, no header yet); a torn
         last line is cut off."""
         whole = path.read_bytes()
-        data = whole[:whole.rfind(b"\n") + 1]  # without a row torn by a kill while it was written
+        data = whole[: whole.rfind(b"\n") + 1]  # without a row torn by a kill while it was written
         if data:
             rows = self._check(path, data)
         elif ",".join(self.columns).startswith(whole.decode("utf-8", "replace")):
@@ -116,15 +115,20 @@ class Sweep:
     def _check(self, path: Path, data: bytes) -> list[dict]:
         reader = csv.DictReader(data.decode("utf-8").splitlines())
         if reader.fieldnames != self.columns:
-            raise SweepError(f"{path}: its columns ({', '.join(reader.fieldnames or [])}) are not this sweep's "
-                             f"({', '.join(self.columns)}): give another --out")
+            raise SweepError(
+                f"{path}: its columns ({', '.join(reader.fieldnames or [])}) are not this sweep's "
+                f"({', '.join(self.columns)}): give another --out"
+            )
         rows = list(reader)
         expected = sweep_params(self.space, self.seed, 0, len(rows))
         for i, (row, params) in enumerate(zip(rows, expected)):
-            if row["index"] != str(i) or any(not math.isclose(_number(row[k]), v, rel_tol=1e-12)
-                                             for k, v in params.items()):
-                raise SweepError(f"{path}: row {i + 1} is not design {i} of this study's sweep with seed "
-                                 f"{self.seed} (another study, seed or edited file): give another --out")
+            if row["index"] != str(i) or any(
+                not math.isclose(_number(row[k]), v, rel_tol=1e-12) for k, v in params.items()
+            ):
+                raise SweepError(
+                    f"{path}: row {i + 1} is not design {i} of this study's sweep with seed "
+                    f"{self.seed} (another study, seed or edited file): give another --out"
+                )
         return rows
 
     def _rows(self, start: int, params: list[dict], scores) -> list[dict]:
@@ -133,17 +137,22 @@ class Sweep:
             aear = [float(score.aear.get(m, math.nan)) for m in self.manoeuvres]
             values = [float(score.values.get(m, math.nan)) for m in self.manoeuvres]
             reason = score.reason if not score.ok else ("" if all(map(math.isfinite, values)) else "non-finite value")
-            rows.append({"index": str(i), **{k: _cell(v) for k, v in p.items()},
-                         "inertia_percent": _cell(score.inertia_percent),
-                         **{c: _cell(a) for c, a in zip(self._aear, aear)},
-                         **{c: _cell(v) for c, v in zip(self._values, values)},
-                         "ok": "false" if reason else "true", "reason": " ".join(reason.split())})
+            rows.append(
+                {
+                    "index": str(i),
+                    **{k: _cell(v) for k, v in p.items()},
+                    "inertia_percent": _cell(score.inertia_percent),
+                    **{c: _cell(a) for c, a in zip(self._aear, aear)},
+                    **{c: _cell(v) for c, v in zip(self._values, values)},
+                    "ok": "false" if reason else "true",
+                    "reason": " ".join(reason.split()),
+                }
+            )
         return rows
 
     # -- the run -----------------------------------------------------------
 
-    def run(self, n: int, out, resume: bool = False, progress: Callable[[int, int], None] | None = None
-            ) -> SweepResult:
+    def run(self, n: int, out, resume: bool = False, progress: Callable[[int, int], None] | None = None) -> SweepResult:
         """Evaluate designs until ``out`` holds rows 0..n-1; progress(done, n) after every batch."""
         if n < 1:
             raise SweepError(f"--n must be a positive whole number, got {n}")
@@ -173,8 +182,10 @@ class Sweep:
         if progress:
             progress(min(done, n), n)
         threads = numba.get_num_threads()  # numba's thread count is per thread: the workers get the caller's
-        with open(path, "a", newline="", encoding="utf-8") as fh, \
-                ThreadPoolExecutor(IN_FLIGHT, initializer=numba.set_num_threads, initargs=(threads,)) as pool:
+        with (
+            open(path, "a", newline="", encoding="utf-8") as fh,
+            ThreadPoolExecutor(IN_FLIGHT, initializer=numba.set_num_threads, initargs=(threads,)) as pool,
+        ):
             writer = csv.DictWriter(fh, self.columns, lineterminator="\n")
             if not header:
                 writer.writeheader()

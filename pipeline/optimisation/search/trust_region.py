@@ -37,7 +37,7 @@ best design then (its genetic search may have found another).
 from __future__ import annotations
 
 import warnings
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from scipy.stats import qmc
@@ -51,10 +51,10 @@ from pipeline.optimisation.search.space import SearchSpace
 from pipeline.optimisation.search.surrogate import one_blas_thread
 from pipeline.optimisation.settings import StageSettings
 
-POOL_SIZE = 1024    # Sobol points per step the local model ranks
-SEPARATION = 0.1    # proposals are this fraction of the radius apart (max-norm in the normalised space)
-SHRINK = 0.5        # radius factor after a step that did not improve
-EXPLORATION = 2.0   # standard deviations of the local model added to its mean to rank the pool
+POOL_SIZE = 1024  # Sobol points per step the local model ranks
+SEPARATION = 0.1  # proposals are this fraction of the radius apart (max-norm in the normalised space)
+SHRINK = 0.5  # radius factor after a step that did not improve
+EXPLORATION = 2.0  # standard deviations of the local model added to its mean to rank the pool
 
 
 def improved(before: float, after: float, min_improvement: float) -> bool:
@@ -69,8 +69,9 @@ def next_radius(radius: float, success: bool) -> float:
 
 def local_model(U: np.ndarray, y: np.ndarray) -> GaussianProcessRegressor:
     """A Gaussian process of one output on points U of the normalised space (deterministic: no restarts)."""
-    kernel = (ConstantKernel(1.0, (1e-2, 1e2)) * Matern(np.full(U.shape[1], 0.2), (1e-3, 1e2), nu=2.5)
-              + WhiteKernel(0.1, (1e-6, 1.0)))
+    kernel = ConstantKernel(1.0, (1e-2, 1e2)) * Matern(np.full(U.shape[1], 0.2), (1e-3, 1e2), nu=2.5) + WhiteKernel(
+        0.1, (1e-6, 1.0)
+    )
     with warnings.catch_warnings(), one_blas_thread():
         warnings.simplefilter("ignore", ConvergenceWarning)
         return GaussianProcessRegressor(kernel, normalize_y=True, n_restarts_optimizer=0).fit(U, y)
@@ -91,8 +92,16 @@ class TrustRegion:
         X = self.space.from_unit(c + (2 * sobol.random(POOL_SIZE) - 1) * radius)
         return X[self.space.feasible(X)]
 
-    def propose(self, X: np.ndarray, Y: np.ndarray, centre: int, radius: float, simulated: np.ndarray,
-                reference: Sequence[float], seed: Sequence[int]) -> list[Candidate]:
+    def propose(
+        self,
+        X: np.ndarray,
+        Y: np.ndarray,
+        centre: int,
+        radius: float,
+        simulated: np.ndarray,
+        reference: Sequence[float],
+        seed: Sequence[int],
+    ) -> list[Candidate]:
         """Up to ``refine_candidates`` designs for one step.
 
         X (n, d), Y (n, M): the simulated designs with an AEAR per manoeuvre; centre: the row of X the region
@@ -104,7 +113,7 @@ class TrustRegion:
         if not len(P):
             return []
         U = self.space.to_unit(X)
-        near = np.argsort(np.max(np.abs(U - U[centre]), axis=1), kind="stable")[:s.trust_neighbours]
+        near = np.argsort(np.max(np.abs(U - U[centre]), axis=1), kind="stable")[: s.trust_neighbours]
         models = [local_model(U[near], Y[near, m]) for m in range(Y.shape[1])]
         Up = self.space.to_unit(P)
         with one_blas_thread():
@@ -121,8 +130,10 @@ class TrustRegion:
             taken = np.vstack([taken, Up[i]])
             if len(chosen) >= s.refine_candidates:
                 break
-        return [Candidate({n: float(v) for n, v in zip(self.space.names, P[i])}, predicted[i].tolist(),
-                          float(score[i])) for i in chosen]
+        return [
+            Candidate({n: float(v) for n, v in zip(self.space.names, P[i])}, predicted[i].tolist(), float(score[i]))
+            for i in chosen
+        ]
 
 
 __all__ = ["EXPLORATION", "POOL_SIZE", "SEPARATION", "SHRINK", "TrustRegion", "improved", "local_model", "next_radius"]

@@ -17,8 +17,23 @@ from pipeline.optimisation.stages.surrogate import Surrogate
 from pipeline.optimisation.stages.verify import Verify
 
 #: name -> Stage subclass
-STAGES: dict[str, type[Stage]] = {cls.name: cls for cls in (Explore, Surrogate, Genetic, Verify, Refine, Confirm,
-                                                             Export)}
+STAGES: dict[str, type[Stage]] = {
+    cls.name: cls for cls in (Explore, Surrogate, Genetic, Verify, Refine, Confirm, Export)
+}
 
-__all__ = ["FINAL", "ITERATION", "STAGES", "Confirm", "Explore", "Export", "Genetic", "IterationState", "Refine",
-           "Reporter", "Stage", "StudyContext", "Surrogate", "Verify"]
+__all__ = [
+    "FINAL",
+    "ITERATION",
+    "STAGES",
+    "Confirm",
+    "Explore",
+    "Export",
+    "Genetic",
+    "IterationState",
+    "Refine",
+    "Reporter",
+    "Stage",
+    "StudyContext",
+    "Surrogate",
+    "Verify",
+]

@@ -66,8 +66,14 @@ class StudyContext(Protocol):
 
     def explorer(self, evaluator=None, first_batch: int | None = None) -> Explorer: ...
 
-    def explore(self, evaluator=None, progress=None, wait_for_others: bool = True, n_trials: int | None = None,
-                first_batch: int | None = None) -> ExploreResult: ...
+    def explore(
+        self,
+        evaluator=None,
+        progress=None,
+        wait_for_others: bool = True,
+        n_trials: int | None = None,
+        first_batch: int | None = None,
+    ) -> ExploreResult: ...
 
     def environments(self) -> dict: ...
 
@@ -99,16 +105,29 @@ class Stage(ABC):
         """Whether the record says the stage's work is done (then it is resumed, not executed)."""
         return is_done(record)
 
-    def resume(self, study: StudyContext, record: StageInfo, state: IterationState) -> None:
-        """Put the recorded results of a finished stage into ``state``."""
+    def resume(self, study: StudyContext, record: StageInfo, state: IterationState) -> None:  # noqa: B027
+        """Put the recorded results of a finished stage into ``state`` (none by default)."""
 
     @abstractmethod
-    def execute(self, study: StudyContext, iteration: int | None, record: StageInfo | None, state: IterationState,
-                objective: Objective, reporter: Reporter) -> None:
+    def execute(
+        self,
+        study: StudyContext,
+        iteration: int | None,
+        record: StageInfo | None,
+        state: IterationState,
+        objective: Objective,
+        reporter: Reporter,
+    ) -> None:
         """Do (or go on with, from ``record``) the stage's work, record it, and put its results into ``state``."""
 
-    def run(self, study: StudyContext, iteration: int | None, state: IterationState, objective: Objective,
-            reporter: Reporter) -> None:
+    def run(
+        self,
+        study: StudyContext,
+        iteration: int | None,
+        state: IterationState,
+        objective: Objective,
+        reporter: Reporter,
+    ) -> None:
         record = study.repository.stage(study.name, self.name, iteration)
         if self.finished(study, record):
             assert record is not None

@@ -35,20 +35,27 @@ class Confirm(Stage):
     def execute(self, study, iteration, record, state, objective, reporter) -> None:
         r = study.config.robustness
         _X, Y, trials = study.training_data()
-        chosen = [trials[i] for i in ranking.order(Y)[:r.confirm_candidates]]
-        study.repository.set_stage(study.name, self.name, "running",
-                                   {"trials": [t.number for t in chosen], "draws": r.confirm_draws})
+        chosen = [trials[i] for i in ranking.order(Y)[: r.confirm_candidates]]
+        study.repository.set_stage(
+            study.name, self.name, "running", {"trials": [t.number for t in chosen], "draws": r.confirm_draws}
+        )
         reporter.note(f"confirm: the {len(chosen)} best designs on {r.confirm_draws} members each ...")
         wider = objective.with_draws(r.confirm_draws, r.seed)
         records = []
         for k, trial in enumerate(chosen):
             reporter.step(self.name, 0, k, len(chosen))
             score = wider.evaluate([study.space.design(trial.params, name=f"trial {trial.number}")])[0]
-            records.append({"trial": trial.number, "params": trial.params, "ok": score.ok,
-                            "reason": score.reason or None,
-                            "search_value": dict(zip(study.manoeuvres, trial.values)),
-                            "value": {m: (score.values[m] if score.ok else None) for m in study.manoeuvres},
-                            **score.attrs.get("robust", {})})
+            records.append(
+                {
+                    "trial": trial.number,
+                    "params": trial.params,
+                    "ok": score.ok,
+                    "reason": score.reason or None,
+                    "search_value": dict(zip(study.manoeuvres, trial.values)),
+                    "value": {m: (score.values[m] if score.ok else None) for m in study.manoeuvres},
+                    **score.attrs.get("robust", {}),
+                }
+            )
         reporter.step(self.name, 0, len(chosen), len(chosen))
         study.repository.set_stage(study.name, self.name, "done", {"draws": r.confirm_draws, "candidates": records})
         state.confirmed = records

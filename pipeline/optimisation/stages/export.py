@@ -15,7 +15,7 @@ from pipeline.optimisation.names import StageName, TrialAttr
 from pipeline.optimisation.results import table as optimum_table
 from pipeline.optimisation.runtime.verifier import prediction_error
 from pipeline.optimisation.search import ranking
-from pipeline.optimisation.stages.base import IterationState, Stage, StudyContext
+from pipeline.optimisation.stages.base import Stage, StudyContext
 from storage import StageInfo
 
 
@@ -30,8 +30,10 @@ class Export(Stage):
     def execute(self, study, iteration, record, state, objective, reporter) -> None:
         study.repository.set_stage(study.name, self.name, "running")
         if objective.name != "nominal":
-            reporter.note(f"export: checking the optimum out of sample ({study.config.robustness.check_draws} "
-                          f"fresh members per manoeuvre) ...")
+            reporter.note(
+                f"export: checking the optimum out of sample ({study.config.robustness.check_draws} "
+                f"fresh members per manoeuvre) ..."
+            )
         table = optimum(study, objective, state.confirmed)
         for fmt, render in optimum_table.RENDER.items():
             study.repository.save_export(study.name, fmt, render(table))
@@ -61,35 +63,56 @@ def optimum(study: StudyContext, objective: Objective, confirmed: list[dict] | N
     n = range(1, study.space.n_nes + 1)
     explored = [k for k, t in enumerate(complete) if t.user_attrs.get(TrialAttr.STAGE) == StageName.EXPLORE]
     surrogate = study.repository.surrogate(study.name)
-    verify = [t for t in study.optuna_study.get_trials(deepcopy=False)
-              if t.user_attrs.get(TrialAttr.STAGE) == StageName.VERIFY]
+    verify = [
+        t
+        for t in study.optuna_study.get_trials(deepcopy=False)
+        if t.user_attrs.get(TrialAttr.STAGE) == StageName.VERIFY
+    ]
     robust = None
     check = objective.check(study.space.design(params, name=f"{study.name} optimum"))
     if check is not None:
         described = objective.describe()
-        robust = {"statistic": objective.label, **{k: stats[k] for k in ("mean", "std", "p10", "positive_share")},
-                  **{k: v for k, v in described.items() if k in ("quantile", "seed")},
-                  "draws": study.config.robustness.confirm_draws if n_confirmed else described["draws"],
-                  "search_draws": described["draws"], "search_value": dict(zip(manoeuvres, best.values)),
-                  "confirmed": n_confirmed, "value": value, "out_of_sample": check}
+        robust = {
+            "statistic": objective.label,
+            **{k: stats[k] for k in ("mean", "std", "p10", "positive_share")},
+            **{k: v for k, v in described.items() if k in ("quantile", "seed")},
+            "draws": study.config.robustness.confirm_draws if n_confirmed else described["draws"],
+            "search_draws": described["draws"],
+            "search_value": dict(zip(manoeuvres, best.values)),
+            "confirmed": n_confirmed,
+            "value": value,
+            "out_of_sample": check,
+        }
     limit = study.stage_settings.surrogate_min_r2
     return {
-        "study": study.name, "manoeuvres": list(manoeuvres),
+        "study": study.name,
+        "manoeuvres": list(manoeuvres),
         "nes": [{"kn": params[f"kn{i}"], "Jn_percent": params[f"Jn{i}_percent"], "cn": params[f"cn{i}"]} for i in n],
-        "objective": objective.describe(), "value": value,
-        "aear": {m: best.user_attrs["aear"][m] for m in manoeuvres}, "aear_units": objective.units,
+        "objective": objective.describe(),
+        "value": value,
+        "aear": {m: best.user_attrs["aear"][m] for m in manoeuvres},
+        "aear_units": objective.units,
         "robust": robust,
         "inertia_percent": best.user_attrs.get("inertia_percent", sum(params[f"Jn{i}_percent"] for i in n)),
         "inertia_limit_percent": study.space.inertia_limit_percent,
-        "source": {"trial": best.number, "stage": best.user_attrs.get(TrialAttr.STAGE, StageName.EXPLORE),
-                   "iteration": best.user_attrs.get(TrialAttr.ITERATION)},
+        "source": {
+            "trial": best.number,
+            "stage": best.user_attrs.get(TrialAttr.STAGE, StageName.EXPLORE),
+            "iteration": best.user_attrs.get(TrialAttr.ITERATION),
+        },
         "predicted": best.user_attrs.get(TrialAttr.PREDICTED),
         "best_explored": dict(zip(manoeuvres, map(float, Y[explored].max(axis=0)))) if explored else {},
-        "surrogate": None if surrogate is None else {
-            "cv_r2": surrogate.cv_r2, "cv_rmse": surrogate.cv_rmse, "n_train": surrogate.n_train,
-            "iteration": surrogate.iteration, "min_r2": limit,
+        "surrogate": None
+        if surrogate is None
+        else {
+            "cv_r2": surrogate.cv_r2,
+            "cv_rmse": surrogate.cv_rmse,
+            "n_train": surrogate.n_train,
+            "iteration": surrogate.iteration,
+            "min_r2": limit,
             "accepted": bool(surrogate.cv_r2 is not None and surrogate.cv_r2 >= limit),
-            "hidden_layers": list(study.stage_settings.hidden_layers)},
+            "hidden_layers": list(study.stage_settings.hidden_layers),
+        },
         "verify_error": prediction_error(verify, manoeuvres),
         "compromise": ranking.COMPROMISE if len(manoeuvres) > 1 else None,
         "environment": study.environments(),

@@ -22,26 +22,40 @@ class Genetic(Stage):
 
     def execute(self, study, iteration, record, state, objective, reporter) -> None:
         s = study.stage_settings
-        study.repository.set_stage(study.name, self.name, "running",
-                                   {"population_size": s.population_size, "generations": s.generations}, iteration)
+        study.repository.set_stage(
+            study.name,
+            self.name,
+            "running",
+            {"population_size": s.population_size, "generations": s.generations},
+            iteration,
+        )
         _X, Y, trials = study.training_data()
         reference = Y.max(axis=0)  # study.reference() without reading the trials again
         order = ranking.order(Y)
-        seeds = [trials[i].params for i in order[:max(s.population_size // 4, 1)]]
-        exclude = [study.space.key(t.params) for t in study.optuna_study.get_trials(deepcopy=False)
-                   if simulated(t) and t.params]
+        seeds = [trials[i].params for i in order[: max(s.population_size // 4, 1)]]
+        exclude = [
+            study.space.key(t.params)
+            for t in study.optuna_study.get_trials(deepcopy=False)
+            if simulated(t) and t.params
+        ]
         model = state.model
         assert model is not None, "the Genetic stage runs after the Surrogate stage"
 
         def predict(X):
             return model.predict(X).reshape(len(X), -1)
 
-        search = GeneticSearch(study.space, predict, len(study.manoeuvres), s, f"{study.name}:genetic:{iteration}",
-                               reference)
-        result = search.run(seeds, exclude, progress=lambda k, n: reporter.step(self.name, iteration, k, n),
-                            seed=s.seed + iteration)
-        payload = {"n_evaluated": result.n_evaluated, "n_feasible": result.n_feasible,
-                   "front_size": result.front_size, "candidates": records_of(result.candidates)}
+        search = GeneticSearch(
+            study.space, predict, len(study.manoeuvres), s, f"{study.name}:genetic:{iteration}", reference
+        )
+        result = search.run(
+            seeds, exclude, progress=lambda k, n: reporter.step(self.name, iteration, k, n), seed=s.seed + iteration
+        )
+        payload = {
+            "n_evaluated": result.n_evaluated,
+            "n_feasible": result.n_feasible,
+            "front_size": result.front_size,
+            "candidates": records_of(result.candidates),
+        }
         study.repository.set_stage(study.name, self.name, "done", payload, iteration)
         state.candidates = result.candidates
 

@@ -31,8 +31,9 @@ class Refine(Stage):
         iteration_before = state.best_before
         steps = list(record.payload.get("steps", [])) if record is not None else []
         region = TrustRegion(study.space, s)
-        verifier = Verifier(study.optuna_study, study.space, objective, study.worker, stage=name,
-                            environment=study.environment_hash)
+        verifier = Verifier(
+            study.optuna_study, study.space, objective, study.worker, stage=name, environment=study.environment_hash
+        )
         radius = s.trust_radius
         for k in range(s.refine_steps):
             if radius < s.trust_min_radius:  # the region has collapsed: start again around the best design
@@ -45,35 +46,57 @@ class Refine(Stage):
                 steps.append(self._step(study, region, iteration, k, radius))
                 repository.set_stage(study.name, name, "running", {"steps": steps}, iteration)
             radius = steps[k]["radius"]
-            result = verifier.run(candidates_of(steps[k]["candidates"]), iteration,
-                                  batch_size=study.budget.batch_size, step=k)
+            result = verifier.run(
+                candidates_of(steps[k]["candidates"]), iteration, batch_size=study.budget.batch_size, step=k
+            )
             mine = {t.number for t in result.trials}
             before, after = study.best_split(mine)
             success = improved(before, after, s.min_improvement)
-            steps[k] = {**steps[k], "done": True, "simulated": len(mine), "best_before": before, "best_after": after,
-                        "improved": success, "next_radius": next_radius(radius, success)}
+            steps[k] = {
+                **steps[k],
+                "done": True,
+                "simulated": len(mine),
+                "best_before": before,
+                "best_after": after,
+                "improved": success,
+                "next_radius": next_radius(radius, success),
+            }
             repository.set_stage(study.name, name, "running", {"steps": steps}, iteration)
             radius = steps[k]["next_radius"]
         reporter.step(name, iteration, s.refine_steps, s.refine_steps)
         self._finish(study, iteration, iteration_before, steps, state, reporter)
 
-    def _finish(self, study, iteration: int, iteration_before: float, steps: list[dict], state: IterationState,
-                reporter) -> None:
+    def _finish(
+        self, study, iteration: int, iteration_before: float, steps: list[dict], state: IterationState, reporter
+    ) -> None:
         """The iteration's stop rule over its refined designs, recorded."""
-        refined = [t for t in study.optuna_study.get_trials(deepcopy=False) if simulated(t)
-                   and t.user_attrs.get(TrialAttr.STAGE) == self.name
-                   and t.user_attrs.get(TrialAttr.ITERATION) == iteration]
+        refined = [
+            t
+            for t in study.optuna_study.get_trials(deepcopy=False)
+            if simulated(t)
+            and t.user_attrs.get(TrialAttr.STAGE) == self.name
+            and t.user_attrs.get(TrialAttr.ITERATION) == iteration
+        ]
         before, after = study.best_split({t.number for t in refined})
         stop, reason, improvement = study.stop_rule(iteration, iteration_before, after)
         restarts = sum(1 for a, b in zip(steps, steps[1:]) if b["radius"] > a["radius"])
-        payload = {"steps": steps, "simulated": len(refined), "best_before": before, "best_after": after,
-                   "iteration_best_before": iteration_before, "restarts": restarts,
-                   "improvement": improvement if np.isfinite(improvement) else None,
-                   "error": prediction_error(refined, study.manoeuvres), "stop": stop, "reason": reason}
+        payload = {
+            "steps": steps,
+            "simulated": len(refined),
+            "best_before": before,
+            "best_after": after,
+            "iteration_best_before": iteration_before,
+            "restarts": restarts,
+            "improvement": improvement if np.isfinite(improvement) else None,
+            "error": prediction_error(refined, study.manoeuvres),
+            "stop": stop,
+            "reason": reason,
+        }
         study.repository.set_stage(study.name, self.name, "done", payload, iteration)
-        reporter.note(f"iteration {iteration}: {len(refined)} designs simulated in {len(steps)} trust-region steps "
-                      f"({restarts} restart(s)); best {before:.6g} -> {after:.6g}"
-                      + (f"; stopping: {reason}" if stop else ""))
+        reporter.note(
+            f"iteration {iteration}: {len(refined)} designs simulated in {len(steps)} trust-region steps "
+            f"({restarts} restart(s)); best {before:.6g} -> {after:.6g}" + (f"; stopping: {reason}" if stop else "")
+        )
         end_of_iteration(state, payload)
 
     @staticmethod
@@ -82,10 +105,14 @@ class Refine(Stage):
         simulated."""
         X, Y, trials = study.training_data()
         centre = ranking.best_index(Y)
-        simulated_x = [study.space.key(t.params) for t in study.optuna_study.get_trials(deepcopy=False)
-                       if simulated(t) and t.params]
-        candidates = region.propose(X, Y, centre, radius, np.array(simulated_x), Y.max(axis=0),
-                                    seed=(study.stage_settings.seed, iteration, k))
+        simulated_x = [
+            study.space.key(t.params)
+            for t in study.optuna_study.get_trials(deepcopy=False)
+            if simulated(t) and t.params
+        ]
+        candidates = region.propose(
+            X, Y, centre, radius, np.array(simulated_x), Y.max(axis=0), seed=(study.stage_settings.seed, iteration, k)
+        )
         return {"radius": radius, "centre": trials[centre].number, "candidates": records_of(candidates)}
 
 

@@ -26,8 +26,10 @@ class Surrogate(Stage):
         while True:
             X, Y, _trials = study.training_data()
             if len(X) < max(s.cv_folds, 2) * 2:
-                raise ValueError(f"study {study.name!r}: only {len(X)} completed trials to train the surrogate "
-                                 f"on; raise [budget] n_trials")
+                raise ValueError(
+                    f"study {study.name!r}: only {len(X)} completed trials to train the surrogate "
+                    f"on; raise [budget] n_trials"
+                )
             repository.set_stage(study.name, self.name, "running", {"n_train": len(X)}, iteration)
             y = Y[:, 0] if Y.shape[1] == 1 else Y
             estimator = study_surrogate(study.space, s, objective.exchangeable_nes)
@@ -35,34 +37,56 @@ class Surrogate(Stage):
                 model = estimator.fit(X, y, progress=lambda k, n: reporter.step(self.name, iteration, k, n))
                 cv = validated(model, y)
             else:
-                cv = cross_validate(estimator, X, y, s.cv_folds, s.seed,
-                                    progress=lambda k, n: reporter.step(self.name, iteration, k, n + 1))
+                cv = cross_validate(
+                    estimator,
+                    X,
+                    y,
+                    s.cv_folds,
+                    s.seed,
+                    progress=lambda k, n: reporter.step(self.name, iteration, k, n + 1),
+                )
                 model = study_surrogate(study.space, s, objective.exchangeable_nes).fit(X, y)
                 reporter.step(self.name, iteration, cv.folds + 1, cv.folds + 1)
-            settings = {"hidden_layers": list(s.hidden_layers), "cv_folds": cv.folds,
-                        "inputs": list(study.space.names), "outputs": study.manoeuvres,
-                        "log10_inputs": [p.name for p in study.space.parameters if p.log]}
-            repository.save_surrogate(study.name, iteration, ",".join(study.manoeuvres), len(X), cv.r2, cv.rmse,
-                                      settings, model.to_bytes())
+            settings = {
+                "hidden_layers": list(s.hidden_layers),
+                "cv_folds": cv.folds,
+                "inputs": list(study.space.names),
+                "outputs": study.manoeuvres,
+                "log10_inputs": [p.name for p in study.space.parameters if p.log],
+            }
+            repository.save_surrogate(
+                study.name, iteration, ",".join(study.manoeuvres), len(X), cv.r2, cv.rmse, settings, model.to_bytes()
+            )
             accepted = cv.r2 >= s.surrogate_min_r2
-            extensions = sum(int(st.payload.get("extensions", 0)) for st in repository.stages(study.name)
-                             if st.stage == self.name)
-            payload = {"n_train": len(X), "cv_r2": cv.r2, "cv_rmse": cv.rmse, "min_r2": s.surrogate_min_r2,
-                       "accepted": accepted}
+            extensions = sum(
+                int(st.payload.get("extensions", 0)) for st in repository.stages(study.name) if st.stage == self.name
+            )
+            payload = {
+                "n_train": len(X),
+                "cv_r2": cv.r2,
+                "cv_rmse": cv.rmse,
+                "min_r2": s.surrogate_min_r2,
+                "accepted": accepted,
+            }
             if not accepted and extensions < s.max_extensions:
                 target = study.explorer(objective).counts().done + s.extra_exploration_trials
                 mine = int((record.payload.get("extensions", 0) if record else 0) or 0) + 1
-                record = repository.set_stage(study.name, self.name, "running",
-                                              {**payload, "extensions": mine, "extend_to": target}, iteration)
-                reporter.note(f"surrogate iteration {iteration}: cross-validated R² {cv.r2:.3f} below "
-                              f"{s.surrogate_min_r2:g}: exploring {s.extra_exploration_trials} more trials "
-                              f"(extension {extensions + 1} of {s.max_extensions})")
-                study.explore(objective, progress=lambda c: reporter.explore(c, target), n_trials=target)
+                record = repository.set_stage(
+                    study.name, self.name, "running", {**payload, "extensions": mine, "extend_to": target}, iteration
+                )
+                reporter.note(
+                    f"surrogate iteration {iteration}: cross-validated R² {cv.r2:.3f} below "
+                    f"{s.surrogate_min_r2:g}: exploring {s.extra_exploration_trials} more trials "
+                    f"(extension {extensions + 1} of {s.max_extensions})"
+                )
+                study.explore(objective, progress=lambda c, t=target: reporter.explore(c, t), n_trials=target)
                 continue
             if not accepted:
-                reporter.note(f"surrogate iteration {iteration}: cross-validated R² {cv.r2:.3f} still below "
-                              f"{s.surrogate_min_r2:g} after {extensions} extension(s) of the exploration: "
-                              f"its candidates are simulated all the same, the export reports it")
+                reporter.note(
+                    f"surrogate iteration {iteration}: cross-validated R² {cv.r2:.3f} still below "
+                    f"{s.surrogate_min_r2:g} after {extensions} extension(s) of the exploration: "
+                    f"its candidates are simulated all the same, the export reports it"
+                )
             repository.set_stage(study.name, self.name, "done", payload, iteration)
             state.model = model
             return

@@ -29,29 +29,51 @@ class Verify(Stage):
     def execute(self, study, iteration, record, state, objective, reporter) -> None:
         candidates = state.candidates
         trials = study.optuna_study.get_trials(deepcopy=False)
-        before = study.best_score([t for t in trials if not (t.user_attrs.get(TrialAttr.STAGE) == self.name
-                                                             and t.user_attrs.get(TrialAttr.ITERATION) == iteration)])
-        study.repository.set_stage(study.name, self.name, "running",
-                                   {"best_before": before, "n_candidates": len(candidates)}, iteration)
-        verifier = Verifier(study.optuna_study, study.space, objective, study.worker,
-                            environment=study.environment_hash)
-        result = verifier.run(candidates, iteration, lambda k, n: reporter.step(self.name, iteration, k, n),
-                              batch_size=study.budget.batch_size)
+        before = study.best_score(
+            [
+                t
+                for t in trials
+                if not (
+                    t.user_attrs.get(TrialAttr.STAGE) == self.name
+                    and t.user_attrs.get(TrialAttr.ITERATION) == iteration
+                )
+            ]
+        )
+        study.repository.set_stage(
+            study.name, self.name, "running", {"best_before": before, "n_candidates": len(candidates)}, iteration
+        )
+        verifier = Verifier(
+            study.optuna_study, study.space, objective, study.worker, environment=study.environment_hash
+        )
+        result = verifier.run(
+            candidates,
+            iteration,
+            lambda k, n: reporter.step(self.name, iteration, k, n),
+            batch_size=study.budget.batch_size,
+        )
         after = study.best_score(study.optuna_study.get_trials(deepcopy=False))
         stop, reason, improvement = study.stop_rule(iteration, before, after)
         if state.last != self.name:  # a later stage ends the iteration and decides
             stop, reason = False, ""
         verified = [t for t in result.trials if t.state.name == "COMPLETE"]
-        payload = {"best_before": before, "best_after": after,
-                   "improvement": improvement if np.isfinite(improvement) else None,
-                   "verified": len(result.trials), "failed": len(result.trials) - len(verified),
-                   "skipped": result.skipped, "error": prediction_error(result.trials, study.manoeuvres),
-                   "best_verified": study.best_score(result.trials) if verified else None, "stop": stop,
-                   "reason": reason}
+        payload = {
+            "best_before": before,
+            "best_after": after,
+            "improvement": improvement if np.isfinite(improvement) else None,
+            "verified": len(result.trials),
+            "failed": len(result.trials) - len(verified),
+            "skipped": result.skipped,
+            "error": prediction_error(result.trials, study.manoeuvres),
+            "best_verified": study.best_score(result.trials) if verified else None,
+            "stop": stop,
+            "reason": reason,
+        }
         study.repository.set_stage(study.name, self.name, "done", payload, iteration)
-        reporter.note(f"iteration {iteration}: {len(result.trials)} candidates verified "
-                      f"({payload['failed']} failed); best {before:.6g} -> {after:.6g}"
-                      + (f"; stopping: {reason}" if stop else ""))
+        reporter.note(
+            f"iteration {iteration}: {len(result.trials)} candidates verified "
+            f"({payload['failed']} failed); best {before:.6g} -> {after:.6g}"
+            + (f"; stopping: {reason}" if stop else "")
+        )
         state.best_before = before
         end_of_iteration(state, payload)
 
