@@ -291,6 +291,7 @@ def load_study(path: str | Path) -> Study:
         raise ConfigError(f"{where}: manoeuvre names must be unique, got {names}")
     sections = {name: parse(raw[name], f"{where} [{name}]") for name, parse in SECTIONS.items() if name in raw}
     scoring = sections.get("scoring", ScoringSettings())
+    assert isinstance(scoring, ScoringSettings)
     search = (
         search_from_table(raw["search"], f"{where} [search]", scoring.inertia_limit_percent)
         if "search" in raw
@@ -305,5 +306,5 @@ def load_study(path: str | Path) -> Study:
         design,
         search=search,
         description=head.get("description", ""),
-        **sections,
+        **sections,  # type: ignore[arg-type]  # each parser returns its section's settings (SECTIONS)
     )

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from datetime import UTC, datetime
-from typing import overload
+from typing import TypeGuard, overload
 
 from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError, SQLAlchemyError
@@ -80,7 +80,7 @@ class StageInfo:
     finished_utc: datetime | None
 
 
-def is_done(stage: StageInfo | None) -> bool:
+def is_done(stage: StageInfo | None) -> TypeGuard[StageInfo]:
     """Whether a stage's recorded progress says it is done (a done stage is never run again)."""
     return stage is not None and stage.state == "done"
 

@@ -46,11 +46,12 @@ import json
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
+from typing import Any
 
 from optuna.distributions import BaseDistribution, distribution_to_json, json_to_distribution
 from optuna.storages._rdb import models  # Optuna's schema
 from optuna.trial import TrialState
-from sqlalchemy import Table, and_, delete, exists, func, insert, or_, select, update
+from sqlalchemy import URL, Table, and_, delete, exists, func, insert, or_, select, update
 
 _T = models.TrialModel.__table__
 _PARAMS = models.TrialParamModel.__table__
@@ -130,12 +131,12 @@ class StudyStorage:
     here only: the storage (its public API), the study's id, its heartbeat interval and grace period (s; None
     without heartbeats), ``batches`` and the database's ``url`` (None unless relational)."""
 
-    storage: object
+    storage: Any  # an Optuna BaseStorage; with heartbeats also a BaseHeartbeat (record_heartbeat)
     study_id: int
     heartbeat_s: float | None
     grace_s: float | None
     batches: TrialBatches | None
-    url: object = None
+    url: URL | None = None
 
 
 def study_storage(study) -> StudyStorage:

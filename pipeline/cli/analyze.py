@@ -108,7 +108,7 @@ def run(args) -> int:
             simulator,
             result,
             study.scoring,
-            tuple(window) if window else None,
+            (window[0], window[1]) if window else None,
             remove_windup=not args.keep_windup,
             study=study.name,
         )

@@ -12,11 +12,15 @@ Exit status 1 if a simulation failed (the reason is reported), 2 on bad input.
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 
 import pandas as pd
 
 from pipeline.cli.common import DelayedProgress, add_study_argument, check_output_folder, load_study, study_design
-from pipeline.objectives import make_objective
+from pipeline.config import Study
+from pipeline.model.nes import Design
+from pipeline.objectives import Objective, ObjectiveScore, make_objective
+from pipeline.objectives.robust import RobustAEAR
 from pipeline.scoring import AEAR_UNITS, DesignScore, Evaluator, amplitude_units
 
 
@@ -57,12 +61,35 @@ def _bands_text(bands) -> str:
     return ", ".join(f"{lo:.1f}-{hi:.1f}" for lo, hi in bands) or "none"
 
 
+@dataclass
+class _Scored:
+    """What ``nes evaluate`` scored: the study, the design, the objective's results and the nominal scores in the
+    paper's order (each NES alone, then all together: Fig. 6a, 6b, 7)."""
+
+    study: Study
+    design: Design
+    evaluator: Evaluator
+    objective: Objective
+    results: list[ObjectiveScore]
+    ordered: list[DesignScore]
+
+    @property
+    def whole(self) -> DesignScore:
+        return self.ordered[-1]
+
+    @property
+    def robust(self) -> bool:
+        return self.objective.name != "nominal"
+
+    def label(self, score: DesignScore) -> str:
+        return _variant_label(score, self.whole)
+
+
 def run(args) -> int:
     check_output_folder("--plot", args.plot)
     check_output_folder("--curves", args.curves)
     study = load_study(args.study)
     design = study_design(study, args.design)
-    settings = study.scoring
     evaluator = Evaluator(study, manoeuvres=args.manoeuvre)
     objective = make_objective(study, evaluator, keep_members=bool(args.plot))
     variants = [design.only(i) for i in range(len(design.nes))] if args.each and len(design.nes) > 1 else []
@@ -71,115 +98,123 @@ def run(args) -> int:
             f"simulating {len(variants) + 1} design(s) by {objective.label} on {', '.join(objective.manoeuvres)} ..."
         )
         results = objective.evaluate([*variants, design])
-    scores = [r.nominal for r in results]
-    robust = objective.name != "nominal"
-    whole, each = scores[-1], scores[:-1]
-    ordered = [*each, whole]  # the paper's order: NES1, NES2, both (Fig. 6a, 6b, 7)
-    units = amplitude_units(settings)
-
+    ordered: list[DesignScore] = []
+    for result in results:
+        assert result.nominal is not None, "every objective keeps its nominal scores"
+        ordered.append(result.nominal)
+    scored = _Scored(study, design, evaluator, objective, results, ordered)
     if args.json:
-        out = {
-            "study": study.name,
-            "design": design.name,
-            "method": settings.method,
-            "order": settings.order,
-            "amplitude_units": units,
-            "aear_units": AEAR_UNITS,
-            "margin": settings.margin,
-            **whole.to_dict(),
-        }
-        if args.each:
-            out["each"] = [{"nes": _variant_label(s, whole), **s.to_dict()} for s in ordered]
-        if robust:
-            out["robust"] = {
-                **objective.describe(),
-                "value": results[-1].values,
-                **results[-1].attrs.get("robust", {}),
-                "ok": results[-1].ok,
-                "reason": results[-1].reason or None,
-            }
-        print(json.dumps(out, indent=2))
+        print(json.dumps(_json(scored, args.each), indent=2))
     else:
-        verdict = "ok" if whole.inertia_ok else "EXCEEDS the limit"
-        print(
-            f"{study.name}, design {design.name}: NES inertia {whole.inertia_percent:.3g} % of J3 "
-            f"(limit {settings.inertia_limit_percent:g} %: {verdict})"
-        )
-        print(
-            f"order {settings.order:g} amplitude by {settings.method}, in {units}; AEAR in {AEAR_UNITS}; "
-            f"effective where active < {1 - settings.margin:.3g} x locked"
-        )
-        head = (
-            f"{'manoeuvre':<26} {'NESs':<5} {'AEAR':>10} {'band (Hz)':>13} {'peak locked @ Hz':>17} "
-            f"{'peak active @ Hz':>17}  effective bands (Hz)"
-        )
-        print(head)
-        for i, spec in enumerate(evaluator.specs):
-            for s in ordered:
-                m = s.manoeuvres[i]
-                label = _variant_label(s, whole)
-                if not m.ok:
-                    print(f"{spec.manoeuvre.name:<26} {label:<5} simulation failed: {m.reason}")
-                    continue
-                band = f"{m.band_hz[0]:.1f}-{m.band_hz[1]:.1f}"
-                print(
-                    f"{spec.manoeuvre.name:<26} {label:<5} {m.aear:>10.4g} {band:>13} "
-                    f"{m.peak_locked:>8.4g} @ {m.peak_locked_hz:>5.1f} {m.peak_active:>8.4g} @ "
-                    f"{m.peak_active_hz:>5.1f}  {_bands_text(m.effective_bands_hz)}"
-                )
-        if robust:
-            _print_robust(objective, results[-1])
-
+        _print_table(scored)
     if args.curves:
-        frames = [
-            pd.DataFrame(
-                {
-                    "design": s.design.name,
-                    "nes": _variant_label(s, whole),
-                    "manoeuvre": m.manoeuvre,
-                    "frequency_hz": m.frequency_hz,
-                    "amplitude_locked_rad_s2": m.locked,
-                    "amplitude_active_rad_s2": m.active,
-                }
-            )
-            for s in ordered
-            for m in s.manoeuvres
-            if m.ok
-        ]
-        columns = ["design", "nes", "manoeuvre", "frequency_hz", "amplitude_locked_rad_s2", "amplitude_active_rad_s2"]
-        (pd.concat(frames) if frames else pd.DataFrame(columns=columns)).to_csv(
-            args.curves, index=False, float_format="%.6g"
-        )
+        _write_curves(scored, args.curves)
     if args.plot:
-        from pipeline.scoring.plots import plot_scores  # matplotlib only when a plot is asked for
-
-        panels = [
-            [
-                (_panel_title(_variant_label(s, whole), len(design.nes), spec.manoeuvre.name), s.manoeuvres[i])
-                for s in ordered
-            ]
-            for i, spec in enumerate(evaluator.specs)
-        ]
-        plot_scores(
-            panels,
-            args.plot,
-            f"order {settings.order:g} amplitude, {units}",
-            f"order {settings.order:g} frequency (Hz)",
-            title=f"{study.name}, design {design.name} ({settings.method})",
-        )
-        if robust:
-            from pipeline.objectives.plots import plot_ensemble
-
-            path = args.plot.rsplit(".", 1)[0] + "_robust.png"
-            plot_ensemble(
-                results[-1],
-                path,
-                objective.label,
-                f"order {settings.order:g} amplitude, {units}",
-                title=f"{study.name}, design {design.name}: {objective.label} over {objective.settings.draws} members",
-            )
-            print(f"wrote {args.plot} and {path}")
+        _plot(scored, args.plot)
     return 0 if all(r.ok for r in results) else 1
+
+
+def _json(scored: _Scored, each: bool) -> dict:
+    settings, whole = scored.study.scoring, scored.whole
+    out = {
+        "study": scored.study.name,
+        "design": scored.design.name,
+        "method": settings.method,
+        "order": settings.order,
+        "amplitude_units": amplitude_units(settings),
+        "aear_units": AEAR_UNITS,
+        "margin": settings.margin,
+        **whole.to_dict(),
+    }
+    if each:
+        out["each"] = [{"nes": scored.label(s), **s.to_dict()} for s in scored.ordered]
+    if scored.robust:
+        result = scored.results[-1]
+        out["robust"] = {
+            **scored.objective.describe(),
+            "value": result.values,
+            **result.attrs.get("robust", {}),
+            "ok": result.ok,
+            "reason": result.reason or None,
+        }
+    return out
+
+
+def _print_table(scored: _Scored) -> None:
+    settings, whole = scored.study.scoring, scored.whole
+    verdict = "ok" if whole.inertia_ok else "EXCEEDS the limit"
+    print(
+        f"{scored.study.name}, design {scored.design.name}: NES inertia {whole.inertia_percent:.3g} % of J3 "
+        f"(limit {settings.inertia_limit_percent:g} %: {verdict})"
+    )
+    print(
+        f"order {settings.order:g} amplitude by {settings.method}, in {amplitude_units(settings)}; AEAR in "
+        f"{AEAR_UNITS}; effective where active < {1 - settings.margin:.3g} x locked"
+    )
+    print(
+        f"{'manoeuvre':<26} {'NESs':<5} {'AEAR':>10} {'band (Hz)':>13} {'peak locked @ Hz':>17} "
+        f"{'peak active @ Hz':>17}  effective bands (Hz)"
+    )
+    for i, spec in enumerate(scored.evaluator.specs):
+        for s in scored.ordered:
+            m, label = s.manoeuvres[i], scored.label(s)
+            if not m.ok or m.band_hz is None:
+                print(f"{spec.manoeuvre.name:<26} {label:<5} simulation failed: {m.reason}")
+                continue
+            band = f"{m.band_hz[0]:.1f}-{m.band_hz[1]:.1f}"
+            print(
+                f"{spec.manoeuvre.name:<26} {label:<5} {m.aear:>10.4g} {band:>13} "
+                f"{m.peak_locked:>8.4g} @ {m.peak_locked_hz:>5.1f} {m.peak_active:>8.4g} @ "
+                f"{m.peak_active_hz:>5.1f}  {_bands_text(m.effective_bands_hz)}"
+            )
+    if scored.robust:
+        assert isinstance(scored.objective, RobustAEAR)
+        _print_robust(scored.objective, scored.results[-1])
+
+
+def _write_curves(scored: _Scored, path: str) -> None:
+    columns = ["design", "nes", "manoeuvre", "frequency_hz", "amplitude_locked_rad_s2", "amplitude_active_rad_s2"]
+    frames = [
+        pd.DataFrame(
+            dict(zip(columns, (s.design.name, scored.label(s), m.manoeuvre, m.frequency_hz, m.locked, m.active)))
+        )
+        for s in scored.ordered
+        for m in s.manoeuvres
+        if m.ok
+    ]
+    (pd.concat(frames) if frames else pd.DataFrame(columns=columns)).to_csv(path, index=False, float_format="%.6g")
+
+
+def _plot(scored: _Scored, path: str) -> None:
+    from pipeline.scoring.plots import plot_scores  # matplotlib only when a plot is asked for
+
+    settings, study, design = scored.study.scoring, scored.study, scored.design
+    units = amplitude_units(settings)
+    panels = [
+        [(_panel_title(scored.label(s), len(design.nes), spec.manoeuvre.name), s.manoeuvres[i]) for s in scored.ordered]
+        for i, spec in enumerate(scored.evaluator.specs)
+    ]
+    plot_scores(
+        panels,
+        path,
+        f"order {settings.order:g} amplitude, {units}",
+        f"order {settings.order:g} frequency (Hz)",
+        title=f"{study.name}, design {design.name} ({settings.method})",
+    )
+    if scored.robust:
+        from pipeline.objectives.plots import plot_ensemble
+
+        objective = scored.objective
+        assert isinstance(objective, RobustAEAR)
+        robust_path = path.rsplit(".", 1)[0] + "_robust.png"
+        plot_ensemble(
+            scored.results[-1],
+            robust_path,
+            objective.label,
+            f"order {settings.order:g} amplitude, {units}",
+            title=f"{study.name}, design {design.name}: {objective.label} over {objective.settings.draws} members",
+        )
+        print(f"wrote {path} and {robust_path}")
 
 
 def _print_robust(objective, result) -> None:

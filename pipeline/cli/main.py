@@ -27,13 +27,7 @@ from pipeline.solvers import SimulationError
 from storage import StorageError, resolve_url  # ConfigChangedError, UnknownStudyError are StorageErrors
 from storage.faults import DATABASE_ERRORS, fault_text
 
-COMMANDS = (modes, simulate, calibrate, evaluate, bench)
-COMMANDS += (study, query)
-COMMANDS += (analyze,)
-COMMANDS += (export,)
-COMMANDS += (sweep,)
-COMMANDS += (report,)
-COMMANDS += (compile_kernels,)
+COMMANDS = (modes, simulate, calibrate, evaluate, bench, study, query, analyze, export, sweep, report, compile_kernels)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -41,7 +41,7 @@ def run(args) -> int:
         with DelayedProgress() as progress:
             progress("cross-validating the surrogate again ...")
             again = cross_validated(study) if validate else None
-            if simulate:
+            if simulate and report.export is not None:
                 progress("simulating the exported design again ...")
                 simulated = simulate_export(study, report.export)
     paths = write_report(report, args.out, simulated=simulated, cross_validated=again)

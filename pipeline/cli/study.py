@@ -80,14 +80,15 @@ class _StageBars(Reporter):
 
     def __init__(self, name: str):
         self.name = name
-        self.bar = None
-        self.key = None
+        self.bar: ProgressBar | None = None
+        self.key: object = None
 
     def _bar(self, key, total: int, label: str, unit: str) -> ProgressBar:
         if self.key != key:
             self.close()
             self.bar = ProgressBar(label, unit, total)
             self.key = key
+        assert self.bar is not None
         return self.bar
 
     def explore(self, counts: ExploreCounts, total: int) -> None:

@@ -42,7 +42,7 @@ import os
 import threading
 import time
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
-from functools import lru_cache
+from functools import cache
 from multiprocessing import get_context
 
 import llvmlite.ir
@@ -259,27 +259,27 @@ def _integrate_group(
             if keep_states:
                 for r in range(rec_re.shape[0]):
                     _lane_dot(rec_re[r], rec_im[r], e_re, e_im, QC, QL, lanes, t, state, 0)
-                    for l in range(lanes):
-                        if alive[l]:
-                            states_out[l, k_out, r] = state[l]
-            for l in range(lanes):
-                if not alive[l]:
+                    for lane in range(lanes):
+                        if alive[lane]:
+                            states_out[lane, k_out, r] = state[lane]
+            for lane in range(lanes):
+                if not alive[lane]:
                     continue
-                a = acc[l]
+                a = acc[lane]
                 for k in range(nu):
-                    a += acc_input[k, l] * (u[n, k] * scale[k, l])
+                    a += acc_input[k, lane] * (u[n, k] * scale[k, lane])
                 worst = 0.0
                 for j in range(ml // lanes):
-                    a += acc_input[nu + j, l] * s[j * lanes + l]
-                    worst = max(worst, abs(rel[j * lanes + l]))
-                acc_out[l, k_out] = a
+                    a += acc_input[nu + j, lane] * s[j * lanes + lane]
+                    worst = max(worst, abs(rel[j * lanes + lane]))
+                acc_out[lane, k_out] = a
                 failed = NON_FINITE if not np.isfinite(a) else DIVERGED if worst > limit else OK
                 if failed != OK:
                     for k in range(k_out, n_out):
-                        acc_out[l, k] = np.nan
-                    status[l] = failed
-                    stop_index[l] = k_out
-                    alive[l] = False
+                        acc_out[lane, k] = np.nan
+                    status[lane] = failed
+                    stop_index[lane] = k_out
+                    alive[lane] = False
                     n_alive -= 1
             if n_alive == 0:
                 return
@@ -377,7 +377,7 @@ def signature(lanes: int, qc: int, q: int) -> tuple:
     return (types.IntegerLiteral(lanes), types.IntegerLiteral(qc), types.IntegerLiteral(q), *map(one, _ARGUMENTS))
 
 
-@lru_cache(maxsize=None)
+@cache
 def variant(lanes: int, qc: int, q: int):
     """The compiled kernel for groups of ``lanes`` systems of ``q`` modes, the first ``qc`` complex: loaded from
     numba's cache, else compiled (and cached) in this process."""
@@ -398,14 +398,14 @@ def describe(widths: tuple[int, int, int]) -> str:
 
 def cache_dir() -> str:
     """Where numba keeps the compiled kernels (NUMBA_CACHE_DIR, else beside this file or the user's cache)."""
-    return _integrate_group._cache.cache_path
+    return _integrate_group._cache.cache_path  # type: ignore[attr-defined]  # numba private, not annotated
 
 
 def is_cached(lanes: int, qc: int, q: int) -> bool:
     """Whether numba's cache holds the variant for this CPU target and this kernels.py (its index, read without
     loading or compiling anything; numba's own key, so exactly when compile() would load it)."""
-    cache = _integrate_group._cache
-    key = cache._index_key(signature(lanes, qc, q), _integrate_group.targetctx.codegen())
+    cache = _integrate_group._cache  # type: ignore[attr-defined]  # numba private, not annotated
+    key = cache._index_key(signature(lanes, qc, q), _integrate_group.targetctx.codegen())  # type: ignore[attr-defined]
     return key in cache._cache_file._load_index()
 
 
@@ -513,7 +513,7 @@ def _check(arguments: tuple) -> None:
     for i, (a, kind) in enumerate(zip(arguments, _ARGUMENTS, strict=True)):
         if isinstance(kind, int) or kind == "status":
             dtype = np.int64 if kind == "status" else np.float64
-            ndim = (1 if kind == "status" else kind) + (i not in SHARED)
+            ndim = (1 if isinstance(kind, str) else kind) + (i not in SHARED)
             if not (isinstance(a, np.ndarray) and a.dtype == dtype and a.ndim == ndim and a.flags.c_contiguous):
                 raise TypeError(
                     f"kernel argument {i}: expected a C-contiguous {np.dtype(dtype)} array of {ndim} dimensions"

@@ -84,11 +84,13 @@ def plot_convergence(report: StudyReport, path: Path, dpi: int = 100) -> Path:
         x0 = done["number"].max() + 1 if not done.empty else 0
         pts = [(x0 + k, c["value"][m]) for k, c in enumerate(report.confirmed) if c.get("value", {}).get(m) is not None]
         if pts:
+            xs, ys = zip(*pts)
             ax.scatter(
-                *zip(*pts),
+                xs,
+                ys,
                 marker="D",
                 s=22,
-                color=STAGE_COLOURS["confirm"],
+                color=STAGE_COLOURS[StageName.CONFIRM],
                 label="confirm (re-scored on more members)",
                 zorder=3,
             )
@@ -237,7 +239,9 @@ def plot_pareto(report: StudyReport, path: Path, dpi: int = 100) -> Path:
 def plot_robust(report: StudyReport, path: Path, dpi: int = 100) -> Path:
     """The export's robust figures per manoeuvre (the members' own values are not stored: ``nes evaluate``
     with the design draws their histogram)."""
-    r, export = report.export["robust"], report.export
+    export = report.export
+    assert export is not None and export["robust"] is not None, "drawn for a robust export only"
+    r = export["robust"]
     fig = Figure(figsize=(7, 1.2 + 1.1 * len(export["manoeuvres"])), layout="constrained")
     ax = fig.subplots()
     for k, m in enumerate(export["manoeuvres"]):
@@ -339,7 +343,7 @@ def _write_html(report: StudyReport, summary: dict, figures: dict[str, Path], pa
         parts.append(
             f"<p>The exported design simulated again ({again['members']} members): "
             + ", ".join(
-                f"{esc(m)} {_num(v)} (exported {_num(report.export['value'].get(m))})"
+                f"{esc(m)} {_num(v)} (exported {_num((report.export or {}).get('value', {}).get(m))})"
                 for m, v in again["value"].items()
             )
             + ".</p>"

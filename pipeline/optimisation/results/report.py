@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import warnings
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 import optuna
@@ -142,10 +143,12 @@ def simulate_export(study, export: dict):
     the statistic is the exported one, bitwise.  Returns (ObjectiveScore, Objective)."""
     from pipeline.model.nes import Design
     from pipeline.objectives import make_objective
+    from pipeline.objectives.robust import RobustAEAR
 
     objective = make_objective(study.config, keep_members=True)
     robust = export.get("robust")
     if robust:
+        assert isinstance(objective, RobustAEAR)
         objective = objective.with_draws(int(robust["draws"]), int(robust["seed"]))
     nes = export["nes"]
     design = Design.from_arrays(
@@ -211,6 +214,10 @@ def read_report(name: str, url: str | None = None) -> StudyReport:
     return report
 
 
+def _value(trial: optuna.trial.FrozenTrial, index: int) -> float:
+    return trial.values[index] if trial.values else math.nan
+
+
 def importances(study: optuna.Study, manoeuvres: list[str]) -> tuple[dict, str]:
     """fANOVA parameter importances per manoeuvre (Optuna's evaluator, seeded), or a note why there are none."""
     complete = [t for t in study.get_trials(deepcopy=False) if t.state == TrialState.COMPLETE]
@@ -223,7 +230,7 @@ def importances(study: optuna.Study, manoeuvres: list[str]) -> tuple[dict, str]:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 found = optuna.importance.get_param_importances(
-                    study, evaluator=evaluator, target=lambda t, i=i: t.values[i] if t.values else math.nan
+                    study, evaluator=evaluator, target=partial(_value, index=i)
                 )
             out[m] = {k: float(v) for k, v in found.items()}
     except Exception as exc:  # fANOVA refuses studies it cannot fit (one distinct value, changed spaces, ...)

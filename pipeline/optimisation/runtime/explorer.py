@@ -146,7 +146,7 @@ class Explorer:
         self.objective = objective
         self.manoeuvres = objective.manoeuvres
         self.worker = worker or worker_id()
-        self.tags = {
+        self.tags: dict[str, object] = {
             TrialAttr.WORKER: self.worker,
             TrialAttr.STAGE: STAGE,
             **({TrialAttr.ENVIRONMENT: environment} if environment else {}),
@@ -279,7 +279,7 @@ class Explorer:
         if len(self.study.directions) > 1:
             return self.study.best_trials
         complete = self.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
-        return sorted(complete, key=lambda t: t.value, reverse=True)[:1]
+        return sorted(complete, key=lambda t: float(t.values[0]), reverse=True)[:1]
 
     def _new_trial(self, queued: bool) -> optuna.trial.Trial:
         """study.ask(), which first pops queued retries; without any, a new trial directly (ask() would
@@ -315,15 +315,18 @@ class Explorer:
         SearchSpace: what trial.suggest would give), constraint, worker, stage, heartbeat."""
         specs: dict[int, dict] = {}
 
+        indexed, batches = self._indexed, self._batches
+        assert indexed is not None and batches is not None, "the batched path: an indexed sampler, an RDB storage"
+
         def make(index: int) -> NewTrial:
-            point = point_trial(self._indexed, index)
+            point = point_trial(indexed, index)
             params = self.space.suggest(point)
             specs[index] = params
             return NewTrial(
                 params, point.distributions, self.tags, {f"constraints:{CONSTRAINT_KEY}": self.space.constraint(params)}
             )
 
-        created = self._batches.create(make, n, self.budget.n_trials)
+        created = batches.create(make, n, self.budget.n_trials)
         return [Pending(t.trial_id, t.number, params) for t, params in zip(created, specs.values())]
 
     def _suggest(self, trials: list[optuna.trial.Trial]) -> list[Pending]:

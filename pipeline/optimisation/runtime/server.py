@@ -90,7 +90,10 @@ class Server:
         if self.handle.batches is None:
             raise ValueError("enqueued trials need a relational storage (SQLite or PostgreSQL)")
         self.batches = self.handle.batches
-        self.tags = {TrialAttr.WORKER: worker, **({TrialAttr.ENVIRONMENT: environment} if environment else {})}
+        self.tags: dict[str, object] = {
+            TrialAttr.WORKER: worker,
+            **({TrialAttr.ENVIRONMENT: environment} if environment else {}),
+        }
         self._call = Reconnect(self.handle.url, f"worker {worker}", reconnect_s)
         self.presence = presence or Presence(self.handle, worker)
         self.dead_workers = dead_workers or DeadWorkers(study)

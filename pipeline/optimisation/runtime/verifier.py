@@ -115,7 +115,7 @@ class Verifier:
         self, candidate: Candidate, fixed: StandInTrial, iteration: int, step: int | None, index: int
     ) -> NewTrial:
         """The candidate's trial, waiting to be run."""
-        user_attrs = {
+        user_attrs: dict[str, object] = {
             TrialAttr.STAGE: self.stage,
             TrialAttr.ITERATION: int(iteration),
             TrialAttr.INDEX: int(index),

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import optuna
-from optuna.distributions import FloatDistribution
+from optuna.distributions import BaseDistribution, FloatDistribution
 from optuna.trial import TrialState
 
 from pipeline.optimisation.search.ranking import compromise, non_dominated
@@ -66,7 +66,9 @@ class GeneticSearch:
         self.settings = settings
         self.name = name
         self.reference = np.asarray(reference if reference is not None else np.ones(n_objectives), dtype=float)
-        self.distributions = {p.name: FloatDistribution(p.low, p.high, log=p.log) for p in space.parameters}
+        self.distributions: dict[str, BaseDistribution] = {
+            p.name: FloatDistribution(p.low, p.high, log=p.log) for p in space.parameters
+        }
 
     def run(
         self,

@@ -195,7 +195,7 @@ def search_from_table(table, where: str, inertia_limit_percent: float) -> Search
     check_keys(table, required, where, required)
     parameters = []
     for name in required:
-        unit, log = SYMBOLS[_KEY.match(name)[1]]
+        unit, log = SYMBOLS[name[:2]]
         low, high = pair(table, name, where, f"in {unit}")
         if not 0 < low < high:
             raise ConfigError(

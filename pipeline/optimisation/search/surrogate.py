@@ -151,7 +151,7 @@ class AEARSurrogate(RegressorMixin, BaseEstimator):
                 for order in self._orders():
                     prediction += np.asarray(network.predict(X[:, order]), dtype=float)
                 total = total + prediction / (1 + len(self._orders()))
-        prediction = total / len(networks) if len(networks) > 1 else total
+        prediction = np.asarray(total / len(networks) if len(networks) > 1 else total, dtype=float)
         return prediction.reshape(len(prediction), -1) if self.n_outputs_ > 1 else prediction.reshape(-1)
 
     def predict(self, X) -> np.ndarray:
@@ -197,7 +197,7 @@ class AEARSurrogate(RegressorMixin, BaseEstimator):
             list(first.log_mask),
             first.hidden_layers,
             first.max_iter,
-            first.random_state,
+            0 if first.random_state is None else first.random_state,  # a network stored unseeded
             [list(order) for order in first.permutations] or None,
             folds=len(plains) if len(plains) > 1 else None,
         )
@@ -276,6 +276,7 @@ def cross_validate(
 def validated(committee: AEARSurrogate, y) -> CrossValidation:
     """A fitted committee's cross-validation: the R² and RMSE of its out-of-fold predictions ``oof_``."""
     check_is_fitted(committee, "oof_")
+    assert committee.folds is not None, "a committee has folds"
     return _scores(np.asarray(y, dtype=float), committee.oof_, committee.folds)
 
 

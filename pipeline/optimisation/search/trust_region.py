@@ -119,7 +119,9 @@ class TrustRegion:
         with one_blas_thread():
             fits = [model.predict(Up, return_std=True) for model in models]
         predicted = np.column_stack([mean for mean, _std in fits])
-        score = compromise(predicted + EXPLORATION * np.column_stack([std for _mean, std in fits]), reference)
+        score = compromise(
+            predicted + EXPLORATION * np.column_stack([std for _mean, std in fits]), np.asarray(reference, dtype=float)
+        )
         taken = self.space.to_unit(np.asarray(simulated, dtype=float).reshape(-1, len(self.space.names)))
         separation = SEPARATION * radius
         chosen: list[int] = []

@@ -19,7 +19,9 @@ class Surrogate(Stage):
         return is_done(record) and study.repository.surrogate(study.name, record.iteration) is not None
 
     def resume(self, study: StudyContext, record: StageInfo, state: IterationState) -> None:
-        state.model = AEARSurrogate.from_bytes(study.repository.surrogate(study.name, record.iteration).model)
+        stored = study.repository.surrogate(study.name, record.iteration)
+        assert stored is not None  # finished() checked it
+        state.model = AEARSurrogate.from_bytes(stored.model)
 
     def execute(self, study, iteration, record, state, objective, reporter) -> None:
         repository, s = study.repository, study.stage_settings
