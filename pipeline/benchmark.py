@@ -72,29 +72,7 @@ def run(repeats: int = 5, reference: bool = True, batch: int = 64, progress=prin
     }
     numba.set_num_threads(1)
     try:
-        progress("compiling and warming up ...")
-        result = simulator.run(design, manoeuvre, models=("active",))
-        accel = result.accel("active")[0]
-        out["simulate_ms"] = 1e3 * _best_time(lambda: simulator.run(design, manoeuvre, models=("active",)), repeats)
-
-        def cold():
-            return Simulator(spec.drivetrain, simulator.settings).run(design, manoeuvre, models=("active",))
-
-        out["simulate_cold_ms"] = 1e3 * _best_time(cold, repeats)
-        out["simulate_both_models_ms"] = 1e3 * _best_time(lambda: simulator.run(design, manoeuvre), repeats)
-        system = active_system(spec.drivetrain, design)
-        progress("scipy RK45 (rtol 1e-6) on the numpy right-hand side ...")
-        t0 = time.perf_counter()
-        rk45 = reference_gearbox_accel(
-            system, simulator, manoeuvre, result.time_s, method="RK45", rtol=1e-6, atol=1e-9, inputs="table"
-        )
-        out["scipy_rk45_ms"] = 1e3 * (time.perf_counter() - t0)
-        out["speedup"] = out["scipy_rk45_ms"] / out["simulate_ms"]
-        if reference:
-            progress("scipy DOP853 (rtol 1e-10) reference, about a minute ...")
-            dop = reference_gearbox_accel(system, simulator, manoeuvre, result.time_s, method="DOP853", rtol=1e-10)
-            out["rel_error"] = float(np.linalg.norm(accel - dop) / np.linalg.norm(dop))
-            out["scipy_rk45_rel_error"] = float(np.linalg.norm(rk45 - dop) / np.linalg.norm(dop))
+        out.update(_single_design(simulator, spec, design, repeats, reference, progress))
         out.update(ensemble_figures(simulator, study, design, manoeuvre, repeats, progress))
         designs = random_designs(batch)
         progress(f"batch of {batch} designs on 1 and {threads} threads ...")
@@ -109,14 +87,43 @@ def run(repeats: int = 5, reference: bool = True, batch: int = 64, progress=prin
     out["batch_speedup_2cores"] = one / two
     out["batch_ms_per_design"] = 1e3 * two / batch
     progress(f"memory of a batch of {batch} on the 34-s manoeuvre ...")
-    third = load_study(THIRD_GEAR)
-    sim3, spec3 = _simulator(third)
+    sim3, spec3 = _simulator(load_study(THIRD_GEAR))
     tracemalloc.start()
     sim3.run(designs, spec3.manoeuvre)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
     out["batch64_34s_peak_mib"] = peak / 2**20
     out.update(scoring_figures(repeats, batch, progress, simulator, spec, design, designs))
+    return out
+
+
+def _single_design(simulator: Simulator, spec, design, repeats: int, reference: bool, progress) -> dict:
+    """One design on one thread: warm and cold simulator, both models, against scipy's RK45 (time, error) and,
+    with ``reference``, the DOP853 reference (relative errors)."""
+    manoeuvre, out = spec.manoeuvre, {}
+    progress("compiling and warming up ...")
+    result = simulator.run(design, manoeuvre, models=("active",))
+    accel = result.accel("active")[0]
+    out["simulate_ms"] = 1e3 * _best_time(lambda: simulator.run(design, manoeuvre, models=("active",)), repeats)
+
+    def cold():
+        return Simulator(spec.drivetrain, simulator.settings).run(design, manoeuvre, models=("active",))
+
+    out["simulate_cold_ms"] = 1e3 * _best_time(cold, repeats)
+    out["simulate_both_models_ms"] = 1e3 * _best_time(lambda: simulator.run(design, manoeuvre), repeats)
+    system = active_system(spec.drivetrain, design)
+    progress("scipy RK45 (rtol 1e-6) on the numpy right-hand side ...")
+    t0 = time.perf_counter()
+    rk45 = reference_gearbox_accel(
+        system, simulator, manoeuvre, result.time_s, method="RK45", rtol=1e-6, atol=1e-9, inputs="table"
+    )
+    out["scipy_rk45_ms"] = 1e3 * (time.perf_counter() - t0)
+    out["speedup"] = out["scipy_rk45_ms"] / out["simulate_ms"]
+    if reference:
+        progress("scipy DOP853 (rtol 1e-10) reference, about a minute ...")
+        dop = reference_gearbox_accel(system, simulator, manoeuvre, result.time_s, method="DOP853", rtol=1e-10)
+        out["rel_error"] = float(np.linalg.norm(accel - dop) / np.linalg.norm(dop))
+        out["scipy_rk45_rel_error"] = float(np.linalg.norm(rk45 - dop) / np.linalg.norm(dop))
     return out
 
 
@@ -149,16 +156,13 @@ def ensemble_figures(simulator, study, design, manoeuvre, repeats: int = 5, prog
 def scoring_figures(
     repeats: int = 5, batch: int = 64, progress=print, simulator=None, spec=None, design=None, designs=None
 ) -> dict:
-    """Cost of scoring (pipeline.scoring) against the simulation it scores, on the 8-s manoeuvre.
+    """Cost of scoring (pipeline.scoring) against the simulation it scores, on the 8-s manoeuvre; times in ms.
 
-    One design: simulating both models on one core against scoring them
-    (both methods; "cold" builds the estimator's per-manoeuvre operator
-    first, "warm" reuses it as an Evaluator does between trials).  A batch:
-    simulating ``batch`` designs on all cores against scoring them in one
-    call.  scoring_fraction is the worst ratio of scoring to simulation time
-    in a trial (warm, one design or a batch; target ≤ 0.1), and
-    scoring_fraction_cold the same for one design with the one-off build of
-    the operator, paid once per manoeuvre.  Times in ms.
+    One design: simulating both models on one core against scoring them (both methods; "cold" builds the
+    estimator's per-manoeuvre operator first, "warm" reuses it as an Evaluator does between trials).  A batch:
+    ``batch`` designs on all cores against scoring them in one call.  scoring_fraction: the worst ratio of
+    scoring to simulation time in a trial (warm, one design or a batch; target ≤ 0.1); scoring_fraction_cold the
+    same for one design with the one-off build of the operator, paid once per manoeuvre.
     """
     from pipeline.scoring import ScoringSettings, estimator_for, score_simulation
 

@@ -228,7 +228,13 @@ def calibrate(
     current = np.log([getattr(drivetrain, k) for k in fit])
     rng = np.random.default_rng(seed)
     x0s = [np.clip(current, lo, hi)] + [rng.uniform(lo, hi) for _ in range(starts - 1)]
+    best, run = _multistart(problem, x0s, lo, hi)
+    return _result(problem, drivetrain, fit, targets, best, run, (lo, hi), tolerance)
 
+
+def _multistart(problem: _Problem, x0s: list[np.ndarray], lo: np.ndarray, hi: np.ndarray):
+    """The best least-squares fit (in log parameters) over the starts, and how many ran (stops at an exact
+    match)."""
     best, run = None, 0
     for x0 in x0s:
         sol = least_squares(
@@ -241,7 +247,7 @@ def calibrate(
             ftol=1e-14,
             xtol=1e-14,
             gtol=1e-14,
-            max_nfev=200 * len(fit),
+            max_nfev=200 * len(x0),
         )
         run += 1
         if best is None or sol.cost < best.cost:
@@ -249,7 +255,12 @@ def calibrate(
         if np.max(np.abs(best.fun)) < EXACT_MATCH:
             break
     assert best is not None  # starts >= 1
+    return best, run
 
+
+def _result(problem: _Problem, drivetrain: Drivetrain, fit, targets, best, run: int, box, tolerance: float):
+    """The fitted drivetrain and its frequencies against the targets, the success and a one-line message."""
+    lo, hi = box
     fitted = problem.drivetrain(best.x)
     achieved = fitted.modes().frequency_hz[problem.index]
     target_values = np.array(list(targets.values()))

@@ -169,6 +169,41 @@ def _utc_now() -> datetime:
     return datetime.now(UTC).replace(tzinfo=None)  # Optuna stores naive UTC
 
 
+def _read_trials(c, ids: list[int]) -> tuple[dict[int, dict[str, object]], dict[int, dict[str, object]]]:
+    """The parameters (external values) and user attributes of the trials ``ids``, per trial id."""
+    params: dict[int, dict[str, object]] = {i: {} for i in ids}
+    attrs: dict[int, dict[str, object]] = {i: {} for i in ids}
+    columns = (_PARAMS.c.trial_id, _PARAMS.c.param_name, _PARAMS.c.param_value, _PARAMS.c.distribution_json)
+    for trial_id, name, value, distribution in c.execute(select(*columns).where(_PARAMS.c.trial_id.in_(ids))):
+        params[trial_id][name] = json_to_distribution(distribution).to_external_repr(value)
+    user = select(_USER.c.trial_id, _USER.c.key, _USER.c.value_json).where(_USER.c.trial_id.in_(ids))
+    for trial_id, key, value in c.execute(user):
+        attrs[trial_id][key] = json.loads(value)
+    return params, attrs
+
+
+def _write_outcomes(c, outcomes: Sequence[Outcome]) -> None:
+    """The outcomes' user attributes and values, replacing any stored under the same keys."""
+    ids = [o.trial_id for o in outcomes]
+    keys = sorted({k for o in outcomes for k in o.user_attrs})
+    if keys:
+        c.execute(delete(_USER).where(_USER.c.trial_id.in_(ids), _USER.c.key.in_(keys)))
+        rows = [
+            {"trial_id": o.trial_id, "key": k, "value_json": json.dumps(v)}
+            for o in outcomes
+            for k, v in o.user_attrs.items()
+        ]
+        c.execute(insert(_USER), rows)
+    values = []
+    for o in outcomes:
+        for objective, v in enumerate(o.values or ()):
+            stored, kind = models.TrialValueModel.value_to_stored_repr(float(v))
+            values.append({"trial_id": o.trial_id, "objective": objective, "value": stored, "value_type": kind})
+    if values:
+        c.execute(delete(_VALUES).where(_VALUES.c.trial_id.in_(ids)))
+        c.execute(insert(_VALUES), values)
+
+
 class TrialBatches:
     """Batched writes to the Optuna trials of one study in an RDBStorage (or Optuna's cached wrapper of one)."""
 
@@ -424,6 +459,12 @@ class TrialBatches:
             if rows:
                 c.execute(insert(table), rows)
 
+    def _open(self, c, stages: Sequence[str]) -> int:
+        """The trials of ``stages`` waiting or running."""
+        states = _T.c.state.in_([TrialState.WAITING, TrialState.RUNNING])
+        query = select(func.count()).select_from(_T).where(_T.c.study_id == self.study_id, states, in_stages(stages))
+        return int(c.scalar(query) or 0)
+
     def claim(
         self, n: int, user_attrs: Mapping[str, object], stages: Sequence[str], share: int = 1
     ) -> list[ClaimedTrial]:
@@ -439,16 +480,7 @@ class TrialBatches:
             if self.engine.dialect.name != "postgresql":  # SQLite: the write lock first (see the module)
                 self._lock(c)
             if share > 1:
-                open_ = c.scalar(
-                    select(func.count())
-                    .select_from(_T)
-                    .where(
-                        _T.c.study_id == self.study_id,
-                        _T.c.state.in_([TrialState.WAITING, TrialState.RUNNING]),
-                        in_stages(stages),
-                    )
-                )
-                n = min(n, max(1, -(-int(open_ or 0) // share)))
+                n = min(n, max(1, -(-self._open(c, stages) // share)))
             query = select(_T.c.trial_id, _T.c.number).where(waiting).order_by(_T.c.number).limit(n)
             if self.engine.dialect.name == "postgresql":  # rows another claim holds are skipped, not waited for
                 query = query.with_for_update(skip_locked=True, of=_T)
@@ -462,18 +494,7 @@ class TrialBatches:
             c.execute(delete(_BEATS).where(_BEATS.c.trial_id.in_(ids)))
             c.execute(insert(_BEATS), [{"trial_id": i} for i in ids])
             _set_user_attrs(c, ids, user_attrs)
-            params: dict[int, dict[str, object]] = {i: {} for i in ids}
-            attrs: dict[int, dict[str, object]] = {i: {} for i in ids}
-            for trial_id, name, value, distribution in c.execute(
-                select(
-                    _PARAMS.c.trial_id, _PARAMS.c.param_name, _PARAMS.c.param_value, _PARAMS.c.distribution_json
-                ).where(_PARAMS.c.trial_id.in_(ids))
-            ):
-                params[trial_id][name] = json_to_distribution(distribution).to_external_repr(value)
-            for trial_id, key, value in c.execute(
-                select(_USER.c.trial_id, _USER.c.key, _USER.c.value_json).where(_USER.c.trial_id.in_(ids))
-            ):
-                attrs[trial_id][key] = json.loads(value)
+            params, attrs = _read_trials(c, ids)
             return [ClaimedTrial(int(r.trial_id), int(r.number), params[r.trial_id], attrs[r.trial_id]) for r in rows]
 
     def finish(self, outcomes: Sequence[Outcome]) -> list[int]:
@@ -495,26 +516,8 @@ class TrialBatches:
             todo = [o for o in outcomes if o.trial_id in running]
             if not todo:
                 return []
-            keys = sorted({k for o in todo for k in o.user_attrs})
             done_ids = [o.trial_id for o in todo]
-            if keys:
-                c.execute(delete(_USER).where(_USER.c.trial_id.in_(done_ids), _USER.c.key.in_(keys)))
-                c.execute(
-                    insert(_USER),
-                    [
-                        {"trial_id": o.trial_id, "key": k, "value_json": json.dumps(v)}
-                        for o in todo
-                        for k, v in o.user_attrs.items()
-                    ],
-                )
-            values = []
-            for o in todo:
-                for objective, v in enumerate(o.values or ()):
-                    stored, kind = models.TrialValueModel.value_to_stored_repr(float(v))
-                    values.append({"trial_id": o.trial_id, "objective": objective, "value": stored, "value_type": kind})
-            if values:
-                c.execute(delete(_VALUES).where(_VALUES.c.trial_id.in_(done_ids)))
-                c.execute(insert(_VALUES), values)
+            _write_outcomes(c, todo)
             now = _utc_now()
             for state in {o.state for o in todo}:
                 c.execute(

@@ -126,14 +126,8 @@ def campbell(
     )
 
 
-def plot_campbell(data: Campbell, path: str | Path, dpi: int = 100) -> Path:
-    """Draw the diagram: locked (solid) and active-linearised (dashed) modes, the order lines, each
-    manoeuvre's speed range shaded, crossings marked (filled inside a run-up's range); PNG at ``path``."""
-    top_hz = 1.25 * max(data.orders) * data.max_speed_rpm / 60.0
-    fig = Figure(figsize=(9.0, 5.5), layout="constrained")
-    ax = fig.subplots()
-    for i, (name, (lo, hi)) in enumerate(data.speed_ranges_rpm.items()):
-        ax.axvspan(lo, hi, color=f"C{i % 10}", alpha=0.12, label=f"{name}: {lo:.0f}–{hi:.0f} rpm")
+def _draw_modes(ax, data: Campbell, top_hz: float) -> list[float]:
+    """The locked (solid) and active-linearised (dashed) modes below ``top_hz``; returns the locked ones above."""
     styles: dict[str, dict[str, Any]] = {
         "locked": dict(color="black", ls="-", lw=1.1),
         "active": dict(color="#2171b5", ls="--", lw=1.1),
@@ -149,16 +143,16 @@ def plot_campbell(data: Campbell, path: str | Path, dpi: int = 100) -> Path:
                 label = None
             elif model == "locked":
                 above.append(fi)
+    return above
+
+
+def _draw_orders(ax, data: Campbell) -> None:
+    """The engine-order lines, the scored one in red, each labelled at its end."""
     n = np.array([0.0, data.max_speed_rpm])
     for order in data.orders:
         scored = order == data.scored_order
-        ax.plot(
-            n,
-            order * n / 60.0,
-            color="#cb181d" if scored else "0.45",
-            lw=1.8 if scored else 1.0,
-            label=f"{order:g} EO{' (scored)' if scored else ''}",
-        )
+        colour, width = ("#cb181d", 1.8) if scored else ("0.45", 1.0)
+        ax.plot(n, order * n / 60.0, color=colour, lw=width, label=f"{order:g} EO{' (scored)' if scored else ''}")
         ax.annotate(
             f"{order:g}",
             (n[1], order * n[1] / 60.0),
@@ -168,6 +162,10 @@ def plot_campbell(data: Campbell, path: str | Path, dpi: int = 100) -> Path:
             va="center",
             annotation_clip=False,
         )
+
+
+def _draw_crossings(ax, data: Campbell, top_hz: float) -> None:
+    """The locked modes' crossings (filled inside a run-up's range, annotated) and the active ones' (crosses)."""
     for inside in (True, False):
         pts = [c for c in data.crossings if c.in_run_up == inside and c.model == "locked" and c.frequency_hz <= top_hz]
         ax.scatter(
@@ -198,6 +196,19 @@ def plot_campbell(data: Campbell, path: str | Path, dpi: int = 100) -> Path:
         lw=0.9,
         label="crossing, active modes",
     )
+
+
+def plot_campbell(data: Campbell, path: str | Path, dpi: int = 100) -> Path:
+    """Draw the diagram: locked (solid) and active-linearised (dashed) modes, the order lines, each
+    manoeuvre's speed range shaded, crossings marked (filled inside a run-up's range); PNG at ``path``."""
+    top_hz = 1.25 * max(data.orders) * data.max_speed_rpm / 60.0
+    fig = Figure(figsize=(9.0, 5.5), layout="constrained")
+    ax = fig.subplots()
+    for i, (name, (lo, hi)) in enumerate(data.speed_ranges_rpm.items()):
+        ax.axvspan(lo, hi, color=f"C{i % 10}", alpha=0.12, label=f"{name}: {lo:.0f}–{hi:.0f} rpm")
+    above = _draw_modes(ax, data, top_hz)
+    _draw_orders(ax, data)
+    _draw_crossings(ax, data, top_hz)
     notes = ["NES: cubic springs, no linear stiffness → free (0 Hz) when linearised; not drawn"]
     if above:
         notes.append("locked modes above the axis: " + ", ".join(f"{f:.0f} Hz" for f in above))

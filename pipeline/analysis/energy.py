@@ -104,16 +104,39 @@ class EnergyAnalysis:
     def summary(self) -> dict:
         """summary.json: per mode energy ratio and normalised effective damping, per NES dissipation."""
         t, w = self.time_s, self.window_s
-        inside = self._window_index()
+        last = np.flatnonzero(self._window_index())[-1]
+        entering = float(self.entering_j[last])
+        nes = self._nes_summary()
+        return {
+            "study": self.study,
+            "design": self.design,
+            "manoeuvre": self.manoeuvre,
+            "window_s": [float(w[0]), float(w[1])],
+            "window_source": self.window_source,
+            "window_order_frequency_hz": [float(np.interp(x, t, self.order_frequency_hz)) for x in w],
+            "effective_bands_hz": [list(b) for b in self.effective_bands_hz],
+            "modal_basis": "locked system (J-hat, K), mass-normalised; both models",
+            "windup_removed": self.windup_removed,
+            "modes": self._modes_summary(),
+            "nes": nes,
+            "entering_energy_j": entering,
+            "structural_dissipation_percent": _number(
+                100.0 * float(self.structural_j[last]) / entering if entering > 0 else float("nan")
+            ),
+            "nes_total_cumulative_dissipation_percent": _number(
+                sum(x["dissipated_j"] for x in nes) / entering * 100 if entering > 0 else float("nan")
+            ),
+        }
+
+    def _modes_summary(self) -> list[dict]:
+        """Per locked mode: window means of both models' energies (Eq. 20-21) and effective damping (Eq. 22)."""
+        t, w, inside = self.time_s, self.window_s, self._window_index()
         locked, active = self.models["locked"], self.models["active"]
-        e_locked = window_mean(t, locked.energy_j, w)
-        e_active = window_mean(t, active.energy_j, w)
+        e_locked, e_active = window_mean(t, locked.energy_j, w), window_mean(t, active.energy_j, w)
         ned_active = window_mean(t, active.normalized_damping, w)
         ned_locked = window_mean(t, locked.normalized_damping, w)
-        above = np.nanmean(
-            np.where(np.isfinite(active.normalized_damping[inside]), active.normalized_damping[inside] > 1, np.nan),
-            axis=0,
-        )
+        damping = active.normalized_damping[inside]
+        above = np.nanmean(np.where(np.isfinite(damping), damping > 1, np.nan), axis=0)
         modes = []
         for i in range(self.modes.omega.size):
             ned = float(ned_active[i])
@@ -132,8 +155,12 @@ class EnergyAnalysis:
                     "energy_flow": None if not np.isfinite(ned) else ("exports" if ned > 1 else "imports"),
                 }
             )
+        return modes
+
+    def _nes_summary(self) -> list[dict]:
+        """Per NES: the peak of Eq. 24 in the window and its time, the energy dissipated (Eq. 23) and its share."""
+        t, inside = self.time_s, self._window_index()
         last = np.flatnonzero(inside)[-1]
-        entering = float(self.entering_j[last])
         nes = []
         for n in self.nes:
             i_max = int(np.nanargmax(np.where(inside, n.eq24_percent, -np.inf)))
@@ -151,29 +178,7 @@ class EnergyAnalysis:
                     "max_relative_angle_rad": float(np.max(np.abs(n.relative_angle_rad[inside]))),
                 }
             )
-        return {
-            "study": self.study,
-            "design": self.design,
-            "manoeuvre": self.manoeuvre,
-            "window_s": [float(w[0]), float(w[1])],
-            "window_source": self.window_source,
-            "window_order_frequency_hz": [
-                float(np.interp(w[0], t, self.order_frequency_hz)),
-                float(np.interp(w[1], t, self.order_frequency_hz)),
-            ],
-            "effective_bands_hz": [list(b) for b in self.effective_bands_hz],
-            "modal_basis": "locked system (J-hat, K), mass-normalised; both models",
-            "windup_removed": self.windup_removed,
-            "modes": modes,
-            "nes": nes,
-            "entering_energy_j": entering,
-            "structural_dissipation_percent": _number(
-                100.0 * float(self.structural_j[last]) / entering if entering > 0 else float("nan")
-            ),
-            "nes_total_cumulative_dissipation_percent": _number(
-                sum(x["dissipated_j"] for x in nes) / entering * 100 if entering > 0 else float("nan")
-            ),
-        }
+        return nes
 
 
 def _number(x: float):
@@ -207,101 +212,47 @@ def order_window(time_s: np.ndarray, order_frequency_hz: np.ndarray, bands_hz) -
     return float(np.interp(lo, f, time_s)), float(np.interp(hi, f, time_s))
 
 
-def analyze(
-    simulator: Simulator,
-    result: SimulationResult,
-    settings: ScoringSettings,
-    window_s: tuple[float, float] | None = None,
-    remove_windup: bool = True,
-    study: str = "",
-    design_index: int = 0,
-) -> EnergyAnalysis:
-    """Section 4 of the paper (Eq. 20-24) for design ``design_index`` of a run kept with ``keep_states=True``.
-
-    Parameters
-    ----------
-    simulator : Simulator
-        The simulator that ran ``result`` (its drivetrain and inputs u (T, 3)).
-    result : SimulationResult
-        Both models, with states (D, T, 2n) on ``result.time_s`` (T,), s.
-    settings : ScoringSettings
-        The scored order and the bands that give the default window.
-    window_s : (float, float), optional
-        Window (t0, t1), s, inside the run; default from the effective bands (``order_window``).
-    remove_windup : bool
-        Subtract the quasi-static windup before the modal projection.
-    study : str
-        The study's name, for the report.
-    design_index : int
-        Which of the D designs, 0-based.
-
-    Returns
-    -------
-    EnergyAnalysis
-        Per model modal arrays (T, 7), per NES series (T,), all on ``result.time_s``.
-    """
-    for model in MODELS:
-        response = result.responses.get(model)
-        if response is None or response.states is None:
-            raise ValueError(f"the analysis needs both models simulated with keep_states=True (missing {model})")
-        if not response.ok[design_index]:
-            raise ValueError(f"{model} model: {response.reason(design_index)}")
+def _window(result: SimulationResult, settings: ScoringSettings, window_s, design_index: int):
+    """The averaging window (t0, t1), s, where it comes from, the effective bands (Hz) and the order frequency
+    (Hz) on ``result.time_s``: the given window, checked, else the effective bands mapped to time."""
     t = result.time_s
-    fly = result.flywheel
-    manoeuvre = result.manoeuvre
-    f_order = manoeuvre.order_frequency_hz(t, settings.order)
-    bands: list = []
+    f_order = result.manoeuvre.order_frequency_hz(t, settings.order)
     if window_s is None:
         bands = score_simulation(result, settings)[design_index].effective_bands_hz
+        bands_text = ", ".join(f"{a:.1f}-{b:.1f}" for a, b in bands)
         window_s = order_window(t, f_order, bands)
-        source = (
-            f"effective bands of order {settings.order:g} ({', '.join(f'{a:.1f}-{b:.1f}' for a, b in bands)}"
-            f" Hz) mapped to time"
-        )
-    else:
-        source = "given"
-        if not (t[0] <= window_s[0] < window_s[1] <= t[-1]):
-            raise ValueError(
-                f"window {window_s[0]:g},{window_s[1]:g} s must lie inside the run, 0-{t[-1]:g} s, and rise"
-            )
-    window_s = (float(window_s[0]), float(window_s[1]))
-    drivetrain = simulator.drivetrain
-    u = simulator.inputs(fly)
-    locked = result.responses["locked"].systems[design_index]
-    active = result.responses["active"].systems[design_index]
-    modes = locked_modes(locked)
-    if remove_windup:
-        windup, windup_rate = quasi_static_windup(locked, u, t)
-    else:
-        windup = windup_rate = np.zeros((t.size, 7))
+        source = f"effective bands of order {settings.order:g} ({bands_text} Hz) mapped to time"
+        return (float(window_s[0]), float(window_s[1])), source, list(bands), f_order
+    if not (t[0] <= window_s[0] < window_s[1] <= t[-1]):
+        raise ValueError(f"window {window_s[0]:g},{window_s[1]:g} s must lie inside the run, 0-{t[-1]:g} s, and rise")
+    return (float(window_s[0]), float(window_s[1])), "given", [], f_order
 
-    models = {}
-    raw = {}
-    for name, system in (("locked", locked), ("active", active)):
-        all_states = result.responses[name].states
-        assert all_states is not None  # checked on entry
-        states = all_states[design_index]
-        x, v = drivetrain_states(system, states)
-        raw[name] = (system, states, x, v)
-        q = modal_coordinates(x - windup, modes)
-        q_dot = modal_coordinates(v - windup_rate, modes)
-        models[name] = ModelEnergy(
-            name,
-            q,
-            q_dot,
-            modal_energy(q, q_dot, modes.omega),
-            normalized_effective_damping(t, q_dot, modes.zeta, modes.omega),
-            system.eta1 * v[:, GEARBOX] + fly.mean_speed_rad_s,
-        )
 
-    system, states, x, v = raw["active"]
-    n = system.n_dof
-    entering = cumulative_energy(
-        t,
-        clutch_input_power(drivetrain.k1, drivetrain.c1, fly.oscillation_rad, fly.oscillation_rate_rad_s, v[:, CLUTCH]),
-        window_s[0],
+def _model_energy(name: str, system, states, modes, windup, windup_rate, t, mean_speed_rad_s) -> ModelEnergy:
+    """One model's modal coordinates, energies (Eq. 20-21) and effective damping (Eq. 22) on the locked modes."""
+    x, v = drivetrain_states(system, states)
+    q = modal_coordinates(x - windup, modes)
+    q_dot = modal_coordinates(v - windup_rate, modes)
+    return ModelEnergy(
+        name,
+        q,
+        q_dot,
+        modal_energy(q, q_dot, modes.omega),
+        normalized_effective_damping(t, q_dot, modes.zeta, modes.omega),
+        system.eta1 * v[:, GEARBOX] + mean_speed_rad_s,
     )
-    structural = cumulative_energy(t, np.einsum("ti,ij,tj->t", v, locked.damping, v), window_s[0])
+
+
+def _nes_dissipation(drivetrain, locked, system, states, fly, t, t0: float):
+    """The energy entering through the clutch and dissipated by the structure (J, from t0), and per NES its
+    relative angle, Eq. 24 (both forms) and the dissipated energy and share (Eq. 23)."""
+    n = system.n_dof
+    x, v = drivetrain_states(system, states)
+    clutch = clutch_input_power(
+        drivetrain.k1, drivetrain.c1, fly.oscillation_rad, fly.oscillation_rate_rad_s, v[:, CLUTCH]
+    )
+    entering = cumulative_energy(t, clutch, t0)
+    structural = cumulative_energy(t, np.einsum("ti,ij,tj->t", v, locked.damping, v), t0)
     rel = states[:, system.nes_dofs] - states[:, [CLUTCH]]
     rel_rate = states[:, n + system.nes_dofs] - states[:, [n + CLUTCH]]
     spring = fly.oscillation_rad - x[:, CLUTCH]
@@ -309,7 +260,7 @@ def analyze(
     eq24_abs = eq24_percent(
         system.cn, rel_rate, drivetrain.k1, spring, drivetrain.J2, v[:, CLUTCH], fly.mean_speed_rad_s
     )
-    dissipated = cumulative_energy(t, damper_power(system.cn, rel_rate), window_s[0])
+    dissipated = cumulative_energy(t, damper_power(system.cn, rel_rate), t0)
     share = dissipation_share_percent(dissipated, entering)
     nes = [
         NESDissipation(
@@ -325,11 +276,53 @@ def analyze(
         )
         for j, dof in enumerate(system.nes_dofs)
     ]
+    return entering, structural, nes
+
+
+def analyze(
+    simulator: Simulator,
+    result: SimulationResult,
+    settings: ScoringSettings,
+    window_s: tuple[float, float] | None = None,
+    remove_windup: bool = True,
+    study: str = "",
+    design_index: int = 0,
+) -> EnergyAnalysis:
+    """Section 4 of the paper (Eq. 20-24) for design ``design_index`` (0-based) of a run of ``simulator`` kept
+    with ``keep_states=True`` (both models, states (D, T, 2n) on ``result.time_s``), averaged over ``window_s``
+    (t0, t1), s (default: the effective bands of ``settings``' order mapped to time, ``order_window``); the
+    quasi-static windup subtracted before the modal projection unless ``remove_windup`` is False."""
+    for model in MODELS:
+        response = result.responses.get(model)
+        if response is None or response.states is None:
+            raise ValueError(f"the analysis needs both models simulated with keep_states=True (missing {model})")
+        if not response.ok[design_index]:
+            raise ValueError(f"{model} model: {response.reason(design_index)}")
+    t, fly, manoeuvre = result.time_s, result.flywheel, result.manoeuvre
+    window_s, source, bands, f_order = _window(result, settings, window_s, design_index)
+    u = simulator.inputs(fly)
+    systems = {model: result.responses[model].systems[design_index] for model in MODELS}
+    states = {}
+    for model in MODELS:
+        kept = result.responses[model].states
+        assert kept is not None  # checked on entry
+        states[model] = kept[design_index]
+    modes = locked_modes(systems["locked"])
+    if remove_windup:
+        windup, windup_rate = quasi_static_windup(systems["locked"], u, t)
+    else:
+        windup = windup_rate = np.zeros((t.size, 7))
+    models = {
+        model: _model_energy(model, systems[model], states[model], modes, windup, windup_rate, t, fly.mean_speed_rad_s)
+        for model in ("locked", "active")
+    }
+    entering, structural, nes = _nes_dissipation(
+        simulator.drivetrain, systems["locked"], systems["active"], states["active"], fly, t, window_s[0]
+    )
     orders = tuple(sorted({float(o.order) for o in getattr(manoeuvre, "orders", ())} | {float(settings.order)}))
-    design = result.designs[design_index]
     return EnergyAnalysis(
         study,
-        design.name,
+        result.designs[design_index].name,
         manoeuvre.name,
         t,
         window_s,
@@ -343,7 +336,7 @@ def analyze(
         fly.mean_speed_rad_s,
         f_order,
         settings.order,
-        list(bands),
+        bands,
         orders,
     )
 

@@ -274,28 +274,30 @@ def _overlay_orders(analysis: EnergyAnalysis, top_hz: float) -> list[float]:
     return sorted(orders)
 
 
+_MODE_COLUMNS = [
+    ("mode", "mode", "d"),
+    ("frequency_hz", "f (Hz)", ".1f"),
+    ("zeta", "ζ", ".4g"),
+    ("energy_locked_j", "mean E locked (J)", ".3g"),
+    ("energy_active_j", "mean E active (J)", ".3g"),
+    ("energy_ratio", "E active / locked", ".3f"),
+    ("normalized_effective_damping", "λ_eff/λ active", ".3g"),
+    ("normalized_effective_damping_locked", "λ_eff/λ locked", ".3g"),
+    ("energy_flow", "active mode", ""),
+]
+_NES_COLUMNS = [
+    ("nes", "NES", "d"),
+    ("max_dissipation_percent", "max Eq. 24 (%)", ".3g"),
+    ("max_dissipation_time_s", "at (s)", ".3f"),
+    ("max_dissipation_percent_absolute_speed", "max Eq. 24, absolute θ̇2 (%)", ".3g"),
+    ("dissipated_j", "dissipated (J)", ".3g"),
+    ("cumulative_dissipation_percent", "cumulative share (%)", ".3g"),
+    ("max_relative_angle_rad", "max |θn − θ2| (rad)", ".3g"),
+]
+
+
 def write_html(analysis: EnergyAnalysis, summary: dict, figures: dict[str, Path], path: Path) -> Path:
     """report.html: the summary tables and every figure embedded as a base64 PNG."""
-    mode_cols = [
-        ("mode", "mode", "d"),
-        ("frequency_hz", "f (Hz)", ".1f"),
-        ("zeta", "ζ", ".4g"),
-        ("energy_locked_j", "mean E locked (J)", ".3g"),
-        ("energy_active_j", "mean E active (J)", ".3g"),
-        ("energy_ratio", "E active / locked", ".3f"),
-        ("normalized_effective_damping", "λ_eff/λ active", ".3g"),
-        ("normalized_effective_damping_locked", "λ_eff/λ locked", ".3g"),
-        ("energy_flow", "active mode", ""),
-    ]
-    nes_cols = [
-        ("nes", "NES", "d"),
-        ("max_dissipation_percent", "max Eq. 24 (%)", ".3g"),
-        ("max_dissipation_time_s", "at (s)", ".3f"),
-        ("max_dissipation_percent_absolute_speed", "max Eq. 24, absolute θ̇2 (%)", ".3g"),
-        ("dissipated_j", "dissipated (J)", ".3g"),
-        ("cumulative_dissipation_percent", "cumulative share (%)", ".3g"),
-        ("max_relative_angle_rad", "max |θn − θ2| (rad)", ".3g"),
-    ]
     w = summary["window_s"]
     parts = [
         head(f"Energy analysis: {analysis.manoeuvre}"),
@@ -308,11 +310,11 @@ def write_html(analysis: EnergyAnalysis, summary: dict, figures: dict[str, Path]
         f"{' and the quasi-static windup' if analysis.windup_removed else ''}. "
         "Window means over that window.</p>",
         "<h2>Modes: energy (Eq. 22) and normalised effective damping (Eq. 23)</h2>",
-        table(summary["modes"], mode_cols),
+        table(summary["modes"], _MODE_COLUMNS),
         "<p>λ_eff = −(d/dt⟨q̇²⟩)/(2⟨q̇²⟩) (the printed Eq. 23 without the minus sign and the ½ gives −2ζω for a "
         "free decay), λ = ζω of the locked system: &gt; 1 the mode exports energy, &lt; 1 it imports it.</p>",
         "<h2>NES dissipation (Eq. 24)</h2>",
-        table(summary["nes"], nes_cols),
+        table(summary["nes"], _NES_COLUMNS),
         f"<p>Energy entering the vibration through k1 and c1 over the window, ∫ f1·ẋ2 dt = "
         f"{summary['entering_energy_j']:.4g} J; dissipated by the drivetrain's structural damping "
         f"{_pct(summary['structural_dissipation_percent'])}, by the NES dampers together "
@@ -320,9 +322,7 @@ def write_html(analysis: EnergyAnalysis, summary: dict, figures: dict[str, Path]
         "by twice an energy (J): its value has units 1/s and is shown as printed (vibration coordinates); the "
         "cumulative share is the consistent measure.</p>",
     ]
-    for name, caption in FIGURES.items():
-        if name in figures:
-            parts.append(figure(figures[name], name, caption))
+    parts += [figure(figures[name], name, caption) for name, caption in FIGURES.items() if name in figures]
     parts.append("</body></html>")
     path.write_text("\n".join(parts), encoding="utf-8")
     return path

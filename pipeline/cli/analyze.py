@@ -122,6 +122,12 @@ def run(args) -> int:
         f"wrote {paths['report.html']} ({len(paths) - 2} figures, summary.json) for {spec.manoeuvre.name}, "
         f"design {design.name}; window {w[0]:.2f}-{w[1]:.2f} s"
     )
+    _print_summary(summary)
+    return 0
+
+
+def _print_summary(summary: dict) -> None:
+    """Per mode the energy ratio and normalised effective damping; per NES the peak of Eq. 24 and its share."""
     print(f"{'mode':>4} {'f (Hz)':>8} {'E act/lock':>10} {'leff/l act':>10} {'leff/l lock':>11}")
     for m in summary["modes"]:
         ned = m["normalized_effective_damping"]
@@ -136,4 +142,3 @@ def run(args) -> int:
             f"NES{n['nes']}: max Eq. 24 {n['max_dissipation_percent']:.3g} % at {n['max_dissipation_time_s']:.2f} s; "
             f"cumulative share of the entering energy {share if share is None else format(share, '.3g')} %"
         )
-    return 0

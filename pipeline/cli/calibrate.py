@@ -178,38 +178,14 @@ def run(args) -> int:
         seed=args.seed,
         tolerance=args.tolerance / 100.0,
     )
-
     if args.json:
-        print(
-            json.dumps(
-                {
-                    "parameters": result.parameters,
-                    "initial": result.initial,
-                    "modes": [
-                        {"mode": m, "target_hz": t, "frequency_hz": f, "relative_error": e}
-                        for m, t, f, e in zip(
-                            result.modes, result.targets_hz, result.frequency_hz, result.relative_error
-                        )
-                    ],
-                    "success": result.success,
-                    "message": result.message,
-                },
-                indent=2,
-            )
-        )
+        print(json.dumps(_json(result), indent=2))
     else:
         print(
             f"{study.name} (manoeuvre {spec.manoeuvre.name}): fitted {', '.join(fit)} to "
             f"{len(result.modes)} target frequencies, {result.message}"
         )
-        print(f"{'mode':>4}  {'target (Hz)':>12}  {'achieved (Hz)':>13}  {'error (%)':>9}")
-        for m, t, f, e in zip(result.modes, result.targets_hz, result.frequency_hz, result.relative_error):
-            print(f"{m:>4}  {t:>12.4f}  {f:>13.4f}  {100 * e:>9.4f}")
-        print(f"{'parameter':<9}  {'initial':>12}  {'fitted':>12}  {'change (%)':>10}")
-        for key, value in result.parameters.items():
-            before = result.initial[key]
-            print(f"{key:<9}  {before:>12.6g}  {value:>12.6g}  {100 * (value / before - 1):>10.2f}")
-
+        _print_table(result)
     if not result.success:
         worst = max(range(len(result.modes)), key=lambda i: abs(result.relative_error[i]))
         note = f"; {args.out} not written" if args.out else ""
@@ -219,21 +195,45 @@ def run(args) -> int:
             file=sys.stderr,
         )
         return 1
-
     if args.out:
-        out = Path(args.out)
-        header = [
-            f"Drivetrain calibrated by `nes calibrate` from {args.study} (manoeuvre {spec.manoeuvre.name}).",
-            f"Fitted {', '.join(fit)} (other values as in the study) so that the natural frequencies",
-            "of (J, K) match the targets: "
-            + ", ".join(
-                f"mode {m} {t:g} Hz -> {f:.4g} Hz"
-                for m, t, f in zip(result.modes, result.targets_hz, result.frequency_hz)
-            ),
-            f"({result.message}).",
-            f"Command: {_command_line(args)}",
-        ]
-        out.write_text(drivetrain_toml(result.drivetrain, out.stem, f"nes calibrate of {args.study}", header))
-        if not args.json:
-            print(f"wrote {out}")
+        _write_drivetrain(args, result, fit, spec.manoeuvre.name)
     return 0
+
+
+def _json(result) -> dict:
+    modes = zip(result.modes, result.targets_hz, result.frequency_hz, result.relative_error)
+    return {
+        "parameters": result.parameters,
+        "initial": result.initial,
+        "modes": [{"mode": m, "target_hz": t, "frequency_hz": f, "relative_error": e} for m, t, f, e in modes],
+        "success": result.success,
+        "message": result.message,
+    }
+
+
+def _print_table(result) -> None:
+    print(f"{'mode':>4}  {'target (Hz)':>12}  {'achieved (Hz)':>13}  {'error (%)':>9}")
+    for m, t, f, e in zip(result.modes, result.targets_hz, result.frequency_hz, result.relative_error):
+        print(f"{m:>4}  {t:>12.4f}  {f:>13.4f}  {100 * e:>9.4f}")
+    print(f"{'parameter':<9}  {'initial':>12}  {'fitted':>12}  {'change (%)':>10}")
+    for key, value in result.parameters.items():
+        before = result.initial[key]
+        print(f"{key:<9}  {before:>12.6g}  {value:>12.6g}  {100 * (value / before - 1):>10.2f}")
+
+
+def _write_drivetrain(args, result, fit, manoeuvre: str) -> None:
+    """The calibrated drivetrain as a TOML file, its header saying how it was made."""
+    out = Path(args.out)
+    matched = ", ".join(
+        f"mode {m} {t:g} Hz -> {f:.4g} Hz" for m, t, f in zip(result.modes, result.targets_hz, result.frequency_hz)
+    )
+    header = [
+        f"Drivetrain calibrated by `nes calibrate` from {args.study} (manoeuvre {manoeuvre}).",
+        f"Fitted {', '.join(fit)} (other values as in the study) so that the natural frequencies",
+        f"of (J, K) match the targets: {matched}",
+        f"({result.message}).",
+        f"Command: {_command_line(args)}",
+    ]
+    out.write_text(drivetrain_toml(result.drivetrain, out.stem, f"nes calibrate of {args.study}", header))
+    if not args.json:
+        print(f"wrote {out}")

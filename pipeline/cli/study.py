@@ -17,6 +17,7 @@ import numpy as np
 from nes_text import one_line
 from pipeline.cli.common import ProgressBar, add_storage_argument, add_study_argument
 from pipeline.optimisation import ExploreCounts, ExploreError, OptimisationStudy, Reporter, count_trials
+from pipeline.optimisation.names import SERVED, StageName, TrialAttr
 from pipeline.optimisation.results.lookup import manoeuvre_names, open_existing, study_environments
 from pipeline.optimisation.results.table import environment_text, to_markdown
 from pipeline.optimisation.runtime.server import VerifyError
@@ -217,9 +218,6 @@ def _duration(seconds: float) -> str:
 def run_status(args) -> int:
     repository, info, study = open_existing(args.name, args.storage)
     trials = study.get_trials(deepcopy=False)
-    counts = count_trials(trials)
-    stage = repository.stage(args.name, "explore")
-    budget = (stage.payload.get("n_trials") if stage else None) or 0
     print(f"study {info.name} ({redact(repository.url)})")
     print(
         f"  config: {info.config_path} (sha256 {info.config_hash[:12]}), created {info.created_utc:%Y-%m-%d %H:%M} UTC"
@@ -231,20 +229,31 @@ def run_status(args) -> int:
             f"  environment: {environment_text(env['hash'], env['fingerprint'])}"
             + (f"; other environments that wrote trials: {', '.join(others)}" if others else "")
         )
-    current = repository.stage(args.name)
+    _print_progress(repository, args.name, trials)
+    _print_best(repository, info, args.name, trials)
+    return 0
+
+
+def _print_progress(repository, name: str, trials) -> None:
+    """The current stage, the trials by outcome and stage, the exploration's rate and ETA."""
+    counts = count_trials(trials)
+    stage = repository.stage(name, StageName.EXPLORE)
+    budget = (stage.payload.get("n_trials") if stage else None) or 0
+    current = repository.stage(name)
     where = (
         f"{current.stage} {current.state}"
-        + (f" (iteration {current.iteration})" if current.stage not in ("explore", "export") else "")
+        + (f" (iteration {current.iteration})" if current.stage not in (StageName.EXPLORE, StageName.EXPORT) else "")
         if current
         else "not started"
     )
-    explore = "" if current and current.stage == "explore" else f"; explore {stage.state if stage else 'not started'}"
+    explore = (
+        "" if current and current.stage == StageName.EXPLORE else f"; explore {stage.state if stage else 'not started'}"
+    )
     print(f"  stage: {where}{explore}")
     print(
         f"  trials: {counts.done}/{budget} done (the exploration: {counts.complete} complete, {counts.failed} "
-        f"failed), "
-        f"{counts.running} running, {counts.waiting} queued for retry, {counts.retried} lost to dead workers "
-        f"(retried), {counts.pruned} pruned over budget"
+        f"failed), {counts.running} running, {counts.waiting} queued for retry, {counts.retried} lost to dead "
+        f"workers (retried), {counts.pruned} pruned over budget"
     )
     for line in _stage_lines(trials):
         print(line)
@@ -254,7 +263,7 @@ def run_status(args) -> int:
             for t in trials
             if t.datetime_complete is not None
             and t.state.name in ("COMPLETE", "FAIL")
-            and t.user_attrs.get("stage") == "explore"
+            and t.user_attrs.get(TrialAttr.STAGE) == StageName.EXPLORE
         ),
         key=lambda t: t.datetime_complete,
     )
@@ -270,29 +279,30 @@ def run_status(args) -> int:
         f"  exploration rate: {rate:.1f} trials/s (last {len(recent)} finished); ETA: "
         f"{_duration(eta) if remaining else 'done'}{'' if active or not remaining else ' (no worker running)'}"
     )
+
+
+def _print_best(repository, info, name: str, trials) -> None:
+    """The best explored, verified and simulated designs by the study's ranking, and the surrogate's quality."""
     names = manoeuvre_names(info)
-    explored = [t for t in trials if t.state.name == "COMPLETE" and t.user_attrs.get("stage") == "explore"]
-    verified = [t for t in trials if t.state.name == "COMPLETE" and t.user_attrs.get("stage") in ("verify", "refine")]
-
-    robust = any("robust" in t.user_attrs for t in explored[:1])
-
+    complete = [t for t in trials if t.state.name == "COMPLETE"]
+    explored = [t for t in complete if t.user_attrs.get(TrialAttr.STAGE) == StageName.EXPLORE]
+    verified = [t for t in complete if t.user_attrs.get(TrialAttr.STAGE) in SERVED]
     complete = explored + verified
+    robust = any("robust" in t.user_attrs for t in explored[:1])
     reference = np.max([t.values for t in complete], axis=0) if complete else None
 
     def best_line(label, group):
         best = group[ranking.best_index(np.array([t.values for t in group]), reference)]
         values = ", ".join(f"{m} {v:.6g}" for m, v in zip(names, best.values))
-        nominal = (
-            " (nominal AEAR " + ", ".join(f"{best.user_attrs['aear'][m]:.6g}" for m in names) + ")" if robust else ""
-        )
-        what = "robust score" if robust else "AEAR"
+        aear = ", ".join(f"{best.user_attrs['aear'][m]:.6g}" for m in names)
+        what, nominal = ("robust score", f" (nominal AEAR {aear})") if robust else ("AEAR", "")
         return (
             f"  best {label} {what}: trial {best.number}: {values} {AEAR_UNITS}{nominal}; {_params_text(best.params)}"
         )
 
     if explored:
         print(best_line("explored", explored))
-    surrogate = repository.surrogate(args.name)
+    surrogate = repository.surrogate(name)
     if surrogate is not None:
         print(
             f"  surrogate (iteration {surrogate.iteration}): cross-validated R² {surrogate.cv_r2:.3f}, RMSE "
@@ -300,20 +310,18 @@ def run_status(args) -> int:
         )
     else:
         print("  surrogate: not trained yet")
-    if verified:
-        n_verify = len([t for t in trials if t.user_attrs.get("stage") == "verify" and simulated(t)])
-        n_refine = len([t for t in trials if t.user_attrs.get("stage") == "refine" and simulated(t)])
-        print(
-            best_line("verified", verified) + f" ({n_verify} candidates verified, {n_refine} trust-region "
-            f"designs simulated)"
-        )
-        print(
-            best_line("simulated", complete) + " (the study's ranking: the export's optimum unless a Confirm "
-            "stage re-scores the best)"
-        )
-    else:
+    if not verified:
         print("  best verified design: none yet")
-    return 0
+        return
+    n = {stage: sum(t.user_attrs.get(TrialAttr.STAGE) == stage and simulated(t) for t in trials) for stage in SERVED}
+    print(
+        best_line("verified", verified) + f" ({n[StageName.VERIFY]} candidates verified, {n[StageName.REFINE]} "
+        f"trust-region designs simulated)"
+    )
+    print(
+        best_line("simulated", complete)
+        + " (the study's ranking: the export's optimum unless a Confirm stage re-scores the best)"
+    )
 
 
 def _stage_lines(trials) -> list[str]:

@@ -194,28 +194,8 @@ class MeasuredRecord(Manoeuvre):
         one-line ValueError naming the file and the column.
         """
         path = Path(path)
-        try:
-            frame = pd.read_csv(path, skipinitialspace=True)
-        except FileNotFoundError:
-            raise ValueError(f"{path}: file not found") from None
-        except IsADirectoryError:
-            raise ValueError(f"{path}: is a directory, expected a CSV file") from None
-        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
-            raise ValueError(f"{path}: malformed CSV: {one_line(exc)}") from None
-        except OSError as exc:  # permission, a name too long, ...
-            raise ValueError(f"{path}: cannot read: {exc.strerror or one_line(exc)}") from None
-        frame.columns = [str(c).strip() for c in frame.columns]
-        found = ", ".join(frame.columns) or "none"
-        twice = [c for c in (time_column, *FLYWHEEL_COLUMNS) if list(frame.columns).count(c) > 1]
-        if twice:
-            raise ValueError(f"{path}: column {twice[0]!r} is given more than once (found: {found})")
-        if time_column not in frame.columns:
-            raise ValueError(f"{path}: missing column {time_column!r} (found: {found})")
-        given = [c for c in FLYWHEEL_COLUMNS if c in frame.columns]
-        if len(given) != 1:
-            problem = "no flywheel column" if not given else f"ambiguous flywheel columns {given}"
-            raise ValueError(f"{path}: {problem}: give exactly one of {', '.join(FLYWHEEL_COLUMNS)} (found: {found})")
-        column = given[0]
+        frame = _read_csv(path)
+        column = _flywheel_column(frame, path, time_column)
         t, values = (_column(frame, c, path) for c in (time_column, column))
         if t.size < MIN_SAMPLES:
             raise ValueError(f"{path}: column {time_column!r} has {t.size} samples, need at least {MIN_SAMPLES}")
@@ -236,6 +216,37 @@ class MeasuredRecord(Manoeuvre):
             return cls(name if name is not None else path.stem, t, angle, mean_cutoff_hz, fade_in_s)
         except ValueError as exc:
             raise ValueError(f"{path}: {exc}") from None
+
+
+def _read_csv(path: Path) -> pd.DataFrame:
+    """The CSV file, its column names stripped; every problem a one-line ValueError naming the file."""
+    try:
+        frame = pd.read_csv(path, skipinitialspace=True)
+    except FileNotFoundError:
+        raise ValueError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise ValueError(f"{path}: is a directory, expected a CSV file") from None
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise ValueError(f"{path}: malformed CSV: {one_line(exc)}") from None
+    except OSError as exc:  # permission, a name too long, ...
+        raise ValueError(f"{path}: cannot read: {exc.strerror or one_line(exc)}") from None
+    frame.columns = [str(c).strip() for c in frame.columns]
+    return frame
+
+
+def _flywheel_column(frame: pd.DataFrame, path: Path, time_column: str) -> str:
+    """The record's one flywheel column (FLYWHEEL_COLUMNS), the time column checked present, none twice."""
+    found = ", ".join(frame.columns) or "none"
+    twice = [c for c in (time_column, *FLYWHEEL_COLUMNS) if list(frame.columns).count(c) > 1]
+    if twice:
+        raise ValueError(f"{path}: column {twice[0]!r} is given more than once (found: {found})")
+    if time_column not in frame.columns:
+        raise ValueError(f"{path}: missing column {time_column!r} (found: {found})")
+    given = [c for c in FLYWHEEL_COLUMNS if c in frame.columns]
+    if len(given) != 1:
+        problem = "no flywheel column" if not given else f"ambiguous flywheel columns {given}"
+        raise ValueError(f"{path}: {problem}: give exactly one of {', '.join(FLYWHEEL_COLUMNS)} (found: {found})")
+    return given[0]
 
 
 def _column(frame: pd.DataFrame, column: str, path: Path) -> np.ndarray:

@@ -219,24 +219,12 @@ def locked_system(drivetrain: Drivetrain, design: Design) -> VibrationSystem:
 
 
 def active_system(drivetrain: Drivetrain, design: Design, locked: VibrationSystem | None = None) -> VibrationSystem:
-    """The active system of Eq. 9-14: NESs as extra DOFs on the clutch, drivetrain damping C_x (Eq. 12).
+    """The active system of Eq. 9-14 for the m NESs of ``design``: NESs as extra DOFs on the clutch, drivetrain
+    damping C_x (Eq. 12); ``locked``, the design's locked system if already built, lends its drivetrain part.
 
-    Parameters
-    ----------
-    drivetrain : Drivetrain
-        The drivetrain's parameters.
-    design : Design
-        The m NESs.
-    locked : VibrationSystem, optional
-        The design's locked system, if already built (its drivetrain part is reused).
-
-    Returns
-    -------
-    VibrationSystem
-        n = 7 + m: ``mass`` (n,), kg·m²; ``damping`` (n, n) with the NES
-        dampers cn, N·m·s/rad; ``stiffness`` (n, n), N·m/rad (the NES rows
-        zero: their cubic springs act through ``nes_forces``); ``forcing``
-        (n, 3); ``kn``, ``cn``, ``nes_dofs`` (m,).
+    n = 7 + m: ``mass`` (n,), kg·m²; ``damping`` (n, n) with the NES dampers cn, N·m·s/rad; ``stiffness`` (n, n),
+    N·m/rad (the NES rows zero: their cubic springs act through ``nes_forces``); ``forcing`` (n, 3); ``kn``,
+    ``cn``, ``nes_dofs`` (m,).
     """
     locked = locked if locked is not None else locked_system(drivetrain, design)
     m = len(design.nes)

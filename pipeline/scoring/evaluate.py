@@ -154,25 +154,11 @@ class DesignScore:
 def score_simulation(
     result: SimulationResult, settings: ScoringSettings, estimator: OrderAmplitude | None = None
 ) -> list[ManoeuvreScore]:
-    """Score every design of a simulated batch (both models) in one call: AEAR (Fig. 5), bands, peaks.
-
-    Parameters
-    ----------
-    result : SimulationResult
-        A batch of D designs with both models simulated; ``result.accel(model)``
-        is the gearbox input acceleration θ̈3, (D, T), rad/s², on a uniform
-        time base ``result.time_s`` (T,), s.
-    settings : ScoringSettings
-        The [scoring] table: order, estimator, band_hz (Hz) and margin.
-    estimator : OrderAmplitude, optional
-        Reused to keep its cached operator; default built from ``settings``.
-
-    Returns
-    -------
-    list of ManoeuvreScore, length D
-        One per design, in order; curves on the band's grid (F,), Hz.  A
-        design that failed in either model gets ok False and the reason.
-    """
+    """Score every design of a simulated batch (both models: ``result.accel(model)`` is the gearbox input
+    acceleration θ̈3, (D, T), rad/s², on ``result.time_s``, s) in one call with the [scoring] ``settings``: AEAR
+    (Fig. 5), bands, peaks, one ManoeuvreScore per design in order, curves on the band's grid (F,), Hz; a design
+    that failed in either model gets ok False and the reason.  ``estimator``: reused to keep its cached operator
+    (default built from ``settings``)."""
     estimator = estimator or estimator_for(settings)
     missing = [m for m in MODELS if m not in result.responses]
     if missing:
@@ -191,29 +177,31 @@ def score_simulation(
     f, locked, active = band_curves(frequency, curves["locked"], curves["active"], settings.band_hz)
     areas = np.asarray(aear(f, locked, active))  # (D,): the curves are 2-D
     bands = effective_bands(f, locked, active, settings.margin)
-    scores = []
-    for d, reason in enumerate(failed):
-        name = result.manoeuvre.name
-        if reason:
-            scores.append(ManoeuvreScore(name, ok=False, reason=reason))
-            continue
-        il, ia = int(np.argmax(locked[d])), int(np.argmax(active[d]))
-        scores.append(
-            ManoeuvreScore(
-                name,
-                aear=float(areas[d]),
-                band_hz=(float(f[0]), float(f[-1])),
-                effective_bands_hz=bands[d],
-                peak_locked=float(locked[d, il]),
-                peak_locked_hz=float(f[il]),
-                peak_active=float(active[d, ia]),
-                peak_active_hz=float(f[ia]),
-                frequency_hz=f,
-                locked=locked[d],
-                active=active[d],
-            )
-        )
-    return scores
+    name = result.manoeuvre.name
+    return [
+        ManoeuvreScore(name, ok=False, reason=reason)
+        if reason
+        else _score(name, float(areas[d]), bands[d], f, locked[d], active[d])
+        for d, reason in enumerate(failed)
+    ]
+
+
+def _score(name: str, area: float, bands, f: np.ndarray, locked: np.ndarray, active: np.ndarray) -> ManoeuvreScore:
+    """One design's score from its band curves (F,): its AEAR, effective bands and the peaks of both models."""
+    il, ia = int(np.argmax(locked)), int(np.argmax(active))
+    return ManoeuvreScore(
+        name,
+        aear=area,
+        band_hz=(float(f[0]), float(f[-1])),
+        effective_bands_hz=bands,
+        peak_locked=float(locked[il]),
+        peak_locked_hz=float(f[il]),
+        peak_active=float(active[ia]),
+        peak_active_hz=float(f[ia]),
+        frequency_hz=f,
+        locked=locked,
+        active=active,
+    )
 
 
 class Evaluator:

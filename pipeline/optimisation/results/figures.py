@@ -311,56 +311,39 @@ def write_report(
     return paths
 
 
+_TIMING_COLUMNS = [
+    ("stage", "stage", ""),
+    ("trials", "trials", "d"),
+    ("first_start", "first start", ""),
+    ("last_complete", "last complete", ""),
+    ("wall_s", "wall (s)", ".1f"),
+    ("trial_s", "summed trial durations (s; the designs of a batch each count its time)", ".1f"),
+]
+
+
 def _write_html(report: StudyReport, summary: dict, figures: dict[str, Path], path: Path) -> Path:
     esc = html.escape
-    best, explore, check = summary["best"], summary["best_explore"], summary["surrogate_check"]
-    counts = [{"stage": stage, **states} for stage, states in summary["stage_counts"].items()]
-    states = sorted({s for c in summary["stage_counts"].values() for s in c})
-    timing = [{"stage": stage, **t} for stage, t in summary["timings"]["stages"].items()]
-    env = summary["environment"]
     parts = [
         head(f"Study report: {report.name}"),
         f"<h1>Study report — {esc(report.name)}</h1>",
-        f"<p>Storage {esc(report.storage)}; stage <b>{esc(report.status)}</b>; {summary['trials']} trials on "
-        f"{esc(', '.join(report.manoeuvres))}. Best score {_num(best and best['score'])} (trial "
-        f"{best['trial'] if best else '–'}); best of the exploration alone {_num(explore and explore['score'])}"
-        f". Surrogate on {check['n']} verified candidates: R² {_num(check['r2'], '.3f')}, bias (predicted − "
-        f"simulated) {_num(check['bias'])}, RMSE {_num(check['rmse'])}.</p>",
-        "<h2>Trials per stage</h2>",
-        table(counts, [("stage", "stage", "")] + [(s, s, "d") for s in states]),
+        _overview(report, summary),
     ]
     if report.export:
         parts += ["<h2>Exported optimum (Table 2 form)</h2>", f"<pre>{esc(to_markdown(report.export))}</pre>"]
     else:
         parts.append("<p>No export yet: the study's stages are not done (`nes study launch` finishes them).</p>")
-    for name, caption in FIGURES.items():
-        if name in figures:
-            parts.append(figure(figures[name], name, caption))
+    parts += [figure(figures[name], name, caption) for name, caption in FIGURES.items() if name in figures]
     if report.importance_note:
         parts.append(f"<p>{esc(report.importance_note)}</p>")
     if "simulated" in summary:
-        again = summary["simulated"]
-        parts.append(
-            f"<p>The exported design simulated again ({again['members']} members): "
-            + ", ".join(
-                f"{esc(m)} {_num(v)} (exported {_num((report.export or {}).get('value', {}).get(m))})"
-                for m, v in again["value"].items()
-            )
-            + ".</p>"
-        )
+        again, exported = summary["simulated"], (report.export or {}).get("value", {})
+        values = ", ".join(f"{esc(m)} {_num(v)} (exported {_num(exported.get(m))})" for m, v in again["value"].items())
+        parts.append(f"<p>The exported design simulated again ({again['members']} members): {values}.</p>")
+    env = summary["environment"]
+    timing = [{"stage": stage, **t} for stage, t in summary["timings"]["stages"].items()]
     parts += [
         "<h2>Timings</h2>",
-        table(
-            timing,
-            [
-                ("stage", "stage", ""),
-                ("trials", "trials", "d"),
-                ("first_start", "first start", ""),
-                ("last_complete", "last complete", ""),
-                ("wall_s", "wall (s)", ".1f"),
-                ("trial_s", "summed trial durations (s; the designs of a batch each count its time)", ".1f"),
-            ],
-        ),
+        table(timing, _TIMING_COLUMNS),
         "<h2>Environment</h2>",
         f"<p>{esc(environment_text(env['hash'], env['fingerprint']) if env.get('fingerprint') else 'not recorded')}"
         f"; environments that wrote trials: {esc(', '.join(env.get('processes', [])) or '–')}</p>",
@@ -371,6 +354,25 @@ def _write_html(report: StudyReport, summary: dict, figures: dict[str, Path], pa
     ]
     path.write_text("\n".join(parts), encoding="utf-8")
     return path
+
+
+def _overview(report: StudyReport, summary: dict) -> str:
+    """The report's first paragraph (stage, trials, best scores, the surrogate's check) and the trials per stage."""
+    esc = html.escape
+    best, explore, check = summary["best"], summary["best_explore"], summary["surrogate_check"]
+    counts = [{"stage": stage, **states} for stage, states in summary["stage_counts"].items()]
+    states = sorted({s for c in summary["stage_counts"].values() for s in c})
+    return "\n".join(
+        [
+            f"<p>Storage {esc(report.storage)}; stage <b>{esc(report.status)}</b>; {summary['trials']} trials on "
+            f"{esc(', '.join(report.manoeuvres))}. Best score {_num(best and best['score'])} (trial "
+            f"{best['trial'] if best else '–'}); best of the exploration alone {_num(explore and explore['score'])}"
+            f". Surrogate on {check['n']} verified candidates: R² {_num(check['r2'], '.3f')}, bias (predicted − "
+            f"simulated) {_num(check['bias'])}, RMSE {_num(check['rmse'])}.</p>",
+            "<h2>Trials per stage</h2>",
+            table(counts, [("stage", "stage", "")] + [(s, s, "d") for s in states]),
+        ]
+    )
 
 
 def _num(value, spec: str = ".5g") -> str:

@@ -17,6 +17,16 @@ from pipeline.scoring.evaluate import AEAR_UNITS
 
 FORMATS = ("md", "csv", "json")
 _CSV_NES = ("nes", "kn_N_m_per_rad3", "Jn_percent_of_J3", "cn_N_m_s_per_rad")
+_CSV_STUDY = (
+    "objective",
+    "inertia_percent",
+    "inertia_limit_percent",
+    "study",
+    "trial",
+    "stage",
+    "surrogate_cv_r2",
+    "surrogate_cv_rmse",
+)
 
 
 def _fmt(value, spec=".4g") -> str:
@@ -72,6 +82,14 @@ def to_markdown(table: dict) -> str:
     lines.append("")
     if table.get("robust"):
         lines += _robust_lines(table, units)
+    lines += _value_lines(table, units, label)
+    lines += _quality_lines(table, units)
+    return "\n".join(lines) + "\n"
+
+
+def _value_lines(table: dict, units: str, label: str) -> list[str]:
+    """The optimum's values per manoeuvre, its inertia and where it comes from."""
+    lines = []
     for m, v in table["value"].items():
         explored = table.get("best_explored", {}).get(m)
         predicted = (table.get("predicted") or {}).get(m)
@@ -87,6 +105,12 @@ def to_markdown(table: dict) -> str:
         + (f" iteration {src['iteration']}" if src.get("iteration") is not None else "")
         + " (every trial is a full simulation)"
     )
+    return lines
+
+
+def _quality_lines(table: dict, units: str) -> list[str]:
+    """The surrogate's quality, its error on the verified candidates, the compromise and the environment."""
+    lines = []
     s = table.get("surrogate")
     if s:
         verdict = "accepted" if s["accepted"] else f"BELOW the quality bar R² ≥ {s['min_r2']:g}"
@@ -104,15 +128,10 @@ def to_markdown(table: dict) -> str:
         lines.append(f"- compromise: {table['compromise']}")
     env = table.get("environment") or {}
     if env.get("fingerprint"):
-        lines.append(
-            f"- environment: {environment_text(env['hash'], env['fingerprint'])}"
-            + (
-                f"; {len(env['processes'])} environments wrote trials: {', '.join(env['processes'])}"
-                if len(env.get("processes", [])) > 1
-                else ""
-            )
-        )
-    return "\n".join(lines) + "\n"
+        processes = env.get("processes", [])
+        others = f"; {len(processes)} environments wrote trials: {', '.join(processes)}" if len(processes) > 1 else ""
+        lines.append(f"- environment: {environment_text(env['hash'], env['fingerprint'])}{others}")
+    return lines
 
 
 def environment_text(digest: str, env: dict) -> str:
@@ -137,27 +156,22 @@ def to_csv(table: dict) -> str:
     s = table.get("surrogate") or {}
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
-    writer.writerow(
-        [
-            *_CSV_NES,
-            *[f"aear_{m}" for m in names],
-            *value_columns,
-            *robust_columns,
-            "objective",
-            "inertia_percent",
-            "inertia_limit_percent",
-            "study",
-            "trial",
-            "stage",
-            "surrogate_cv_r2",
-            "surrogate_cv_rmse",
-        ]
-    )
+    writer.writerow([*_CSV_NES, *[f"aear_{m}" for m in names], *value_columns, *robust_columns, *_CSV_STUDY])
     figures = [*[table["aear"][m] for m in names], *[table["value"][m] for m in names]]
     if robust:
         check = robust["out_of_sample"]
         figures += [robust[k][m] for k in ("mean", "std", "p10") for m in names]
         figures += [check[k][m] for k in ("value", "stderr") for m in names]
+    study = [
+        table["objective"]["name"],
+        repr(table["inertia_percent"]),
+        repr(table["inertia_limit_percent"]),
+        table["study"],
+        table["source"]["trial"],
+        table["source"]["stage"],
+        "" if s.get("cv_r2") is None else repr(s["cv_r2"]),
+        "" if s.get("cv_rmse") is None else repr(s["cv_rmse"]),
+    ]
     for i, nes in enumerate(table["nes"], start=1):
         writer.writerow(
             [
@@ -166,14 +180,7 @@ def to_csv(table: dict) -> str:
                 repr(nes["Jn_percent"]),
                 repr(nes["cn"]),
                 *["" if v is None else repr(v) for v in figures],
-                table["objective"]["name"],
-                repr(table["inertia_percent"]),
-                repr(table["inertia_limit_percent"]),
-                table["study"],
-                table["source"]["trial"],
-                table["source"]["stage"],
-                "" if s.get("cv_r2") is None else repr(s["cv_r2"]),
-                "" if s.get("cv_rmse") is None else repr(s["cv_rmse"]),
+                *study,
             ]
         )
     return out.getvalue()

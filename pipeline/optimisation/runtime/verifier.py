@@ -42,6 +42,11 @@ def simulated(trial: optuna.trial.FrozenTrial) -> bool:
     return trial.state == TrialState.COMPLETE or (trial.state == TrialState.FAIL and "failure" in trial.user_attrs)
 
 
+def of_iteration(trial: optuna.trial.FrozenTrial, stage: str, iteration: int) -> bool:
+    """The trial is one of ``stage``'s in the loop's ``iteration``."""
+    return trial.user_attrs.get(TrialAttr.STAGE) == stage and trial.user_attrs.get(TrialAttr.ITERATION) == iteration
+
+
 @dataclass
 class VerifyResult:
     trials: list[optuna.trial.FrozenTrial] = field(default_factory=list)  # this iteration's verify trials
@@ -151,4 +156,4 @@ def prediction_error(trials: Sequence[optuna.trial.FrozenTrial], manoeuvres: Seq
     return {"n": len(e) // max(len(manoeuvres), 1), "rmse": float(np.sqrt(np.mean(e**2))), "bias": float(e.mean())}
 
 
-__all__ = ["VerifyResult", "Verifier", "prediction_error", "simulated"]
+__all__ = ["VerifyResult", "of_iteration", "Verifier", "prediction_error", "simulated"]

@@ -11,7 +11,7 @@ from pipeline.objectives import Objective
 from pipeline.optimisation.names import StageName, TrialAttr
 from pipeline.optimisation.runtime.liveness import POLL_S
 from pipeline.optimisation.runtime.server import Server
-from storage import is_done
+from storage import StageInfo, is_done
 
 #: Designs of a worker's first exploration batch: its first trials are recorded within seconds of its start (16
 #: designs and their robust members fill the lockstep groups of 16 as a full batch does), later batches full.
@@ -46,23 +46,11 @@ def serve_study(
             continue
         if is_done(repository.stage(study.name, StageName.EXPORT)):
             return "done", server
-        explore = repository.stage(study.name, StageName.EXPLORE)
-        target = study.explore_target()
-        if not is_done(explore) or explore.payload.get("n_trials") != target:
-            first = None if server.served.get(StageName.EXPLORE) else FIRST_BATCH
-            result = study.explore(objective, wait_for_others=False, n_trials=target, first_batch=first)
-            if result.evaluated_here:
-                server.served[StageName.EXPLORE] = server.served.get(StageName.EXPLORE, 0) + result.evaluated_here
-                idle_since = time.monotonic()
-                continue
+        if _explore(study, objective, server):
+            idle_since = time.monotonic()
+            continue
         server.fail_dead_workers()
-        current = repository.stage(study.name)
-        where = (
-            "not started"
-            if current is None
-            else f"{current.stage} {current.state}"
-            + ("" if current.iteration is None else f" (iteration {current.iteration})")
-        )
+        where = _where(repository.stage(study.name))
         if where != last:
             say(f"worker {server.tags[TrialAttr.WORKER]}: nothing waiting; study {study.name} at {where}")
             last = where
@@ -71,6 +59,30 @@ def serve_study(
         if take_over is not None and take_over():
             return "launch", server
         time.sleep(poll_s)
+
+
+def _explore(study, objective: Objective, server: Server) -> bool:
+    """Help the exploration while its (possibly raised) budget is not met; whether this process simulated any
+    trial (the first batch at most ``FIRST_BATCH`` designs, so that a new worker records trials soon)."""
+    explore = study.repository.stage(study.name, StageName.EXPLORE)
+    target = study.explore_target()
+    if is_done(explore) and explore.payload.get("n_trials") == target:
+        return False
+    first = None if server.served.get(StageName.EXPLORE) else FIRST_BATCH
+    result = study.explore(objective, wait_for_others=False, n_trials=target, first_batch=first)
+    if not result.evaluated_here:
+        return False
+    server.served[StageName.EXPLORE] = server.served.get(StageName.EXPLORE, 0) + result.evaluated_here
+    return True
+
+
+def _where(current: StageInfo | None) -> str:
+    """Where a study stands: its current stage, state and iteration."""
+    if current is None:
+        return "not started"
+    return f"{current.stage} {current.state}" + (
+        "" if current.iteration is None else f" (iteration {current.iteration})"
+    )
 
 
 __all__ = ["FIRST_BATCH", "serve_study"]

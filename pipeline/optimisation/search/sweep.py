@@ -80,6 +80,20 @@ class SweepResult:
         return self.evaluated_here / self.elapsed_s if self.elapsed_s > 0 else math.nan
 
 
+class _Tally:
+    """The failed rows and the best one by the objective's column, as the rows come."""
+
+    def __init__(self, column: str):
+        self.column, self.failed = column, 0
+        self.best: dict | None = None
+
+    def note(self, row: dict) -> None:
+        if row["ok"] != "true":
+            self.failed += 1
+        elif self.best is None or _number(row[self.column]) > _number(self.best[self.column]):
+            self.best = row
+
+
 class Sweep:
     """N designs of a study's space through its objective, appended to a CSV a batch at a time."""
 
@@ -164,23 +178,22 @@ class Sweep:
             if not resume:
                 raise SweepError(f"{path} exists: pass --resume to continue it, or give another --out")
             existing = self._existing(path)
-        header = existing is not None
-        existing = existing or []
         start = time.monotonic()
-        best, failed = None, 0
-
-        def note(row):
-            nonlocal best, failed
-            if row["ok"] != "true":
-                failed += 1
-            elif best is None or _number(row[self.objective_column]) > _number(best[self.objective_column]):
-                best = row
-
-        for row in existing:
-            note(row)
-        done = len(existing)
+        tally = _Tally(self.objective_column)
+        for row in existing or []:
+            tally.note(row)
+        done = len(existing or [])
         if progress:
             progress(min(done, n), n)
+        written = self._append(path, existing is not None, done, n, tally, progress)
+        return SweepResult(
+            path, done + written, written, time.monotonic() - start, tally.failed, tally.best, self.columns
+        )
+
+    def _append(self, path: Path, header: bool, done: int, n: int, tally: _Tally, progress) -> int:
+        """Rows ``done``..n-1 evaluated (``IN_FLIGHT`` batches at once) and appended to ``path`` in order, each
+        batch flushed to disk; returns how many."""
+        first = done
         threads = numba.get_num_threads()  # numba's thread count is per thread: the workers get the caller's
         with (
             open(path, "a", newline="", encoding="utf-8") as fh,
@@ -199,7 +212,6 @@ class Sweep:
                     flight.append((params, designs, pool.submit(self.objective.evaluate, designs)))
                     submitted = stop
                 params, designs, future = flight.popleft()
-                stop = done + len(designs)
                 scores = list(future.result())
                 if len(scores) != len(designs):
                     raise SweepError(f"the objective returned {len(scores)} scores for {len(designs)} designs")
@@ -208,11 +220,11 @@ class Sweep:
                 fh.flush()
                 os.fsync(fh.fileno())
                 for row in rows:
-                    note(row)
-                done = stop
+                    tally.note(row)
+                done += len(designs)
                 if progress:
                     progress(done, n)
-        return SweepResult(path, done, done - len(existing), time.monotonic() - start, failed, best, self.columns)
+        return done - first
 
 
 __all__ = ["Sweep", "SweepError", "SweepResult", "sweep_columns", "sweep_params"]

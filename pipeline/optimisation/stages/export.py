@@ -54,7 +54,7 @@ def _pick(study: StudyContext, Y: np.ndarray, complete: list, confirmed: list[di
 
 
 def optimum(study: StudyContext, objective: Objective, confirmed: list[dict] | None = None) -> dict:
-    """The Table 2 dict (its fields: docs/optimisation.md, "The export")."""
+    """The Table 2 dict (its fields: docs/optimisation.md, "Export format")."""
     _X, Y, complete = study.training_data()
     if not complete:
         raise ValueError(f"study {study.name!r} has no completed trial to export")
@@ -62,28 +62,8 @@ def optimum(study: StudyContext, objective: Objective, confirmed: list[dict] | N
     manoeuvres, params = study.manoeuvres, best.params
     n = range(1, study.space.n_nes + 1)
     explored = [k for k, t in enumerate(complete) if t.user_attrs.get(TrialAttr.STAGE) == StageName.EXPLORE]
-    surrogate = study.repository.surrogate(study.name)
-    verify = [
-        t
-        for t in study.optuna_study.get_trials(deepcopy=False)
-        if t.user_attrs.get(TrialAttr.STAGE) == StageName.VERIFY
-    ]
-    robust = None
-    check = objective.check(study.space.design(params, name=f"{study.name} optimum"))
-    if check is not None:
-        described = objective.describe()
-        robust = {
-            "statistic": objective.label,
-            **{k: stats[k] for k in ("mean", "std", "p10", "positive_share")},
-            **{k: v for k, v in described.items() if k in ("quantile", "seed")},
-            "draws": study.config.robustness.confirm_draws if n_confirmed else described["draws"],
-            "search_draws": described["draws"],
-            "search_value": dict(zip(manoeuvres, best.values)),
-            "confirmed": n_confirmed,
-            "value": value,
-            "out_of_sample": check,
-        }
-    limit = study.stage_settings.surrogate_min_r2
+    trials = study.optuna_study.get_trials(deepcopy=False)
+    verify = [t for t in trials if t.user_attrs.get(TrialAttr.STAGE) == StageName.VERIFY]
     return {
         "study": study.name,
         "manoeuvres": list(manoeuvres),
@@ -92,7 +72,7 @@ def optimum(study: StudyContext, objective: Objective, confirmed: list[dict] | N
         "value": value,
         "aear": {m: best.user_attrs["aear"][m] for m in manoeuvres},
         "aear_units": objective.units,
-        "robust": robust,
+        "robust": _robust(study, objective, best, value, stats, n_confirmed),
         "inertia_percent": best.user_attrs.get("inertia_percent", sum(params[f"Jn{i}_percent"] for i in n)),
         "inertia_limit_percent": study.space.inertia_limit_percent,
         "source": {
@@ -102,20 +82,46 @@ def optimum(study: StudyContext, objective: Objective, confirmed: list[dict] | N
         },
         "predicted": best.user_attrs.get(TrialAttr.PREDICTED),
         "best_explored": dict(zip(manoeuvres, map(float, Y[explored].max(axis=0)))) if explored else {},
-        "surrogate": None
-        if surrogate is None
-        else {
-            "cv_r2": surrogate.cv_r2,
-            "cv_rmse": surrogate.cv_rmse,
-            "n_train": surrogate.n_train,
-            "iteration": surrogate.iteration,
-            "min_r2": limit,
-            "accepted": bool(surrogate.cv_r2 is not None and surrogate.cv_r2 >= limit),
-            "hidden_layers": list(study.stage_settings.hidden_layers),
-        },
+        "surrogate": _surrogate(study),
         "verify_error": prediction_error(verify, manoeuvres),
         "compromise": ranking.COMPROMISE if len(manoeuvres) > 1 else None,
         "environment": study.environments(),
+    }
+
+
+def _robust(study: StudyContext, objective: Objective, best, value: dict, stats, n_confirmed: int) -> dict | None:
+    """A robust optimum's ensemble figures and their out-of-sample check (simulated here); None when nominal."""
+    check = objective.check(study.space.design(best.params, name=f"{study.name} optimum"))
+    if check is None:
+        return None
+    described = objective.describe()
+    return {
+        "statistic": objective.label,
+        **{k: stats[k] for k in ("mean", "std", "p10", "positive_share")},
+        **{k: v for k, v in described.items() if k in ("quantile", "seed")},
+        "draws": study.config.robustness.confirm_draws if n_confirmed else described["draws"],
+        "search_draws": described["draws"],
+        "search_value": dict(zip(study.manoeuvres, best.values)),
+        "confirmed": n_confirmed,
+        "value": value,
+        "out_of_sample": check,
+    }
+
+
+def _surrogate(study: StudyContext) -> dict | None:
+    """The last stored surrogate's quality against the bar ([stages] surrogate_min_r2)."""
+    surrogate = study.repository.surrogate(study.name)
+    if surrogate is None:
+        return None
+    limit = study.stage_settings.surrogate_min_r2
+    return {
+        "cv_r2": surrogate.cv_r2,
+        "cv_rmse": surrogate.cv_rmse,
+        "n_train": surrogate.n_train,
+        "iteration": surrogate.iteration,
+        "min_r2": limit,
+        "accepted": bool(surrogate.cv_r2 is not None and surrogate.cv_r2 >= limit),
+        "hidden_layers": list(study.stage_settings.hidden_layers),
     }
 
 

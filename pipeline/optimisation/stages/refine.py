@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.optimisation.names import StageName, TrialAttr
-from pipeline.optimisation.runtime.verifier import Verifier, prediction_error, simulated
+from pipeline.optimisation.names import StageName
+from pipeline.optimisation.runtime.verifier import Verifier, of_iteration, prediction_error, simulated
 from pipeline.optimisation.search import ranking
 from pipeline.optimisation.search.trust_region import TrustRegion, improved, next_radius
 from pipeline.optimisation.stages.base import IterationState, Stage, StudyContext, candidates_of, records_of
@@ -70,13 +70,8 @@ class Refine(Stage):
         self, study, iteration: int, iteration_before: float, steps: list[dict], state: IterationState, reporter
     ) -> None:
         """The iteration's stop rule over its refined designs, recorded."""
-        refined = [
-            t
-            for t in study.optuna_study.get_trials(deepcopy=False)
-            if simulated(t)
-            and t.user_attrs.get(TrialAttr.STAGE) == self.name
-            and t.user_attrs.get(TrialAttr.ITERATION) == iteration
-        ]
+        trials = study.optuna_study.get_trials(deepcopy=False)
+        refined = [t for t in trials if simulated(t) and of_iteration(t, self.name, iteration)]
         before, after = study.best_split({t.number for t in refined})
         stop, reason, improvement = study.stop_rule(iteration, iteration_before, after)
         restarts = sum(1 for a, b in zip(steps, steps[1:]) if b["radius"] > a["radius"])

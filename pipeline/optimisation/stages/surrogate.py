@@ -5,7 +5,13 @@ surrogate refitted.  Rerun from scratch when interrupted (cheap; seeded)."""
 from __future__ import annotations
 
 from pipeline.optimisation.names import StageName
-from pipeline.optimisation.search.surrogate import AEARSurrogate, cross_validate, study_surrogate, validated
+from pipeline.optimisation.search.surrogate import (
+    AEARSurrogate,
+    CrossValidation,
+    cross_validate,
+    study_surrogate,
+    validated,
+)
 from pipeline.optimisation.stages.base import IterationState, Stage, StudyContext
 from storage import StageInfo, is_done
 
@@ -26,45 +32,13 @@ class Surrogate(Stage):
     def execute(self, study, iteration, record, state, objective, reporter) -> None:
         repository, s = study.repository, study.stage_settings
         while True:
-            X, Y, _trials = study.training_data()
-            if len(X) < max(s.cv_folds, 2) * 2:
-                raise ValueError(
-                    f"study {study.name!r}: only {len(X)} completed trials to train the surrogate "
-                    f"on; raise [budget] n_trials"
-                )
-            repository.set_stage(study.name, self.name, "running", {"n_train": len(X)}, iteration)
-            y = Y[:, 0] if Y.shape[1] == 1 else Y
-            estimator = study_surrogate(study.space, s, objective.exchangeable_nes)
-            if estimator.folds is not None:  # a committee: its cross-validation's networks are the model
-                model = estimator.fit(X, y, progress=lambda k, n: reporter.step(self.name, iteration, k, n))
-                cv = validated(model, y)
-            else:
-                cv = cross_validate(
-                    estimator,
-                    X,
-                    y,
-                    s.cv_folds,
-                    s.seed,
-                    progress=lambda k, n: reporter.step(self.name, iteration, k, n + 1),
-                )
-                model = study_surrogate(study.space, s, objective.exchangeable_nes).fit(X, y)
-                reporter.step(self.name, iteration, cv.folds + 1, cv.folds + 1)
-            settings = {
-                "hidden_layers": list(s.hidden_layers),
-                "cv_folds": cv.folds,
-                "inputs": list(study.space.names),
-                "outputs": study.manoeuvres,
-                "log10_inputs": [p.name for p in study.space.parameters if p.log],
-            }
-            repository.save_surrogate(
-                study.name, iteration, ",".join(study.manoeuvres), len(X), cv.r2, cv.rmse, settings, model.to_bytes()
-            )
+            model, cv, n_train = self._fit(study, iteration, objective, reporter)
             accepted = cv.r2 >= s.surrogate_min_r2
             extensions = sum(
                 int(st.payload.get("extensions", 0)) for st in repository.stages(study.name) if st.stage == self.name
             )
             payload = {
-                "n_train": len(X),
+                "n_train": n_train,
                 "cv_r2": cv.r2,
                 "cv_rmse": cv.rmse,
                 "min_r2": s.surrogate_min_r2,
@@ -92,6 +66,42 @@ class Surrogate(Stage):
             repository.set_stage(study.name, self.name, "done", payload, iteration)
             state.model = model
             return
+
+    def _fit(
+        self, study: StudyContext, iteration: int, objective, reporter
+    ) -> tuple[AEARSurrogate, CrossValidation, int]:
+        """The MLP on every simulated design, cross-validated and stored; returns it, its cross-validation and the
+        number of designs it was trained on."""
+        repository, s = study.repository, study.stage_settings
+        X, Y, _trials = study.training_data()
+        if len(X) < max(s.cv_folds, 2) * 2:
+            raise ValueError(
+                f"study {study.name!r}: only {len(X)} completed trials to train the surrogate on; raise [budget] "
+                f"n_trials"
+            )
+        repository.set_stage(study.name, self.name, "running", {"n_train": len(X)}, iteration)
+        y = Y[:, 0] if Y.shape[1] == 1 else Y
+        estimator = study_surrogate(study.space, s, objective.exchangeable_nes)
+        if estimator.folds is not None:  # a committee: its cross-validation's networks are the model
+            model = estimator.fit(X, y, progress=lambda k, n: reporter.step(self.name, iteration, k, n))
+            cv = validated(model, y)
+        else:
+            cv = cross_validate(
+                estimator, X, y, s.cv_folds, s.seed, progress=lambda k, n: reporter.step(self.name, iteration, k, n + 1)
+            )
+            model = study_surrogate(study.space, s, objective.exchangeable_nes).fit(X, y)
+            reporter.step(self.name, iteration, cv.folds + 1, cv.folds + 1)
+        settings = {
+            "hidden_layers": list(s.hidden_layers),
+            "cv_folds": cv.folds,
+            "inputs": list(study.space.names),
+            "outputs": study.manoeuvres,
+            "log10_inputs": [p.name for p in study.space.parameters if p.log],
+        }
+        repository.save_surrogate(
+            study.name, iteration, ",".join(study.manoeuvres), len(X), cv.r2, cv.rmse, settings, model.to_bytes()
+        )
+        return model, cv, len(X)
 
 
 __all__ = ["Surrogate"]

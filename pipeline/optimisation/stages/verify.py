@@ -6,8 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.optimisation.names import StageName, TrialAttr
-from pipeline.optimisation.runtime.verifier import Verifier, prediction_error
+from pipeline.optimisation.names import StageName
+from pipeline.optimisation.runtime.verifier import Verifier, of_iteration, prediction_error
 from pipeline.optimisation.stages.base import IterationState, Stage, StudyContext
 from storage import StageInfo
 
@@ -29,16 +29,7 @@ class Verify(Stage):
     def execute(self, study, iteration, record, state, objective, reporter) -> None:
         candidates = state.candidates
         trials = study.optuna_study.get_trials(deepcopy=False)
-        before = study.best_score(
-            [
-                t
-                for t in trials
-                if not (
-                    t.user_attrs.get(TrialAttr.STAGE) == self.name
-                    and t.user_attrs.get(TrialAttr.ITERATION) == iteration
-                )
-            ]
-        )
+        before = study.best_score([t for t in trials if not of_iteration(t, self.name, iteration)])
         study.repository.set_stage(
             study.name, self.name, "running", {"best_before": before, "n_candidates": len(candidates)}, iteration
         )
@@ -46,10 +37,7 @@ class Verify(Stage):
             study.optuna_study, study.space, objective, study.worker, environment=study.environment_hash
         )
         result = verifier.run(
-            candidates,
-            iteration,
-            lambda k, n: reporter.step(self.name, iteration, k, n),
-            batch_size=study.budget.batch_size,
+            candidates, iteration, lambda k, n: reporter.step(self.name, iteration, k, n), study.budget.batch_size
         )
         after = study.best_score(study.optuna_study.get_trials(deepcopy=False))
         stop, reason, improvement = study.stop_rule(iteration, before, after)
@@ -70,9 +58,8 @@ class Verify(Stage):
         }
         study.repository.set_stage(study.name, self.name, "done", payload, iteration)
         reporter.note(
-            f"iteration {iteration}: {len(result.trials)} candidates verified "
-            f"({payload['failed']} failed); best {before:.6g} -> {after:.6g}"
-            + (f"; stopping: {reason}" if stop else "")
+            f"iteration {iteration}: {len(result.trials)} candidates verified ({payload['failed']} failed); best "
+            f"{before:.6g} -> {after:.6g}" + (f"; stopping: {reason}" if stop else "")
         )
         state.best_before = before
         end_of_iteration(state, payload)
