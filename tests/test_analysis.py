@@ -201,7 +201,7 @@ def test_nes_analyze_a_stored_study_at_its_exported_optimum(tmp_path, capsys):
     from test_stages import FAST_STAGES
 
     from pipeline.optimisation import OptimisationStudy
-    from pipeline.optimisation.results.table import from_json
+    from pipeline.optimisation.results.optimum_table import from_json
     from storage import StudyRepository
 
     url = f"sqlite:///{tmp_path}/s.db"

@@ -10,7 +10,7 @@ import numpy as np
 import optuna
 import pytest
 from optimisation_helpers import study_file
-from test_stages import FAST_STAGES, MANOEUVRE, _TwoManoeuvres
+from test_stages import FAST_STAGES, _TwoManoeuvres, add_second_manoeuvre
 
 from pipeline.cli.main import main
 from pipeline.optimisation import OptimisationStudy
@@ -26,11 +26,7 @@ def test_status_query_export_and_report_name_the_same_best(tmp_path, capsys):
         name="multi",
         extra=FAST_STAGES.replace("max_iterations = 2", "max_iterations = 1"),
     )
-    text = config.read_text()
-    block = text[text.index("[[manoeuvre]]") : text.index("[solver]")]
-    config.write_text(
-        text.replace("[solver]", block.replace(f'name = "{MANOEUVRE}"', 'name = "second"', 1) + "[solver]", 1)
-    )
+    add_second_manoeuvre(config)
     url = f"sqlite:///{tmp_path}/m.db"
     table = OptimisationStudy.launch(config, url).run(_TwoManoeuvres())
 

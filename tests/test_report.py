@@ -13,7 +13,7 @@ import pytest
 from conftest import pixel_std
 from optimisation_helpers import FakeEvaluator, study_file
 from optuna.trial import TrialState
-from test_stages import FAST_STAGES, MANOEUVRE, _TwoManoeuvres
+from test_stages import FAST_STAGES, MANOEUVRE, _TwoManoeuvres, add_second_manoeuvre
 
 from pipeline.cli.main import main
 from pipeline.optimisation import OptimisationStudy
@@ -129,11 +129,7 @@ def test_two_manoeuvres_robust_report_has_pareto_and_robust_figures(tmp_path):
         + "[robustness]\ndraws = 4\nconfirm_candidates = 2\n"
         "confirm_draws = 8\ncheck_draws = 8\n",
     )
-    text = config.read_text()
-    block = text[text.index("[[manoeuvre]]") : text.index("[solver]")]
-    config.write_text(
-        text.replace("[solver]", block.replace(f'name = "{MANOEUVRE}"', 'name = "second"', 1) + "[solver]", 1)
-    )
+    add_second_manoeuvre(config)
     url = f"sqlite:///{tmp_path}/m.db"
     table = OptimisationStudy.launch(config, url).run(_TwoManoeuvres())
     out = tmp_path / "out"

@@ -31,7 +31,7 @@ from pipeline.optimisation import (
     config_fingerprint,
     cross_validate,
 )
-from pipeline.optimisation.results.table import from_csv, from_json, to_csv, to_json, to_markdown
+from pipeline.optimisation.results.optimum_table import from_csv, from_json, to_csv, to_json, to_markdown
 from pipeline.optimisation.runtime.verifier import Verifier
 from pipeline.optimisation.search.genetic import Candidate
 from pipeline.optimisation.search.ranking import non_dominated
@@ -387,6 +387,15 @@ def test_surrogate_below_the_bar_extends_exploration(tmp_path):
     assert table["surrogate"]["accepted"] is False and "BELOW the quality bar" in to_markdown(table)
 
 
+def add_second_manoeuvre(config) -> None:
+    """The study file with a copy of its manoeuvre named "second" (for ``_TwoManoeuvres``)."""
+    text = config.read_text()
+    block = text[text.index("[[manoeuvre]]") : text.index("[solver]")]
+    config.write_text(
+        text.replace("[solver]", block.replace(f'name = "{MANOEUVRE}"', 'name = "second"', 1) + "[solver]", 1)
+    )
+
+
 class _TwoManoeuvres:
     """Two manoeuvres whose AEARs peak at different kn1 (1e4 and 1e5): a Pareto front between them."""
 
@@ -416,11 +425,7 @@ class _TwoManoeuvres:
 @pytest.mark.slow
 def test_two_manoeuvres_pareto_and_compromise(tmp_path):
     config = study_file(tmp_path, n_trials=128, batch_size=64, extra=FAST_STAGES, name="multi")
-    text = config.read_text()
-    block = text[text.index("[[manoeuvre]]") : text.index("[solver]")]
-    config.write_text(
-        text.replace("[solver]", block.replace(f'name = "{MANOEUVRE}"', 'name = "second"', 1) + "[solver]", 1)
-    )
+    add_second_manoeuvre(config)
     study = OptimisationStudy.launch(config, f"sqlite:///{tmp_path}/m.db")
     table = study.run(_TwoManoeuvres())
     assert len(study.optuna_study.directions) == 2 and table["manoeuvres"] == [MANOEUVRE, "second"]

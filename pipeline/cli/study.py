@@ -19,7 +19,7 @@ from pipeline.cli.common import ProgressBar, add_storage_argument, add_study_arg
 from pipeline.optimisation import ExploreCounts, ExploreError, OptimisationStudy, Reporter, count_trials
 from pipeline.optimisation.names import SERVED, StageName, TrialAttr
 from pipeline.optimisation.results.lookup import manoeuvre_names, open_existing, study_environments
-from pipeline.optimisation.results.table import environment_text, to_markdown
+from pipeline.optimisation.results.optimum_table import environment_text, to_markdown
 from pipeline.optimisation.runtime.server import VerifyError
 from pipeline.optimisation.runtime.verifier import simulated
 from pipeline.optimisation.search import ranking

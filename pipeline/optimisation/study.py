@@ -26,7 +26,7 @@ from pipeline.environment import differences, environment_fingerprint, fingerpri
 from pipeline.objectives import Objective, make_objective
 from pipeline.optimisation.fingerprint import config_fingerprint
 from pipeline.optimisation.names import FINAL, ITERATION, StageName
-from pipeline.optimisation.results import table as optimum_table
+from pipeline.optimisation.results import optimum_table
 from pipeline.optimisation.results.lookup import launch_config, study_environments
 from pipeline.optimisation.runtime.explorer import Explorer, ExploreResult, worker_id
 from pipeline.optimisation.runtime.liveness import DeadWorkers, Heartbeat, Paced, Presence, dead_here
@@ -226,7 +226,7 @@ class OptimisationStudy:
 
     def run(self, evaluator=None, reporter: Reporter | None = None, explore_only: bool = False) -> dict | None:
         """Run (or resume) every stage (``pipeline.optimisation.stages``); returns the exported optimum table
-        (``results.table``), or
+        (``results.optimum_table``), or
         None after the exploration with ``explore_only``."""
         reporter = reporter or Reporter()
         stored = self._stored_export()

@@ -11,8 +11,8 @@ from matplotlib.figure import Figure
 
 from pipeline.html_report import figure, head, table
 from pipeline.optimisation.names import SIMULATING, StageName
+from pipeline.optimisation.results.optimum_table import environment_text, to_markdown
 from pipeline.optimisation.results.report import StudyReport
-from pipeline.optimisation.results.table import environment_text, to_markdown
 
 STAGE_COLOURS = {
     StageName.EXPLORE: "#9ecae1",

@@ -10,7 +10,7 @@ import optuna
 from pipeline.config import ConfigError, Study, load_study
 from pipeline.model.nes import Design
 from pipeline.optimisation.fingerprint import config_fingerprint
-from pipeline.optimisation.results import table as optimum_table
+from pipeline.optimisation.results import optimum_table
 from storage import StorageError, StudyRepository, optuna_storage, redact, resolve_url
 
 

@@ -19,7 +19,7 @@ from sklearn.metrics import r2_score
 
 from nes_text import one_line
 from pipeline.optimisation.names import SIMULATING, StageName, TrialAttr
-from pipeline.optimisation.results import table as optimum_table
+from pipeline.optimisation.results import optimum_table
 from pipeline.optimisation.results.lookup import manoeuvre_names, open_existing, study_environments
 from pipeline.optimisation.results.query import trials_frame
 from storage import redact, resolve_url

@@ -1,4 +1,4 @@
-"""The Export stage: the optimum as the paper's Table 2, stored in every format (``results.table``).
+"""The Export stage: the optimum as the paper's Table 2, stored in every format (``results.optimum_table``).
 
 The optimum is the best simulated design by the study's ranking rule (``search.ranking``), or, when the Confirm
 stage re-scored the best ones, the best of those on its larger sample; with a robust objective its ensemble
@@ -12,7 +12,7 @@ import numpy as np
 
 from pipeline.objectives import Objective
 from pipeline.optimisation.names import StageName, TrialAttr
-from pipeline.optimisation.results import table as optimum_table
+from pipeline.optimisation.results import optimum_table
 from pipeline.optimisation.runtime.verifier import prediction_error
 from pipeline.optimisation.search import ranking
 from pipeline.optimisation.stages.base import Stage, StudyContext
