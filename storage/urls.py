@@ -78,6 +78,10 @@ def parse_url(url: str) -> URL:
             folder_exists, is_folder = target.parent.is_dir(), target.is_dir()
         except OSError as exc:  # a name too long, a loop of links, ...
             raise StorageError(f"storage URL {redact(parsed)!r}: {exc.strerror or one_line(exc)}") from None
+        except RuntimeError:  # ~user of a user this machine does not know
+            raise StorageError(
+                f"storage URL {redact(parsed)!r}: the home folder of {database.split('/', 1)[0]!r} is unknown here"
+            ) from None
         if not folder_exists:
             raise StorageError(f"storage URL {redact(parsed)!r}: folder {str(target.parent)!r} does not exist")
         if is_folder:

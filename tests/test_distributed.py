@@ -250,10 +250,10 @@ def test_a_launcher_whose_lock_was_taken_over_stops_at_the_next_stage(tmp_path):
 
     class Stealing(FakeEvaluator):
         def evaluate(self, designs, excitation=1.0):
-            if designs[0].name.startswith("verify") and study._lost is None:
+            if designs[0].name.startswith("verify") and study.launcher.lost is None:
                 batches.release_launch(study.worker)
                 assert batches.take_launch("elsewhere:1", 2.0) is None
-                assert wait_for(lambda: study._lost is not None, 30)  # this launcher's next beat sees it
+                assert wait_for(lambda: study.launcher.lost is not None, 30)  # this launcher's next beat sees it
             return super().evaluate(designs, excitation)
 
     with pytest.raises(StorageError, match="launcher elsewhere:1 took the study over"):
@@ -284,7 +284,7 @@ def _idle_study(tmp_path, name: str, clock) -> OptimisationStudy:
         )
     study.presence = Presence(study_storage(study.optuna_study), study.worker, clock=clock)
     study.dead_workers = DeadWorkers(study.optuna_study, clock=clock)
-    study.launch_checks = Paced(study.launch_checks.interval_s, clock)
+    study.launcher.checks = Paced(study.launcher.checks.interval_s, clock)
     return study
 
 
@@ -296,7 +296,7 @@ def test_a_waiting_launcher_asks_for_the_lock_once_a_heartbeat(tmp_path, monkeyp
 
     now = [0.0]
     study = _idle_study(tmp_path, "waiting", lambda: now[0])
-    assert study.launch_checks.interval_s == 5.0
+    assert study.launcher.checks.interval_s == 5.0
     batches = TrialBatches(study.optuna_study._storage, study.optuna_study._study_id)
     assert batches.take_launch("other:1", 60.0) is None  # another launcher, on another host, holds the lock
     asked, take = [], TrialBatches.take_launch
@@ -304,7 +304,7 @@ def test_a_waiting_launcher_asks_for_the_lock_once_a_heartbeat(tmp_path, monkeyp
     polls = []
 
     def poll() -> bool:
-        polls.append(study.launch_is_free())
+        polls.append(study.launcher.is_free())
         now[0] += 0.5
         return polls[-1] or len(polls) == 40
 
@@ -312,7 +312,7 @@ def test_a_waiting_launcher_asks_for_the_lock_once_a_heartbeat(tmp_path, monkeyp
     assert why == "launch" and not any(polls) and asked == [0.0, 5.0, 10.0, 15.0]
     batches.release_launch("other:1")
     now[0] += 5.0
-    assert study.launch_is_free() and asked[-1] == now[0]  # the holder gone: taken at the next check
+    assert study.launcher.is_free() and asked[-1] == now[0]  # the holder gone: taken at the next check
 
 
 def test_an_idle_worker_fails_stale_trials_once_a_heartbeat_and_writes_nothing_else(tmp_path, monkeypatch):

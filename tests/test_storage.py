@@ -47,6 +47,7 @@ def test_redact_hides_passwords():
         ("::::", "malformed storage URL"),
         ("sqlite://", "in-memory"),
         ("sqlite:////no/such/folder/x.db", "does not exist"),
+        ("sqlite:///~no_such_user_here/x.db", "home folder of '~no_such_user_here' is unknown"),
         ("postgresql://u:pw@host", "names no database"),
     ],
 )

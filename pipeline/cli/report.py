@@ -28,8 +28,8 @@ def register(sub) -> None:
 
 def run(args) -> int:
     check_output_folder("--out", args.out)
-    from pipeline.optimisation.results.figures import write_report  # matplotlib only here
     from pipeline.optimisation.results.report import cross_validated, read_report, simulate_export
+    from pipeline.optimisation.results.report_page import write_report  # matplotlib only here
     from pipeline.optimisation.study import OptimisationStudy
 
     report = read_report(args.name, args.storage)

@@ -16,6 +16,7 @@ import numpy as np
 
 from nes_text import one_line
 from pipeline.cli.common import ProgressBar, add_storage_argument, add_study_argument
+from pipeline.objectives import ScoreAttr
 from pipeline.optimisation import ExploreCounts, ExploreError, OptimisationStudy, Reporter, count_trials
 from pipeline.optimisation.names import SERVED, StageName, TrialAttr
 from pipeline.optimisation.results.lookup import manoeuvre_names, open_existing, study_environments
@@ -288,13 +289,13 @@ def _print_best(repository, info, name: str, trials) -> None:
     explored = [t for t in complete if t.user_attrs.get(TrialAttr.STAGE) == StageName.EXPLORE]
     verified = [t for t in complete if t.user_attrs.get(TrialAttr.STAGE) in SERVED]
     complete = explored + verified
-    robust = any("robust" in t.user_attrs for t in explored[:1])
+    robust = any(ScoreAttr.ROBUST in t.user_attrs for t in explored[:1])
     reference = np.max([t.values for t in complete], axis=0) if complete else None
 
     def best_line(label, group):
         best = group[ranking.best_index(np.array([t.values for t in group]), reference)]
         values = ", ".join(f"{m} {v:.6g}" for m, v in zip(names, best.values))
-        aear = ", ".join(f"{best.user_attrs['aear'][m]:.6g}" for m in names)
+        aear = ", ".join(f"{best.user_attrs[ScoreAttr.AEAR][m]:.6g}" for m in names)
         what, nominal = ("robust score", f" (nominal AEAR {aear})") if robust else ("AEAR", "")
         return (
             f"  best {label} {what}: trial {best.number}: {values} {AEAR_UNITS}{nominal}; {_params_text(best.params)}"

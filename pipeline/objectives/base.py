@@ -21,6 +21,7 @@ import math
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
@@ -30,6 +31,15 @@ from pipeline.scoring.evaluate import AEAR_UNITS, DesignScore
 
 if TYPE_CHECKING:
     from pipeline.config import Study
+
+
+class ScoreAttr(StrEnum):
+    """The trial attributes a score writes (``trial_record``; the optimisation adds its own)."""
+
+    AEAR = "aear"  # the nominal AEAR per manoeuvre, rad/s²·Hz
+    INERTIA_PERCENT = "inertia_percent"  # Σ Jn, % of J3
+    ROBUST = "robust"  # the robust objective's ensemble figures per manoeuvre
+    FAILURE = "failure"  # why the simulation failed (a failed trial without it died with its worker)
 
 
 @dataclass
@@ -155,8 +165,8 @@ def trial_record(score: ObjectiveScore, manoeuvres: Sequence[str]) -> TrialRecor
     aear = {m: float(score.aear.get(m, math.nan)) for m in manoeuvres}
     values = [float(score.values.get(m, math.nan)) for m in manoeuvres]
     attrs = {
-        "inertia_percent": float(score.inertia_percent),
-        "aear": {m: _finite_or_none(v) for m, v in aear.items()},
+        ScoreAttr.INERTIA_PERCENT: float(score.inertia_percent),
+        ScoreAttr.AEAR: {m: _finite_or_none(v) for m, v in aear.items()},
         **score.attrs,
     }
     reason = (
@@ -166,7 +176,7 @@ def trial_record(score: ObjectiveScore, manoeuvres: Sequence[str]) -> TrialRecor
     )
     if score.ok and not reason:
         return TrialRecord(True, values, attrs)
-    return TrialRecord(False, None, {**attrs, "failure": reason or "simulation failed"})
+    return TrialRecord(False, None, {**attrs, ScoreAttr.FAILURE: reason or "simulation failed"})
 
 
 __all__ = [

@@ -28,7 +28,7 @@ import numpy as np
 from scipy.stats import qmc
 
 from pipeline.model.nes import NES, Design
-from pipeline.objectives.base import Objective, ObjectiveScore, failure_reason, register
+from pipeline.objectives.base import Objective, ObjectiveScore, ScoreAttr, failure_reason, register
 from pipeline.objectives.settings import Robustness
 
 MAX_CALL = 256  # members per evaluator call (bounds the memory of one batch's time series)
@@ -162,14 +162,14 @@ class RobustAEAR(Objective):
                 aear,
                 ok=False,
                 reason=f"{failed} of {len(runs)} runs failed, first {reasons[0]}",
-                attrs={"robust": {"failed_runs": failed}},
+                attrs={ScoreAttr.ROBUST: {"failed_runs": failed}},
                 nominal=nominal,
                 members=A,
                 member_scores=kept,
             )
         values = {m: float(statistic(a, s.statistic, s.quantile)) for m, a in A.items()}
         attrs = {
-            "robust": {
+            ScoreAttr.ROBUST: {
                 "mean": {m: float(a.mean()) for m, a in A.items()},
                 "std": {m: float(a.std(ddof=1)) for m, a in A.items()},
                 "p10": {m: float(statistic(a, "quantile", 0.1)) for m, a in A.items()},

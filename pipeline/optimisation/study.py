@@ -29,7 +29,8 @@ from pipeline.optimisation.names import FINAL, ITERATION, StageName
 from pipeline.optimisation.results import optimum_table
 from pipeline.optimisation.results.lookup import launch_config, study_environments
 from pipeline.optimisation.runtime.explorer import Explorer, ExploreResult, worker_id
-from pipeline.optimisation.runtime.liveness import DeadWorkers, Heartbeat, Paced, Presence, dead_here
+from pipeline.optimisation.runtime.launcher import LauncherLock
+from pipeline.optimisation.runtime.liveness import DeadWorkers, Presence
 from pipeline.optimisation.runtime.worker import serve_study
 from pipeline.optimisation.search.ranking import compromise, relative_improvement
 from pipeline.optimisation.search.samplers import make_sampler
@@ -59,13 +60,11 @@ class OptimisationStudy:
         self.stage_settings = config.stages
         self.manoeuvres = list(config.manoeuvre_names)
         self._objective: Objective | None = None
-        self._lost: tuple[str, float] | None = None  # another launcher took the lock over (see run)
         # this process among the study's servers, and its failing of dead workers' trials: one each, shared by
         # every Explorer and Server it makes (runtime.liveness)
         self.presence = Presence(study_storage(optuna_study), worker)
         self.dead_workers = DeadWorkers(optuna_study)
-        # a second launcher, serving meanwhile, asks for the launcher's lock (a study-lock transaction) this often
-        self.launch_checks = Paced(self._heartbeat_s())
+        self.launcher = LauncherLock(optuna_study, worker, name)
         self.environment_hash, self.environment_note = self._record_environment()
 
     def _record_environment(self) -> tuple[str, str | None]:
@@ -236,35 +235,17 @@ class OptimisationStudy:
         if explore_only:
             STAGES[StageName.EXPLORE]().run(self, None, IterationState(), objective, reporter)
             return None
-        while (held := self.take_launch()) is not None:
+        while (held := self.launcher.take()) is not None:
             reporter.note(
                 f"study {self.name}: launcher {held[0]} runs its stages (last beat {held[1]:.0f} s ago); "
                 f"running their trials as a worker until it ends, or its beat is "
-                f"{self._grace_s():g} s old and this process takes over"
+                f"{self.launcher.grace_s:g} s old and this process takes over"
             )
-            why, _server = serve_study(self, objective, reporter.note, take_over=self.launch_is_free)
+            why, _server = serve_study(self, objective, reporter.note, take_over=self.launcher.is_free)
             if why == "done":
                 return self._stored_export()
-        self._lost = None
-        try:
-            with Heartbeat(self._renew_launch, [], self._heartbeat_s()):
-                return self._run_stages(objective, reporter)
-        finally:
-            self._batches().release_launch(self.worker)
-            self._batches().absent(self.worker)
-
-    def _renew_launch(self, _ids) -> None:
-        held = self.take_launch()
-        if held is not None:
-            self._lost = held
-
-    def _check_launch(self) -> None:
-        """Another process took the launcher's lock over (this one stalled beyond the grace): stop."""
-        if self._lost is not None:
-            raise StorageError(
-                f"study {self.name!r}: launcher {self._lost[0]} took the study over while this "
-                f"process had stopped beating; stopping here (that launcher goes on)"
-            )
+        with self.launcher.held():
+            return self._run_stages(objective, reporter)
 
     def _run_stages(self, objective: Objective, reporter: Reporter) -> dict:
         STAGES[StageName.EXPLORE]().run(self, None, IterationState(), objective, reporter)
@@ -278,11 +259,11 @@ class OptimisationStudy:
                 continue
             state = IterationState(last=last)
             for stage in loop:
-                self._check_launch()
+                self.launcher.check()
                 stage.run(self, iteration, state, objective, reporter)
             if state.stop:
                 break
-        self._check_launch()
+        self.launcher.check()
         return self.export(objective, reporter)
 
     def _stored_export(self) -> dict | None:
@@ -291,29 +272,6 @@ class OptimisationStudy:
             if stored is not None:
                 return optimum_table.from_json(stored.content)
         return None
-
-    def _batches(self):
-        return study_storage(self.optuna_study).batches
-
-    def _heartbeat_s(self) -> float:
-        return float(study_storage(self.optuna_study).heartbeat_s or HEARTBEAT_INTERVAL_S)
-
-    def _grace_s(self) -> float:
-        return float(study_storage(self.optuna_study).grace_s or GRACE_PERIOD_S)
-
-    def launch_is_free(self) -> bool:
-        """Whether this process took the launcher's lock (``take_launch``), asked at most once a heartbeat
-        interval (``launch_checks``): False meanwhile."""
-        if not self.launch_checks.due():
-            return False
-        self.launch_checks.mark()
-        return self.take_launch() is None
-
-    def take_launch(self) -> tuple[str, float] | None:
-        """Take (or renew) the study's launcher lock for this process: None when it holds it, else (the
-        holder, the age of its last beat in s).  A holder on this host whose process is gone is dead at once;
-        elsewhere its beat must be older than the heartbeat grace."""
-        return self._batches().take_launch(self.worker, self._grace_s(), dead_here)
 
     def export(self, objective: Objective | None = None, reporter: Reporter | None = None) -> dict:
         """The stages after the loop (confirm, export): the optimum table, stored in every format; returns it."""

@@ -17,6 +17,7 @@ import optuna
 import pandas as pd
 
 from nes_text import one_line
+from pipeline.objectives import ScoreAttr
 from pipeline.optimisation.names import TrialAttr, manoeuvre_columns
 from pipeline.optimisation.search import ranking
 
@@ -59,7 +60,7 @@ def trials_frame(study: optuna.Study, manoeuvres) -> pd.DataFrame:
         for name in t.params:
             if name not in param_names:
                 param_names.append(name)
-        aear = t.user_attrs.get("aear") or {}
+        aear = t.user_attrs.get(ScoreAttr.AEAR) or {}
         constraint = next((v for k, v in t.system_attrs.items() if k.startswith("constraints")), None)
         if isinstance(constraint, (list, tuple)):
             constraint = constraint[0] if constraint else None
@@ -69,11 +70,11 @@ def trials_frame(study: optuna.Study, manoeuvres) -> pd.DataFrame:
             **t.params,
             **dict(zip(value_columns, t.values if t.values is not None else [math.nan] * len(manoeuvres))),
             **{c: (aear.get(m) if aear.get(m) is not None else math.nan) for c, m in zip(aear_columns, manoeuvres)},
-            "inertia_percent": t.user_attrs.get("inertia_percent", math.nan),
+            "inertia_percent": t.user_attrs.get(ScoreAttr.INERTIA_PERCENT, math.nan),
             "constraint": constraint if constraint is not None else math.nan,
             "stage": t.user_attrs.get(TrialAttr.STAGE, ""),
             "worker": t.user_attrs.get(TrialAttr.WORKER, ""),
-            "failure": t.user_attrs.get("failure", ""),
+            "failure": t.user_attrs.get(ScoreAttr.FAILURE, ""),
             "duration_s": t.duration.total_seconds() if t.duration is not None else math.nan,
         }
         rows.append(row)

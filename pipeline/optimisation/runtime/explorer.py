@@ -6,19 +6,7 @@ call (a ``pipeline.objectives.Objective``) and tells each trial the
 objective's value per manoeuvre (maximised; several manoeuvres make a
 multi-objective study).  It stops when the budget is met.
 
-Budget accounting, shared by every worker through the storage: a trial
-counts when it is COMPLETE or failed by its simulation (user attribute
-``failure`` set).  Trials failed because their worker died (heartbeat gone
-stale) do not count: a copy with the same parameters is queued and
-evaluated by the next worker that asks.  Trials asked beyond the budget by
-concurrent workers are pruned before any simulation (user attribute
-``note``).  User attributes of every trial: ``worker`` (host:pid),
-``environment`` (the hash of its process's environment fingerprint), ``stage``
-("explore") and those of ``pipeline.objectives.trial_record``
-(``aear``: the nominal AEAR {manoeuvre: rad/s²·Hz}, ``inertia_percent``,
-the objective's own, ``failure`` when it failed).
-
-Storage cost: with the indexed samplers ("qmc", "random") and an RDBStorage,
+Budget accounting: ``runtime.counts``.  Storage cost: with the indexed samplers ("qmc", "random") and an RDBStorage,
 a batch's trials are created (parameters, constraint, heartbeat, ``worker``,
 ``stage``; never beyond the budget) in one transaction and finished in
 another (``storage.trial_batches``); retries of dead workers' trials are
@@ -41,15 +29,16 @@ import os
 import socket
 import time
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import optuna
 from optuna.trial import TrialState
 
 from nes_text import one_line
-from pipeline.objectives import Objective
+from pipeline.objectives import Objective, ScoreAttr
 from pipeline.optimisation.names import StageName, TrialAttr
+from pipeline.optimisation.runtime.counts import ExploreCounts, count_trials
 from pipeline.optimisation.runtime.liveness import POLL_S, DeadWorkers, Presence
 from pipeline.optimisation.runtime.server import Pending, outcome, simulate
 from pipeline.optimisation.search.samplers import IndexedSampler, point_trial
@@ -68,44 +57,6 @@ class ExploreError(RuntimeError):
 
 def worker_id() -> str:
     return f"{socket.gethostname()}:{os.getpid()}"
-
-
-@dataclass
-class ExploreCounts:
-    """The exploration's trials by outcome (see the module docstring)."""
-
-    complete: int = 0
-    failed: int = 0  # simulation failed: counts toward the budget
-    running: int = 0
-    waiting: int = 0  # queued retries of trials whose worker died
-    retried: int = 0  # failed because their worker died (not counted)
-    pruned: int = 0  # asked beyond the budget, never simulated
-
-    @property
-    def done(self) -> int:
-        return self.complete + self.failed
-
-
-def count_trials(trials: Sequence[optuna.trial.FrozenTrial], stage: str = STAGE) -> ExploreCounts:
-    """The trials of ``stage`` (user attribute ``stage``; none: the exploration's) by outcome."""
-    counts = ExploreCounts()
-    for t in trials:
-        if t.user_attrs.get(TrialAttr.STAGE, STAGE) != stage:
-            continue
-        if t.state == TrialState.COMPLETE:
-            counts.complete += 1
-        elif t.state == TrialState.FAIL:
-            if "failure" in t.user_attrs:
-                counts.failed += 1
-            else:
-                counts.retried += 1
-        elif t.state == TrialState.RUNNING:
-            counts.running += 1
-        elif t.state == TrialState.WAITING:
-            counts.waiting += 1
-        elif t.state == TrialState.PRUNED:
-            counts.pruned += 1
-    return counts
 
 
 @dataclass
@@ -355,7 +306,7 @@ class Explorer:
             if t.user_attrs.get(TrialAttr.STAGE, STAGE) == STAGE
             and (
                 t.state in (TrialState.RUNNING, TrialState.WAITING, TrialState.COMPLETE)
-                or (t.state == TrialState.FAIL and "failure" in t.user_attrs)
+                or (t.state == TrialState.FAIL and ScoreAttr.FAILURE in t.user_attrs)
             )
         ]
         live.sort(key=lambda t: ("failed_trial" not in t.system_attrs, t.number))
@@ -367,7 +318,7 @@ class Explorer:
             scores = simulate(self.objective, self.space, trials, self._beat, self._heartbeat_s)
         except Exception as exc:  # the evaluator blew up: fail the batch with the reason, carry on
             reason = f"evaluator raised {type(exc).__name__}: {one_line(exc)}"
-            self._finish([Outcome(t.trial_id, TrialState.FAIL, None, {"failure": reason}) for t in trials])
+            self._finish([Outcome(t.trial_id, TrialState.FAIL, None, {ScoreAttr.FAILURE: reason}) for t in trials])
             raise ExploreError(reason) from exc
         self._finish([outcome(t.trial_id, score, self.manoeuvres) for t, score in zip(trials, scores)])
 
@@ -388,4 +339,4 @@ class Explorer:
                 pass
 
 
-__all__ = ["ExploreCounts", "ExploreError", "ExploreResult", "Explorer", "count_trials", "worker_id"]
+__all__ = ["ExploreError", "ExploreResult", "Explorer", "worker_id"]

@@ -29,7 +29,7 @@ import numpy as np
 import optuna
 from optuna.trial import TrialState
 
-from pipeline.objectives import Objective
+from pipeline.objectives import Objective, ScoreAttr
 from pipeline.optimisation.names import StageName, TrialAttr
 from pipeline.optimisation.runtime.server import Server
 from pipeline.optimisation.search.genetic import Candidate
@@ -39,7 +39,9 @@ from storage.trial_batches import NewTrial
 
 def simulated(trial: optuna.trial.FrozenTrial) -> bool:
     """The trial holds a finished simulation (complete, or failed by its simulation)."""
-    return trial.state == TrialState.COMPLETE or (trial.state == TrialState.FAIL and "failure" in trial.user_attrs)
+    return trial.state == TrialState.COMPLETE or (
+        trial.state == TrialState.FAIL and ScoreAttr.FAILURE in trial.user_attrs
+    )
 
 
 def of_iteration(trial: optuna.trial.FrozenTrial, stage: str, iteration: int) -> bool:

@@ -19,7 +19,8 @@ import optuna
 from pipeline.config import Study
 from pipeline.objectives import Objective
 from pipeline.optimisation.names import StageName
-from pipeline.optimisation.runtime.explorer import ExploreCounts, Explorer, ExploreResult
+from pipeline.optimisation.runtime.counts import ExploreCounts
+from pipeline.optimisation.runtime.explorer import Explorer, ExploreResult
 from pipeline.optimisation.search.genetic import Candidate
 from pipeline.optimisation.search.space import SearchSpace
 from pipeline.optimisation.search.surrogate import AEARSurrogate

@@ -14,6 +14,7 @@ ensemble figures; a killed stage is simply rerun (it is deterministic).
 
 from __future__ import annotations
 
+from pipeline.objectives import ScoreAttr
 from pipeline.optimisation.names import StageName
 from pipeline.optimisation.search import ranking
 from pipeline.optimisation.stages.base import IterationState, Stage, StudyContext
@@ -53,7 +54,7 @@ class Confirm(Stage):
                     "reason": score.reason or None,
                     "search_value": dict(zip(study.manoeuvres, trial.values)),
                     "value": {m: (score.values[m] if score.ok else None) for m in study.manoeuvres},
-                    **score.attrs.get("robust", {}),
+                    **score.attrs.get(ScoreAttr.ROBUST, {}),
                 }
             )
         reporter.step(self.name, 0, len(chosen), len(chosen))

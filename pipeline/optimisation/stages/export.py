@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pipeline.objectives import Objective
+from pipeline.objectives import Objective, ScoreAttr
 from pipeline.optimisation.names import StageName, TrialAttr
 from pipeline.optimisation.results import optimum_table
 from pipeline.optimisation.runtime.verifier import prediction_error
@@ -50,7 +50,7 @@ def _pick(study: StudyContext, Y: np.ndarray, complete: list, confirmed: list[di
         return next(t for t in complete if t.number == pick["trial"]), pick["value"], pick, len(ok)
     best = ranking.best_index(Y)
     trial = complete[best]
-    return trial, dict(zip(study.manoeuvres, map(float, Y[best]))), trial.user_attrs.get("robust"), 0
+    return trial, dict(zip(study.manoeuvres, map(float, Y[best]))), trial.user_attrs.get(ScoreAttr.ROBUST), 0
 
 
 def optimum(study: StudyContext, objective: Objective, confirmed: list[dict] | None = None) -> dict:
@@ -70,10 +70,10 @@ def optimum(study: StudyContext, objective: Objective, confirmed: list[dict] | N
         "nes": [{"kn": params[f"kn{i}"], "Jn_percent": params[f"Jn{i}_percent"], "cn": params[f"cn{i}"]} for i in n],
         "objective": objective.describe(),
         "value": value,
-        "aear": {m: best.user_attrs["aear"][m] for m in manoeuvres},
+        "aear": {m: best.user_attrs[ScoreAttr.AEAR][m] for m in manoeuvres},
         "aear_units": objective.units,
         "robust": _robust(study, objective, best, value, stats, n_confirmed),
-        "inertia_percent": best.user_attrs.get("inertia_percent", sum(params[f"Jn{i}_percent"] for i in n)),
+        "inertia_percent": best.user_attrs.get(ScoreAttr.INERTIA_PERCENT, sum(params[f"Jn{i}_percent"] for i in n)),
         "inertia_limit_percent": study.space.inertia_limit_percent,
         "source": {
             "trial": best.number,
