@@ -385,3 +385,26 @@ def test_environment_recorded_with_the_study_and_its_trials(tmp_path, capsys):
     assert again.environments()["processes"] == sorted([mine, fingerprint_hash(other)])
     assert main(["study", "status", "fake_study", "--storage", url]) == 0
     assert f"environment: {fingerprint_hash(other)}" in capsys.readouterr().out
+
+
+@pytest.mark.slow
+def test_status_counts_every_simulation_the_evaluator_ran(tmp_path, capsys):
+    """`nes study status`'s simulations per stage against the evaluator's own log of every design it simulated
+    (the designs, their members, the Confirm stage's re-scoring and the export's out-of-sample check)."""
+    from test_stages import FAST_STAGES
+
+    log = tmp_path / "evaluated.jsonl"
+    robust = "[robustness]\ndraws = 4\nconfirm_candidates = 2\nconfirm_draws = 8\ncheck_draws = 6\n"
+    config = study_file(tmp_path, n_trials=64, batch_size=32, extra=FAST_STAGES + robust)
+    url = f"sqlite:///{tmp_path}/cost.db"
+    study = OptimisationStudy.launch(config, url)
+    study.run(FakeEvaluator(log=str(log)))
+    capsys.readouterr()
+    assert main(["study", "status", "fake_study", "--storage", url]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.strip().startswith("simulations:"))
+    total, parts = line.split(":", 1)[1].split(" (", 1)
+    spent = {stage: int(n) for stage, n in (p.split() for p in parts.rstrip(")").split(", "))}
+    assert int(total) == sum(spent.values()) == len(log.read_text().splitlines())
+    explored = [t for t in study.optuna_study.get_trials() if t.user_attrs.get("stage") == "explore"]
+    assert spent["explore"] == 5 * len(explored) and spent["confirm"] == 2 * 9 and spent["check"] == 7
+    assert {"verify", "refine"} <= set(spent)

@@ -8,6 +8,7 @@ trials, the surrogate's quality and the best verified AEAR.
 
 from __future__ import annotations
 
+import json
 import math
 import shlex
 import sys
@@ -231,8 +232,29 @@ def run_status(args) -> int:
             + (f"; other environments that wrote trials: {', '.join(others)}" if others else "")
         )
     _print_progress(repository, args.name, trials)
+    print(_cost_line(repository, args.name, trials))
     _print_best(repository, info, args.name, trials)
     return 0
+
+
+def _cost_line(repository, name: str, trials) -> str:
+    """The design runs spent per stage (each run: both models on every manoeuvre): the trials' recorded
+    ``simulations`` (trials recorded without it: one each), the Confirm stage's re-scoring and the export's
+    out-of-sample check from their records."""
+    spent: dict[str, int] = {}
+    for t in trials:
+        if simulated(t):
+            stage = t.user_attrs.get(TrialAttr.STAGE, StageName.EXPLORE)
+            spent[stage] = spent.get(stage, 0) + int(t.user_attrs.get(ScoreAttr.SIMULATIONS, 1))
+    confirm = repository.stage(name, StageName.CONFIRM)
+    if is_done(confirm):
+        spent[StageName.CONFIRM] = len(confirm.payload["candidates"]) * (int(confirm.payload["draws"]) + 1)
+    stored = repository.export(name, "json") if is_done(repository.stage(name, StageName.EXPORT)) else None
+    check = (json.loads(stored.content).get("robust") or {}).get("out_of_sample") if stored else None
+    if check:
+        spent["check"] = int(check["draws"]) + 1
+    parts = ", ".join(f"{stage} {n}" for stage, n in spent.items())
+    return f"  simulations: {sum(spent.values())} ({parts or 'none yet'})"
 
 
 def _print_progress(repository, name: str, trials) -> None:

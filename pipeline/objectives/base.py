@@ -40,6 +40,7 @@ class ScoreAttr(StrEnum):
     INERTIA_PERCENT = "inertia_percent"  # Σ Jn, % of J3
     ROBUST = "robust"  # the robust objective's ensemble figures per manoeuvre
     FAILURE = "failure"  # why the simulation failed (a failed trial without it died with its worker)
+    SIMULATIONS = "simulations"  # the design runs the score cost: the design and its members
 
 
 @dataclass
@@ -50,7 +51,9 @@ class ObjectiveScore:
     failed); aear: the nominal design's AEAR per manoeuvre; ok/reason: whether
     every simulation it needed succeeded; attrs: what a trial records besides
     (JSON-ready); nominal: the nominal design's full score (curves);
-    members: per manoeuvre, the ensemble's member AEARs (robust objectives).
+    members: per manoeuvre, the ensemble's member AEARs (robust objectives);
+    simulations: the design runs the score cost (the design and its members, each run both models on every
+    manoeuvre).
     """
 
     design: Design
@@ -63,6 +66,7 @@ class ObjectiveScore:
     nominal: DesignScore | None = None
     members: dict[str, np.ndarray] | None = None
     member_scores: list[DesignScore] | None = field(default=None, repr=False)
+    simulations: int = 1
 
 
 def failure_reason(score: DesignScore) -> str:
@@ -161,12 +165,13 @@ def _finite_or_none(value: float):
 
 def trial_record(score: ObjectiveScore, manoeuvres: Sequence[str]) -> TrialRecord:
     """A score as a trial: state, values and user attributes (``inertia_percent``, ``aear``: the nominal AEAR
-    per manoeuvre, the objective's own attributes, and ``failure`` when it failed)."""
+    per manoeuvre, ``simulations``, the objective's own attributes, and ``failure`` when it failed)."""
     aear = {m: float(score.aear.get(m, math.nan)) for m in manoeuvres}
     values = [float(score.values.get(m, math.nan)) for m in manoeuvres]
     attrs = {
         ScoreAttr.INERTIA_PERCENT: float(score.inertia_percent),
         ScoreAttr.AEAR: {m: _finite_or_none(v) for m, v in aear.items()},
+        ScoreAttr.SIMULATIONS: int(score.simulations),
         **score.attrs,
     }
     reason = (

@@ -166,6 +166,7 @@ class RobustAEAR(Objective):
                 nominal=nominal,
                 members=A,
                 member_scores=kept,
+                simulations=len(runs),
             )
         values = {m: float(statistic(a, s.statistic, s.quantile)) for m, a in A.items()}
         attrs = {
@@ -177,7 +178,15 @@ class RobustAEAR(Objective):
             }
         }
         return ObjectiveScore(
-            design, nominal.inertia_percent, values, aear, attrs=attrs, nominal=nominal, members=A, member_scores=kept
+            design,
+            nominal.inertia_percent,
+            values,
+            aear,
+            attrs=attrs,
+            nominal=nominal,
+            members=A,
+            member_scores=kept,
+            simulations=len(runs),
         )
 
     def check(self, design: Design, draws: int | None = None) -> dict:
