@@ -310,9 +310,9 @@ def _print_best(repository, info, name: str, trials) -> None:
     complete = [t for t in trials if t.state.name == "COMPLETE"]
     explored = [t for t in complete if t.user_attrs.get(TrialAttr.STAGE) == StageName.EXPLORE]
     verified = [t for t in complete if t.user_attrs.get(TrialAttr.STAGE) in SERVED]
-    complete = explored + verified
+    simulated_designs = explored + verified  # explored first: the first of equals, as before
     robust = any(ScoreAttr.ROBUST in t.user_attrs for t in explored[:1])
-    reference = np.max([t.values for t in complete], axis=0) if complete else None
+    reference = np.max([t.values for t in simulated_designs], axis=0) if simulated_designs else None
 
     def best_line(label, group):
         best = group[ranking.best_index(np.array([t.values for t in group]), reference)]
@@ -342,7 +342,7 @@ def _print_best(repository, info, name: str, trials) -> None:
         f"trust-region designs simulated)"
     )
     print(
-        best_line("simulated", complete)
+        best_line("simulated", simulated_designs)
         + " (the study's ranking: the export's optimum unless a Confirm stage re-scores the best)"
     )
 

@@ -81,12 +81,7 @@ class Verifier:
 
     def mine(self, trial: optuna.trial.FrozenTrial, iteration: int, step: int | None) -> bool:
         """The trial is one of this stage's, iteration's and step's."""
-        a = trial.user_attrs
-        return (
-            a.get(TrialAttr.STAGE) == self.stage
-            and a.get(TrialAttr.ITERATION) == iteration
-            and a.get(TrialAttr.STEP) == step
-        )
+        return of_iteration(trial, self.stage, iteration) and trial.user_attrs.get(TrialAttr.STEP) == step
 
     def run(
         self,

@@ -22,12 +22,13 @@ class Surrogate(Stage):
     name = StageName.SURROGATE
 
     def finished(self, study: StudyContext, record: StageInfo | None) -> bool:
-        return is_done(record) and study.repository.surrogate(study.name, record.iteration) is not None
+        # the stored model, read once: resume() decodes it
+        self._stored = study.repository.surrogate(study.name, record.iteration) if is_done(record) else None
+        return self._stored is not None
 
     def resume(self, study: StudyContext, record: StageInfo, state: IterationState) -> None:
-        stored = study.repository.surrogate(study.name, record.iteration)
-        assert stored is not None  # finished() checked it
-        state.model = AEARSurrogate.from_bytes(stored.model)
+        assert self._stored is not None  # finished() read it
+        state.model = AEARSurrogate.from_bytes(self._stored.model)
 
     def execute(self, study, iteration, record, state, objective, reporter) -> None:
         repository, s = study.repository, study.stage_settings
