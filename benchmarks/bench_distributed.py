@@ -38,7 +38,7 @@ def real(folder: Path, n_trials: int, batch_size: int, candidates: int, duration
     import optuna
 
     from pipeline.optimisation import OptimisationStudy
-    from pipeline.optimisation.runtime.verifier import simulated
+    from pipeline.optimisation.runtime.counts import simulated
     from storage import parse_url
 
     config = tiny_study(folder, batch_size=batch_size, n_trials=n_trials)

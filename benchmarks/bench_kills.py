@@ -34,7 +34,7 @@ def recorded(url: str) -> list[tuple]:
     """The designs recorded as simulated (complete, or failed by their simulation), with their stage."""
     import optuna
 
-    from pipeline.optimisation.runtime.verifier import simulated
+    from pipeline.optimisation.runtime.counts import simulated
 
     try:
         trials = optuna.load_study(study_name=NAME, storage=url).get_trials(deepcopy=False)

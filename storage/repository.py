@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import TypeGuard, overload
@@ -202,8 +203,11 @@ class StudyRepository:
 
     # -- studies -----------------------------------------------------------
 
-    def create_or_check(self, name: str, config_text: str, config_hash: str, config_path: str = "") -> StudyInfo:
-        """Record a new study, or check that the stored one has the same config fingerprint.
+    def create_or_check(
+        self, name: str, config_text: str, config_hash: str, config_path: str = "", also: Sequence[str] = ()
+    ) -> StudyInfo:
+        """Record a new study, or check that the stored one has the same config fingerprint (or one of ``also``:
+        fingerprints of the same configuration as an earlier version stored it).
 
         A different fingerprint raises ConfigChangedError: the stored trials
         belong to the old configuration, which is never silently mixed.
@@ -227,7 +231,7 @@ class StudyRepository:
                         except IntegrityError:  # created concurrently by another worker: check it
                             continue
                         return _study_info(row)
-                    if row.config_hash != config_hash:
+                    if row.config_hash != config_hash and row.config_hash not in also:
                         raise ConfigChangedError(
                             f"study {name!r} in {redact(self.engine.url)} was created with a different "
                             f"configuration (from {row.config_path or 'another file'}, "

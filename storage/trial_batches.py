@@ -59,11 +59,14 @@ _VALUES = models.TrialValueModel.__table__
 _USER = models.TrialUserAttributeModel.__table__
 _SYSTEM = models.TrialSystemAttributeModel.__table__
 _BEATS = models.TrialHeartbeatModel.__table__
+_STEPS = models.TrialIntermediateValueModel.__table__
 _STUDIES = models.StudyModel.__table__
 _STUDY_SYSTEM = models.StudySystemAttributeModel.__table__
 LAUNCHER_KEY = "nes:launcher"  # study system attribute: the process running the stages and its last beat
 SERVER_KEY = "nes:server:"  # study system attributes nes:server:HOST:PID: a process running trials, its last beat
 RETRY_KEY = "failed_trial"  # system attribute of Optuna's RetryFailedTrialCallback copies: the trial they retry
+FAILURE_KEY = "failure"  # user attribute of a trial failed by its simulation (a dead worker's has none)
+RACED_KEY = "raced_out"  # user attribute of a PRUNED trial stopped by the racing rule (it holds a budget slot)
 STAGE_KEY = "stage"  # user attribute: the stage that made the trial (none: the exploration's)
 EXPLORE = "explore"
 
@@ -117,12 +120,14 @@ class ClaimedTrial:
 
 @dataclass
 class Outcome:
-    """A finished trial: COMPLETE with values, or FAIL; user attributes set with it."""
+    """A finished trial: COMPLETE with values, PRUNED (with the values so far) or FAIL; user attributes and
+    intermediate values ({step: value}) set with it."""
 
     trial_id: int
     state: TrialState
     values: Sequence[float] | None = None
     user_attrs: Mapping[str, object] = field(default_factory=dict)
+    intermediate: Mapping[int, float] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -183,7 +188,7 @@ def _read_trials(c, ids: list[int]) -> tuple[dict[int, dict[str, object]], dict[
 
 
 def _write_outcomes(c, outcomes: Sequence[Outcome]) -> None:
-    """The outcomes' user attributes and values, replacing any stored under the same keys."""
+    """The outcomes' user attributes, values and intermediate values, replacing any stored under the same keys."""
     ids = [o.trial_id for o in outcomes]
     keys = sorted({k for o in outcomes for k in o.user_attrs})
     if keys:
@@ -202,6 +207,21 @@ def _write_outcomes(c, outcomes: Sequence[Outcome]) -> None:
     if values:
         c.execute(delete(_VALUES).where(_VALUES.c.trial_id.in_(ids)))
         c.execute(insert(_VALUES), values)
+    steps = []
+    for o in outcomes:
+        for step, v in o.intermediate.items():
+            step_value, step_kind = models.TrialIntermediateValueModel.intermediate_value_to_stored_repr(float(v))
+            steps.append(
+                {
+                    "trial_id": o.trial_id,
+                    "step": int(step),
+                    "intermediate_value": step_value,
+                    "intermediate_value_type": step_kind,
+                }
+            )
+    if steps:
+        c.execute(delete(_STEPS).where(_STEPS.c.trial_id.in_(ids)))
+        c.execute(insert(_STEPS), steps)
 
 
 class TrialBatches:
@@ -218,9 +238,10 @@ class TrialBatches:
         )
 
     def holding(self, connection) -> int:
-        """Trials holding a slot of the exploration's budget: its running, queued, complete, or failed by
-        their simulation (the later stages' trials never count)."""
-        failure = exists().where(_USER.c.trial_id == _T.c.trial_id, _USER.c.key == "failure")
+        """Trials holding a slot of the exploration's budget: its running, queued, complete, raced out, or failed
+        by their simulation (the later stages' trials never count)."""
+        failure = exists().where(_USER.c.trial_id == _T.c.trial_id, _USER.c.key == FAILURE_KEY)
+        raced = exists().where(_USER.c.trial_id == _T.c.trial_id, _USER.c.key == RACED_KEY)
         return connection.scalar(
             select(func.count())
             .select_from(_T)
@@ -230,28 +251,31 @@ class TrialBatches:
                 or_(
                     _T.c.state.in_([TrialState.RUNNING, TrialState.WAITING, TrialState.COMPLETE]),
                     and_(_T.c.state == TrialState.FAIL, failure),
+                    and_(_T.c.state == TrialState.PRUNED, raced),
                 ),
             )
         )
 
-    def counts(self, stages: Sequence[str] = (EXPLORE,)) -> tuple[dict[TrialState, int], int]:
-        """The trials of ``stages`` per state, and how many FAIL ones carry a ``failure`` (one query each)."""
+    def counts(self, stages: Sequence[str] = (EXPLORE,)) -> tuple[dict[TrialState, int], int, int]:
+        """The trials of ``stages`` per state, how many FAIL ones carry a ``failure`` and how many PRUNED ones
+        were raced out (one query each)."""
         mine = and_(_T.c.study_id == self.study_id, in_stages(stages))
         with self.engine.connect() as c:
             per_state = {
                 TrialState[s] if isinstance(s, str) else s: n
                 for s, n in c.execute(select(_T.c.state, func.count()).where(mine).group_by(_T.c.state))
             }
-            failure = c.scalar(
-                select(func.count())
-                .select_from(_T)
-                .where(
-                    mine,
-                    _T.c.state == TrialState.FAIL,
-                    exists().where(_USER.c.trial_id == _T.c.trial_id, _USER.c.key == "failure"),
+            failure, raced = (
+                c.scalar(
+                    select(func.count())
+                    .select_from(_T)
+                    .where(
+                        mine, _T.c.state == state, exists().where(_USER.c.trial_id == _T.c.trial_id, _USER.c.key == key)
+                    )
                 )
+                for state, key in ((TrialState.FAIL, FAILURE_KEY), (TrialState.PRUNED, RACED_KEY))
             )
-        return per_state, int(failure or 0)
+        return per_state, int(failure or 0), int(raced or 0)
 
     def fail_stale(self, grace_s: float, started_before: datetime) -> list[int]:
         """Fail the RUNNING trials whose heartbeat is more than ``grace_s`` old (by the database's clock, as

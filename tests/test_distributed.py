@@ -30,7 +30,7 @@ from optuna.trial import TrialState
 
 from pipeline.cli.main import main
 from pipeline.optimisation import OptimisationStudy
-from pipeline.optimisation.runtime.verifier import simulated
+from pipeline.optimisation.runtime.counts import simulated
 from storage import StudyRepository, optuna_storage
 from storage.trial_batches import NewTrial, TrialBatches
 

@@ -4,10 +4,22 @@
 from __future__ import annotations
 
 import itertools
+import json
 import math
 import random
 
-from pipeline.optimisation.search.racing import P_THRESHOLD, raced_out
+import numpy as np
+import pytest
+from optimisation_helpers import FakeEvaluator, study_file
+from scipy import stats
+from test_stages import FAST_STAGES
+
+from pipeline.model.nes import Design
+from pipeline.objectives import RobustAEAR, Robustness, ScoreAttr
+from pipeline.objectives.racing import P_THRESHOLD, raced_out
+from pipeline.optimisation import OptimisationStudy
+from pipeline.scoring import DesignScore, ManoeuvreScore
+from storage import ConfigChangedError
 
 REFERENCE = {k: 3000.0 + 10.0 * k for k in range(16)}  # 16 members of a reference design
 
@@ -61,3 +73,180 @@ def test_a_non_finite_member_leaves_the_design_to_finish():
     assert raced_out(members, REFERENCE)
     assert not raced_out(members | {3: math.nan}, REFERENCE)
     assert not raced_out(members, REFERENCE | {2: math.inf})
+
+
+# -- the robust objective racing designs in rounds (a fake evaluator with known member values) -----------------
+
+
+MANOEUVRE = "first_gear_25_throttle"
+OFFSET = {"low": 0.0, "high": 20.0, "equal": 10.0}  # member k of design "name" scores OFFSET[name] + k
+MEMBERS = {k: 10.0 + k for k in range(1, 17)}  # the reference: member k scores 10 + k
+
+
+class KnownMembers(FakeEvaluator):
+    """Member k of design "name" scores OFFSET[name] + k; the nominal run 1000; a member in ``failing`` fails.
+    Keeps every run it was asked for, in order."""
+
+    def __init__(self, failing=()):
+        super().__init__(MANOEUVRE)
+        self.failing = set(failing)
+        self.runs: list[str] = []
+
+    def evaluate(self, designs, excitation=1.0):
+        out = []
+        for d in designs:
+            self.runs.append(d.name)
+            base, _, k = d.name.partition(" member ")
+            ok = d.name not in self.failing
+            value = 1000.0 if not k else OFFSET[base] + int(k)
+            score = ManoeuvreScore(MANOEUVRE, aear=value if ok else math.nan, ok=ok, reason="" if ok else "travel")
+            out.append(DesignScore(d, d.inertia_percent, 15.0, [score]))
+        return out
+
+
+def _design(name: str) -> Design:
+    return Design.from_arrays([3.0e4, 2.0e6], [6.0, 5.0], [1.0e-3, 2.0e-3], name)
+
+
+def _objective(evaluator, racing: bool = True) -> RobustAEAR:
+    settings = Robustness(draws=16, kn_tolerance=0.0, cn_tolerance=0.0, Jn_tolerance=0.0, racing=racing)
+    return RobustAEAR(evaluator, settings)
+
+
+def test_a_design_that_cannot_win_is_stopped_after_the_first_round_without_its_nominal_run():
+    evaluator = KnownMembers()
+    low, high = _objective(evaluator).evaluate([_design("low"), _design("high")], [MEMBERS, MEMBERS])
+    # low: 4 members, each 10 below the reference's: p = 1/16 < 0.1, its mean lower — stopped
+    assert low.raced_out and low.ok and low.simulations == 4
+    assert low.values[MANOEUVRE] == (1 + 2 + 3 + 4) / 4
+    assert low.attrs[ScoreAttr.RACED_OUT] == {"members": 4, "draws": 16}
+    assert math.isnan(low.aear[MANOEUVRE])  # no nominal run: its nominal AEAR is unknown
+    assert sorted(r for r in evaluator.runs if r.startswith("low")) == sorted(f"low member {k}" for k in range(1, 5))
+    # high: better on every member — run to the end, nominal included
+    assert not high.raced_out and high.simulations == 17
+    assert high.values[MANOEUVRE] == sum(20 + k for k in range(1, 17)) / 16 and high.aear[MANOEUVRE] == 1000.0
+    # round by round in lockstep: the first call held both designs' first four members
+    assert evaluator.runs[:8] == [f"{d} member {k}" for d in ("low", "high") for k in range(1, 5)]
+
+
+def test_a_design_that_runs_to_the_end_scores_as_without_racing():
+    raced = _objective(KnownMembers()).evaluate([_design("equal"), _design("high")], [MEMBERS, None])
+    plain = _objective(KnownMembers(), racing=False).evaluate([_design("equal"), _design("high")], [MEMBERS, None])
+    for a, b in zip(raced, plain):
+        assert not a.raced_out and a.simulations == b.simulations == 17
+        assert a.values == b.values and a.aear == b.aear and a.attrs == b.attrs
+        assert a.member_values() == b.member_values() == {k: OFFSET[a.design.name] + k for k in range(1, 17)}
+
+
+def test_the_decision_does_not_depend_on_the_order_of_the_batch():
+    names = ["low", "high", "equal", "low"]
+    forward = _objective(KnownMembers()).evaluate([_design(n) for n in names], [MEMBERS] * 4)
+    backward = _objective(KnownMembers()).evaluate([_design(n) for n in reversed(names)], [MEMBERS] * 4)
+    for a, b in zip(forward, reversed(backward)):
+        assert (a.raced_out, a.simulations, a.values) == (b.raced_out, b.simulations, b.values)
+
+
+def test_a_design_with_a_failed_run_is_stopped_with_its_failure():
+    evaluator = KnownMembers(failing={"high member 2"})
+    (score,) = _objective(evaluator).evaluate([_design("high")], [MEMBERS])
+    assert not score.ok and score.raced_out and score.simulations == 4
+    assert "member 2" in score.reason
+    unraced = _objective(KnownMembers(failing={"high member 2"})).evaluate([_design("high")])[0]
+    assert not unraced.ok and unraced.simulations == 17  # without a reference every run is simulated
+
+
+def test_without_racing_or_with_several_manoeuvres_references_are_ignored():
+    (score,) = _objective(KnownMembers(), racing=False).evaluate([_design("low")], [MEMBERS])
+    assert not score.raced_out and score.simulations == 17
+    assert Robustness(draws=16).rounds() == (4, 8, 16) and Robustness(draws=16).rounds(128) == (4, 8, 16, 32, 64, 128)
+    assert not Robustness(draws=4).races  # nothing to race: the first round is every member
+
+
+# -- a raced study (the analytic fake evaluator): references fixed before the batch, the budget, the cost ------
+
+
+RACED = "[robustness]\ndraws = 8\nracing_warmup = 16\nconfirm_candidates = 2\nconfirm_draws = 16\ncheck_draws = 8\n"
+
+
+def _raced_study(folder, batch_size: int, log=None):
+    config = study_file(folder, n_trials=48, batch_size=batch_size, extra=FAST_STAGES + RACED)
+    study = OptimisationStudy.launch(config, f"sqlite:///{folder}/raced.db")
+    table = study.run(FakeEvaluator(log=str(log) if log else None))
+    return study, table
+
+
+@pytest.mark.slow  # whole studies
+def test_a_raced_study_races_against_the_best_of_its_warmup_and_counts_every_run(tmp_path):
+    log = tmp_path / "evaluated.jsonl"
+    study, table = _raced_study(tmp_path, 16, log)
+    trials = study.optuna_study.get_trials()
+    explored = [t for t in trials if t.user_attrs.get("stage") == "explore"]
+    warmup = [t for t in explored if t.user_attrs["index"] < 16]
+    assert len(warmup) == 16 and not any("raced_against" in t.user_attrs for t in warmup)
+    best = max((t for t in warmup if t.state.name == "COMPLETE"), key=lambda t: t.values[0])
+    later = [t for t in explored if t.user_attrs["index"] >= 16]
+    assert len(explored) == 48 and {t.user_attrs["raced_against"] for t in later} == {best.number}
+    raced = [t for t in trials if t.state.name == "PRUNED"]
+    assert raced and all(t.user_attrs["raced_out"]["members"] == len(t.intermediate_values) == 4 for t in raced)
+    assert {t.user_attrs["stage"] for t in raced} >= {"explore"}
+    for t in raced:  # the test's own answer: scipy's one-sided signed-rank test on the paired members, its mean
+        ref = trials[t.user_attrs["raced_against"]]
+        assert ref.state.name == "COMPLETE" and ref.number < t.number
+        reference = np.array([ref.intermediate_values[k] for k in range(1, 5)])
+        members = np.array([t.intermediate_values[k] for k in range(1, 5)])
+        p = stats.wilcoxon(members - reference, alternative="less", zero_method="zsplit").pvalue
+        assert p < 0.1 and members.mean() < reference.mean() and t.values[0] == members.mean()
+        assert t.user_attrs["simulations"] == 4 and t.user_attrs["aear"]["first_gear_25_throttle"] is None
+    complete = [t for t in explored if t.state.name == "COMPLETE"]
+    assert all(len(t.intermediate_values) == 8 and t.user_attrs["simulations"] == 9 for t in complete)
+    # every design run the evaluator made is counted, and the export says what racing saved
+    cost = table["simulations"]
+    assert cost["total"] == len(log.read_text().splitlines())
+    confirmed = study.repository.stage("fake_study", "confirm").payload["candidates"]
+    stopped = [t for t in trials if "raced_out" in t.user_attrs]  # raced out, or stopped by a failed run
+    assert {t.state.name for t in stopped} <= {"PRUNED", "FAIL"} and len(stopped) >= len(raced)
+    assert cost["raced_out"] == len(stopped) + sum(bool(c["raced_out"]) for c in confirmed)
+    saved = sum(9 - t.user_attrs["simulations"] for t in stopped) + sum(17 - c["simulations"] for c in confirmed)
+    assert cost["unraced"] - cost["total"] == saved
+    assert cost["saved_share"] == 1 - cost["total"] / cost["unraced"] > 0
+
+
+@pytest.mark.slow  # whole studies
+def test_a_raced_study_is_the_same_whatever_its_batches(tmp_path):
+    """The racing decisions depend on the references fixed before each batch, not on how the designs were
+    batched: with batches of 16 and of 5 every design ends the same and the export is the same."""
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    a, table_a = _raced_study(tmp_path / "a", 16)
+    b, table_b = _raced_study(tmp_path / "b", 5)
+
+    def outcomes(study):
+        return sorted(
+            (tuple(sorted(t.params.items())), t.state.name, t.values, dict(t.intermediate_values))
+            for t in study.optuna_study.get_trials()
+        )
+
+    assert outcomes(a) == outcomes(b)
+    for key in ("nes", "value", "robust", "simulations"):
+        assert json.dumps(table_a[key], sort_keys=True) == json.dumps(table_b[key], sort_keys=True)
+
+
+@pytest.mark.slow  # whole studies
+def test_a_study_stored_without_racing_goes_on_without(tmp_path):
+    """A study launched with racing off has the fingerprint of one stored before racing existed: launched again
+    with racing at its default (on) it goes on unraced — never half raced — and its workers attach unraced;
+    any other change of its configuration is still refused."""
+    config = study_file(tmp_path, n_trials=48, batch_size=16, extra=FAST_STAGES + RACED + "racing = false\n")
+    url = f"sqlite:///{tmp_path}/unraced.db"
+    OptimisationStudy.launch(config, url).explore(FakeEvaluator(), n_trials=24)
+    text = config.read_text().replace("racing = false\n", "")
+    config.write_text(text)
+    again = OptimisationStudy.launch(config, url)
+    assert not again.config.robustness.racing
+    assert not OptimisationStudy.attach("fake_study", url).config.robustness.racing
+    again.run(FakeEvaluator())
+    trials = again.optuna_study.get_trials()
+    assert len(trials) > 48 and not any(t.state.name == "PRUNED" or "raced_against" in t.user_attrs for t in trials)
+    config.write_text(text.replace("draws = 8", "draws = 10"))
+    with pytest.raises(ConfigChangedError):
+        OptimisationStudy.launch(config, url)

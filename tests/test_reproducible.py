@@ -19,7 +19,7 @@ import pytest
 from optimisation_helpers import CONFIGS, pg_url, wait_for  # noqa: F401  (fixture)
 from optuna.trial import TrialState
 
-from pipeline.optimisation.runtime.verifier import simulated
+from pipeline.optimisation.runtime.counts import simulated
 from storage import StudyRepository, parse_url
 
 pytestmark = pytest.mark.slow  # subprocesses, servers or whole studies: not in `pytest -m "not slow"`
@@ -45,16 +45,17 @@ trust_neighbours = 16
 max_iterations = {max_iterations}
 
 [robustness]
-draws = 2
+draws = 6
+racing_warmup = 8
 confirm_candidates = 2
-confirm_draws = 4
+confirm_draws = 8
 check_draws = 4
 """
 
 
 def tiny_study(folder: Path, batch_size: int = 8, n_trials: int = 24, max_iterations: int = 1) -> Path:
-    """The shipped 1st-gear study on a 1-s run-up with a small budget, small stages and 2 robust members
-    (benchmarks/bench_kills.py uses it too)."""
+    """The shipped 1st-gear study on a 1-s run-up with a small budget, small stages and 6 robust members, raced
+    after the first 8 designs (benchmarks/bench_kills.py uses it too)."""
     text = (CONFIGS / "first_gear_25_throttle.toml").read_text().split("[budget]")[0]
     text = (
         text.replace('file = "drivetrains/', f'file = "{CONFIGS}/drivetrains/')
@@ -95,13 +96,20 @@ def exported(url: str) -> dict:
 
 
 def trial_values(url: str) -> dict:
-    """Every simulated design (its parameters, exact) -> (stage, its values, its nominal AEAR)."""
+    """Every simulated design that completed or was raced out (its parameters, exact) -> (stage, state, its
+    values, its members, its nominal AEAR)."""
     url = parse_url(url).render_as_string(hide_password=False)
     trials = optuna.load_study(study_name=NAME, storage=url).get_trials(deepcopy=False)
     return {
-        tuple(sorted(t.params.items())): (t.user_attrs["stage"], tuple(t.values), json.dumps(t.user_attrs["aear"]))
+        tuple(sorted(t.params.items())): (
+            t.user_attrs["stage"],
+            t.state.name,
+            tuple(t.values),
+            tuple(sorted(t.intermediate_values.items())),
+            json.dumps(t.user_attrs["aear"]),
+        )
         for t in trials
-        if t.state == TrialState.COMPLETE
+        if t.state in (TrialState.COMPLETE, TrialState.PRUNED) and t.values is not None
     }
 
 
@@ -129,7 +137,9 @@ def reference(tmp_path_factory):
     folder = tmp_path_factory.mktemp("reference")
     url = f"sqlite:///{folder}/reference.db"
     finish(nes("study", "launch", tiny_study(folder), "--storage", url))
-    return exported(url), trial_values(url)
+    values = trial_values(url)
+    assert any(state == "PRUNED" for _stage, state, *_ in values.values()), "no design was raced out"
+    return exported(url), values
 
 
 def check(reference, url: str, variation: str) -> None:

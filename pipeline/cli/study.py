@@ -21,9 +21,9 @@ from pipeline.objectives import ScoreAttr
 from pipeline.optimisation import ExploreCounts, ExploreError, OptimisationStudy, Reporter, count_trials
 from pipeline.optimisation.names import SERVED, StageName, TrialAttr
 from pipeline.optimisation.results.lookup import manoeuvre_names, open_existing, study_environments
-from pipeline.optimisation.results.optimum_table import environment_text, to_markdown
+from pipeline.optimisation.results.optimum_table import cost_text, environment_text, to_markdown
+from pipeline.optimisation.runtime.counts import simulated, simulation_cost
 from pipeline.optimisation.runtime.server import VerifyError
-from pipeline.optimisation.runtime.verifier import simulated
 from pipeline.optimisation.search import ranking
 from pipeline.scoring import AEAR_UNITS
 from storage import StudyRepository, is_done, optuna_storage, redact, resolve_url
@@ -238,23 +238,18 @@ def run_status(args) -> int:
 
 
 def _cost_line(repository, name: str, trials) -> str:
-    """The design runs spent per stage (each run: both models on every manoeuvre): the trials' recorded
-    ``simulations`` (trials recorded without it: one each), the Confirm stage's re-scoring and the export's
-    out-of-sample check from their records."""
-    spent: dict[str, int] = {}
-    for t in trials:
-        if simulated(t):
-            stage = t.user_attrs.get(TrialAttr.STAGE, StageName.EXPLORE)
-            spent[stage] = spent.get(stage, 0) + int(t.user_attrs.get(ScoreAttr.SIMULATIONS, 1))
+    """The design runs spent per stage (``simulation_cost``: the trials, the Confirm stage's record, the export's
+    out-of-sample check) and the share racing saved."""
     confirm = repository.stage(name, StageName.CONFIRM)
-    if is_done(confirm):
-        spent[StageName.CONFIRM] = len(confirm.payload["candidates"]) * (int(confirm.payload["draws"]) + 1)
     stored = repository.export(name, "json") if is_done(repository.stage(name, StageName.EXPORT)) else None
     check = (json.loads(stored.content).get("robust") or {}).get("out_of_sample") if stored else None
-    if check:
-        spent["check"] = int(check["draws"]) + 1
-    parts = ", ".join(f"{stage} {n}" for stage, n in spent.items())
-    return f"  simulations: {sum(spent.values())} ({parts or 'none yet'})"
+    cost = simulation_cost(
+        trials,
+        confirm.payload["candidates"] if is_done(confirm) else None,
+        int(confirm.payload["draws"]) if is_done(confirm) else 0,
+        int(check["draws"]) if check else None,
+    )
+    return f"  {cost_text(cost)}"
 
 
 def _print_progress(repository, name: str, trials) -> None:
@@ -274,9 +269,9 @@ def _print_progress(repository, name: str, trials) -> None:
     )
     print(f"  stage: {where}{explore}")
     print(
-        f"  trials: {counts.done}/{budget} done (the exploration: {counts.complete} complete, {counts.failed} "
-        f"failed), {counts.running} running, {counts.waiting} queued for retry, {counts.retried} lost to dead "
-        f"workers (retried), {counts.pruned} pruned over budget"
+        f"  trials: {counts.done}/{budget} done (the exploration: {counts.complete} complete, "
+        f"{counts.raced_out} raced out, {counts.failed} failed), {counts.running} running, {counts.waiting} "
+        f"queued for retry, {counts.retried} lost to dead workers (retried), {counts.pruned} pruned over budget"
     )
     for line in _stage_lines(trials):
         print(line)

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import TYPE_CHECKING, ClassVar
@@ -41,6 +41,7 @@ class ScoreAttr(StrEnum):
     ROBUST = "robust"  # the robust objective's ensemble figures per manoeuvre
     FAILURE = "failure"  # why the simulation failed (a failed trial without it died with its worker)
     SIMULATIONS = "simulations"  # the design runs the score cost: the design and its members
+    RACED_OUT = "raced_out"  # a raced design stopped early: {"members": scored, "draws": of}
 
 
 @dataclass
@@ -53,7 +54,8 @@ class ObjectiveScore:
     (JSON-ready); nominal: the nominal design's full score (curves);
     members: per manoeuvre, the ensemble's member AEARs (robust objectives);
     simulations: the design runs the score cost (the design and its members, each run both models on every
-    manoeuvre).
+    manoeuvre); raced_out: the design was stopped by the racing rule after some of its members (its values
+    are the statistic over those).
     """
 
     design: Design
@@ -67,6 +69,19 @@ class ObjectiveScore:
     members: dict[str, np.ndarray] | None = None
     member_scores: list[DesignScore] | None = field(default=None, repr=False)
     simulations: int = 1
+    raced_out: bool = False
+
+    def member_values(self) -> dict[int, float]:
+        """The members' values {member index (1, 2, ...): AEAR} of a one-manoeuvre score ({} otherwise): the
+        paired samples a raced design is tested on (a trial's intermediate values)."""
+        if not self.members or len(self.members) != 1:
+            return {}
+        (values,) = self.members.values()
+        return {k: float(v) for k, v in enumerate(values, start=1)}
+
+
+#: A design's reference in a race: the member values of the design it must beat, or None (simulated in full).
+Reference = Mapping[int, float] | None
 
 
 def failure_reason(score: DesignScore) -> str:
@@ -116,9 +131,17 @@ class Objective(ABC):
         """The objective's settings, JSON-ready (exported with the table)."""
         return {"name": self.name, "label": self.label, "units": self.units}
 
+    @property
+    def races(self) -> bool:
+        """Whether ``evaluate`` races designs against references (objectives without members never do)."""
+        return False
+
     @abstractmethod
-    def evaluate(self, designs: Design | Sequence[Design]) -> list[ObjectiveScore]:
-        """One score per design, in order."""
+    def evaluate(
+        self, designs: Design | Sequence[Design], references: Sequence[Reference] | None = None
+    ) -> list[ObjectiveScore]:
+        """One score per design, in order; ``references``: per design, the reference it races against (where
+        the objective ``races``; ignored otherwise)."""
 
     def check(self, design: Design) -> dict | None:
         """An independent re-evaluation of an exported design (fresh draws), or None where the objective has
@@ -152,11 +175,15 @@ def make_objective(study: Study, evaluator=None, **options) -> Objective:
 
 @dataclass(frozen=True)
 class TrialRecord:
-    """What a trial stores of a score: completed with values (manoeuvre order), or failed with a reason."""
+    """What a trial stores of a score: completed with values (manoeuvre order), raced out (``pruned``, values
+    over its members so far), or failed with a reason; ``intermediate``: the member values (step = member
+    index)."""
 
     ok: bool
     values: list[float] | None
     user_attrs: dict
+    pruned: bool = False
+    intermediate: dict[int, float] = field(default_factory=dict)
 
 
 def _finite_or_none(value: float):
@@ -180,7 +207,7 @@ def trial_record(score: ObjectiveScore, manoeuvres: Sequence[str]) -> TrialRecor
         else ("" if all(map(math.isfinite, values)) else f"non-finite value {dict(zip(manoeuvres, values))}")
     )
     if score.ok and not reason:
-        return TrialRecord(True, values, attrs)
+        return TrialRecord(True, values, attrs, score.raced_out, score.member_values())
     return TrialRecord(False, None, {**attrs, ScoreAttr.FAILURE: reason or "simulation failed"})
 
 
@@ -188,6 +215,7 @@ __all__ = [
     "OBJECTIVES",
     "Objective",
     "ObjectiveScore",
+    "Reference",
     "TrialRecord",
     "failure_reason",
     "make_objective",

@@ -5,7 +5,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from pipeline.model.nes import Design
-from pipeline.objectives.base import Objective, ObjectiveScore, failure_reason, register
+from pipeline.objectives.base import Objective, ObjectiveScore, Reference, failure_reason, register
 
 
 @register
@@ -14,7 +14,9 @@ class NominalAEAR(Objective):
 
     name = "nominal"
 
-    def evaluate(self, designs: Design | Sequence[Design]) -> list[ObjectiveScore]:
+    def evaluate(
+        self, designs: Design | Sequence[Design], references: Sequence[Reference] | None = None
+    ) -> list[ObjectiveScore]:
         designs = [designs] if isinstance(designs, Design) else list(designs)
         scores = []
         for score in self.evaluator.evaluate(designs):

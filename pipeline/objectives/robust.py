@@ -14,6 +14,17 @@ members and reported as the nominal AEAR, not counted in the statistic.
 A design whose nominal run or any member's run fails (NES travel limit,
 non-finite state) fails: a built unit that can hit the travel limit is not a
 design to build.
+
+Racing ([robustness] racing, one manoeuvre): a design given a reference — the
+member values of a design it must beat — is simulated in rounds ([robustness]
+``rounds``: members 1–4, then up to 8, 16, ...; all
+designs of a call in lockstep, round by round) and stopped after a round when
+the paired test of ``racing.raced_out`` says it is worse than the reference, or
+when one of its runs has failed; its nominal run comes with its last round, so a
+stopped design has none (its nominal AEAR is unknown).  A stopped design's values are the statistic
+over the members it has; every member's AEAR is the same in whatever round or
+call it is simulated (the kernel is bitwise independent of its group), so a
+design that runs to the end scores exactly as without racing.
 """
 
 from __future__ import annotations
@@ -28,8 +39,10 @@ import numpy as np
 from scipy.stats import qmc
 
 from pipeline.model.nes import NES, Design
-from pipeline.objectives.base import Objective, ObjectiveScore, ScoreAttr, failure_reason, register
+from pipeline.objectives.base import Objective, ObjectiveScore, Reference, ScoreAttr, failure_reason, register
+from pipeline.objectives.racing import raced_out
 from pipeline.objectives.settings import Robustness
+from pipeline.scoring.evaluate import DesignScore
 
 MAX_CALL = 256  # members per evaluator call (bounds the memory of one batch's time series)
 BOOTSTRAP = 2000  # resamples of the standard error of a quantile or CVaR
@@ -129,44 +142,78 @@ class RobustAEAR(Objective):
             out.append((Design(tuple(nes), f"{design.name} member {k}"), float(lo + u[0] * (hi - lo))))
         return out
 
-    def evaluate(self, designs: Design | Sequence[Design]) -> list[ObjectiveScore]:
-        designs = [designs] if isinstance(designs, Design) else list(designs)
-        rows = [[(d, 1.0), *self.members(d)] for d in designs]
-        flat = [member for row in rows for member in row]
-        scores = []
-        for start in range(0, len(flat), MAX_CALL):  # every design's members together, in lockstep
-            part = flat[start : start + MAX_CALL]
-            scores += self.evaluator.evaluate([d for d, _ in part], excitation=[f for _, f in part])
-        out, start = [], 0
-        for design, row in zip(designs, rows):
-            out.append(self._score(design, scores[start : start + len(row)]))
-            start += len(row)
-        return out
+    @property
+    def races(self) -> bool:
+        return self.settings.races and len(self.manoeuvres) == 1
 
-    def _score(self, design: Design, runs: list) -> ObjectiveScore:
+    def evaluate(
+        self, designs: Design | Sequence[Design], references: Sequence[Reference] | None = None
+    ) -> list[ObjectiveScore]:
+        designs = [designs] if isinstance(designs, Design) else list(designs)
+        refs = list(references) if references is not None and self.races else [None] * len(designs)
+        if len(refs) != len(designs):
+            raise ValueError(f"{len(refs)} references for {len(designs)} designs")
+        draws = self.settings.draws
+        rows = [[(d, 1.0), *self.members(d)] for d in designs]
+        runs: list[dict[int, DesignScore]] = [{} for _ in designs]  # run index (0: nominal) -> score
+        stopped = [False] * len(designs)
+        rounds = self.settings.rounds() if any(r is not None for r in refs) else (draws,)
+        for members in rounds:
+            todo = []
+            for i, reference in enumerate(refs):
+                if stopped[i]:
+                    continue
+                wanted = [k for k in range(1, members + 1) if k not in runs[i]]
+                if reference is None or members == draws:  # a raced design's nominal run comes with its last round
+                    wanted = [0, *wanted] if reference is None else [*wanted, 0]
+                todo += [(i, k) for k in wanted if k not in runs[i]]
+            self._simulate(rows, todo, runs)
+            if members == draws:
+                break
+            for i, reference in enumerate(refs):
+                if reference is None or stopped[i]:
+                    continue
+                failed = any(failure_reason(run) for run in runs[i].values())
+                values = {k: float(run.aear.get(self.manoeuvres[0], math.nan)) for k, run in runs[i].items() if k}
+                stopped[i] = failed or raced_out(values, reference, self.settings.racing_p)
+        return [self._score(d, r, stopped=x) for d, r, x in zip(designs, runs, stopped)]
+
+    def _simulate(self, rows: list[list[tuple[Design, float]]], todo: list[tuple[int, int]], runs: list[dict]) -> None:
+        """The runs ``todo`` (design index, run index into its ``rows``) in lockstep, into ``runs``."""
+        for start in range(0, len(todo), MAX_CALL):
+            part = todo[start : start + MAX_CALL]
+            members = [rows[i][k] for i, k in part]
+            scores = self.evaluator.evaluate([d for d, _ in members], excitation=[f for _, f in members])
+            for (i, k), score in zip(part, scores):
+                runs[i][k] = score
+
+    def _score(self, design: Design, runs: dict[int, DesignScore], stopped: bool = False) -> ObjectiveScore:
+        """The score of a design from its runs (0: the nominal one, absent from a raced-out design's)."""
         s = self.settings
         names = self.manoeuvres
-        nominal = runs[0]
-        aear = {m: float(nominal.aear.get(m, math.nan)) for m in names}
-        reasons = [
-            f"member {k}: {r}" if k else r for k, r in ((k, failure_reason(run)) for k, run in enumerate(runs)) if r
-        ]
-        A = {m: np.array([run.aear.get(m, math.nan) for run in runs[1:]], dtype=float) for m in names}
-        kept = runs if self.keep_members else None
+        nominal = runs.get(0)
+        members = [runs[k] for k in sorted(runs) if k]
+        aear = {m: float(nominal.aear.get(m, math.nan)) if nominal else math.nan for m in names}
+        inertia = nominal.inertia_percent if nominal else design.inertia_percent
+        reasons = [f"member {k}: {r}" if k else r for k, r in ((k, failure_reason(runs[k])) for k in sorted(runs)) if r]
+        A = {m: np.array([run.aear.get(m, math.nan) for run in members], dtype=float) for m in names}
+        kept = [runs[k] for k in sorted(runs)] if self.keep_members else None
+        early = {ScoreAttr.RACED_OUT: {"members": len(members), "draws": s.draws}} if stopped else {}
         if reasons:
             failed = len(reasons)
             return ObjectiveScore(
                 design,
-                nominal.inertia_percent,
+                inertia,
                 {m: math.nan for m in names},
                 aear,
                 ok=False,
                 reason=f"{failed} of {len(runs)} runs failed, first {reasons[0]}",
-                attrs={ScoreAttr.ROBUST: {"failed_runs": failed}},
+                attrs={ScoreAttr.ROBUST: {"failed_runs": failed}, **early},
                 nominal=nominal,
                 members=A,
                 member_scores=kept,
                 simulations=len(runs),
+                raced_out=stopped,
             )
         values = {m: float(statistic(a, s.statistic, s.quantile)) for m, a in A.items()}
         attrs = {
@@ -175,11 +222,12 @@ class RobustAEAR(Objective):
                 "std": {m: float(a.std(ddof=1)) for m, a in A.items()},
                 "p10": {m: float(statistic(a, "quantile", 0.1)) for m, a in A.items()},
                 "positive_share": {m: float(np.mean(a > 0)) for m, a in A.items()},
-            }
+            },
+            **early,
         }
         return ObjectiveScore(
             design,
-            nominal.inertia_percent,
+            inertia,
             values,
             aear,
             attrs=attrs,
@@ -187,6 +235,7 @@ class RobustAEAR(Objective):
             members=A,
             member_scores=kept,
             simulations=len(runs),
+            raced_out=stopped,
         )
 
     def check(self, design: Design, draws: int | None = None) -> dict:

@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, fields
 
-from pipeline.validation import ConfigError, build, check_keys, number, pair, table_of, text, whole_number
+from pipeline.validation import ConfigError, boolean, build, check_keys, number, pair, table_of, text, whole_number
 
 STATISTICS = ("mean", "quantile", "cvar")
+#: Members of a raced design's first round: the fewest with which the one-sided signed-rank test can reach
+#: p < 0.1 (all four differences negative: p = 1/16).
+FIRST_ROUND = 4
+#: Each round's members: the last one's times this (rounded up), the last round every member.
+ROUND_GROWTH = 2
 
 
 @dataclass(frozen=True)
@@ -21,7 +27,14 @@ class Robustness:
     statistic: "mean", "quantile" (the AEAR that a share 1 − quantile of
     built units reach) or "cvar" (the mean of the worst ``quantile`` share of
     the members); seed: scrambles the common random numbers; check_draws:
-    members of the export's out-of-sample check, drawn with another seed.
+    members of the export's out-of-sample check, drawn with another seed;
+    racing: a design's members are simulated in rounds (4, 8, 16, ... members)
+    and a design that a paired test says is worse than the reference design is
+    stopped after a round (``pipeline.objectives.racing``); racing_warmup:
+    designs of the exploration simulated in full before racing starts (its
+    reference is the best of them); racing_p: the p-value below which the
+    test stops a design (the larger, the sooner designs stop, and the more
+    often one as good as the reference is stopped).
     """
 
     draws: int = 0
@@ -35,6 +48,9 @@ class Robustness:
     confirm_candidates: int = 8
     confirm_draws: int = 64
     check_draws: int = 64
+    racing: bool = True
+    racing_warmup: int = 64
+    racing_p: float = 0.1
 
     def __post_init__(self):
         for key in ("kn_tolerance", "cn_tolerance", "Jn_tolerance"):
@@ -49,6 +65,8 @@ class Robustness:
             )
         if not 0 < self.quantile < 1:
             raise ValueError(f"key 'quantile' must lie in (0, 1), got {self.quantile!r}")
+        if not 0 < self.racing_p < 1:
+            raise ValueError(f"key 'racing_p' must lie in (0, 1), got {self.racing_p!r}")
         if self.draws and self.confirm_candidates and self.confirm_draws < self.draws:
             raise ValueError(f"key 'confirm_draws' ({self.confirm_draws}) must be at least 'draws' ({self.draws})")
         if self.draws and self.statistic != "mean" and self.quantile * self.draws < 1:
@@ -60,6 +78,21 @@ class Robustness:
     @property
     def enabled(self) -> bool:
         return self.draws > 0
+
+    @property
+    def races(self) -> bool:
+        """Whether designs are raced: racing on, and members to race (``draws`` beyond the first round)."""
+        return self.racing and self.draws > FIRST_ROUND
+
+    def rounds(self, draws: int | None = None) -> tuple[int, ...]:
+        """The member counts after which a raced design may be stopped: 4, 8, 16, ... up to ``draws`` (default:
+        [robustness] draws), its last round always ``draws``."""
+        draws = self.draws if draws is None else draws
+        out, n = [], FIRST_ROUND
+        while n < draws:
+            out.append(n)
+            n = max(n + 1, math.ceil(n * ROUND_GROWTH))
+        return (*out, draws)
 
     @property
     def label(self) -> str:
@@ -74,10 +107,12 @@ def robustness_from_table(table, where: str) -> Robustness:
     check_keys(table, [f.name for f in fields(Robustness)], where)
     values: dict = {}
     for key in table:
-        if key in ("draws", "seed", "confirm_candidates"):
+        if key in ("draws", "seed", "confirm_candidates", "racing_warmup"):
             values[key] = whole_number(table, key, where, 0)
         elif key in ("check_draws", "confirm_draws"):
             values[key] = whole_number(table, key, where, 2)
+        elif key == "racing":
+            values[key] = boolean(table, key, where)
         elif key == "statistic":
             values[key] = text(table, key, where)
         elif key == "excitation_range":

@@ -28,10 +28,19 @@ def _canonical(value):
     return value
 
 
+#: [robustness] keys left out of the fingerprint when racing is off, so that a study without racing has the
+#: fingerprint it had before racing existed.
+RACING_KEYS = ("racing", "racing_warmup", "racing_p")
+
+
 def config_fingerprint(study: Study) -> str:
     """SHA-256 of what the study's results depend on, as validated: drivetrains and manoeuvres as resolved
-    (the files they name included), [solver], [scoring], [search], [stages], [robustness].  Not [study] (name,
-    description, default design) nor [budget], which may change between launches (e.g. to extend a study)."""
+    (the files they name included), [solver], [scoring], [search], [stages], [robustness] (its racing keys only
+    with racing on).  Not [study] (name, description, default design) nor [budget], which may change between
+    launches (e.g. to extend a study)."""
+    robustness = _canonical(study.robustness)
+    if not study.robustness.racing:
+        robustness = {k: v for k, v in robustness.items() if k not in RACING_KEYS}
     content = {
         "manoeuvres": [
             {"manoeuvre": _canonical(s.manoeuvre), "drivetrain": _canonical(s.drivetrain)} for s in study.manoeuvres
@@ -40,9 +49,27 @@ def config_fingerprint(study: Study) -> str:
         "scoring": _canonical(study.scoring),
         "search": _canonical(study.search),
         "stages": _canonical(study.stages),
-        "robustness": _canonical(study.robustness),
+        "robustness": robustness,
     }
     return hashlib.sha256(json.dumps(content, sort_keys=True, default=str).encode()).hexdigest()
 
 
-__all__ = ["config_fingerprint"]
+def unraced_fingerprint(study: Study) -> str:
+    """The fingerprint of the same study with racing off: that of a study stored before racing existed, which
+    goes on unraced (its trials have no member values to race against)."""
+    return config_fingerprint(
+        dataclasses.replace(study, robustness=dataclasses.replace(study.robustness, racing=False))
+    )
+
+
+def as_stored(study: Study, stored: str) -> Study | None:
+    """The configuration a study with fingerprint ``stored`` runs with: ``study`` itself, or with racing off when
+    the study was stored without racing (it goes on as it began, never half raced); None when it is another."""
+    if config_fingerprint(study) == stored:
+        return study
+    if unraced_fingerprint(study) == stored:
+        return dataclasses.replace(study, robustness=dataclasses.replace(study.robustness, racing=False))
+    return None
+
+
+__all__ = ["RACING_KEYS", "as_stored", "config_fingerprint", "unraced_fingerprint"]

@@ -39,7 +39,8 @@ class TrialAttr(StrEnum):
     STAGE = "stage"  # the StageName that made the trial
     ITERATION = "iteration"  # the loop's iteration (verify, refine)
     STEP = "step"  # the trust-region step (refine)
-    INDEX = "index"  # the design's place among its stage's designs (verify, refine)
+    INDEX = "index"  # the design's place among its stage's designs (explore, verify, refine)
+    RACED_AGAINST = "raced_against"  # the number of the trial a raced design's members are tested against
     PREDICTED = "predicted"  # the surrogate's prediction per manoeuvre (verify, refine)
     WORKER = "worker"  # host:pid of the process that simulated it
     ENVIRONMENT = "environment"  # that process's environment fingerprint hash

@@ -15,6 +15,7 @@ the reads of its trials (``training_data``, ``best_score``, ``stop_rule``).
 from __future__ import annotations
 
 import dataclasses
+import logging
 import warnings
 from pathlib import Path
 
@@ -24,10 +25,11 @@ import optuna
 from pipeline.config import Study, load_study
 from pipeline.environment import differences, environment_fingerprint, fingerprint_hash
 from pipeline.objectives import Objective, make_objective
-from pipeline.optimisation.fingerprint import config_fingerprint
+from pipeline.optimisation.fingerprint import as_stored, config_fingerprint, unraced_fingerprint
 from pipeline.optimisation.names import FINAL, ITERATION, StageName
 from pipeline.optimisation.results import optimum_table
 from pipeline.optimisation.results.lookup import launch_config, study_environments
+from pipeline.optimisation.runtime.counts import is_raced_out
 from pipeline.optimisation.runtime.explorer import Explorer, ExploreResult, worker_id
 from pipeline.optimisation.runtime.launcher import LauncherLock
 from pipeline.optimisation.runtime.liveness import DeadWorkers, Presence
@@ -39,6 +41,8 @@ from pipeline.optimisation.stages import STAGES, IterationState, Reporter
 from storage import StorageError, StudyRepository, is_done, optuna_storage, resolve_url
 from storage.optuna_storage import GRACE_PERIOD_S, HEARTBEAT_INTERVAL_S
 from storage.trial_batches import study_storage
+
+log = logging.getLogger(__name__)
 
 
 class OptimisationStudy:
@@ -126,8 +130,15 @@ class OptimisationStudy:
         url = resolve_url(url)
         repository = StudyRepository(url)
         text = Path(config_path).read_text(encoding="utf-8")
-        repository.create_or_check(name, text, config_fingerprint(config), str(Path(config_path).resolve()))
-        return cls._open(config, name, url, repository, budget, heartbeat_interval_s, grace_period_s, create=True)
+        path = str(Path(config_path).resolve())
+        info = repository.create_or_check(
+            name, text, config_fingerprint(config), path, also=(unraced_fingerprint(config),)
+        )
+        stored = as_stored(config, info.config_hash)
+        assert stored is not None  # create_or_check accepted one of the two
+        if stored is not config:
+            log.warning("study %r was stored without racing: it goes on without", name)
+        return cls._open(stored, name, url, repository, budget, heartbeat_interval_s, grace_period_s, create=True)
 
     @classmethod
     def attach(
@@ -180,6 +191,7 @@ class OptimisationStudy:
             presence=self.presence,
             dead_workers=self.dead_workers,
             first_batch=first_batch,
+            racing_warmup=self.config.robustness.racing_warmup,
         )
 
     def explore(
@@ -284,15 +296,17 @@ class OptimisationStudy:
 
     # -- what the stages read of the trials ----------------------------------------
 
-    def training_data(self) -> tuple[np.ndarray, np.ndarray, list]:
-        """Every completed design with a finite objective: X (n, d) in the space's order, Y (n, manoeuvres),
-        and the trials, sorted by the designs' parameters — not by trial number, which depends on how the
-        study ran (retries of killed workers, several workers), so that what the stages fit and choose
-        does not."""
+    def training_data(self, raced: bool = False) -> tuple[np.ndarray, np.ndarray, list]:
+        """Every completed design with a finite objective (``raced``: and every raced-out one, with its value over
+        the members it has — what the models are fitted on; the ranking reads completed designs only): X (n,
+        d) in the space's order, Y (n, manoeuvres), and the trials, sorted by the designs' parameters — not by
+        trial number, which depends on how the study ran (retries of killed workers, several workers), so that
+        what the stages fit and choose does not."""
         trials = [
             t
             for t in self.optuna_study.get_trials(deepcopy=False)
-            if t.state.name == "COMPLETE" and all(n in t.params for n in self.space.names)
+            if (t.state.name == "COMPLETE" or (raced and is_raced_out(t)))
+            and all(n in t.params for n in self.space.names)
         ]
         trials.sort(key=lambda t: self.space.key(t.params))
         X = np.array([self.space.key(t.params) for t in trials], dtype=float).reshape(len(trials), -1)

@@ -9,7 +9,7 @@ import optuna
 
 from pipeline.config import ConfigError, Study, load_study
 from pipeline.model.nes import Design
-from pipeline.optimisation.fingerprint import config_fingerprint
+from pipeline.optimisation.fingerprint import as_stored
 from pipeline.optimisation.results import optimum_table
 from storage import StorageError, StudyRepository, optuna_storage, redact, resolve_url
 
@@ -34,8 +34,8 @@ def launch_config(info) -> Study:
             f"study {info.name!r} was launched from {path}, which this machine does not have "
             f"(the same study_configs are needed)"
         )
-    config = load_study(path)
-    if config_fingerprint(config) != info.config_hash:
+    config = as_stored(load_study(path), info.config_hash)
+    if config is None:
         raise StorageError(
             f"study {info.name!r}: {path} (or a file it names) has changed since the study was "
             f"launched; use the launch's configuration"

@@ -103,7 +103,7 @@ def _value_lines(table: dict, units: str, label: str) -> list[str]:
     lines.append(
         f"- design: trial {src['trial']}, {src['stage']}"
         + (f" iteration {src['iteration']}" if src.get("iteration") is not None else "")
-        + " (every trial is a full simulation)"
+        + " (a simulated design, not a prediction)"
     )
     return lines
 
@@ -124,6 +124,8 @@ def _quality_lines(table: dict, units: str) -> list[str]:
             f"- surrogate vs simulation on {e['n']} verified candidates: RMSE {_fmt(e['rmse'], '.4g')}, "
             f"mean (predicted − simulated) {_fmt(e['bias'], '.4g')} {units}"
         )
+    if table.get("simulations"):
+        lines.append(f"- {cost_text(table['simulations'])}")
     if table.get("compromise"):
         lines.append(f"- compromise: {table['compromise']}")
     env = table.get("environment") or {}
@@ -132,6 +134,18 @@ def _quality_lines(table: dict, units: str) -> list[str]:
         others = f"; {len(processes)} environments wrote trials: {', '.join(processes)}" if len(processes) > 1 else ""
         lines.append(f"- environment: {environment_text(env['hash'], env['fingerprint'])}{others}")
     return lines
+
+
+def cost_text(cost: dict) -> str:
+    """A study's simulations (``runtime.counts.simulation_cost``) in one line: per stage, and what racing saved."""
+    parts = ", ".join(f"{stage} {n}" for stage, n in cost["per_stage"].items())
+    raced = (
+        f"; racing stopped {cost['raced_out']} designs early and saved {100 * cost['saved_share']:.0f} % of "
+        f"{cost['unraced']}"
+        if cost["raced_out"]
+        else ""
+    )
+    return f"simulations: {cost['total']} ({parts or 'none yet'}){raced}"
 
 
 def environment_text(digest: str, env: dict) -> str:
@@ -216,4 +230,14 @@ def from_csv(text: str) -> dict:
 
 RENDER = {"md": to_markdown, "csv": to_csv, "json": to_json}
 
-__all__ = ["FORMATS", "RENDER", "environment_text", "from_csv", "from_json", "to_csv", "to_json", "to_markdown"]
+__all__ = [
+    "FORMATS",
+    "RENDER",
+    "cost_text",
+    "environment_text",
+    "from_csv",
+    "from_json",
+    "to_csv",
+    "to_json",
+    "to_markdown",
+]

@@ -1,8 +1,9 @@
 """The exploration's trials by outcome.
 
 Budget accounting, shared by every worker through the storage: a trial
-counts when it is COMPLETE or failed by its simulation (user attribute
-``failure`` set).  Trials failed because their worker died (heartbeat gone
+counts when it is COMPLETE, raced out (PRUNED with the user attribute
+``raced_out``: stopped by the racing rule after some of its members) or
+failed by its simulation (user attribute ``failure`` set).  Trials failed because their worker died (heartbeat gone
 stale) do not count: a copy with the same parameters is queued and
 evaluated by the next worker that asks.  Trials asked beyond the budget by
 concurrent workers are pruned before any simulation (user attribute
@@ -35,10 +36,26 @@ class ExploreCounts:
     waiting: int = 0  # queued retries of trials whose worker died
     retried: int = 0  # failed because their worker died (not counted)
     pruned: int = 0  # asked beyond the budget, never simulated
+    raced_out: int = 0  # stopped by the racing rule: counts toward the budget
 
     @property
     def done(self) -> int:
-        return self.complete + self.failed
+        return self.complete + self.failed + self.raced_out
+
+
+def is_raced_out(trial: optuna.trial.FrozenTrial) -> bool:
+    """The trial was stopped by the racing rule (PRUNED with ``raced_out``; its values are over its members so
+    far)."""
+    return trial.state == TrialState.PRUNED and ScoreAttr.RACED_OUT in trial.user_attrs
+
+
+def simulated(trial: optuna.trial.FrozenTrial) -> bool:
+    """The trial holds a finished simulation (complete, raced out, or failed by its simulation)."""
+    return (
+        trial.state == TrialState.COMPLETE
+        or (trial.state == TrialState.FAIL and ScoreAttr.FAILURE in trial.user_attrs)
+        or is_raced_out(trial)
+    )
 
 
 def count_trials(trials: Sequence[optuna.trial.FrozenTrial], stage: str = StageName.EXPLORE) -> ExploreCounts:
@@ -59,8 +76,54 @@ def count_trials(trials: Sequence[optuna.trial.FrozenTrial], stage: str = StageN
         elif t.state == TrialState.WAITING:
             counts.waiting += 1
         elif t.state == TrialState.PRUNED:
-            counts.pruned += 1
+            if is_raced_out(t):
+                counts.raced_out += 1
+            else:
+                counts.pruned += 1
     return counts
 
 
-__all__ = ["ExploreCounts", "count_trials"]
+def simulation_cost(
+    trials: Sequence[optuna.trial.FrozenTrial],
+    confirmed: Sequence[dict] | None = None,
+    confirm_draws: int = 0,
+    check_draws: int | None = None,
+) -> dict:
+    """The design runs a study spent (each run: both models on every manoeuvre) per stage — the trials' recorded
+    ``simulations`` (one each for trials recorded without it), the Confirm stage's candidates (``confirmed``: its
+    records; without ``simulations``, ``confirm_draws`` + 1 each) and the export's out-of-sample check
+    (``check_draws`` + 1) — with ``unraced``, what the same designs cost simulated in full, and ``saved_share``,
+    the share of that which racing saved."""
+    spent: dict[str, int] = {}
+    full = 0
+    raced = 0
+
+    def add(stage: str, n: int, in_full: int) -> None:
+        nonlocal full
+        spent[stage] = spent.get(stage, 0) + n
+        full += in_full
+
+    for t in trials:
+        if simulated(t):
+            n = int(t.user_attrs.get(ScoreAttr.SIMULATIONS, 1))
+            early = t.user_attrs.get(ScoreAttr.RACED_OUT)
+            raced += bool(early)
+            add(t.user_attrs.get(TrialAttr.STAGE, StageName.EXPLORE), n, int(early["draws"]) + 1 if early else n)
+    for c in confirmed or ():
+        n = int(c.get("simulations", confirm_draws + 1))
+        early = c.get("raced_out")
+        raced += bool(early)
+        add(StageName.CONFIRM, n, int(early["draws"]) + 1 if early else n)
+    if check_draws is not None:
+        add("check", check_draws + 1, check_draws + 1)
+    total = sum(spent.values())
+    return {
+        "total": total,
+        "per_stage": spent,
+        "raced_out": raced,
+        "unraced": full,
+        "saved_share": 1.0 - total / full if full else 0.0,
+    }
+
+
+__all__ = ["ExploreCounts", "count_trials", "is_raced_out", "simulated", "simulation_cost"]

@@ -38,8 +38,9 @@ from optuna.trial import TrialState
 from nes_text import one_line
 from pipeline.objectives import Objective, ScoreAttr
 from pipeline.optimisation.names import StageName, TrialAttr
-from pipeline.optimisation.runtime.counts import ExploreCounts, count_trials
+from pipeline.optimisation.runtime.counts import ExploreCounts, count_trials, is_raced_out
 from pipeline.optimisation.runtime.liveness import POLL_S, DeadWorkers, Presence
+from pipeline.optimisation.runtime.references import ReferenceMembers, best_reference, warmup_done
 from pipeline.optimisation.runtime.server import Pending, outcome, simulate
 from pipeline.optimisation.search.samplers import IndexedSampler, point_trial
 from pipeline.optimisation.search.space import CONSTRAINT_KEY, SearchSpace
@@ -83,6 +84,7 @@ class Explorer:
         presence: Presence | None = None,
         dead_workers: DeadWorkers | None = None,
         first_batch: int | None = None,
+        racing_warmup: int = 0,
     ):
         """batched=False: Optuna's per-call path for every trial (the baseline of benchmarks/bench_explore.py);
         environment: the hash of this process's environment fingerprint, recorded on its trials;
@@ -90,7 +92,9 @@ class Explorer:
         presence, dead_workers: the process's (serve.py), so that its Explorers beat and fail stale trials
         at most as often as one;
         first_batch: at most this many trials in the first batch (a worker joining a study: its first trials
-        recorded sooner), then the budget's batch size."""
+        recorded sooner), then the budget's batch size;
+        racing_warmup: with a racing objective, the designs simulated in full before racing starts
+        (``runtime.references``; racing needs the batched path of an indexed sampler)."""
         self.study = study
         self.space = space
         self.budget = budget
@@ -116,6 +120,9 @@ class Explorer:
         self._dead_workers = dead_workers or DeadWorkers(study)
         self._share = 1
         self._first_batch = first_batch
+        raced = objective.races and self._batches is not None and self._indexed is not None
+        self._warmup = min(racing_warmup, budget.n_trials) if raced else 0
+        self._members = ReferenceMembers(study)
 
     # -- bookkeeping -------------------------------------------------------
 
@@ -125,7 +132,7 @@ class Explorer:
     def counts(self) -> ExploreCounts:
         if self._batches is None:
             return count_trials(self.trials())
-        per_state, failure = self._batches.counts((STAGE,))  # two aggregate queries instead of reading the trials
+        per_state, failure, raced = self._batches.counts((STAGE,))  # aggregate queries instead of the trials
         fail = per_state.get(TrialState.FAIL, 0)
         return ExploreCounts(
             complete=per_state.get(TrialState.COMPLETE, 0),
@@ -133,7 +140,8 @@ class Explorer:
             running=per_state.get(TrialState.RUNNING, 0),
             waiting=per_state.get(TrialState.WAITING, 0),
             retried=fail - failure,
-            pruned=per_state.get(TrialState.PRUNED, 0),
+            pruned=per_state.get(TrialState.PRUNED, 0) - raced,
+            raced_out=raced,
         )
 
     # -- the loop ----------------------------------------------------------
@@ -162,7 +170,8 @@ class Explorer:
                 if counts.waiting:
                     self._storage_call(self._prune_queued)
                 break
-            slots = self.budget.n_trials - counts.done - counts.running
+            limit = self._limit(counts)
+            slots = limit - counts.done - counts.running
             if slots <= 0:
                 if not wait_for_others:
                     break
@@ -170,7 +179,7 @@ class Explorer:
                 continue
             fair = -(-(self.budget.n_trials - counts.done) // self._share)  # this process's share of what is left
             size = min(self.budget.batch_size, self._first_batch or self.budget.batch_size)
-            trials = self._storage_call(self._take, min(size, slots, fair), counts.waiting)
+            trials = self._storage_call(self._take, min(size, slots, fair), counts.waiting, limit)
             if not trials:
                 continue
             self._first_batch = None
@@ -184,6 +193,23 @@ class Explorer:
             evaluated += len(trials)
         best = self._storage_call(self._best) if counts.complete else []
         return ExploreResult(counts, evaluated, time.monotonic() - start, best)
+
+    def _limit(self, counts: ExploreCounts) -> int:
+        """The trials that may hold a slot now: the budget, or the warm-up's designs until they are all done
+        (then the reference of the later ones is fixed: ``runtime.references``)."""
+        if not self._warmup or TrialAttr.RACED_AGAINST in self.tags:
+            return self.budget.n_trials
+        if counts.done < self._warmup:
+            return self._warmup
+        reference = self._storage_call(self._fix_reference)
+        if reference is not None:
+            self.tags[TrialAttr.RACED_AGAINST] = reference
+        else:
+            self._warmup = 0  # its best design has no member values (stored before racing): no racing
+        return self.budget.n_trials
+
+    def _fix_reference(self) -> int | None:
+        return best_reference(warmup_done(self.trials(), self._warmup), self.space)
 
     def _poll(self) -> ExploreCounts:
         self._dead_workers.fail()
@@ -210,18 +236,19 @@ class Explorer:
             except optuna.exceptions.UpdateFinishedTrialError:  # taken and finished by another worker meanwhile
                 pass
 
-    def _take(self, n: int, waiting: int) -> list[Pending]:
+    def _take(self, n: int, waiting: int, limit: int) -> list[Pending]:
         """The next batch: the exploration's queued retries (claimed in one transaction), else new designs in
         one transaction, else (TPE, or no relational storage) through Optuna's ask.  Retried after a lost
         connection, a take that had created trials leaves them RUNNING without a worker: their heartbeat goes
-        stale and they are retried like a dead worker's."""
+        stale and they are retried like a dead worker's.  ``limit``: the slots that may be held (``_limit``)."""
         if self._batches is not None and waiting:
+            tags = {k: v for k, v in self.tags.items() if k != TrialAttr.RACED_AGAINST}  # a retry keeps its own
             return [
-                Pending(t.trial_id, t.number, t.params)
-                for t in self._batches.claim(min(n, waiting), self.tags, (STAGE,))
+                Pending(t.trial_id, t.number, t.params, reference=t.user_attrs.get(TrialAttr.RACED_AGAINST))
+                for t in self._batches.claim(min(n, waiting), tags, (STAGE,))
             ]
         if self._batches is not None and self._indexed is not None:
-            return self._create(n)  # never beyond the budget
+            return self._create(n, limit)  # never beyond the limit
         asked = self._ask(n, queued=waiting > 0)
         return self._suggest(asked) if asked else []
 
@@ -261,9 +288,10 @@ class Explorer:
                 trial.set_user_attr(key, value)
         return keep
 
-    def _create(self, n: int) -> list[Pending]:
-        """A batch of new trials in one transaction: parameters (point n of the indexed sampler, through
-        SearchSpace: what trial.suggest would give), constraint, worker, stage, heartbeat."""
+    def _create(self, n: int, limit: int) -> list[Pending]:
+        """A batch of new trials in one transaction, no more than ``limit`` holding a slot: parameters (point n
+        of the indexed sampler, through SearchSpace: what trial.suggest would give), constraint, worker, stage,
+        index, the reference of a raced design, heartbeat."""
         specs: dict[int, dict] = {}
 
         indexed, batches = self._indexed, self._batches
@@ -274,11 +302,18 @@ class Explorer:
             params = self.space.suggest(point)
             specs[index] = params
             return NewTrial(
-                params, point.distributions, self.tags, {f"constraints:{CONSTRAINT_KEY}": self.space.constraint(params)}
+                params,
+                point.distributions,
+                {**self.tags, TrialAttr.INDEX: index},
+                {f"constraints:{CONSTRAINT_KEY}": self.space.constraint(params)},
             )
 
-        created = batches.create(make, n, self.budget.n_trials)
-        return [Pending(t.trial_id, t.number, params) for t, params in zip(created, specs.values())]
+        created = batches.create(make, n, limit)
+        reference = self.tags.get(TrialAttr.RACED_AGAINST)
+        assert reference is None or isinstance(reference, int)
+        return [
+            Pending(t.trial_id, t.number, params, reference=reference) for t, params in zip(created, specs.values())
+        ]
 
     def _suggest(self, trials: list[optuna.trial.Trial]) -> list[Pending]:
         """Optuna's path (TPE, queued retries): suggest on each trial, record its constraint."""
@@ -290,6 +325,9 @@ class Explorer:
                 trial.set_constraint(CONSTRAINT_KEY, self.space.constraint(params))
             pending.append(Pending(storage_id(trial), trial.number, params))
         return pending
+
+    def _reference_members(self, number: int | None):
+        return self._storage_call(self._members, number)
 
     def _beat(self, trial_ids: list[int]) -> None:
         if self._batches is not None:
@@ -307,6 +345,7 @@ class Explorer:
             and (
                 t.state in (TrialState.RUNNING, TrialState.WAITING, TrialState.COMPLETE)
                 or (t.state == TrialState.FAIL and ScoreAttr.FAILURE in t.user_attrs)
+                or is_raced_out(t)
             )
         ]
         live.sort(key=lambda t: ("failed_trial" not in t.system_attrs, t.number))
@@ -315,7 +354,9 @@ class Explorer:
 
     def _evaluate(self, trials: list[Pending]) -> None:
         try:
-            scores = simulate(self.objective, self.space, trials, self._beat, self._heartbeat_s)
+            scores = simulate(
+                self.objective, self.space, trials, self._beat, self._heartbeat_s, self._reference_members
+            )
         except Exception as exc:  # the evaluator blew up: fail the batch with the reason, carry on
             reason = f"evaluator raised {type(exc).__name__}: {one_line(exc)}"
             self._finish([Outcome(t.trial_id, TrialState.FAIL, None, {ScoreAttr.FAILURE: reason}) for t in trials])

@@ -25,9 +25,10 @@ import optuna
 from optuna.trial import TrialState
 
 from nes_text import one_line
-from pipeline.objectives import Objective, trial_record
+from pipeline.objectives import Objective, Reference, trial_record
 from pipeline.optimisation.names import SERVED, StageName, TrialAttr
 from pipeline.optimisation.runtime.liveness import POLL_S, DeadWorkers, Heartbeat, Presence
+from pipeline.optimisation.runtime.references import ReferenceMembers
 from pipeline.optimisation.search.space import SearchSpace
 from storage.faults import RECONNECT_S, Reconnect
 from storage.trial_batches import Outcome, study_storage
@@ -39,12 +40,14 @@ class VerifyError(RuntimeError):
 
 @dataclass
 class Pending:
-    """A trial being evaluated: its storage id, number, parameters and design name."""
+    """A trial being evaluated: its storage id, number, parameters, design name and the number of the trial it
+    races against (``runtime.references``; None: simulated in full)."""
 
     trial_id: int
     number: int
     params: dict
     name: str = ""
+    reference: int | None = None
 
 
 def simulate(
@@ -53,21 +56,26 @@ def simulate(
     trials: Sequence[Pending],
     beat: Callable[[list[int]], None],
     heartbeat_s: float | None,
+    members: Callable[[int | None], Reference] = lambda number: None,
 ) -> list:
-    """The scores of a batch (ONE ``objective.evaluate`` call), its trials' heartbeat recorded meanwhile;
-    raises what the evaluator raises, or RuntimeError on a wrong number of scores."""
+    """The scores of a batch (ONE ``objective.evaluate`` call, raced trials against their references'
+    ``members``), its trials' heartbeat recorded meanwhile; raises what the evaluator raises, or RuntimeError on
+    a wrong number of scores."""
     designs = [space.design(t.params, name=t.name or f"trial {t.number}") for t in trials]
+    references = [members(t.reference) for t in trials] if objective.races else []
     with Heartbeat(beat, [t.trial_id for t in trials], heartbeat_s) if heartbeat_s else nullcontext():
-        scores = list(objective.evaluate(designs))
+        scores = list(objective.evaluate(designs, references if any(r is not None for r in references) else None))
     if len(scores) != len(designs):
         raise RuntimeError(f"the objective returned {len(scores)} scores for {len(designs)} designs")
     return scores
 
 
 def outcome(trial_id: int, score, manoeuvres: Sequence[str]) -> Outcome:
-    """A simulated trial's outcome: COMPLETE with its values, or FAIL with ``failure`` (``trial_record``)."""
+    """A simulated trial's outcome (``trial_record``): COMPLETE with its values, PRUNED when raced out (with the
+    values over its members so far), or FAIL with ``failure``; its member values as intermediate values."""
     record = trial_record(score, manoeuvres)
-    return Outcome(trial_id, TrialState.COMPLETE if record.ok else TrialState.FAIL, record.values, record.user_attrs)
+    state = TrialState.FAIL if not record.ok else TrialState.PRUNED if record.pruned else TrialState.COMPLETE
+    return Outcome(trial_id, state, record.values, record.user_attrs, record.intermediate)
 
 
 class Server:
@@ -97,7 +105,12 @@ class Server:
         self._call = Reconnect(self.handle.url, f"worker {worker}", reconnect_s)
         self.presence = presence or Presence(self.handle, worker)
         self.dead_workers = dead_workers or DeadWorkers(study)
+        self.members = ReferenceMembers(study)
         self.served: dict[str, int] = {}
+
+    def _call_members(self, number: int | None) -> Reference:
+        """``ReferenceMembers``, a lost connection ridden out as every other storage step."""
+        return self._call(self.members, number)
 
     def enqueue(self, specs, once) -> None:
         """``TrialBatches.enqueue``, a lost connection ridden out as every other storage step."""
@@ -109,7 +122,7 @@ class Server:
 
     def in_flight(self, stages: Sequence[str]) -> int:
         """The trials of ``stages`` waiting or running."""
-        per_state, _failure = self._call(self.batches.counts, stages)
+        per_state, _failure, _raced = self._call(self.batches.counts, stages)
         return per_state.get(TrialState.WAITING, 0) + per_state.get(TrialState.RUNNING, 0)
 
     def serve_batch(self, n: int, stages: Sequence[str] = SERVED) -> int:
@@ -125,11 +138,14 @@ class Server:
                 t.number,
                 t.params,
                 f"{t.user_attrs.get(TrialAttr.STAGE, StageName.EXPLORE)} trial {t.number}",
+                t.user_attrs.get(TrialAttr.RACED_AGAINST),
             )
             for t in claimed
         ]
         try:
-            scores = simulate(self.objective, self.space, trials, self.batches.beat, self.handle.heartbeat_s)
+            scores = simulate(
+                self.objective, self.space, trials, self.batches.beat, self.handle.heartbeat_s, self._call_members
+            )
         except Exception as exc:
             self._call(self.batches.requeue, [t.trial_id for t in trials])
             raise VerifyError(

@@ -29,19 +29,14 @@ import numpy as np
 import optuna
 from optuna.trial import TrialState
 
-from pipeline.objectives import Objective, ScoreAttr
+from pipeline.objectives import Objective
 from pipeline.optimisation.names import StageName, TrialAttr
+from pipeline.optimisation.runtime.counts import simulated
+from pipeline.optimisation.runtime.references import best_reference
 from pipeline.optimisation.runtime.server import Server
 from pipeline.optimisation.search.genetic import Candidate
 from pipeline.optimisation.search.space import CONSTRAINT_KEY, SearchSpace, StandInTrial
 from storage.trial_batches import NewTrial
-
-
-def simulated(trial: optuna.trial.FrozenTrial) -> bool:
-    """The trial holds a finished simulation (complete, or failed by its simulation)."""
-    return trial.state == TrialState.COMPLETE or (
-        trial.state == TrialState.FAIL and ScoreAttr.FAILURE in trial.user_attrs
-    )
 
 
 def of_iteration(trial: optuna.trial.FrozenTrial, stage: str, iteration: int) -> bool:
@@ -94,6 +89,11 @@ class Verifier:
         trials = self.study.get_trials(deepcopy=False)
         queued = {self.space.key(t.params) for t in trials if self.mine(t, iteration, step)}
         done = {self.space.key(t.params) for t in trials if simulated(t) and not self.mine(t, iteration, step)}
+        reference = (
+            best_reference((t for t in trials if not self.mine(t, iteration, step)), self.space)
+            if self.objective.races
+            else None
+        )
         new, seen, skipped, total = [], set(), 0, 0
         for c in candidates:
             fixed = self.prepare(c)
@@ -103,7 +103,7 @@ class Verifier:
                 continue
             seen.add(key)
             if key not in queued:  # enqueued by an earlier, interrupted run otherwise
-                new.append(self._waiting(c, fixed, iteration, step, total))
+                new.append(self._waiting(c, fixed, iteration, step, total, reference))
             total += 1
         server = Server(self.study, self.space, self.objective, self.worker, self.environment)
         server.enqueue(
@@ -114,9 +114,15 @@ class Verifier:
         return VerifyResult(mine, server.served.get(self.stage, 0), skipped)
 
     def _waiting(
-        self, candidate: Candidate, fixed: StandInTrial, iteration: int, step: int | None, index: int
+        self,
+        candidate: Candidate,
+        fixed: StandInTrial,
+        iteration: int,
+        step: int | None,
+        index: int,
+        reference: int | None,
     ) -> NewTrial:
-        """The candidate's trial, waiting to be run."""
+        """The candidate's trial, waiting to be run (raced against the trial ``reference``, if any)."""
         user_attrs: dict[str, object] = {
             TrialAttr.STAGE: self.stage,
             TrialAttr.ITERATION: int(iteration),
@@ -125,6 +131,8 @@ class Verifier:
         }
         if step is not None:
             user_attrs[TrialAttr.STEP] = int(step)
+        if reference is not None:
+            user_attrs[TrialAttr.RACED_AGAINST] = int(reference)
         return NewTrial(
             fixed.params,
             fixed.distributions,
@@ -153,4 +161,4 @@ def prediction_error(trials: Sequence[optuna.trial.FrozenTrial], manoeuvres: Seq
     return {"n": len(e) // max(len(manoeuvres), 1), "rmse": float(np.sqrt(np.mean(e**2))), "bias": float(e.mean())}
 
 
-__all__ = ["VerifyResult", "of_iteration", "Verifier", "prediction_error", "simulated"]
+__all__ = ["VerifyResult", "of_iteration", "Verifier", "prediction_error"]

@@ -7,7 +7,9 @@ samples many designs near the best).  This stage takes the
 ``confirm_candidates`` best distinct designs and re-scores each on
 ``confirm_draws`` members of the same scrambled Sobol sequence (its first
 ``draws`` members are the search's own), so the export chooses among them on
-a larger sample and reports its statistic there.  The record
+a larger sample and reports its statistic there.  Raced (``objective.races``), the first candidate is
+re-scored on every member and the others race against it (a candidate stopped early is recorded with
+``raced_out`` and is not chosen).  The record
 (the stage's payload) holds each candidate's trial, parameters, value and
 ensemble figures; a killed stage is simply rerun (it is deterministic).
 """
@@ -42,10 +44,14 @@ class Confirm(Stage):
         )
         reporter.note(f"confirm: the {len(chosen)} best designs on {r.confirm_draws} members each ...")
         wider = objective.with_draws(r.confirm_draws, r.seed)
-        records = []
+        records: list[dict] = []
+        reference = None
         for k, trial in enumerate(chosen):
             reporter.step(self.name, 0, k, len(chosen))
-            score = wider.evaluate([study.space.design(trial.params, name=f"trial {trial.number}")])[0]
+            design = study.space.design(trial.params, name=f"trial {trial.number}")
+            score = wider.evaluate([design], [reference] if k else None)[0]
+            if k == 0 and score.ok and wider.races:
+                reference = score.member_values()
             records.append(
                 {
                     "trial": trial.number,
@@ -54,6 +60,8 @@ class Confirm(Stage):
                     "reason": score.reason or None,
                     "search_value": dict(zip(study.manoeuvres, trial.values)),
                     "value": {m: (score.values[m] if score.ok else None) for m in study.manoeuvres},
+                    "simulations": score.simulations,
+                    "raced_out": score.attrs.get(ScoreAttr.RACED_OUT),
                     **score.attrs.get(ScoreAttr.ROBUST, {}),
                 }
             )

@@ -13,6 +13,7 @@ import numpy as np
 from pipeline.objectives import Objective, ScoreAttr
 from pipeline.optimisation.names import StageName, TrialAttr
 from pipeline.optimisation.results import optimum_table
+from pipeline.optimisation.runtime.counts import simulation_cost
 from pipeline.optimisation.runtime.verifier import prediction_error
 from pipeline.optimisation.search import ranking
 from pipeline.optimisation.stages.base import Stage, StudyContext
@@ -44,7 +45,7 @@ class Export(Stage):
 def _pick(study: StudyContext, Y: np.ndarray, complete: list, confirmed: list[dict] | None):
     """The optimum's trial, its value per manoeuvre, its ensemble figures and the number of confirmed designs it
     was chosen among (module docstring)."""
-    ok = [c for c in confirmed or [] if c["ok"]]
+    ok = [c for c in confirmed or [] if c["ok"] and not c.get("raced_out")]
     if ok:
         pick = ok[ranking.best_index(np.array([[c["value"][m] for m in study.manoeuvres] for c in ok]))]
         return next(t for t in complete if t.number == pick["trial"]), pick["value"], pick, len(ok)
@@ -64,6 +65,9 @@ def optimum(study: StudyContext, objective: Objective, confirmed: list[dict] | N
     explored = [k for k, t in enumerate(complete) if t.user_attrs.get(TrialAttr.STAGE) == StageName.EXPLORE]
     trials = study.optuna_study.get_trials(deepcopy=False)
     verify = [t for t in trials if t.user_attrs.get(TrialAttr.STAGE) == StageName.VERIFY]
+    robust = _robust(study, objective, best, value, stats, n_confirmed)
+    r = study.config.robustness
+    check = robust["out_of_sample"]["draws"] if robust else None
     return {
         "study": study.name,
         "manoeuvres": list(manoeuvres),
@@ -72,7 +76,7 @@ def optimum(study: StudyContext, objective: Objective, confirmed: list[dict] | N
         "value": value,
         "aear": {m: best.user_attrs[ScoreAttr.AEAR][m] for m in manoeuvres},
         "aear_units": objective.units,
-        "robust": _robust(study, objective, best, value, stats, n_confirmed),
+        "robust": robust,
         "inertia_percent": best.user_attrs.get(ScoreAttr.INERTIA_PERCENT, sum(params[f"Jn{i}_percent"] for i in n)),
         "inertia_limit_percent": study.space.inertia_limit_percent,
         "source": {
@@ -84,6 +88,7 @@ def optimum(study: StudyContext, objective: Objective, confirmed: list[dict] | N
         "best_explored": dict(zip(manoeuvres, map(float, Y[explored].max(axis=0)))) if explored else {},
         "surrogate": _surrogate(study),
         "verify_error": prediction_error(verify, manoeuvres),
+        "simulations": simulation_cost(trials, confirmed, r.confirm_draws, check),
         "compromise": ranking.COMPROMISE if len(manoeuvres) > 1 else None,
         "environment": study.environments(),
     }

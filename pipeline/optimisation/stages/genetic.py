@@ -5,7 +5,7 @@ by iteration)."""
 from __future__ import annotations
 
 from pipeline.optimisation.names import StageName
-from pipeline.optimisation.runtime.verifier import simulated
+from pipeline.optimisation.runtime.counts import simulated
 from pipeline.optimisation.search import ranking
 from pipeline.optimisation.search.genetic import GeneticSearch
 from pipeline.optimisation.stages.base import IterationState, Stage, StudyContext, candidates_of, records_of

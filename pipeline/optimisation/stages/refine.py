@@ -5,9 +5,11 @@ they are simulated, and a step recorded done is not run again."""
 from __future__ import annotations
 
 import numpy as np
+from optuna.trial import TrialState
 
 from pipeline.optimisation.names import StageName
-from pipeline.optimisation.runtime.verifier import Verifier, of_iteration, prediction_error, simulated
+from pipeline.optimisation.runtime.counts import simulated
+from pipeline.optimisation.runtime.verifier import Verifier, of_iteration, prediction_error
 from pipeline.optimisation.search import ranking
 from pipeline.optimisation.search.trust_region import TrustRegion, improved, next_radius
 from pipeline.optimisation.stages.base import IterationState, Stage, StudyContext, candidates_of, records_of
@@ -98,15 +100,22 @@ class Refine(Stage):
     def _step(study, region: TrustRegion, iteration: int, k: int, radius: float) -> dict:
         """Step k's record: its region (centred on the best simulated design) and designs, before any is
         simulated."""
-        X, Y, trials = study.training_data()
-        centre = ranking.best_index(Y)
+        X, Y, trials = study.training_data(raced=True)  # the local model learns from raced-out designs too
+        complete = np.array([t.state == TrialState.COMPLETE for t in trials])
+        centre = int(np.flatnonzero(complete)[ranking.best_index(Y[complete])])
         simulated_x = [
             study.space.key(t.params)
             for t in study.optuna_study.get_trials(deepcopy=False)
             if simulated(t) and t.params
         ]
         candidates = region.propose(
-            X, Y, centre, radius, np.array(simulated_x), Y.max(axis=0), seed=(study.stage_settings.seed, iteration, k)
+            X,
+            Y,
+            centre,
+            radius,
+            np.array(simulated_x),
+            Y[complete].max(axis=0),
+            seed=(study.stage_settings.seed, iteration, k),
         )
         return {"radius": radius, "centre": trials[centre].number, "candidates": records_of(candidates)}
 

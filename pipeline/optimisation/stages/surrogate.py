@@ -74,7 +74,7 @@ class Surrogate(Stage):
         """The MLP on every simulated design, cross-validated and stored; returns it, its cross-validation and the
         number of designs it was trained on."""
         repository, s = study.repository, study.stage_settings
-        X, Y, _trials = study.training_data()
+        X, Y, _trials = study.training_data(raced=True)
         if len(X) < max(s.cv_folds, 2) * 2:
             raise ValueError(
                 f"study {study.name!r}: only {len(X)} completed trials to train the surrogate on; raise [budget] "

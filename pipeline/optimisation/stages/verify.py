@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from pipeline.optimisation.names import StageName
+from pipeline.optimisation.runtime.counts import is_raced_out
 from pipeline.optimisation.runtime.verifier import Verifier, of_iteration, prediction_error
 from pipeline.optimisation.stages.base import IterationState, Stage, StudyContext
 from storage import StageInfo
@@ -44,12 +45,14 @@ class Verify(Stage):
         if state.last != self.name:  # a later stage ends the iteration and decides
             stop, reason = False, ""
         verified = [t for t in result.trials if t.state.name == "COMPLETE"]
+        raced = sum(map(is_raced_out, result.trials))
         payload = {
             "best_before": before,
             "best_after": after,
             "improvement": improvement if np.isfinite(improvement) else None,
             "verified": len(result.trials),
-            "failed": len(result.trials) - len(verified),
+            "failed": len(result.trials) - len(verified) - raced,
+            "raced_out": raced,
             "skipped": result.skipped,
             "error": prediction_error(result.trials, study.manoeuvres),
             "best_verified": study.best_score(result.trials) if verified else None,
@@ -58,7 +61,8 @@ class Verify(Stage):
         }
         study.repository.set_stage(study.name, self.name, "done", payload, iteration)
         reporter.note(
-            f"iteration {iteration}: {len(result.trials)} candidates verified ({payload['failed']} failed); best "
+            f"iteration {iteration}: {len(result.trials)} candidates verified ({raced} raced out, {payload['failed']} "
+            f"failed); best "
             f"{before:.6g} -> {after:.6g}" + (f"; stopping: {reason}" if stop else "")
         )
         state.best_before = before
