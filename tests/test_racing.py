@@ -205,7 +205,7 @@ def test_a_raced_study_races_against_the_best_of_its_warmup_and_counts_every_run
     confirmed = study.repository.stage("fake_study", "confirm").payload["candidates"]
     stopped = [t for t in trials if "raced_out" in t.user_attrs]  # raced out, or stopped by a failed run
     assert {t.state.name for t in stopped} <= {"PRUNED", "FAIL"} and len(stopped) >= len(raced)
-    assert cost["raced_out"] == len(stopped) + sum(bool(c["raced_out"]) for c in confirmed)
+    assert cost["raced_out"] == len(raced) + sum(bool(c["raced_out"]) and c["ok"] for c in confirmed)
     saved = sum(9 - t.user_attrs["simulations"] for t in stopped) + sum(17 - c["simulations"] for c in confirmed)
     assert cost["unraced"] - cost["total"] == saved
     assert cost["saved_share"] == 1 - cost["total"] / cost["unraced"] > 0
@@ -250,3 +250,16 @@ def test_a_study_stored_without_racing_goes_on_without(tmp_path):
     config.write_text(text.replace("draws = 8", "draws = 10"))
     with pytest.raises(ConfigChangedError):
         OptimisationStudy.launch(config, url)
+
+
+@pytest.mark.slow  # a whole exploration
+def test_a_warmup_that_failed_whole_leaves_the_exploration_unraced(tmp_path):
+    """Every warm-up design failed (the evaluator raised on the first batch): there is no reference, and the
+    exploration goes on to its budget without racing instead of stopping."""
+    config = study_file(tmp_path, n_trials=48, batch_size=16, extra=FAST_STAGES + RACED)
+    study = OptimisationStudy.launch(config, f"sqlite:///{tmp_path}/failed.db")
+    result = study.explore(FakeEvaluator(raise_on_batch=1))
+    trials = study.optuna_study.get_trials()
+    assert result.counts.done == 48 and result.counts.failed >= 16  # and the fake's own failing designs
+    assert all("failure" in t.user_attrs for t in trials if t.user_attrs["index"] < 16)
+    assert not any(t.state.name == "PRUNED" or "raced_against" in t.user_attrs for t in trials)

@@ -155,10 +155,10 @@ def test_exported_design_simulated_again_is_the_export(tmp_path):
     out = tmp_path / "out"
     assert main(["report", TINY, "--storage", url, "--out", str(out)]) == 0
     again = json.loads((out / "summary.json").read_text())["simulated"]
-    assert again["members"] == table["robust"]["draws"] == 4
+    assert again["members"] == table["robust"]["draws"] == 8
     assert again["value"] == table["value"] and again["aear"] == table["aear"]
     assert pixel_std(out / "design.png") > 0.05
-    assert "simulated again (4 members)" in (out / "report.html").read_text()
+    assert "simulated again (8 members)" in (out / "report.html").read_text()
 
 
 def test_report_without_simulating_reads_the_storage_only(tmp_path):

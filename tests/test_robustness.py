@@ -406,8 +406,6 @@ def test_status_counts_every_simulation_the_evaluator_ran(tmp_path, capsys):
     spent = {stage: int(n) for stage, n in (p.split() for p in parts.split(")")[0].split(", "))}
     assert int(total) == sum(spent.values()) == len(log.read_text().splitlines())
     explored = [t for t in study.optuna_study.get_trials() if t.user_attrs.get("stage") == "explore"]
-    assert spent["explore"] == 5 * len(explored) and spent["check"] == 7  # 4 members: too few to race
-    # Confirm's 8 members race: the first candidate runs all 9, the second 9, or 4 when raced out
-    confirmed = study.repository.stage("fake_study", "confirm").payload["candidates"]
-    assert spent["confirm"] == 9 + (4 if confirmed[1]["raced_out"] else 9)
+    # 4 members: too few to race, in the search and so in Confirm
+    assert spent["explore"] == 5 * len(explored) and spent["confirm"] == 2 * 9 and spent["check"] == 7
     assert {"verify", "refine"} <= set(spent)

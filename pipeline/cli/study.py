@@ -280,7 +280,7 @@ def _print_progress(repository, name: str, trials) -> None:
             t
             for t in trials
             if t.datetime_complete is not None
-            and t.state.name in ("COMPLETE", "FAIL")
+            and (simulated(t) or t.state.name == "FAIL")
             and t.user_attrs.get(TrialAttr.STAGE) == StageName.EXPLORE
         ),
         key=lambda t: t.datetime_complete,
@@ -355,7 +355,7 @@ def _stage_lines(trials) -> list[str]:
             t.user_attrs["worker"]
             for t in trials
             if t.user_attrs.get("stage", "explore") == stage
-            and t.state.name in ("COMPLETE", "FAIL", "RUNNING")
+            and (simulated(t) or t.state.name in ("FAIL", "RUNNING"))
             and t.user_attrs.get("worker")
         )
         ran = ", ".join(f"{w} {n}" for w, n in sorted(workers.items())) or "none"

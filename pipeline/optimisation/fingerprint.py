@@ -28,18 +28,18 @@ def _canonical(value):
     return value
 
 
-#: [robustness] keys left out of the fingerprint when racing is off, so that a study without racing has the
-#: fingerprint it had before racing existed.
+#: [robustness] keys left out of the fingerprint of a study that does not race (racing off, too few members, several
+#: manoeuvres), so that such a study has the fingerprint it had before racing existed.
 RACING_KEYS = ("racing", "racing_warmup", "racing_p")
 
 
 def config_fingerprint(study: Study) -> str:
     """SHA-256 of what the study's results depend on, as validated: drivetrains and manoeuvres as resolved
     (the files they name included), [solver], [scoring], [search], [stages], [robustness] (its racing keys only
-    with racing on).  Not [study] (name, description, default design) nor [budget], which may change between
+    where the study races).  Not [study] (name, description, default design) nor [budget], which may change between
     launches (e.g. to extend a study)."""
     robustness = _canonical(study.robustness)
-    if not study.robustness.racing:
+    if not (study.robustness.races and len(study.manoeuvres) == 1):
         robustness = {k: v for k, v in robustness.items() if k not in RACING_KEYS}
     content = {
         "manoeuvres": [

@@ -67,7 +67,11 @@ def plot_convergence(report: StudyReport, path: Path, dpi: int = 100) -> Path:
     if report.confirmed and len(report.manoeuvres) == 1:
         m = report.manoeuvres[0]
         x0 = done["number"].max() + 1 if not done.empty else 0
-        pts = [(x0 + k, c["value"][m]) for k, c in enumerate(report.confirmed) if c.get("value", {}).get(m) is not None]
+        pts = [
+            (x0 + k, c["value"][m])
+            for k, c in enumerate(report.confirmed)
+            if c.get("value", {}).get(m) is not None and not c.get("raced_out")  # on every member
+        ]
         if pts:
             xs, ys = zip(*pts)
             ax.scatter(

@@ -48,6 +48,7 @@ def _robust_lines(table: dict, units: str) -> list[str]:
         f"- robust objective: {r['statistic']} over common-random-number members (manufacturing tolerances "
         f"and excitation, see docs/robustness.md): {r['search_draws']} per design in the search"
         + (f", the best {r['confirmed']} re-scored on {r['draws']}" if r.get("confirmed") else "")
+        + (f" ({r['confirm_raced_out']} more stopped early by racing)" if r.get("confirm_raced_out") else "")
     ]
     for m in table["manoeuvres"]:
         oos = check["value"].get(m)

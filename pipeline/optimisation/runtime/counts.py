@@ -92,8 +92,9 @@ def simulation_cost(
     """The design runs a study spent (each run: both models on every manoeuvre) per stage — the trials' recorded
     ``simulations`` (one each for trials recorded without it), the Confirm stage's candidates (``confirmed``: its
     records; without ``simulations``, ``confirm_draws`` + 1 each) and the export's out-of-sample check
-    (``check_draws`` + 1) — with ``unraced``, what the same designs cost simulated in full, and ``saved_share``,
-    the share of that which racing saved."""
+    (``check_draws`` + 1) — with ``raced_out``, the designs the racing test stopped, ``unraced``, what the same
+    designs cost simulated in full (a design stopped early by a failed run too), and ``saved_share``, the share
+    of that which racing saved."""
     spent: dict[str, int] = {}
     full = 0
     raced = 0
@@ -106,13 +107,13 @@ def simulation_cost(
     for t in trials:
         if simulated(t):
             n = int(t.user_attrs.get(ScoreAttr.SIMULATIONS, 1))
-            early = t.user_attrs.get(ScoreAttr.RACED_OUT)
-            raced += bool(early)
+            early = t.user_attrs.get(ScoreAttr.RACED_OUT)  # also on a design stopped by a failed run
+            raced += is_raced_out(t)
             add(t.user_attrs.get(TrialAttr.STAGE, StageName.EXPLORE), n, int(early["draws"]) + 1 if early else n)
     for c in confirmed or ():
         n = int(c.get("simulations", confirm_draws + 1))
         early = c.get("raced_out")
-        raced += bool(early)
+        raced += bool(early) and bool(c.get("ok"))
         add(StageName.CONFIRM, n, int(early["draws"]) + 1 if early else n)
     if check_draws is not None:
         add("check", check_draws + 1, check_draws + 1)

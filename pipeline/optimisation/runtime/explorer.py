@@ -375,6 +375,8 @@ class Explorer:
             try:
                 for key, value in o.user_attrs.items():
                     self._storage.set_trial_user_attr(o.trial_id, key, value)
+                for step, value in o.intermediate.items():
+                    self._storage.set_trial_intermediate_value(o.trial_id, step, value)
                 self._storage.set_trial_state_values(o.trial_id, o.state, o.values)
             except optuna.exceptions.UpdateFinishedTrialError:
                 pass

@@ -36,6 +36,8 @@ def best_reference(trials: Iterable[optuna.trial.FrozenTrial], space: SearchSpac
         (t for t in trials if t.state == TrialState.COMPLETE and t.values is not None),
         key=lambda t: space.key(t.params),
     )
+    if not complete:
+        return None
     Y = np.array([t.values for t in complete], dtype=float).reshape(len(complete), -1)
     ok = np.all(np.isfinite(Y), axis=1)
     if not ok.any():

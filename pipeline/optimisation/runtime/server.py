@@ -64,7 +64,8 @@ def simulate(
     designs = [space.design(t.params, name=t.name or f"trial {t.number}") for t in trials]
     references = [members(t.reference) for t in trials] if objective.races else []
     with Heartbeat(beat, [t.trial_id for t in trials], heartbeat_s) if heartbeat_s else nullcontext():
-        scores = list(objective.evaluate(designs, references if any(r is not None for r in references) else None))
+        raced = any(r is not None for r in references)
+        scores = list(objective.evaluate(designs, references) if raced else objective.evaluate(designs))
     if len(scores) != len(designs):
         raise RuntimeError(f"the objective returned {len(scores)} scores for {len(designs)} designs")
     return scores

@@ -50,7 +50,7 @@ class Confirm(Stage):
             reporter.step(self.name, 0, k, len(chosen))
             design = study.space.design(trial.params, name=f"trial {trial.number}")
             score = wider.evaluate([design], [reference] if k else None)[0]
-            if k == 0 and score.ok and wider.races:
+            if k == 0 and score.ok and objective.races:  # Confirm races where the search does
                 reference = score.member_values()
             records.append(
                 {

@@ -65,7 +65,8 @@ def optimum(study: StudyContext, objective: Objective, confirmed: list[dict] | N
     explored = [k for k, t in enumerate(complete) if t.user_attrs.get(TrialAttr.STAGE) == StageName.EXPLORE]
     trials = study.optuna_study.get_trials(deepcopy=False)
     verify = [t for t in trials if t.user_attrs.get(TrialAttr.STAGE) == StageName.VERIFY]
-    robust = _robust(study, objective, best, value, stats, n_confirmed)
+    raced = sum(1 for c in confirmed or [] if c["ok"] and c.get("raced_out"))
+    robust = _robust(study, objective, best, value, stats, n_confirmed, raced)
     r = study.config.robustness
     check = robust["out_of_sample"]["draws"] if robust else None
     return {
@@ -94,8 +95,11 @@ def optimum(study: StudyContext, objective: Objective, confirmed: list[dict] | N
     }
 
 
-def _robust(study: StudyContext, objective: Objective, best, value: dict, stats, n_confirmed: int) -> dict | None:
-    """A robust optimum's ensemble figures and their out-of-sample check (simulated here); None when nominal."""
+def _robust(
+    study: StudyContext, objective: Objective, best, value: dict, stats, n_confirmed: int, raced: int
+) -> dict | None:
+    """A robust optimum's ensemble figures and their out-of-sample check (simulated here); None when nominal.
+    ``raced``: the Confirm candidates stopped early by racing (not chosen among)."""
     check = objective.check(study.space.design(best.params, name=f"{study.name} optimum"))
     if check is None:
         return None
@@ -108,6 +112,7 @@ def _robust(study: StudyContext, objective: Objective, best, value: dict, stats,
         "search_draws": described["draws"],
         "search_value": dict(zip(study.manoeuvres, best.values)),
         "confirmed": n_confirmed,
+        "confirm_raced_out": raced,
         "value": value,
         "out_of_sample": check,
     }
