@@ -3,11 +3,11 @@
     .venv/bin/python benchmarks/bench_distributed.py [--n-trials 256] [--batch-size 8] [--candidates 8]
         [--duration-s 4] [--trials 2000] [--skip-real]
 
-1. The tiny real study of tests/test_reproducible.py (2 robust members, every stage) with a larger budget,
-   ``--candidates`` verify candidates and designs per refine step (2 steps) and a ``--duration-s`` run-up
-   (its own 24 trials on a 1-s run-up take 5 s, mostly the start of a process: 4 s for `nes studies` on
-   this machine, twice that for two processes starting at once on a loaded one) on the local PostgreSQL: the
-   launcher alone with NUMBA_NUM_THREADS=2, then the launcher + one `nes worker` with one thread each,
+1. The tiny real study of tests/test_reproducible.py (6 robust members raced after its first 8 designs, every stage)
+   with a larger budget, ``--candidates`` verify candidates and designs per refine step (2 steps) and a
+   ``--duration-s`` run-up (its own 24 trials on a 1-s run-up take 5 s, mostly the start of a process: 4 s for `nes
+   studies` on this machine, twice that for two processes starting at once on a loaded one) on the local PostgreSQL:
+   the launcher alone with NUMBA_NUM_THREADS=2, then the launcher + one `nes worker` with one thread each,
    started together (each claim takes its share of a stage's trials).  Prints both wall times (from the
    processes' start to the last exit), their ratio (target: ≤ 1.15), the trials each process
    ran per stage and whether the exports are equal.

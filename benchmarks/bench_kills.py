@@ -2,11 +2,12 @@
 
     .venv/bin/python benchmarks/bench_kills.py [--kills 20] [--seed 0] [--n-trials 192] [--keep DIR]
 
-The study is tests/test_reproducible.py's tiny real study (1-s run-up, 2 robust members, every stage) with a
-larger budget (``--n-trials``, 192 by default, 3 iterations), so that the kills land in every stage.  Each
-launch is killed a delay drawn uniformly from [0, 0.4] s (seeded) after it first records a simulated design or
-a stage's progress (so every launch makes progress: a relaunch first waits out the heartbeat grace of the
-trials the kill left running), until ``--kills`` kills have landed or the study ends; then it runs to the end.
+The study is tests/test_reproducible.py's tiny real study (1-s run-up, 6 robust members raced after its first 8
+designs, every stage) with a larger budget (``--n-trials``, 192 by default, 3 iterations), so that the kills land in
+every stage.  Each launch is killed a delay drawn uniformly from [0, 0.4] s (seeded) after it first records a
+simulated design or a stage's progress (so every launch makes progress: a relaunch first waits out the heartbeat
+grace of the trials the kill left running), until ``--kills`` kills have landed or the study ends; then it runs to
+the end.
 After each kill it checks that every trial recorded before it is still there (nothing lost) and that no
 design was recorded twice (nothing simulated twice), and at the end that the export equals the uninterrupted
 run's, number by number.
