@@ -163,10 +163,8 @@ class RobustAEAR(Objective):
             for i, reference in enumerate(refs):
                 if stopped[i]:
                     continue
-                wanted = [k for k in range(1, members + 1) if k not in runs[i]]
-                if reference is None or members == draws:  # a raced design's nominal run comes with its last round
-                    wanted = [0, *wanted] if reference is None else [*wanted, 0]
-                todo += [(i, k) for k in wanted if k not in runs[i]]
+                nominal = reference is None or members == draws  # a raced design's comes with its last round
+                todo += [(i, k) for k in range(0 if nominal else 1, members + 1) if k not in runs[i]]
             self._simulate(rows, todo, runs)
             if members == draws:
                 break
@@ -191,13 +189,14 @@ class RobustAEAR(Objective):
         """The score of a design from its runs (0: the nominal one, absent from a raced-out design's)."""
         s = self.settings
         names = self.manoeuvres
+        order = sorted(runs)
         nominal = runs.get(0)
-        members = [runs[k] for k in sorted(runs) if k]
+        members = [runs[k] for k in order if k]
         aear = {m: float(nominal.aear.get(m, math.nan)) if nominal else math.nan for m in names}
         inertia = nominal.inertia_percent if nominal else design.inertia_percent
-        reasons = [f"member {k}: {r}" if k else r for k, r in ((k, failure_reason(runs[k])) for k in sorted(runs)) if r]
+        reasons = [f"member {k}: {r}" if k else r for k, r in ((k, failure_reason(runs[k])) for k in order) if r]
         A = {m: np.array([run.aear.get(m, math.nan) for run in members], dtype=float) for m in names}
-        kept = [runs[k] for k in sorted(runs)] if self.keep_members else None
+        kept = [runs[k] for k in order] if self.keep_members else None
         early = {ScoreAttr.RACED_OUT: {"members": len(members), "draws": s.draws}} if stopped else {}
         if reasons:
             failed = len(reasons)
