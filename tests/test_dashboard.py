@@ -195,6 +195,9 @@ def test_dashboard_shows_a_project_study(storage_url, tmp_path, browser):
         browser.get(f"{base}/dashboard/studies/{study_id}")
         text = page_text(browser, "Best Trial (number=")
         assert f"{NAME} (id={study_id})" in text
+        # the objective named as the study names it (a nominal study: the paper's AEAR), not "Objective 0"
+        assert stored.metric_names == ["AEAR first_gear_25_throttle"]
+        assert "y Axis\nAEAR first_gear_25_throttle" in text and "Objective 0" not in text
         best_number, best_value = re.search(r"Best Trial \(number=(\d+)\)\n(\S+)", text).groups()
         best = trials[int(best_number)]
         assert float(best_value) == best.value

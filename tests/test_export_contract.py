@@ -5,12 +5,15 @@ from __future__ import annotations
 
 import json
 import re
+import tomllib
 from pathlib import Path
 
 import pytest
+from conftest import DRIVETRAIN_TOML
 from optimisation_helpers import FakeEvaluator, study_file
 from test_stages import FAST_STAGES, MANOEUVRE
 
+from pipeline.cli.main import main
 from pipeline.optimisation import OptimisationStudy
 from storage import StudyRepository
 
@@ -62,3 +65,24 @@ def test_a_real_export_has_the_documented_fields(tmp_path, robust):
     export = json.loads(StudyRepository(url).export("contract", "json").content)
     assert export["manoeuvres"] == [MANOEUVRE] and (export["robust"] is not None) == robust
     check(export, fields)
+
+
+def test_the_supplier_sheet_gives_what_a_supplier_builds_from(tmp_path, capsys):
+    """`nes export --format supplier` on a robust study: the NES table with the tolerances the study assumed, Jn in
+    kg·m² from the drivetrain file's own J3, a built unit's mean and P10, the inertia and the study's identity."""
+    config = study_file(tmp_path, n_trials=64, batch_size=32, name="sheet", extra=FAST_STAGES + ROBUST)
+    url = f"sqlite:///{tmp_path}/s.db"
+    OptimisationStudy.launch(config, url).run(FakeEvaluator())
+    export = json.loads(StudyRepository(url).export("sheet", "json").content)
+    assert main(["export", "sheet", "--storage", url, "--format", "supplier"]) == 0
+    sheet = capsys.readouterr().out
+    with open(DRIVETRAIN_TOML, "rb") as fh:
+        J3 = tomllib.load(fh)["J3"]
+    for i, nes in enumerate(export["nes"], start=1):
+        row = f"| {i} | {nes['kn']:.4g} ± 5 % | {nes['Jn_percent']:.3f} ± 2 % | {nes['Jn_percent'] / 100 * J3:.4g} |"
+        assert row in sheet and f"{nes['cn']:.4g} ± 5 % |" in sheet
+    robust = export["robust"]
+    assert f"mean AEAR {robust['mean'][MANOEUVRE]:.5g}" in sheet and f"P10 {robust['p10'][MANOEUVRE]:.5g}" in sheet
+    assert f"total added inertia: {export['inertia_percent']:.3f} % of J3 (limit 15 %)" in sheet
+    assert StudyRepository(url).study("sheet").config_hash in sheet
+    assert "kn ±5 %, Jn ±2 %, cn ±5 %, with the engine's excitation ×0.8–1.2" in sheet

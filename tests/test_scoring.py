@@ -21,7 +21,16 @@ from pipeline.manoeuvres import EngineOrder, RunUp
 from pipeline.manoeuvres.base import FlywheelMotion
 from pipeline.model.nes import NES, Design
 from pipeline.model.systems import CLUTCH, GEARBOX, locked_system
-from pipeline.scoring import Eq18Welch, OrderTracking, aear, effective_bands, estimator_for, evaluate, score_simulation
+from pipeline.scoring import (
+    Eq18Welch,
+    OrderTracking,
+    aear,
+    effective_bands,
+    estimator_for,
+    evaluate,
+    first_passage,
+    score_simulation,
+)
 from pipeline.solvers import Simulator
 
 FS_HZ = 2000.0
@@ -74,6 +83,59 @@ def test_order_tracking_any_order(sweep):
     f, amp = OrderTracking(3.0).curves(signal, sweep)
     assert f[-1] > 250.0  # order 3 sweeps 50-300 Hz
     np.testing.assert_allclose(amp, 40.0, rtol=1e-2)
+
+
+def speed_profile_motion(knots_rpm, duration_s: float = 8.0) -> FlywheelMotion:
+    """A flywheel whose mean speed follows straight lines through (time s, rpm) knots: steady, falling, rising."""
+    t = np.arange(int(duration_s * FS_HZ) + 1) / FS_HZ
+    times, rpm = zip(*knots_rpm)
+    speed = np.interp(t, times, rpm) * 2 * np.pi / 60
+    phi = np.concatenate([[0.0], np.cumsum(0.5 * (speed[1:] + speed[:-1])) / FS_HZ])
+    zero = np.zeros_like(t)
+    return FlywheelMotion(t, phi, speed, np.gradient(speed, t), zero, zero)
+
+
+# an idle start, a run-up, a steady stretch, a dip, a run-up past the dip's start: 25 -> 75 -> 70 -> 125 Hz of 1.5 EO
+DIPPING = ((0.0, 1000.0), (1.0, 1000.0), (3.5, 3000.0), (4.5, 3000.0), (5.0, 2800.0), (8.0, 5000.0))
+
+
+def test_first_passage_keeps_where_the_frequency_is_first_reached():
+    f = np.array([1.0, 1.0, 2.0, 3.0, 3.0, 2.5, 2.9, 3.1, 4.0])
+    assert first_passage(f).tolist() == [True, False, True, True, False, False, False, True, True]
+    assert first_passage(np.arange(5.0)).all()
+
+
+def test_order_tracking_along_a_record_that_is_not_a_run_up_scores_each_frequency_once():
+    """Idle start, steady stretch and dip: the constant 1.5 EO amplitude on a strictly rising grid that covers the
+    record's climb from idle to its top speed once (less half a window at each end)."""
+    motion = speed_profile_motion(DIPPING)
+    f, amp = OrderTracking(ORDER).curves(chirp(motion) + motion.mean_accel_rad_s2, motion)
+    assert np.all(np.diff(f) > 0) and f[0] <= 27.0 and f[-1] >= 120.0
+    np.testing.assert_allclose(np.diff(f), 1.0)  # no frequency twice, none skipped
+    np.testing.assert_allclose(amp, 100.0, rtol=2e-2)
+
+
+def test_welch_scoring_along_a_record_that_is_not_a_run_up_keeps_first_passages():
+    """Eq. 18's windows along the dipping record: the scored grid is where the order frequency reaches a new high,
+    computed here from the window centres, and the amplitude is the pure tone's A = a·sqrt(f·segment_s/3)."""
+    motion = speed_profile_motion(DIPPING)
+    estimator = Eq18Welch(ORDER)
+    f_all, amp_all = estimator.curves(chirp(motion), motion)
+    running = np.maximum.accumulate(f_all)
+    expected = f_all[np.r_[True, f_all[1:] > running[:-1]]]
+    keep = first_passage(f_all)
+    np.testing.assert_array_equal(f_all[keep], expected)
+    assert np.all(np.diff(expected) > 0) and expected.size < f_all.size
+    inner = (expected > 35) & (expected < 120)
+    np.testing.assert_allclose(
+        amp_all[keep][inner], 100.0 * np.sqrt(expected[inner] * estimator.segment_s / 3.0), rtol=0.03
+    )
+
+
+def test_order_tracking_refuses_a_record_that_never_rises():
+    falling = speed_profile_motion(((0.0, 3000.0), (8.0, 1500.0)))
+    with pytest.raises(ValueError, match="does not rise"):
+        OrderTracking(ORDER).curves(np.zeros(falling.time_s.size), falling)
 
 
 def test_order_tracking_refuses_a_record_that_is_not_a_run_up():

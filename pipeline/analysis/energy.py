@@ -37,7 +37,7 @@ from pipeline.analysis.modal import (
 from pipeline.config import ScoringSettings
 from pipeline.model.drivetrain import Modes
 from pipeline.model.systems import CLUTCH, GEARBOX
-from pipeline.scoring import score_simulation
+from pipeline.scoring import first_passage, score_simulation
 from pipeline.solvers.simulator import MODELS, SimulationResult, Simulator
 
 
@@ -193,7 +193,8 @@ def order_window(time_s: np.ndarray, order_frequency_hz: np.ndarray, bands_hz) -
     time_s : ndarray, (T,)
         Sample times, s.
     order_frequency_hz : ndarray, (T,)
-        The scored order's frequency at those times, Hz; must rise strictly.
+        The scored order's frequency at those times, Hz; a band edge is mapped to where it is first reached
+        (``first_passage``).
     bands_hz : list of (float, float)
         Effective bands (lo, hi), Hz; at least one.
 
@@ -207,9 +208,11 @@ def order_window(time_s: np.ndarray, order_frequency_hz: np.ndarray, bands_hz) -
     lo = min(b[0] for b in bands_hz)
     hi = max(b[1] for b in bands_hz)
     f = np.asarray(order_frequency_hz, dtype=float)
-    if not np.all(np.diff(f) > 0):
+    new = first_passage(f)  # where the manoeuvre first reaches each frequency, as scoring takes it
+    if new.sum() < 2:
         raise ValueError("the order frequency does not rise along the manoeuvre: pass --window T0,T1")
-    return float(np.interp(lo, f, time_s)), float(np.interp(hi, f, time_s))
+    t = np.asarray(time_s, dtype=float)[new]
+    return float(np.interp(lo, f[new], t)), float(np.interp(hi, f[new], t))
 
 
 def _window(result: SimulationResult, settings: ScoringSettings, window_s, design_index: int):

@@ -28,12 +28,12 @@ def register(sub) -> None:
 
 def run(args) -> int:
     check_output_folder("--out", args.out)
-    from pipeline.optimisation.results.report import cross_validated, read_report, simulate_export
+    from pipeline.optimisation.results.report import cross_validated, read_report, simulate_export, slices
     from pipeline.optimisation.results.report_page import write_report  # matplotlib only here
     from pipeline.optimisation.study import OptimisationStudy
 
     report = read_report(args.name, args.storage)
-    simulated = again = None
+    simulated = again = sliced = None
     validate = len(report.complete) >= 4 and not args.no_simulate
     simulate = bool(report.export) and not args.no_simulate
     if validate or simulate:  # attaching needs the launch's config files and records this process's environment
@@ -44,7 +44,9 @@ def run(args) -> int:
             if simulate and report.export is not None:
                 progress("simulating the exported design again ...")
                 simulated = simulate_export(study, report.export)
-    paths = write_report(report, args.out, simulated=simulated, cross_validated=again)
+                progress("slicing the objective through the optimum, one parameter at a time ...")
+                sliced = slices(study, report.export)
+    paths = write_report(report, args.out, simulated=simulated, cross_validated=again, slices=sliced)
     print(f"wrote {paths['report.html']} ({len(paths) - 2} figures, summary.json)")
     return 0
 

@@ -48,6 +48,11 @@ class Manoeuvre(ABC):
         """This manoeuvre with its excitation (the oscillation θ1 − φ) times ``factor``; itself for 1."""
         return self if factor == 1.0 else ScaledExcitation(self, factor)
 
+    def check_order(self, order: float) -> None:
+        """Whether engine order ``order`` can be scored along this manoeuvre (ValueError saying why not): a
+        synthetic manoeuvre always can; a record must resolve it."""
+        return None
+
     def engine_speed_rad_s(self, time_s: np.ndarray) -> np.ndarray:
         """Mean engine (flywheel) speed φ̇.
 

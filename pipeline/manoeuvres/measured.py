@@ -9,6 +9,7 @@ oscillation θ1 − φ (the engine orders), as the model's inputs require.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -34,6 +35,15 @@ EDGE_DEGREE = 3  # of the local fit of the mean at each record end
 EDGE_WINDOW_PERIODS = 1.5  # span of that fit, in periods of the cutoff frequency
 PAD_PERIODS = 3.0  # length of the continuation past each end, likewise
 TIME_TOLERANCE_S = 1e-6  # how far outside [0, duration_s] the record may still be evaluated
+ENGINE_RPM = (200.0, 15000.0)  # a record whose peak mean speed lies outside is in other units than it says
+MIN_SAMPLES_PER_PERIOD = 4  # of the scored order, at every step of the record (the spline must resolve it)
+#: Unit slips that move the engine orders by a factor (the orders appear at order × factor of the speed read).
+UNIT_SLIPS = (
+    (2 * np.pi, "an angle in revolutions given as rad, or a speed in rev/s given as rad/s"),
+    (60 / (2 * np.pi), "a speed in rad/s given as rpm"),
+    (2 * np.pi / 60, "a speed in rpm given as rad/s"),
+    (1 / (2 * np.pi), "an angle in rad given as revolutions"),
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -121,6 +131,67 @@ class MeasuredRecord(Manoeuvre):
         object.__setattr__(self, "_angle", angle)
         object.__setattr__(self, "_speed", angle.derivative())
         object.__setattr__(self, "_mean", self._mean_spline(angle))
+        self._check_speed()
+
+    def _check_speed(self) -> None:
+        """A peak engine speed outside ENGINE_RPM: a unit the column's name does not say (rad/s given as rpm,
+        degrees or revolutions given as rad, ...), refused in one line."""
+        grid = np.linspace(0.0, self.duration_s, MIN_GRID * 16)
+        rpm = self._mean(grid, 1) / RPM
+        peak = float(np.max(np.abs(rpm)))
+        lo, hi = ENGINE_RPM
+        if not lo <= peak <= hi:
+            hint = (
+                "a speed in rpm given as rad/s, or an angle in degrees"
+                if peak > hi
+                else "a speed in rad/s given as rpm, or an angle in revolutions"
+            )
+            raise ValueError(
+                f"record {self.name!r}: its mean engine speed peaks at {peak:.4g} rpm, outside the "
+                f"{lo:g}-{hi:g} rpm of an engine: check the column's unit ({hint}?)"
+            )
+        if np.min(rpm) <= 0:
+            at = float(grid[np.argmin(rpm)])
+            raise ValueError(
+                f"record {self.name!r}: the engine turns backwards or stops (mean speed ≤ 0 at {at:.3g} s)"
+            )
+
+    def dominant_order(self) -> float:
+        """The engine order (multiple of the mean speed) of the record's strongest oscillation in acceleration:
+        the peak of o²·|X(o)|, X the spectrum of θ1 − φ over the mean crank angle (orders below 0.25 left out)."""
+        t = np.linspace(0.0, self.duration_s, max(MIN_GRID, 4 * self.time_s.size))
+        phi = self._mean(t)
+        revolutions = max((phi[-1] - phi[0]) / (2 * np.pi), 1.0)
+        per_rev = max(64, int(4 * self.time_s.size / revolutions))  # samples per revolution
+        angle = phi[0] + np.arange(int(revolutions * per_rev)) * (2 * np.pi / per_rev)
+        osc = np.interp(angle, phi, self._angle(t) - phi)
+        orders = np.fft.rfftfreq(angle.size, 1.0 / per_rev)  # cycles per revolution
+        weight = orders**2 * np.abs(np.fft.rfft((osc - osc.mean()) * np.hanning(angle.size)))
+        weight[orders < 0.25] = 0.0
+        return float(orders[int(np.argmax(weight))])
+
+    def check_order(self, order: float) -> None:
+        """The record must sample engine order ``order`` at least MIN_SAMPLES_PER_PERIOD times per period at
+        every step (a coarse record, or a gap in it, is refused in one line naming where), and its strongest
+        order must not sit at ``order`` times a unit factor (2π, 60/2π, ...: the column is in other units)."""
+        t = self.time_s
+        step = np.diff(t)
+        frequency = order * np.abs(self._mean(0.5 * (t[1:] + t[:-1]), 1)) / (2.0 * np.pi)
+        samples = 1.0 / (frequency * step)
+        worst = int(np.argmin(samples))
+        if samples[worst] < MIN_SAMPLES_PER_PERIOD:
+            raise ValueError(
+                f"record {self.name!r}: a step of {step[worst]:.3g} s at {t[worst]:.4g} s holds "
+                f"{samples[worst]:.2g} samples per period of order {order:g} ({frequency[worst]:.4g} Hz), "
+                f"fewer than {MIN_SAMPLES_PER_PERIOD}: a gap, or a record too coarse for the order scored"
+            )
+        strongest = self.dominant_order()
+        for factor, hint in UNIT_SLIPS:
+            if abs(strongest / (order * factor) - 1.0) < 0.03:
+                raise ValueError(
+                    f"record {self.name!r}: its strongest engine order is {strongest:.3g}, order {order:g} × "
+                    f"{factor:.4g}: {hint}?"
+                )
 
     def _mean_spline(self, angle: BSpline) -> BSpline:
         """Interpolating spline of the mean rotation φ (steps 2-3 of the class docstring)."""
@@ -190,7 +261,8 @@ class MeasuredRecord(Manoeuvre):
         A speed (rad/s or rpm) is integrated to the angle exactly through its
         quintic interpolating spline over the (non-uniform) sample times,
         which is more accurate than the trapezoid rule at the engine-order
-        frequencies.  Other columns are ignored.  Every problem is a
+        frequencies.  Other columns are ignored, and so are lines starting with ``#`` before the column names
+        (a header saying what the record is).  Every problem is a
         one-line ValueError naming the file and the column.
         """
         path = Path(path)
@@ -202,8 +274,8 @@ class MeasuredRecord(Manoeuvre):
         bad = np.flatnonzero(np.diff(t) <= 0)
         if bad.size:
             raise ValueError(
-                f"{path}: column {time_column!r} is not strictly increasing at line {bad[0] + 3} "
-                f"({t[bad[0]]!r} then {t[bad[0] + 1]!r})"
+                f"{path}: column {time_column!r} is not strictly increasing at line "
+                f"{bad[0] + 1 + frame.attrs['first_line']} ({t[bad[0]]:.10g} then {t[bad[0] + 1]:.10g})"
             )
         values = values * FLYWHEEL_COLUMNS[column]
         if column == "flywheel_angle_rad":
@@ -221,7 +293,9 @@ class MeasuredRecord(Manoeuvre):
 def _read_csv(path: Path) -> pd.DataFrame:
     """The CSV file, its column names stripped; every problem a one-line ValueError naming the file."""
     try:
-        frame = pd.read_csv(path, skipinitialspace=True)
+        with path.open("rb") as raw:
+            header = sum(1 for _ in itertools.takewhile(lambda line: line.startswith(b"#"), raw))
+        frame = pd.read_csv(path, skipinitialspace=True, skiprows=header)
     except FileNotFoundError:
         raise ValueError(f"{path}: file not found") from None
     except IsADirectoryError:
@@ -231,6 +305,7 @@ def _read_csv(path: Path) -> pd.DataFrame:
     except OSError as exc:  # permission, a name too long, ...
         raise ValueError(f"{path}: cannot read: {exc.strerror or one_line(exc)}") from None
     frame.columns = [str(c).strip() for c in frame.columns]
+    frame.attrs["first_line"] = header + 2  # the file's line of the first row (after the header lines and names)
     return frame
 
 
@@ -255,8 +330,10 @@ def _column(frame: pd.DataFrame, column: str, path: Path) -> np.ndarray:
     bad = np.flatnonzero(~np.isfinite(values))
     if bad.size:
         raw = frame[column].iloc[bad[0]]
+        shown = repr(raw) if isinstance(raw, str) else f"{float(raw):g}"
         raise ValueError(
-            f"{path}: column {column!r} has a non-finite or non-numeric value {raw!r} at line {bad[0] + 2}"
+            f"{path}: column {column!r} has a non-finite or non-numeric value {shown} at line "
+            f"{bad[0] + frame.attrs['first_line']}"
         )
     return values
 
@@ -277,7 +354,8 @@ def _reflection(time_s: np.ndarray, rest: np.ndarray) -> tuple[float, float]:
     root_weight = np.sin(np.pi * np.arange(s.size) / s.size) ** 2
     mean = np.polynomial.Polynomial(np.polynomial.polynomial.polyfit(s, rest, EDGE_DEGREE, w=root_weight))
     osc = (rest - mean(s))[: s.size // 2]
-    crossing = np.flatnonzero(osc[:-1] * osc[1:] <= 0)
+    with np.errstate(over="ignore"):  # a record of absurd values overflows here and is refused afterwards
+        crossing = np.flatnonzero(osc[:-1] * osc[1:] <= 0)
     i = crossing[0] if crossing.size else 0
     share = osc[i] / (osc[i] - osc[i + 1]) if crossing.size and osc[i] != osc[i + 1] else 0.0
     centre = s[i] + share * (s[i + 1] - s[i])

@@ -4,7 +4,7 @@
 - ``RobustAEAR``: a statistic of the AEAR over common-random-number members
   drawn from [robustness]'s tolerances and excitation range.
 - ``make_objective(study, evaluator=None)``: the study's objective;
-  ``trial_record``: a score as a trial's state, values and attributes.
+  ``trial_record``: a score as a trial's state, values and attributes; ``metric_names``: the values' names.
 """
 
 from pipeline.objectives.base import (
@@ -16,6 +16,7 @@ from pipeline.objectives.base import (
     TrialRecord,
     failure_reason,
     make_objective,
+    metric_names,
     objective_name,
     register,
     trial_record,
@@ -36,6 +37,7 @@ __all__ = [
     "TrialRecord",
     "failure_reason",
     "make_objective",
+    "metric_names",
     "objective_name",
     "register",
     "standard_error",

@@ -190,6 +190,13 @@ def _finite_or_none(value: float):
     return float(value) if math.isfinite(value) else None
 
 
+def metric_names(study) -> list[str]:
+    """The names of a study's objective values, one per manoeuvre ("mean AEAR first_gear_25_throttle"), as
+    Optuna's own tools show them (``optuna.Study.set_metric_names``: optuna-dashboard, ``trials_dataframe``)."""
+    label = study.robustness.label if objective_name(study) != "nominal" else "AEAR"
+    return [f"{label} {spec.manoeuvre.name}" for spec in study.manoeuvres]
+
+
 def trial_record(score: ObjectiveScore, manoeuvres: Sequence[str]) -> TrialRecord:
     """A score as a trial: state, values and user attributes (``inertia_percent``, ``aear``: the nominal AEAR
     per manoeuvre, ``simulations``, the objective's own attributes, and ``failure`` when it failed)."""
@@ -219,6 +226,7 @@ __all__ = [
     "TrialRecord",
     "failure_reason",
     "make_objective",
+    "metric_names",
     "objective_name",
     "register",
     "trial_record",

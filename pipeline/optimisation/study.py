@@ -24,7 +24,7 @@ import optuna
 
 from pipeline.config import Study, load_study
 from pipeline.environment import differences, environment_fingerprint, fingerprint_hash
-from pipeline.objectives import Objective, make_objective
+from pipeline.objectives import Objective, make_objective, metric_names
 from pipeline.optimisation.fingerprint import as_stored, config_fingerprint, unraced_fingerprint
 from pipeline.optimisation.names import FINAL, ITERATION, StageName
 from pipeline.optimisation.results import optimum_table
@@ -38,6 +38,7 @@ from pipeline.optimisation.search.ranking import compromise, relative_improvemen
 from pipeline.optimisation.search.samplers import make_sampler
 from pipeline.optimisation.settings import Budget
 from pipeline.optimisation.stages import STAGES, IterationState, Reporter
+from pipeline.scoring import check_scoring
 from storage import StorageError, StudyRepository, is_done, optuna_storage, resolve_url
 from storage.optuna_storage import GRACE_PERIOD_S, HEARTBEAT_INTERVAL_S
 from storage.trial_batches import study_storage
@@ -125,6 +126,7 @@ class OptimisationStudy:
     ) -> OptimisationStudy:
         config = load_study(config_path)
         config.search_space()  # a study to optimise needs [search]: said before anything is stored
+        check_scoring(config)  # and manoeuvres it can score (a measured record that never rises is refused)
         budget = config.budget.with_trials(n_trials)
         name = name or config.name
         url = resolve_url(url)
@@ -170,6 +172,8 @@ class OptimisationStudy:
                 study = optuna.create_study(
                     storage=storage, study_name=name, directions=directions, sampler=sampler, load_if_exists=True
                 )
+                if study.metric_names is None and len(study.directions) == len(directions):
+                    study.set_metric_names(metric_names(config))  # what optuna-dashboard calls the values
             else:
                 study = optuna.load_study(study_name=name, storage=storage, sampler=sampler)
         if len(study.directions) != len(directions):

@@ -18,12 +18,13 @@ from pipeline.scoring.evaluate import (
     Evaluator,
     ManoeuvreScore,
     amplitude_units,
+    check_scoring,
     estimator_for,
     evaluate,
     excitation_factors,
     score_simulation,
 )
-from pipeline.scoring.order_amplitude import Eq18Welch, OrderAmplitude, OrderTracking
+from pipeline.scoring.order_amplitude import Eq18Welch, OrderAmplitude, OrderTracking, first_passage
 from pipeline.scoring.settings import ScoringSettings
 
 __all__ = [
@@ -38,9 +39,11 @@ __all__ = [
     "aear",
     "amplitude_units",
     "band_curves",
+    "check_scoring",
     "effective_bands",
     "estimator_for",
     "evaluate",
     "excitation_factors",
+    "first_passage",
     "score_simulation",
 ]

@@ -21,7 +21,7 @@ import numpy as np
 
 from pipeline.model.nes import Design
 from pipeline.scoring.aear import aear, band_curves, effective_bands
-from pipeline.scoring.order_amplitude import Eq18Welch, OrderAmplitude, OrderTracking
+from pipeline.scoring.order_amplitude import Eq18Welch, OrderAmplitude, OrderTracking, first_passage
 from pipeline.scoring.settings import ScoringSettings
 from pipeline.solvers import kernels
 from pipeline.solvers.simulator import LANE_WIDTHS, MODELS, SimulationError, SimulationResult, Simulator
@@ -174,7 +174,7 @@ def score_simulation(
         if not good.all():
             accel = np.where(good[:, None], accel, 0.0)  # failed rows: no NaN into the batch
         frequency, curves[model] = estimator.curves(accel, result.flywheel)
-    f, locked, active = band_curves(frequency, curves["locked"], curves["active"], settings.band_hz)
+    f, locked, active = _band(frequency, curves["locked"], curves["active"], settings, estimator)
     areas = np.asarray(aear(f, locked, active))  # (D,): the curves are 2-D
     bands = effective_bands(f, locked, active, settings.margin)
     name = result.manoeuvre.name
@@ -184,6 +184,40 @@ def score_simulation(
         else _score(name, float(areas[d]), bands[d], f, locked[d], active[d])
         for d, reason in enumerate(failed)
     ]
+
+
+def _band(frequency, locked, active, settings: ScoringSettings, estimator: OrderAmplitude):
+    """The curves (D, F) where the record first reaches each order frequency (a run-up: all of them), on the
+    [scoring] band (``band_curves``); ValueError where nothing is left to score."""
+    if frequency.size < 2:
+        raise ValueError(
+            f"the record is too short to score: its order curve has {frequency.size} point(s) (a longer record, "
+            "or a shorter [scoring] window)"
+        )
+    new = first_passage(frequency)
+    if new.sum() < 2:
+        raise ValueError(
+            f"the record's speed does not rise: order {estimator.order:g} reaches a new frequency at {new.sum()} "
+            f"of its {frequency.size} points (scoring needs a run-up: a stretch of rising speed)"
+        )
+    if not new.all():
+        frequency, locked, active = frequency[new], locked[:, new], active[:, new]
+    return band_curves(frequency, locked, active, settings.band_hz)
+
+
+def check_scoring(study: Study, settings: ScoringSettings | None = None) -> None:
+    """Whether every manoeuvre of ``study`` can be scored with its [scoring] settings (order frequency range,
+    band, record length), without simulating: ConfigError naming the manoeuvre and why, before any trial runs."""
+    settings = settings or study.scoring
+    estimator = estimator_for(settings)
+    for spec in study.manoeuvres:
+        motion = Simulator(spec.drivetrain, study.solver).output_motion(spec.manoeuvre)
+        try:
+            spec.manoeuvre.check_order(settings.order)
+            frequency, curve = estimator.curves(np.zeros(motion.time_s.size), motion)
+            _band(frequency, curve[None], curve[None], settings, estimator)
+        except ValueError as exc:
+            raise ConfigError(f"{study.path} [scoring], manoeuvre {spec.manoeuvre.name!r}: {exc}") from None
 
 
 def _score(name: str, area: float, bands, f: np.ndarray, locked: np.ndarray, active: np.ndarray) -> ManoeuvreScore:

@@ -20,6 +20,12 @@ that locked and active curves can be subtracted directly (AEAR, Fig. 5).
 Both are linear maps from the signal to complex coefficients, built once per
 manoeuvre as a sparse matrix (cached) and applied to a whole batch in one
 sparse product, so scoring costs a small fraction of the simulation.
+
+A measured record's engine speed seldom rises strictly (an idle start, a steady stretch, a dip, a gear
+shift).  Scoring takes each order frequency where the record first reaches it (``first_passage``: the grid points,
+or for tracking the samples, where the order frequency exceeds all its earlier values), so the curves' grid rises
+strictly and a frequency is never scored twice: stretches at steady or falling speed, and the climb back to a speed
+already reached, are not scored.  On a run-up (the paper's manoeuvres) every point is a first passage.
 """
 
 from __future__ import annotations
@@ -37,6 +43,21 @@ from pipeline.manoeuvres.base import FlywheelMotion
 
 MIN_SEGMENT_SAMPLES = 8  # fewest samples of a Welch sub-segment or a tracking window
 CACHE_SIZE = 4  # operators kept per estimator (one per manoeuvre's motion)
+
+
+def first_passage(order_frequency_hz: np.ndarray) -> np.ndarray:
+    """Mask of the samples where the order frequency (T,), Hz, exceeds every earlier sample's: where the record
+    first reaches each frequency it rises through (all True for a strictly rising one)."""
+    f = np.asarray(order_frequency_hz, dtype=float)
+    earlier = np.maximum.accumulate(np.concatenate([[-np.inf], f[:-1]]))
+    return f > earlier
+
+
+def rising_stretches(time_s: np.ndarray, mask: np.ndarray) -> str:
+    """The stretches of ``time_s`` where ``mask`` holds, as "0–1.2 s, 3.4–8 s" (at most 3 named)."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(int), [0]])))
+    spans = [f"{time_s[a]:.3g}–{time_s[b - 1]:.3g} s" for a, b in zip(edges[::2], edges[1::2])]
+    return ", ".join(spans[:3]) + (f" and {len(spans) - 3} more" if len(spans) > 3 else "") if spans else "none"
 
 
 @dataclass(frozen=True)
@@ -279,11 +300,11 @@ class Eq18Welch(OrderAmplitude):
         n = np.arange(segment)
         kernel = w * np.exp(-2j * np.pi * freq[:, None] * n / fs_hz)  # (W, S)
         kernel -= kernel.mean(axis=1, keepdims=True)  # the constant detrend, folded in
-        first = (starts[:, None] + sub_step * np.arange(per_window)).ravel()  # (W·K,)
-        cols = (first[:, None] + n).ravel()
+        begin = (starts[:, None] + sub_step * np.arange(per_window)).ravel()  # (W·K,)
+        cols = (begin[:, None] + n).ravel()
         data = np.repeat(kernel, per_window, axis=0).ravel()
-        indptr = np.arange(first.size + 1) * segment  # each row: S consecutive samples
-        matrix = sparse.csr_matrix((data, cols, indptr), shape=(first.size, t.size))
+        indptr = np.arange(begin.size + 1) * segment  # each row: S consecutive samples
+        matrix = sparse.csr_matrix((data, cols, indptr), shape=(begin.size, t.size))
         return _Operator(freq, matrix, None, per_window, scale=2.0 / (fs_hz * np.sum(w**2)))
 
     def psd(self, accel, motion: FlywheelMotion) -> tuple[np.ndarray, np.ndarray]:
@@ -334,8 +355,8 @@ class OrderTracking(OrderAmplitude):
     slow content are rejected; a constant-amplitude chirp a·cos(o·φ + ψ) is
     returned as a to within the sampling error (~1e-6).  Grid points whose
     window would leave the record are dropped, which trims the band by half
-    a window at each end.  The order frequency must rise strictly through
-    the record (a run-up).
+    a window at each end.  A grid frequency is tracked where the record first
+    reaches it (``first_passage``).
     """
 
     method = "order_tracking"
@@ -350,11 +371,9 @@ class OrderTracking(OrderAmplitude):
     def _build(self, motion: FlywheelMotion, fs_hz: float) -> _Operator:
         t, phi, speed = motion.time_s, motion.mean_angle_rad, motion.mean_speed_rad_s
         f = self.order_frequency_hz(motion)
-        if not np.all(np.diff(f) > 0):
-            raise ValueError("order tracking needs a run-up: the order frequency must rise strictly through the record")
-        if f[-1] >= fs_hz / 2:
+        if f.max() >= fs_hz / 2:
             raise ValueError(
-                f"order {self.order:g} reaches {f[-1]:g} Hz, beyond the Nyquist frequency {fs_hz / 2:g} Hz"
+                f"order {self.order:g} reaches {f.max():g} Hz, beyond the Nyquist frequency {fs_hz / 2:g} Hz"
             )
         half = np.pi * self.revolutions
         inside = (phi - phi[0] >= half) & (phi[-1] - phi >= half)
@@ -363,12 +382,20 @@ class OrderTracking(OrderAmplitude):
                 f"the record turns through {(phi[-1] - phi[0]) / (2 * np.pi):.3g} revolutions, "
                 f"fewer than the {self.revolutions:g} of the tracking window"
             )
-        lo_hz, hi_hz = f[inside][0], f[inside][-1]
+        scored = first_passage(f) & inside
+        if scored.sum() < 2:
+            raise ValueError(
+                f"the record's speed does not rise where the {self.revolutions:g}-revolution tracking window fits "
+                f"({rising_stretches(t, inside)}): order {self.order:g} is tracked along a run-up, where it first "
+                "reaches each frequency"
+            )
+        t_first, f_first = t[scored], f[scored]
+        lo_hz, hi_hz = f_first[0], f_first[-1]
         res = self.resolution_hz
         grid = np.arange(np.ceil(lo_hz / res), np.floor(hi_hz / res) + 1) * res
         if grid.size == 0:
             grid = np.array([0.5 * (lo_hz + hi_hz)])
-        centre = np.interp(np.interp(grid, f, t), t, phi)
+        centre = np.interp(np.interp(grid, f_first, t_first), t, phi)
         first = np.searchsorted(phi, centre - half, side="right")
         stop = np.searchsorted(phi, centre + half, side="left")
         counts = stop - first

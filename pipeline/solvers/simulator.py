@@ -184,6 +184,15 @@ class Simulator:
         self._inputs_cache = (manoeuvre, flywheel, grids)
         return flywheel, grids
 
+    def output_motion(self, manoeuvre: Manoeuvre) -> FlywheelMotion:
+        """The flywheel motion at the output samples of a run of ``manoeuvre`` (what its result is scored on),
+        without simulating."""
+        base, _factor = _excitation(manoeuvre)
+        return self._step_inputs(base, self._output_samples(base))[0]
+
+    def _output_samples(self, manoeuvre: Manoeuvre) -> int:
+        return int(np.floor(manoeuvre.duration_s * self.fs_hz + 1e-9)) + 1
+
     def run(self, designs, manoeuvre: Manoeuvre, models=MODELS, keep_states: bool = False) -> SimulationResult:
         """Simulate each design (a Design or a list of them) with each model."""
         designs = [designs] if isinstance(designs, Design) else list(designs)
@@ -212,8 +221,7 @@ class Simulator:
         column, f1, is linear in it); the result reports ``manoeuvre``."""
         if not designs:
             raise SimulationError("no design to simulate")
-        n_out = int(np.floor(base.duration_s * self.fs_hz + 1e-9)) + 1
-        flywheel, grids = self._step_inputs(base, n_out)
+        flywheel, grids = self._step_inputs(base, self._output_samples(base))
         if manoeuvre is not base:
             f = manoeuvre.factor
             flywheel = dataclasses.replace(

@@ -264,6 +264,30 @@ def plot_robust(report: StudyReport, path: Path, dpi: int = 100) -> Path:
     return _save(fig, path, dpi)
 
 
+def plot_slices(slices: list[dict], manoeuvres: list[str], path: Path, dpi: int = 100) -> Path:
+    """report.slices: per parameter, the objective's relative change (%) for each one-at-a-time change."""
+    changes = [s for s in slices if s["change"] != "optimum"]
+    fig = Figure(figsize=(7, 0.6 + 0.32 * len(changes) * len(manoeuvres)), layout="constrained")
+    ax = fig.subplots()
+    labels = []
+    for k, s in enumerate(changes):
+        for j, m in enumerate(manoeuvres):
+            y = -(k * len(manoeuvres) + j)
+            rel = s["relative"][m]
+            outside = s["beyond_bounds"] or s["over_limit"]
+            if rel is None:
+                ax.plot([0.0], [y], "kx")
+            else:
+                colour = "#31a354" if rel > 0 else "#de2d26"
+                ax.barh([y], [100 * rel], color=colour, hatch="//" if outside else None, edgecolor="k", linewidth=0.4)
+            labels.append(f"{s['parameter']} {s['change']}" + (f" ({m})" if len(manoeuvres) > 1 else ""))
+    ax.set_yticks([-i for i in range(len(labels))], labels, fontsize=8)
+    ax.axvline(0.0, color="k", linewidth=0.8)
+    ax.set_xlabel("change of the objective from the optimum's (%)")
+    ax.set_title("one parameter at a time (× failed; hatched: outside the space)", fontsize=9)
+    return _save(fig, path, dpi)
+
+
 __all__ = [
     "STAGE_COLOURS",
     "plot_convergence",
@@ -272,5 +296,6 @@ __all__ = [
     "plot_importances",
     "plot_pareto",
     "plot_robust",
+    "plot_slices",
     "plot_surrogate",
 ]

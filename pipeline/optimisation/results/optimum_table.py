@@ -69,6 +69,20 @@ def _robust_lines(table: dict, units: str) -> list[str]:
     return lines
 
 
+def edges_text(at_bounds: list[dict]) -> str:
+    """The export's ``at_bounds`` as a sentence: which parameters sit at which [search] bound."""
+    named = [
+        f"{e['parameter']} at its {e['bound']} bound {e['limit']:.4g}"
+        if e["parameter"] != "inertia"
+        else f"the total inertia at its limit {e['limit']:g} % of J3"
+        for e in at_bounds
+    ]
+    return (
+        f"AT THE EDGE of the search space: {', '.join(named)} (within 1 % of the range): the optimum may lie "
+        'beyond, widening [search] could pay (docs/optimisation.md, "Edges of the space")'
+    )
+
+
 def to_markdown(table: dict) -> str:
     units = table.get("aear_units", AEAR_UNITS)
     label = table["objective"]["label"]
@@ -100,6 +114,8 @@ def _value_lines(table: dict, units: str, label: str) -> list[str]:
     lines.append(
         f"- total NES inertia: {table['inertia_percent']:.3f} % of J3 (limit {table['inertia_limit_percent']:g} %)"
     )
+    if table.get("at_bounds"):
+        lines.append(f"- {edges_text(table['at_bounds'])}")
     src = table["source"]
     lines.append(
         f"- design: trial {src['trial']}, {src['stage']}"
@@ -229,6 +245,69 @@ def from_csv(text: str) -> dict:
     }
 
 
+def to_supplier(table: dict) -> str:
+    """The supplier sheet (Markdown): per NES the nominal values with the tolerances the study assumed, Jn in
+    % of J3 and kg·m², what a built unit is expected to deliver, the added inertia against its limit and the
+    study's identity.  From the stored JSON export (``build``: J3, tolerances, fingerprint)."""
+    build, robust = table["build"], table.get("robust")
+    tol = build["tolerances"] or {"kn": 0.0, "Jn": 0.0, "cn": 0.0}
+    J3 = build["J3_kg_m2"]
+    gears = sorted(set(J3.values()))
+    lines = [
+        f"# NES specification: study {table['study']}",
+        "",
+        f"{len(table['nes'])} cubic nonlinear energy sinks, each in parallel to the clutch (Targeted energy transfer "
+        "and modal energy redistribution in automotive drivetrains, Eq. 9-14): a rotor of inertia Jn coupled to "
+        "the clutch disc by a cubic spring, torque kn·Δθ³, and a linear damper, torque cn·Δθ̇.",
+        "",
+        "| NES | kn (N·m/rad³) | Jn (% of J3) | Jn (kg·m²) | cn (N·m·s/rad) |",
+        "| --- | --- | --- | --- | --- |",
+    ]
+    for i, nes in enumerate(table["nes"], start=1):
+        kg = " / ".join(f"{nes['Jn_percent'] / 100 * j:.4g}" for j in gears)
+        lines.append(
+            f"| {i} | {nes['kn']:.4g} ± {100 * tol['kn']:g} % | {nes['Jn_percent']:.3f} ± {100 * tol['Jn']:g} % | "
+            f"{kg} | {nes['cn']:.4g} ± {100 * tol['cn']:g} % |"
+        )
+    lines += [
+        "",
+        f"- J3, the gearbox input-shaft inertia: {', '.join(f'{j:.4g} kg·m²' for j in gears)}"
+        + (f" ({', '.join(f'{m}: {v:.4g}' for m, v in J3.items())})" if len(gears) > 1 else ""),
+        f"- total added inertia: {table['inertia_percent']:.3f} % of J3 (limit {table['inertia_limit_percent']:g} %)",
+    ]
+    if build["tolerances"] is None:
+        lines.append(
+            "- tolerances: none assumed (a nominal study: the figures below are of the exact design, not of a "
+            "built unit; a robust study, [robustness] draws > 0, gives them for tolerances)"
+        )
+    else:
+        lo, hi = build["excitation_range"]
+        lines.append(
+            f"- tolerances assumed, uniform: kn ±{100 * tol['kn']:g} %, Jn ±{100 * tol['Jn']:g} %, cn "
+            f"±{100 * tol['cn']:g} %, with the engine's excitation ×{lo:g}–{hi:g}"
+        )
+    units = table.get("aear_units", AEAR_UNITS)
+    for m in table["manoeuvres"]:
+        if robust:
+            check = robust["out_of_sample"]
+            lines.append(
+                f"- expected of a built unit on {m}: mean AEAR {_fmt(robust['mean'][m], '.5g')} {units}, P10 "
+                f"{_fmt(robust['p10'][m], '.5g')} (90 % of units do better) over {robust['draws']} members; on "
+                f"{check['draws']} fresh members {robust['statistic']} {_fmt(check['value'].get(m), '.5g')} ± "
+                f"{_fmt(check['stderr'].get(m), '.3g')}"
+            )
+        else:
+            lines.append(f"- AEAR of the nominal design on {m}: {_fmt(table['aear'][m], '.5g')} {units}")
+    if table.get("at_bounds"):
+        lines.append(f"- {edges_text(table['at_bounds'])}")
+    env = table.get("environment") or {}
+    lines += [
+        f"- study: {table['study']}, configuration fingerprint {build['config_hash']}, trial {table['source']['trial']}"
+        + (f"; environment {env['hash']}" if env.get("hash") else ""),
+    ]
+    return "\n".join(lines) + "\n"
+
+
 RENDER = {"md": to_markdown, "csv": to_csv, "json": to_json}
 
 __all__ = [
@@ -240,5 +319,6 @@ __all__ = [
     "from_json",
     "to_csv",
     "to_json",
+    "to_supplier",
     "to_markdown",
 ]

@@ -157,6 +157,54 @@ def simulate_export(study, export: dict):
     return objective.evaluate([design])[0], objective
 
 
+#: One-at-a-time changes of the slices through the optimum: a factor on kn and cn, points of % of J3 on Jn.
+SLICE_CHANGES = {
+    "kn": (("÷3", 1 / 3), ("×3", 3.0)),
+    "cn": (("÷3", 1 / 3), ("×3", 3.0)),
+    "Jn": (("−2", -2.0), ("+2", 2.0)),
+}
+
+
+def slices(study, export: dict, evaluator=None) -> list[dict]:
+    """The study's objective on its own members (the search's draws) at the exported design and at each
+    one-at-a-time change of one parameter (``SLICE_CHANGES``), beyond the [search] bounds and the inertia limit
+    too (marked): how steep the optimum is, and whether widening the space could pay — "what if the supplier
+    misses".  One ``evaluate`` call; per change {parameter, change, params, value, relative, inertia_percent,
+    beyond_bounds, over_limit, ok}, the optimum first (change "optimum").  ``evaluator``: as
+    ``OptimisationStudy.objective``."""
+    space = study.space
+    centre = {f"{k}{i}" if k != "Jn" else f"Jn{i}_percent": n[key] for i, n in enumerate(export["nes"], start=1)
+              for k, key in (("kn", "kn"), ("Jn", "Jn_percent"), ("cn", "cn"))}  # fmt: skip
+    changed = [("optimum", "optimum", dict(centre))]
+    for name in space.names:
+        for label, amount in SLICE_CHANGES[name[:2]]:
+            value = centre[name] + amount if name.startswith("Jn") else centre[name] * amount
+            if value > 0:
+                changed.append((name, label, {**centre, name: value}))
+    objective = study.objective(evaluator)
+    scores = objective.evaluate([space.design(p, name=f"{n} {c}") for n, c, p in changed])
+    base = scores[0].values
+    out = []
+    for (name, label, params), score in zip(changed, scores):
+        inside = all(space.parameter(k).low <= v <= space.parameter(k).high for k, v in params.items())
+        out.append(
+            {
+                "parameter": name,
+                "change": label,
+                "params": params,
+                "value": score.values if score.ok else {m: None for m in study.manoeuvres},
+                "relative": {
+                    m: (score.values[m] / base[m] - 1.0 if score.ok and base[m] else None) for m in study.manoeuvres
+                },
+                "inertia_percent": space.constraint(params) + space.inertia_limit_percent,
+                "beyond_bounds": not inside,
+                "over_limit": space.constraint(params) > 0,
+                "ok": score.ok,
+            }
+        )
+    return out
+
+
 def cross_validated(study) -> tuple[np.ndarray, np.ndarray, float]:
     """The surrogate of ``study`` (an attached OptimisationStudy) cross-validated again ([stages] cv_folds,
     seed) on every simulated design now stored: (simulated (n, manoeuvres), out-of-fold predicted (n,

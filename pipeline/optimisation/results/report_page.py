@@ -14,6 +14,7 @@ from pipeline.optimisation.results.figures import (
     plot_importances,
     plot_pareto,
     plot_robust,
+    plot_slices,
     plot_surrogate,
 )
 from pipeline.optimisation.results.optimum_table import environment_text, to_markdown
@@ -27,17 +28,21 @@ FIGURES = {
     "designs.png": "Explored designs in the (kn1, kn2) and (Jn1, Jn2) planes, coloured by score",
     "pareto.png": "Several manoeuvres: the objectives of every design and the Pareto front",
     "robust.png": "The exported design's robust figures: nominal, members' mean ± std and P10, out of sample",
+    "slices.png": "Slices through the optimum: the objective on the study's members with one parameter changed "
+    "(kn, cn ×/÷ 3; Jn ± 2 points of J3), against the optimum's; hatched: beyond a [search] bound or the inertia "
+    "limit",
     "design.png": "The exported design simulated again: its order spectra, locked against active (with a robust "
     "objective the members' median and P10–P90 band), and the histogram of its members' AEAR",
 }
 
 
 def write_report(
-    report: StudyReport, out_dir: str | Path, dpi: int = 100, simulated=None, cross_validated=None
+    report: StudyReport, out_dir: str | Path, dpi: int = 100, simulated=None, cross_validated=None, slices=None
 ) -> dict[str, Path]:
     """DIR/report.html (figures embedded), the PNGs and summary.json; returns their paths.  ``simulated``: the
     (ObjectiveScore, Objective) of simulate_export, drawn as design.png and compared with the export;
-    ``cross_validated``: report.cross_validated's arrays, the surrogate figure's left panel."""
+    ``cross_validated``: report.cross_validated's arrays, the surrogate figure's left panel; ``slices``:
+    report.slices' changes, slices.png and summary.json's ``slices``."""
     out = Path(out_dir)
     out.mkdir(exist_ok=True)
     figures = {
@@ -62,6 +67,9 @@ def write_report(
             "ok": score.ok,
             "members": len(score.member_scores or [1]) - 1,
         }
+    if slices:
+        figures["slices.png"] = plot_slices(slices, report.manoeuvres, out / "slices.png", dpi)
+        summary["slices"] = slices
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str), encoding="utf-8")
     paths = {**figures, "summary.json": out / "summary.json"}
     paths["report.html"] = _write_html(report, summary, figures, out / "report.html")
@@ -76,6 +84,33 @@ _TIMING_COLUMNS = [
     ("wall_s", "wall (s)", ".1f"),
     ("trial_s", "summed trial durations (s; the designs of a batch each count its time)", ".1f"),
 ]
+
+
+_SLICE_COLUMNS = [("design", "design", ""), ("value", "objective", ""), ("relative", "change", ""), ("note", "", "")]
+
+
+def _slice_rows(slices: list[dict]) -> list[dict]:
+    def each(values: dict, spec: str) -> str:
+        return ", ".join("failed" if v is None else format(v, spec) for v in values.values())
+
+    return [
+        {
+            "design": "optimum" if s["change"] == "optimum" else f"{s['parameter']} {s['change']}",
+            "value": each(s["value"], ".5g"),
+            "relative": ""
+            if s["change"] == "optimum"
+            else each({m: None if v is None else 100 * v for m, v in s["relative"].items()}, "+.1f") + " %",
+            "note": ", ".join(
+                n
+                for n, on in (
+                    ("beyond a [search] bound", s["beyond_bounds"]),
+                    ("over the inertia limit", s["over_limit"]),
+                )
+                if on
+            ),
+        }
+        for s in slices
+    ]
 
 
 def _write_html(report: StudyReport, summary: dict, figures: dict[str, Path], path: Path) -> Path:
@@ -96,6 +131,8 @@ def _write_html(report: StudyReport, summary: dict, figures: dict[str, Path], pa
         again, exported = summary["simulated"], (report.export or {}).get("value", {})
         values = ", ".join(f"{esc(m)} {_num(v)} (exported {_num(exported.get(m))})" for m, v in again["value"].items())
         parts.append(f"<p>The exported design simulated again ({again['members']} members): {values}.</p>")
+    if "slices" in summary:
+        parts += ["<h2>Slices through the optimum</h2>", table(_slice_rows(summary["slices"]), _SLICE_COLUMNS)]
     env = summary["environment"]
     timing = [{"stage": stage, **t} for stage, t in summary["timings"]["stages"].items()]
     parts += [

@@ -33,6 +33,8 @@ from pipeline.model.nes import Design
 from pipeline.validation import ConfigError, check_keys, pair, shown, table_of
 
 CONSTRAINT_KEY = "inertia"  # Optuna constraint: Σ Jn_percent − limit (feasible ≤ 0)
+#: How near a bound a design is "at" it: this share of the parameter's range (log10 for kn and cn).
+EDGE_SHARE = 0.01
 #: parameter symbol -> (unit, log scale)
 SYMBOLS = {"kn": ("N·m/rad³", True), "Jn": ("% of J3", False), "cn": ("N·m·s/rad", True)}
 
@@ -150,6 +152,25 @@ class SearchSpace:
         log, low, high = self._scale()
         V = low + np.clip(np.asarray(U, dtype=float), 0.0, 1.0) * (high - low)
         return np.clip(np.where(log, 10.0**V, V), [p.low for p in self.parameters], [p.high for p in self.parameters])
+
+    def edges(self, params: Mapping[str, float], share: float = EDGE_SHARE) -> list[dict]:
+        """Where a design lies at the edge of the space: each parameter within ``share`` of its range (log10 for
+        kn and cn) of a bound, {"parameter", "bound": "lower" | "upper", "value", "limit"}, and the inertia
+        constraint when Σ Jn lies within ``share`` of the Jn range below its limit (parameter "inertia",
+        bound "limit", % of J3).  An optimum at an edge may lie beyond it: widening [search] could pay."""
+        unit = self.to_unit([self.key(params)])[0]
+        out = [
+            {"parameter": p.name, "bound": bound, "value": float(params[p.name]), "limit": limit}
+            for p, u in zip(self.parameters, unit)
+            for bound, limit, near in (("lower", p.low, u <= share), ("upper", p.high, u >= 1.0 - share))
+            if near
+        ]
+        width = max(self.parameter(parameter_name("Jn", i)).high - self.parameter(parameter_name("Jn", i)).low
+                    for i in range(1, self.n_nes + 1))  # fmt: skip
+        total = self.constraint(params) + self.inertia_limit_percent
+        if total >= self.inertia_limit_percent - share * width:
+            out.append({"parameter": "inertia", "bound": "limit", "value": total, "limit": self.inertia_limit_percent})
+        return out
 
     def nes_permutations(self) -> list[list[int]]:
         """Column orders (of the parameter order) that exchange whole NESs, identity excluded: the NESs all

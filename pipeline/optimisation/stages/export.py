@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from pipeline.config import Study
 from pipeline.objectives import Objective, ScoreAttr
 from pipeline.optimisation.names import StageName, TrialAttr
 from pipeline.optimisation.results import optimum_table
@@ -80,6 +81,8 @@ def optimum(study: StudyContext, objective: Objective, confirmed: list[dict] | N
         "robust": robust,
         "inertia_percent": best.user_attrs.get(ScoreAttr.INERTIA_PERCENT, sum(params[f"Jn{i}_percent"] for i in n)),
         "inertia_limit_percent": study.space.inertia_limit_percent,
+        "at_bounds": study.space.edges(params),
+        "build": build_section(study.config, study.repository.study(study.name).config_hash),
         "source": {
             "trial": best.number,
             "stage": best.user_attrs.get(TrialAttr.STAGE, StageName.EXPLORE),
@@ -118,6 +121,18 @@ def _robust(
     }
 
 
+def build_section(config: Study, config_hash: str) -> dict:
+    """What a supplier needs besides the table: J3 per manoeuvre (kg·m², to turn Jn % into kg·m²), the
+    tolerances and excitation range the study assumed (null for a nominal study) and the study's fingerprint."""
+    r = config.robustness
+    return {
+        "J3_kg_m2": {spec.manoeuvre.name: spec.drivetrain.J3 for spec in config.manoeuvres},
+        "tolerances": {"kn": r.kn_tolerance, "Jn": r.Jn_tolerance, "cn": r.cn_tolerance} if r.enabled else None,
+        "excitation_range": list(r.excitation_range) if r.enabled else None,
+        "config_hash": config_hash,
+    }
+
+
 def _surrogate(study: StudyContext) -> dict | None:
     """The last stored surrogate's quality against the bar ([stages] surrogate_min_r2)."""
     surrogate = study.repository.surrogate(study.name)
@@ -135,4 +150,4 @@ def _surrogate(study: StudyContext) -> dict | None:
     }
 
 
-__all__ = ["Export", "optimum"]
+__all__ = ["Export", "build_section", "optimum"]
