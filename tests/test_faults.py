@@ -627,3 +627,31 @@ def test_sqlite_busy_timeout_from_the_url(tmp_path):
     for bad in ("abc", "0", "-1", "inf"):
         with pytest.raises(StorageError, match=f"timeout must be a positive number of seconds, got '{bad}'"):
             parse_url(f"sqlite:///{tmp_path}/t.db?timeout={bad}")
+
+
+def test_a_worker_ended_by_sigterm_gives_its_batch_back_at_once(tmp_path):
+    """SIGTERM (``docker stop``) to a worker mid-batch: it exits 143 with one line, at once, and the trials it was
+    simulating are failed and queued again right away (not after the heartbeat grace); the launcher then
+    finishes the exploration with nothing lost and no design counted twice."""
+    config = study_file(tmp_path, n_trials=48, batch_size=8)
+    url = f"sqlite:///{tmp_path}/sigterm.db"
+    study = OptimisationStudy.launch(config, url)
+    worker = _nes("worker", tmp_path, ["worker", "fake_study", "--storage", url], hold_at=2)
+    try:
+        assert wait_for(lambda: (tmp_path / "worker.held").exists(), 120), worker.report()
+        held = {t.number: t.params for t in stored_trials(url, "fake_study") if t.state == TrialState.RUNNING}
+        assert len(held) == 8  # its second batch
+        worker.proc.send_signal(signal.SIGTERM)
+        code = worker.wait()
+    finally:
+        worker.stop()
+    errors = _lines(worker.err)
+    assert code == 143 and errors[-1] == "nes worker: terminated (SIGTERM); trials it was running are queued again"
+    trials = stored_trials(url, "fake_study")
+    given_back = [t for t in trials if t.number in held]
+    assert all(t.state == TrialState.FAIL and "failure" not in t.user_attrs for t in given_back)
+    waiting = [t.params for t in trials if t.state == TrialState.WAITING]
+    assert sorted(map(params_key, waiting)) == sorted(map(params_key, held.values()))  # the same designs, queued
+    study.explore(FakeEvaluator())
+    counted = check_explored(stored_trials(url, "fake_study"), 48)
+    assert {tuple(params_key(p)) for p in held.values()} <= {tuple(params_key(t.params)) for t in counted}

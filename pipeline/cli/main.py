@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
+import signal
 import sys
+import threading
 
 from nes_text import one_line
 from pipeline.cli import (
@@ -48,12 +51,28 @@ def _log_to_stderr() -> None:
         log.setLevel(logging.INFO)
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (``docker stop``, Kubernetes, ``kill``): ends ``nes`` as Ctrl-C does — a batch being simulated
+    is given back (its trials queued again for another process), stored results stay."""
+
+
+def _terminate(signum, frame) -> None:
+    raise Terminated()
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     _log_to_stderr()
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminate)
     try:
         return int(args.func(args) or 0)
+    except Terminated:
+        print(f"nes {args.command}: terminated (SIGTERM); trials it was running are queued again", file=sys.stderr)
+        sys.stderr.flush()
+        sys.stdout.flush()
+        os._exit(143)  # not waiting for a batch's simulation threads to finish work nobody will record
     except (ConfigError, SimulationError, UsageError, StorageError, ValueError, OSError) as exc:
         print(f"nes {args.command}: error: {one_line(exc)}", file=sys.stderr)
         return 2
