@@ -79,8 +79,12 @@ def test_the_supplier_sheet_gives_what_a_supplier_builds_from(tmp_path, capsys):
     with open(DRIVETRAIN_TOML, "rb") as fh:
         J3 = tomllib.load(fh)["J3"]
     for i, nes in enumerate(export["nes"], start=1):
-        row = f"| {i} | {nes['kn']:.4g} ± 5 % | {nes['Jn_percent']:.3f} ± 2 % | {nes['Jn_percent'] / 100 * J3:.4g} |"
-        assert row in sheet and f"{nes['cn']:.4g} ± 5 % |" in sheet
+        kn, jn, cn, kg = nes["kn"], nes["Jn_percent"], nes["cn"], nes["Jn_percent"] / 100 * J3
+        row = (
+            f"| {i} | {kn:.4g} ({0.95 * kn:.4g}–{1.05 * kn:.4g}) | {jn:.3f} ({0.98 * jn:.3f}–{1.02 * jn:.3f}) | "
+            f"{kg:.4g} ({0.98 * kg:.4g}–{1.02 * kg:.4g}) | {cn:.4g} ({0.95 * cn:.4g}–{1.05 * cn:.4g}) |"
+        )
+        assert row in sheet, sheet
     robust = export["robust"]
     assert f"mean AEAR {robust['mean'][MANOEUVRE]:.5g}" in sheet and f"P10 {robust['p10'][MANOEUVRE]:.5g}" in sheet
     assert f"total added inertia: {export['inertia_percent']:.3f} % of J3 (limit 15 %)" in sheet

@@ -1,4 +1,4 @@
-"""The wheel carries what the installed package reads: `nes bench`'s reference studies."""
+"""The wheel carries what the installed package reads: `nes bench`'s reference studies, the example record."""
 
 from __future__ import annotations
 
@@ -15,6 +15,6 @@ def test_bench_reads_the_study_configs_the_wheel_ships():
     linked = REPO / "pipeline" / "study_configs"
     assert linked.resolve() == (REPO / "study_configs").resolve()
     shipped = {p for pattern in package_data["pipeline.study_configs"] for p in linked.glob(pattern)}
-    assert shipped == set(linked.rglob("*.toml"))  # no TOML file left out of the wheel
+    assert shipped == set(linked.rglob("*.toml")) | set(linked.rglob("*.csv"))  # no study file left out of the wheel
     for path in (benchmark.FIRST_GEAR, benchmark.THIRD_GEAR, benchmark.PAPER_DESIGN):
         assert path in shipped and path.is_relative_to(Path(benchmark.__file__).resolve().parent), path

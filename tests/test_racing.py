@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import json
 import math
@@ -18,6 +19,7 @@ from pipeline.model.nes import Design
 from pipeline.objectives import RobustAEAR, Robustness, ScoreAttr
 from pipeline.objectives.racing import P_THRESHOLD, raced_out
 from pipeline.optimisation import OptimisationStudy
+from pipeline.optimisation.runtime.references import member_median
 from pipeline.scoring import DesignScore, ManoeuvreScore
 from storage import ConfigChangedError
 
@@ -162,6 +164,31 @@ def test_without_racing_or_with_several_manoeuvres_references_are_ignored():
     assert not Robustness(draws=4).races  # nothing to race: the first round is every member
 
 
+def test_known_members_are_not_simulated_again_and_score_as_if_they_were():
+    """The search's 16 members of a design, known, inside a 32-member sample of the same sequence: only members
+    17..32 and the nominal run are simulated, and the score is that of all 33 runs simulated."""
+    wide = dataclasses.replace(_objective(KnownMembers()).settings, draws=32)
+    evaluator = KnownMembers()
+    known = {k: OFFSET["high"] + k for k in range(1, 17)}  # what KnownMembers gives them: an independent answer
+    (reused,) = RobustAEAR(evaluator, wide).evaluate([_design("high")], known=[known])
+    assert sorted(evaluator.runs) == sorted(["high", *(f"high member {k}" for k in range(17, 33))])
+    (full,) = RobustAEAR(KnownMembers(), wide).evaluate([_design("high")])
+    assert reused.simulations == 17 and full.simulations == 33
+    assert reused.values == full.values == {MANOEUVRE: 20.0 + 33 / 2} and reused.attrs == full.attrs
+    # raced against a better reference, the known members alone stop it: no simulation but the ones it lacks
+    evaluator = KnownMembers()
+    better = {k: 100.0 + k for k in range(1, 33)}
+    (stopped,) = RobustAEAR(evaluator, wide).evaluate([_design("high")], [better], [known])
+    assert stopped.raced_out and stopped.simulations == 0 and evaluator.runs == []
+    assert stopped.attrs[ScoreAttr.RACED_OUT] == {"members": 16, "draws": 32}
+
+
+def test_the_reference_of_several_designs_is_their_member_wise_median():
+    a, b, c = {1: 1.0, 2: 9.0, 3: 5.0}, {1: 2.0, 2: 3.0, 3: 7.0}, {1: -60.0, 2: 4.0, 3: 6.0, 4: 8.0}
+    assert member_median([a, b, c]) == {1: 1.0, 2: 4.0, 3: 6.0}  # member 4: not held by all
+    assert member_median([c]) == c and member_median([]) == {}
+
+
 # -- a raced study (the analytic fake evaluator): references fixed before the batch, the budget, the cost ------
 
 
@@ -183,16 +210,18 @@ def test_a_raced_study_races_against_the_best_of_its_warmup_and_counts_every_run
     explored = [t for t in trials if t.user_attrs.get("stage") == "explore"]
     warmup = [t for t in explored if t.user_attrs["index"] < 16]
     assert len(warmup) == 16 and not any("raced_against" in t.user_attrs for t in warmup)
-    best = max((t for t in warmup if t.state.name == "COMPLETE"), key=lambda t: t.values[0])
+    best = sorted((t for t in warmup if t.state.name == "COMPLETE"), key=lambda t: -t.values[0])[:3]
     later = [t for t in explored if t.user_attrs["index"] >= 16]
-    assert len(explored) == 48 and {t.user_attrs["raced_against"] for t in later} == {best.number}
+    assert len(explored) == 48 and {tuple(t.user_attrs["raced_against"]) for t in later} == {
+        tuple(t.number for t in best)
+    }
     raced = [t for t in trials if t.state.name == "PRUNED"]
     assert raced and all(t.user_attrs["raced_out"]["members"] == len(t.intermediate_values) == 4 for t in raced)
     assert {t.user_attrs["stage"] for t in raced} >= {"explore"}
     for t in raced:  # the test's own answer: scipy's one-sided signed-rank test on the paired members, its mean
-        ref = trials[t.user_attrs["raced_against"]]
-        assert ref.state.name == "COMPLETE" and ref.number < t.number
-        reference = np.array([ref.intermediate_values[k] for k in range(1, 5)])
+        refs = [trials[n] for n in t.user_attrs["raced_against"]]
+        assert all(ref.state.name == "COMPLETE" and ref.number < t.number for ref in refs)
+        reference = np.median([[ref.intermediate_values[k] for k in range(1, 5)] for ref in refs], axis=0)
         members = np.array([t.intermediate_values[k] for k in range(1, 5)])
         p = stats.wilcoxon(members - reference, alternative="less", zero_method="zsplit").pvalue
         assert p < 0.1 and members.mean() < reference.mean() and t.values[0] == members.mean()
@@ -206,7 +235,8 @@ def test_a_raced_study_races_against_the_best_of_its_warmup_and_counts_every_run
     stopped = [t for t in trials if "raced_out" in t.user_attrs]  # raced out, or stopped by a failed run
     assert {t.state.name for t in stopped} <= {"PRUNED", "FAIL"} and len(stopped) >= len(raced)
     assert cost["raced_out"] == len(raced) + sum(bool(c["raced_out"]) and c["ok"] for c in confirmed)
-    saved = sum(9 - t.user_attrs["simulations"] for t in stopped) + sum(17 - c["simulations"] for c in confirmed)
+    # in full: a stopped design's other members and its nominal run; Confirm reuses the search's 8 members
+    saved = sum(9 - t.user_attrs["simulations"] for t in stopped) + sum(9 - c["simulations"] for c in confirmed)
     assert cost["unraced"] - cost["total"] == saved
     assert cost["saved_share"] == 1 - cost["total"] / cost["unraced"] > 0
 

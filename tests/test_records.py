@@ -95,7 +95,10 @@ def bad_records():
         "time not increasing": (swapped, "not strictly increasing at line 104 \\(0.100686605 then 0.099687616\\)"),
         "NaN": (with_nan, "non-finite or non-numeric value nan at line 203"),
         "rpm given as rad/s": (_speed_frame(4000.0, factor=60 / (2 * np.pi)), "peaks at 5.253e\\+04 rpm"),
-        "rad/s given as rpm": (_speed_frame(4000.0, "flywheel_speed_rpm"), "a speed in rad/s given as rpm"),
+        "rad/s given as rpm": (
+            _speed_frame(4000.0, "flywheel_speed_rpm"),
+            "a speed in rad/s given as flywheel_speed_rpm",
+        ),
         "revolutions given as rad": (
             frame.assign(flywheel_angle_rad=frame.flywheel_angle_rad / (2 * np.pi)),
             "in revolutions",

@@ -29,9 +29,11 @@ from pipeline.scoring import (
     estimator_for,
     evaluate,
     first_passage,
+    first_reached,
     score_simulation,
 )
 from pipeline.solvers import Simulator
+from pipeline.solvers.simulator import ModelResponse, SimulationResult
 
 FS_HZ = 2000.0
 ORDER = 1.5
@@ -115,21 +117,40 @@ def test_order_tracking_along_a_record_that_is_not_a_run_up_scores_each_frequenc
     np.testing.assert_allclose(amp, 100.0, rtol=2e-2)
 
 
-def test_welch_scoring_along_a_record_that_is_not_a_run_up_keeps_first_passages():
-    """Eq. 18's windows along the dipping record: the scored grid is where the order frequency reaches a new high,
-    computed here from the window centres, and the amplitude is the pure tone's A = a·sqrt(f·segment_s/3)."""
+def test_first_reached_is_the_time_the_profile_first_reaches_a_frequency():
+    """On the dipping profile, piecewise linear in frequency: 25 -> 75 Hz over 1-3.5 s, back above 75 Hz from
+    5.2727 s (70 Hz at 5 s, 125 Hz at 8 s); a frequency of the steady stretch's top is where it was reached."""
+    motion = speed_profile_motion(DIPPING)
+    f = ORDER * motion.mean_speed_rad_s / (2 * np.pi)
+    values = np.array([30.0, 74.0, 75.0, 75.5, 100.0, 120.0])
+    expected = [1.0 + (v - 25) / 50 * 2.5 if v <= 75 else 5.0 + (v - 70) / 55 * 3.0 for v in values]
+    np.testing.assert_allclose(first_reached(motion.time_s, f, values), expected, atol=1e-9)
+
+
+def test_eq18_scoring_along_a_record_that_is_not_a_run_up_keeps_the_first_passages():
+    """score_simulation on the dipping profile (the locked signal a tone of 100 rad/s², the active one of 60):
+    the scored grid is the Eq. 18 windows whose centre lies where the profile first reaches its frequency — the
+    first window, the climb 1-3.5 s, the first window on the 75-Hz top and the climb back past 75 Hz after
+    5.2727 s, computed here from the profile — and the AEAR is the tone formula's 40·sqrt(f·segment_s/3)
+    integrated over that grid."""
     motion = speed_profile_motion(DIPPING)
     estimator = Eq18Welch(ORDER)
-    f_all, amp_all = estimator.curves(chirp(motion), motion)
-    running = np.maximum.accumulate(f_all)
-    expected = f_all[np.r_[True, f_all[1:] > running[:-1]]]
-    keep = first_passage(f_all)
-    np.testing.assert_array_equal(f_all[keep], expected)
-    assert np.all(np.diff(expected) > 0) and expected.size < f_all.size
-    inner = (expected > 35) & (expected < 120)
-    np.testing.assert_allclose(
-        amp_all[keep][inner], 100.0 * np.sqrt(expected[inner] * estimator.segment_s / 3.0), rtol=0.03
-    )
+    window, step, _segment = estimator.samples(FS_HZ)
+    centre = (np.arange(0, motion.time_s.size - window + 1, step) + (window - 1) / 2) / FS_HZ
+    top = np.flatnonzero(centre >= 3.5)[0]  # the first centre on the steady top: 75 Hz, above its predecessor
+    rises = (centre > 1.0) & (centre < 3.5) | (centre > 5.0 + 5.0 / 55.0 * 3.0)
+    kept = np.r_[True, rises[1:]]
+    kept[top] = True
+    frequency = ORDER * np.interp(centre[kept], *zip(*DIPPING)) / 60.0
+    result = SimulationResult([Design.from_arrays([1e5], [5.0], [1e-2], "d")], None, motion)
+    for model, amplitude in (("locked", 100.0), ("active", 60.0)):
+        accel = amplitude * np.cos(ORDER * motion.mean_angle_rad)[None]
+        result.responses[model] = ModelResponse([], accel, np.zeros(1, dtype=int), np.zeros(1))
+    result.manoeuvre = type("M", (), {"name": "dipping"})()
+    (score,) = score_simulation(result, ScoringSettings(method="eq18_welch", order=ORDER))
+    np.testing.assert_allclose(score.frequency_hz, frequency, rtol=1e-9)
+    expected = np.trapezoid(40.0 * np.sqrt(frequency * estimator.segment_s / 3.0), frequency)
+    assert score.aear == pytest.approx(expected, rel=0.03)
 
 
 def test_order_tracking_refuses_a_record_that_never_rises():

@@ -48,7 +48,7 @@ def test_the_tutorial_runs_as_written(tmp_path):
         done.append(words[:2])
     assert ["nes", "study"] in done and ["nes", "export"] in done
     spec = (cwd / "nes-spec.md").read_text()
-    assert spec.startswith("# NES specification: study my_car") and "± 5 %" in spec
+    assert spec.startswith("# NES specification: study my_car") and "kn ±5 %, Jn ±2 %, cn ±5 %" in spec
     assert (cwd / "report" / "report.html").exists() and (cwd / "campbell.png").stat().st_size > 10_000
     calibrated = (cwd / "drivetrain.toml").read_text()
     assert "nes calibrate" in calibrated and "k4 = 3000.0" not in calibrated

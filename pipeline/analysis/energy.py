@@ -37,7 +37,7 @@ from pipeline.analysis.modal import (
 from pipeline.config import ScoringSettings
 from pipeline.model.drivetrain import Modes
 from pipeline.model.systems import CLUTCH, GEARBOX
-from pipeline.scoring import first_passage, score_simulation
+from pipeline.scoring import first_passage, first_reached, score_simulation
 from pipeline.solvers.simulator import MODELS, SimulationResult, Simulator
 
 
@@ -208,11 +208,10 @@ def order_window(time_s: np.ndarray, order_frequency_hz: np.ndarray, bands_hz) -
     lo = min(b[0] for b in bands_hz)
     hi = max(b[1] for b in bands_hz)
     f = np.asarray(order_frequency_hz, dtype=float)
-    new = first_passage(f)  # where the manoeuvre first reaches each frequency, as scoring takes it
-    if new.sum() < 2:
+    if first_passage(f).sum() < 2:
         raise ValueError("the order frequency does not rise along the manoeuvre: pass --window T0,T1")
-    t = np.asarray(time_s, dtype=float)[new]
-    return float(np.interp(lo, f[new], t)), float(np.interp(hi, f[new], t))
+    t0, t1 = first_reached(time_s, f, [lo, hi])  # where the manoeuvre first reaches them, as scoring takes it
+    return float(t0), float(t1)
 
 
 def _window(result: SimulationResult, settings: ScoringSettings, window_s, design_index: int):

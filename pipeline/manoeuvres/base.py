@@ -50,7 +50,7 @@ class Manoeuvre(ABC):
 
     def check_order(self, order: float) -> None:
         """Whether engine order ``order`` can be scored along this manoeuvre (ValueError saying why not): a
-        synthetic manoeuvre always can; a record must resolve it."""
+        run-up always can; a measured record must resolve it."""
         return None
 
     def engine_speed_rad_s(self, time_s: np.ndarray) -> np.ndarray:

@@ -10,6 +10,7 @@ oscillation θ1 − φ (the engine orders), as the model's inputs require.
 from __future__ import annotations
 
 import itertools
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -35,15 +36,16 @@ EDGE_DEGREE = 3  # of the local fit of the mean at each record end
 EDGE_WINDOW_PERIODS = 1.5  # span of that fit, in periods of the cutoff frequency
 PAD_PERIODS = 3.0  # length of the continuation past each end, likewise
 TIME_TOLERANCE_S = 1e-6  # how far outside [0, duration_s] the record may still be evaluated
-ENGINE_RPM = (200.0, 15000.0)  # a record whose peak mean speed lies outside is in other units than it says
+ENGINE_RPM = (200.0, 25000.0)  # a record whose peak mean speed lies outside is in other units than it says
+BACKWARDS_SHARE = 0.05  # a mean speed below −5 % of the peak: turning backwards (a stop's ringing is less)
 MIN_SAMPLES_PER_PERIOD = 4  # of the scored order, at every step of the record (the spline must resolve it)
-#: Unit slips that move the engine orders by a factor (the orders appear at order × factor of the speed read).
+#: Unit slips that move the engine orders up by a factor (they appear at order × factor of the speed read).
 UNIT_SLIPS = (
-    (2 * np.pi, "an angle in revolutions given as rad, or a speed in rev/s given as rad/s"),
-    (60 / (2 * np.pi), "a speed in rad/s given as rpm"),
-    (2 * np.pi / 60, "a speed in rpm given as rad/s"),
-    (1 / (2 * np.pi), "an angle in rad given as revolutions"),
+    (2 * np.pi, "an angle in revolutions given as flywheel_angle_rad, or a speed in rev/s as flywheel_speed_rad_s"),
+    (60 / (2 * np.pi), "a speed in rad/s given as flywheel_speed_rpm"),
 )
+SLIP_WINDOW = 0.03  # relative half-width around an order where its line is looked for
+SLIP_RATIO = 10.0  # a slip: the order × factor line this many times stronger than the order's own
 
 
 @dataclass(frozen=True, eq=False)
@@ -150,30 +152,32 @@ class MeasuredRecord(Manoeuvre):
                 f"record {self.name!r}: its mean engine speed peaks at {peak:.4g} rpm, outside the "
                 f"{lo:g}-{hi:g} rpm of an engine: check the column's unit ({hint}?)"
             )
-        if np.min(rpm) <= 0:
+        if np.min(rpm) < -BACKWARDS_SHARE * peak:
             at = float(grid[np.argmin(rpm)])
             raise ValueError(
-                f"record {self.name!r}: the engine turns backwards or stops (mean speed ≤ 0 at {at:.3g} s)"
+                f"record {self.name!r}: the engine turns backwards (mean speed {np.min(rpm):.4g} rpm at {at:.3g} s)"
             )
 
-    def dominant_order(self) -> float:
-        """The engine order (multiple of the mean speed) of the record's strongest oscillation in acceleration:
-        the peak of o²·|X(o)|, X the spectrum of θ1 − φ over the mean crank angle (orders below 0.25 left out)."""
-        t = np.linspace(0.0, self.duration_s, max(MIN_GRID, 4 * self.time_s.size))
+    def order_level(self, orders: Sequence[float], share: float = SLIP_WINDOW) -> np.ndarray:
+        """The record's strongest oscillation amplitude (rad) within ``share`` of each engine order (multiple of
+        the mean speed): the spectrum of θ1 − φ over the mean crank angle (Hann window), which turns every
+        engine order into a line whatever the speed does."""
+        phi_end = float(self._mean(self.duration_s))
+        revolutions = max((phi_end - float(self._mean(0.0))) / (2 * np.pi), 1.0)
+        per_rev = int(2 ** np.ceil(np.log2(max(64.0, 4.0 * max(orders) * (1 + share)))))  # samples per rev
+        t = np.linspace(0.0, self.duration_s, max(MIN_GRID, int(2 * revolutions * per_rev)))
         phi = self._mean(t)
-        revolutions = max((phi[-1] - phi[0]) / (2 * np.pi), 1.0)
-        per_rev = max(64, int(4 * self.time_s.size / revolutions))  # samples per revolution
         angle = phi[0] + np.arange(int(revolutions * per_rev)) * (2 * np.pi / per_rev)
         osc = np.interp(angle, phi, self._angle(t) - phi)
-        orders = np.fft.rfftfreq(angle.size, 1.0 / per_rev)  # cycles per revolution
-        weight = orders**2 * np.abs(np.fft.rfft((osc - osc.mean()) * np.hanning(angle.size)))
-        weight[orders < 0.25] = 0.0
-        return float(orders[int(np.argmax(weight))])
+        spectrum = np.abs(np.fft.rfft((osc - osc.mean()) * np.hanning(angle.size)))
+        found = np.fft.rfftfreq(angle.size, 1.0 / per_rev)  # cycles per revolution: engine orders
+        return np.array([spectrum[np.abs(found / o - 1.0) <= share].max(initial=0.0) for o in orders])
 
     def check_order(self, order: float) -> None:
         """The record must sample engine order ``order`` at least MIN_SAMPLES_PER_PERIOD times per period at
-        every step (a coarse record, or a gap in it, is refused in one line naming where), and its strongest
-        order must not sit at ``order`` times a unit factor (2π, 60/2π, ...: the column is in other units)."""
+        every step (a coarse record, or a gap in it, is refused in one line naming where), and must not hold
+        the order's content at ``order`` times a unit factor instead (``UNIT_SLIPS``: the column is in other
+        units than its name says)."""
         t = self.time_s
         step = np.diff(t)
         frequency = order * np.abs(self._mean(0.5 * (t[1:] + t[:-1]), 1)) / (2.0 * np.pi)
@@ -185,12 +189,15 @@ class MeasuredRecord(Manoeuvre):
                 f"{samples[worst]:.2g} samples per period of order {order:g} ({frequency[worst]:.4g} Hz), "
                 f"fewer than {MIN_SAMPLES_PER_PERIOD}: a gap, or a record too coarse for the order scored"
             )
-        strongest = self.dominant_order()
-        for factor, hint in UNIT_SLIPS:
-            if abs(strongest / (order * factor) - 1.0) < 0.03:
+        revolutions = (float(self._mean(self.duration_s)) - float(self._mean(0.0))) / (2 * np.pi)
+        if revolutions * SLIP_WINDOW * order < 2:  # too short to tell the order's line from its neighbours
+            return
+        level = self.order_level([order, *(order * factor for factor, _hint in UNIT_SLIPS)])
+        for (factor, hint), slipped in zip(UNIT_SLIPS, level[1:]):
+            if slipped > SLIP_RATIO * level[0]:
                 raise ValueError(
-                    f"record {self.name!r}: its strongest engine order is {strongest:.3g}, order {order:g} × "
-                    f"{factor:.4g}: {hint}?"
+                    f"record {self.name!r}: order {order:g} is {slipped / max(level[0], 1e-300):.3g} times weaker "
+                    f"than order {order * factor:.4g} ({order:g} × {factor:.4g}): {hint}?"
                 )
 
     def _mean_spline(self, angle: BSpline) -> BSpline:
@@ -261,8 +268,8 @@ class MeasuredRecord(Manoeuvre):
         A speed (rad/s or rpm) is integrated to the angle exactly through its
         quintic interpolating spline over the (non-uniform) sample times,
         which is more accurate than the trapezoid rule at the engine-order
-        frequencies.  Other columns are ignored, and so are lines starting with ``#`` before the column names
-        (a header saying what the record is).  Every problem is a
+        frequencies.  Other columns are ignored, and so are blank lines and lines starting with ``#`` before the
+        column names (a header saying what the record is).  Every problem is a
         one-line ValueError naming the file and the column.
         """
         path = Path(path)
@@ -293,8 +300,11 @@ class MeasuredRecord(Manoeuvre):
 def _read_csv(path: Path) -> pd.DataFrame:
     """The CSV file, its column names stripped; every problem a one-line ValueError naming the file."""
     try:
-        with path.open("rb") as raw:
-            header = sum(1 for _ in itertools.takewhile(lambda line: line.startswith(b"#"), raw))
+        with path.open("rb") as raw:  # lines above the column names: "#" comments (a BOM first) or blank
+            header = sum(
+                1
+                for _ in itertools.takewhile(lambda line: line.lstrip(b"\xef\xbb\xbf").strip()[:1] in (b"#", b""), raw)
+            )
         frame = pd.read_csv(path, skipinitialspace=True, skiprows=header)
     except FileNotFoundError:
         raise ValueError(f"{path}: file not found") from None

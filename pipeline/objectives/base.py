@@ -127,6 +127,11 @@ class Objective(ABC):
         """The value as a user reads it (a table heading)."""
         return "AEAR"
 
+    @classmethod
+    def label_of(cls, study) -> str:
+        """``label`` of this objective on ``study``, without building it (no evaluator)."""
+        return "AEAR"
+
     def describe(self) -> dict:
         """The objective's settings, JSON-ready (exported with the table)."""
         return {"name": self.name, "label": self.label, "units": self.units}
@@ -193,7 +198,7 @@ def _finite_or_none(value: float):
 def metric_names(study) -> list[str]:
     """The names of a study's objective values, one per manoeuvre ("mean AEAR first_gear_25_throttle"), as
     Optuna's own tools show them (``optuna.Study.set_metric_names``: optuna-dashboard, ``trials_dataframe``)."""
-    label = study.robustness.label if objective_name(study) != "nominal" else "AEAR"
+    label = OBJECTIVES[objective_name(study)].label_of(study)
     return [f"{label} {spec.manoeuvre.name}" for spec in study.manoeuvres]
 
 

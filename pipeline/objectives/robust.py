@@ -32,7 +32,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import warnings
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from functools import lru_cache
 
 import numpy as np
@@ -42,7 +42,7 @@ from pipeline.model.nes import NES, Design
 from pipeline.objectives.base import Objective, ObjectiveScore, Reference, ScoreAttr, failure_reason, register
 from pipeline.objectives.racing import raced_out
 from pipeline.objectives.settings import Robustness
-from pipeline.scoring.evaluate import DesignScore
+from pipeline.scoring.evaluate import DesignScore, ManoeuvreScore
 
 MAX_CALL = 256  # members per evaluator call (bounds the memory of one batch's time series)
 BOOTSTRAP = 2000  # resamples of the standard error of a quantile or CVaR
@@ -110,6 +110,10 @@ class RobustAEAR(Objective):
     def label(self) -> str:
         return self.settings.label
 
+    @classmethod
+    def label_of(cls, study) -> str:
+        return study.robustness.label
+
     def describe(self) -> dict:
         return {
             **super().describe(),
@@ -147,15 +151,28 @@ class RobustAEAR(Objective):
         return self.settings.races and len(self.manoeuvres) == 1
 
     def evaluate(
-        self, designs: Design | Sequence[Design], references: Sequence[Reference] | None = None
+        self,
+        designs: Design | Sequence[Design],
+        references: Sequence[Reference] | None = None,
+        known: Sequence[Mapping[int, float] | None] | None = None,
     ) -> list[ObjectiveScore]:
+        """As Objective.evaluate; ``known``: per design, member values {member index ≥ 1: AEAR} of one manoeuvre
+        already simulated on these members (the search's members are the first ones of a larger sample of the
+        same sequence), which are not simulated again (they carry no curves: not with ``keep_members``)."""
         designs = [designs] if isinstance(designs, Design) else list(designs)
         refs = list(references) if references is not None and self.races else [None] * len(designs)
-        if len(refs) != len(designs):
-            raise ValueError(f"{len(refs)} references for {len(designs)} designs")
+        known = list(known) if known is not None else [None] * len(designs)
+        if len(refs) != len(designs) or len(known) != len(designs):
+            raise ValueError(f"{len(refs)} references and {len(known)} known members for {len(designs)} designs")
+        if any(known) and (self.keep_members or len(self.manoeuvres) != 1):
+            raise ValueError("known member values need one manoeuvre and no kept member scores")
         draws = self.settings.draws
         rows = [[(d, 1.0), *self.members(d)] for d in designs]
-        runs: list[dict[int, DesignScore]] = [{} for _ in designs]  # run index (0: nominal) -> score
+        runs: list[dict[int, DesignScore]] = [  # run index (0: nominal) -> score
+            {k: self._known_run(rows[i][k][0], v) for k, v in (values or {}).items() if 1 <= k <= draws}
+            for i, values in enumerate(known)
+        ]
+        reused = [len(r) for r in runs]
         stopped = [False] * len(designs)
         rounds = self.settings.rounds() if any(r is not None for r in refs) else (draws,)
         for members in rounds:
@@ -174,7 +191,11 @@ class RobustAEAR(Objective):
                 failed = any(failure_reason(run) for run in runs[i].values())
                 values = {k: float(run.aear.get(self.manoeuvres[0], math.nan)) for k, run in runs[i].items() if k}
                 stopped[i] = failed or raced_out(values, reference, self.settings.racing_p)
-        return [self._score(d, r, stopped=x) for d, r, x in zip(designs, runs, stopped)]
+        return [self._score(d, r, x, n) for d, r, x, n in zip(designs, runs, stopped, reused)]
+
+    def _known_run(self, member: Design, aear: float) -> DesignScore:
+        """A member run simulated before, as a score holding its AEAR only (no curves, no inertia limit)."""
+        return DesignScore(member, member.inertia_percent, math.nan, [ManoeuvreScore(self.manoeuvres[0], aear=aear)])
 
     def _simulate(self, rows: list[list[tuple[Design, float]]], todo: list[tuple[int, int]], runs: list[dict]) -> None:
         """The runs ``todo`` (design index, run index into its ``rows``) in lockstep, into ``runs``."""
@@ -185,8 +206,11 @@ class RobustAEAR(Objective):
             for (i, k), score in zip(part, scores):
                 runs[i][k] = score
 
-    def _score(self, design: Design, runs: dict[int, DesignScore], stopped: bool = False) -> ObjectiveScore:
-        """The score of a design from its runs (0: the nominal one, absent from a raced-out design's)."""
+    def _score(
+        self, design: Design, runs: dict[int, DesignScore], stopped: bool = False, reused: int = 0
+    ) -> ObjectiveScore:
+        """The score of a design from its runs (0: the nominal one, absent from a raced-out design's), ``reused``
+        of them known before the call."""
         s = self.settings
         names = self.manoeuvres
         order = sorted(runs)
@@ -211,7 +235,7 @@ class RobustAEAR(Objective):
                 nominal=nominal,
                 members=A,
                 member_scores=kept,
-                simulations=len(runs),
+                simulations=len(runs) - reused,
                 raced_out=stopped,
             )
         values = {m: float(statistic(a, s.statistic, s.quantile)) for m, a in A.items()}
@@ -233,7 +257,7 @@ class RobustAEAR(Objective):
             nominal=nominal,
             members=A,
             member_scores=kept,
-            simulations=len(runs),
+            simulations=len(runs) - reused,
             raced_out=stopped,
         )
 

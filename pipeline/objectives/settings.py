@@ -32,7 +32,7 @@ class Robustness:
     and a design that a paired test says is worse than the reference design is
     stopped after a round (``pipeline.objectives.racing``); racing_warmup:
     designs of the exploration simulated in full before racing starts (its
-    reference is the best of them); racing_p: the p-value below which the
+    reference is the member-wise median of the best 3 of them); racing_p: the p-value below which the
     test stops a design (the larger, the sooner designs stop, and the more
     often one as good as the reference is stopped).
     """

@@ -40,7 +40,7 @@ class TrialAttr(StrEnum):
     ITERATION = "iteration"  # the loop's iteration (verify, refine)
     STEP = "step"  # the trust-region step (refine)
     INDEX = "index"  # the design's place among its stage's designs (explore, verify, refine)
-    RACED_AGAINST = "raced_against"  # the number of the trial a raced design's members are tested against
+    RACED_AGAINST = "raced_against"  # the trial numbers whose member-wise median a raced design is tested against
     PREDICTED = "predicted"  # the surrogate's prediction per manoeuvre (verify, refine)
     WORKER = "worker"  # host:pid of the process that simulated it
     ENVIRONMENT = "environment"  # that process's environment fingerprint hash

@@ -24,7 +24,13 @@ from pipeline.scoring.evaluate import (
     excitation_factors,
     score_simulation,
 )
-from pipeline.scoring.order_amplitude import Eq18Welch, OrderAmplitude, OrderTracking, first_passage
+from pipeline.scoring.order_amplitude import (
+    Eq18Welch,
+    OrderAmplitude,
+    OrderTracking,
+    first_passage,
+    first_reached,
+)
 from pipeline.scoring.settings import ScoringSettings
 
 __all__ = [
@@ -45,5 +51,6 @@ __all__ = [
     "evaluate",
     "excitation_factors",
     "first_passage",
+    "first_reached",
     "score_simulation",
 ]

@@ -53,7 +53,25 @@ def first_passage(order_frequency_hz: np.ndarray) -> np.ndarray:
     return f > earlier
 
 
-def rising_stretches(time_s: np.ndarray, mask: np.ndarray) -> str:
+def first_reached(time_s: np.ndarray, order_frequency_hz: np.ndarray, frequency_hz) -> np.ndarray:
+    """The time (s) at which the order frequency (T,) first reaches each of ``frequency_hz`` (within the range
+    it rises through): linear between samples, on the climb back past an earlier high where there is one
+    (``np.interp`` along the record where it rises strictly)."""
+    t, f = np.asarray(time_s, dtype=float), np.asarray(order_frequency_hz, dtype=float)
+    new = np.flatnonzero(first_passage(f))
+    after_gap = new[1:][np.diff(new) > 1]  # a new high after a stretch below the last one
+    if not after_gap.size:
+        return np.interp(frequency_hz, f[new], t[new])
+    high = np.maximum.accumulate(f)[after_gap - 1]  # the high to climb back past, crossed in (j - 1, j)
+    share = (high - f[after_gap - 1]) / (f[after_gap] - f[after_gap - 1])
+    crossing = t[after_gap - 1] + share * (t[after_gap] - t[after_gap - 1])
+    # the high itself stays where it was first reached: its crossing on the climb back just above it
+    x, y = np.r_[f[new], np.nextafter(high, np.inf)], np.r_[t[new], crossing]
+    order = np.argsort(x, kind="stable")
+    return np.interp(frequency_hz, x[order], y[order])
+
+
+def stretches(time_s: np.ndarray, mask: np.ndarray) -> str:
     """The stretches of ``time_s`` where ``mask`` holds, as "0–1.2 s, 3.4–8 s" (at most 3 named)."""
     edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(int), [0]])))
     spans = [f"{time_s[a]:.3g}–{time_s[b - 1]:.3g} s" for a, b in zip(edges[::2], edges[1::2])]
@@ -386,16 +404,15 @@ class OrderTracking(OrderAmplitude):
         if scored.sum() < 2:
             raise ValueError(
                 f"the record's speed does not rise where the {self.revolutions:g}-revolution tracking window fits "
-                f"({rising_stretches(t, inside)}): order {self.order:g} is tracked along a run-up, where it first "
+                f"({stretches(t, inside)}): order {self.order:g} is tracked along a run-up, where it first "
                 "reaches each frequency"
             )
-        t_first, f_first = t[scored], f[scored]
-        lo_hz, hi_hz = f_first[0], f_first[-1]
+        lo_hz, hi_hz = f[scored][0], f[scored][-1]
         res = self.resolution_hz
         grid = np.arange(np.ceil(lo_hz / res), np.floor(hi_hz / res) + 1) * res
         if grid.size == 0:
             grid = np.array([0.5 * (lo_hz + hi_hz)])
-        centre = np.interp(np.interp(grid, f_first, t_first), t, phi)
+        centre = np.interp(first_reached(t, f, grid), t, phi)
         first = np.searchsorted(phi, centre - half, side="right")
         stop = np.searchsorted(phi, centre + half, side="left")
         counts = stop - first

@@ -260,14 +260,20 @@ def to_supplier(table: dict) -> str:
         "and modal energy redistribution in automotive drivetrains, Eq. 9-14): a rotor of inertia Jn coupled to "
         "the clutch disc by a cubic spring, torque kn·Δθ³, and a linear damper, torque cn·Δθ̇.",
         "",
+        "Nominal values, and in brackets the range the study assumed a built unit's value within:",
+        "",
         "| NES | kn (N·m/rad³) | Jn (% of J3) | Jn (kg·m²) | cn (N·m·s/rad) |",
         "| --- | --- | --- | --- | --- |",
     ]
+
+    def span(value: float, share: float, spec: str) -> str:
+        return f"{value:{spec}}" + (f" ({value * (1 - share):{spec}}–{value * (1 + share):{spec}})" if share else "")
+
     for i, nes in enumerate(table["nes"], start=1):
-        kg = " / ".join(f"{nes['Jn_percent'] / 100 * j:.4g}" for j in gears)
+        kg = " / ".join(span(nes["Jn_percent"] / 100 * j, tol["Jn"], ".4g") for j in gears)
         lines.append(
-            f"| {i} | {nes['kn']:.4g} ± {100 * tol['kn']:g} % | {nes['Jn_percent']:.3f} ± {100 * tol['Jn']:g} % | "
-            f"{kg} | {nes['cn']:.4g} ± {100 * tol['cn']:g} % |"
+            f"| {i} | {span(nes['kn'], tol['kn'], '.4g')} | {span(nes['Jn_percent'], tol['Jn'], '.3f')} | {kg} | "
+            f"{span(nes['cn'], tol['cn'], '.4g')} |"
         )
     lines += [
         "",

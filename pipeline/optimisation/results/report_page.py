@@ -90,8 +90,8 @@ _SLICE_COLUMNS = [("design", "design", ""), ("value", "objective", ""), ("relati
 
 
 def _slice_rows(slices: list[dict]) -> list[dict]:
-    def each(values: dict, spec: str) -> str:
-        return ", ".join("failed" if v is None else format(v, spec) for v in values.values())
+    def each(values: dict, spec: str, unit: str = "") -> str:
+        return ", ".join("failed" if v is None else format(v, spec) + unit for v in values.values())
 
     return [
         {
@@ -99,7 +99,7 @@ def _slice_rows(slices: list[dict]) -> list[dict]:
             "value": each(s["value"], ".5g"),
             "relative": ""
             if s["change"] == "optimum"
-            else each({m: None if v is None else 100 * v for m, v in s["relative"].items()}, "+.1f") + " %",
+            else each({m: None if v is None else 100 * v for m, v in s["relative"].items()}, "+.1f", " %"),
             "note": ", ".join(
                 n
                 for n, on in (

@@ -91,7 +91,8 @@ def simulation_cost(
 ) -> dict:
     """The design runs a study spent (each run: both models on every manoeuvre) per stage — the trials' recorded
     ``simulations`` (one each for trials recorded without it), the Confirm stage's candidates (``confirmed``: its
-    records; without ``simulations``, ``confirm_draws`` + 1 each) and the export's out-of-sample check
+    records; without ``simulations``, ``confirm_draws`` + 1 each; the search's members it reused are not
+    counted) and the export's out-of-sample check
     (``check_draws`` + 1) — with ``raced_out``, the designs the racing test stopped, ``unraced``, what the same
     designs cost simulated in full (a design stopped early by a failed run too), and ``saved_share``, the share
     of that which racing saved."""
@@ -99,24 +100,25 @@ def simulation_cost(
     full = 0
     raced = 0
 
-    def add(stage: str, n: int, in_full: int) -> None:
+    def add(stage: str, n: int, early: dict | None = None) -> None:
+        """``n`` runs spent; stopped ``early`` after some members, what the rest and the nominal run cost."""
         nonlocal full
         spent[stage] = spent.get(stage, 0) + n
-        full += in_full
+        full += n + int(early["draws"]) - int(early["members"]) + 1 if early else n
 
     for t in trials:
         if simulated(t):
             n = int(t.user_attrs.get(ScoreAttr.SIMULATIONS, 1))
             early = t.user_attrs.get(ScoreAttr.RACED_OUT)  # also on a design stopped by a failed run
             raced += is_raced_out(t)
-            add(t.user_attrs.get(TrialAttr.STAGE, StageName.EXPLORE), n, int(early["draws"]) + 1 if early else n)
+            add(t.user_attrs.get(TrialAttr.STAGE, StageName.EXPLORE), n, early)
     for c in confirmed or ():
         n = int(c.get("simulations", confirm_draws + 1))
         early = c.get("raced_out")
         raced += bool(early) and bool(c.get("ok"))
-        add(StageName.CONFIRM, n, int(early["draws"]) + 1 if early else n)
+        add(StageName.CONFIRM, n, early)
     if check_draws is not None:
-        add("check", check_draws + 1, check_draws + 1)
+        add("check", check_draws + 1)
     total = sum(spent.values())
     return {
         "total": total,

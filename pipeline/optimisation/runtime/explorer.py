@@ -40,7 +40,13 @@ from pipeline.objectives import Objective, ScoreAttr
 from pipeline.optimisation.names import StageName, TrialAttr
 from pipeline.optimisation.runtime.counts import ExploreCounts, count_trials, is_raced_out
 from pipeline.optimisation.runtime.liveness import POLL_S, DeadWorkers, Presence
-from pipeline.optimisation.runtime.references import ReferenceMembers, best_reference, warmup_done
+from pipeline.optimisation.runtime.references import (
+    WARMUP_REFERENCES,
+    ReferenceMembers,
+    best_references,
+    trial_numbers,
+    warmup_done,
+)
 from pipeline.optimisation.runtime.server import Pending, outcome, simulate
 from pipeline.optimisation.search.samplers import IndexedSampler, point_trial
 from pipeline.optimisation.search.space import CONSTRAINT_KEY, SearchSpace
@@ -208,8 +214,8 @@ class Explorer:
             self._warmup = 0  # its best design has no member values (stored before racing): no racing
         return self.budget.n_trials
 
-    def _fix_reference(self) -> int | None:
-        return best_reference(warmup_done(self.trials(), self._warmup), self.space)
+    def _fix_reference(self) -> list[int] | None:
+        return best_references(warmup_done(self.trials(), self._warmup), self.space, WARMUP_REFERENCES)
 
     def _poll(self) -> ExploreCounts:
         self._dead_workers.fail()
@@ -244,7 +250,9 @@ class Explorer:
         if self._batches is not None and waiting:
             tags = {k: v for k, v in self.tags.items() if k != TrialAttr.RACED_AGAINST}  # a retry keeps its own
             return [
-                Pending(t.trial_id, t.number, t.params, reference=t.user_attrs.get(TrialAttr.RACED_AGAINST))
+                Pending(
+                    t.trial_id, t.number, t.params, reference=trial_numbers(t.user_attrs.get(TrialAttr.RACED_AGAINST))
+                )
                 for t in self._batches.claim(min(n, waiting), tags, (STAGE,))
             ]
         if self._batches is not None and self._indexed is not None:
@@ -309,8 +317,7 @@ class Explorer:
             )
 
         created = batches.create(make, n, limit)
-        reference = self.tags.get(TrialAttr.RACED_AGAINST)
-        assert reference is None or isinstance(reference, int)
+        reference = trial_numbers(self.tags.get(TrialAttr.RACED_AGAINST))
         return [
             Pending(t.trial_id, t.number, params, reference=reference) for t, params in zip(created, specs.values())
         ]
@@ -326,8 +333,8 @@ class Explorer:
             pending.append(Pending(storage_id(trial), trial.number, params))
         return pending
 
-    def _reference_members(self, number: int | None):
-        return self._storage_call(self._members, number)
+    def _reference_members(self, numbers: list[int] | None):
+        return self._storage_call(self._members, numbers)
 
     def _beat(self, trial_ids: list[int]) -> None:
         if self._batches is not None:
@@ -357,6 +364,10 @@ class Explorer:
             scores = simulate(
                 self.objective, self.space, trials, self._beat, self._heartbeat_s, self._reference_members
             )
+        except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the batch given back (failed, copies queued) at once
+            if self._batches is not None:
+                self._storage_call(self._batches.requeue, [t.trial_id for t in trials])
+            raise
         except Exception as exc:  # the evaluator blew up: fail the batch with the reason, carry on
             reason = f"evaluator raised {type(exc).__name__}: {one_line(exc)}"
             self._finish([Outcome(t.trial_id, TrialState.FAIL, None, {ScoreAttr.FAILURE: reason}) for t in trials])

@@ -2,12 +2,15 @@
 
 Whether racing stops a design must depend only on what was fixed when its batch started, never on the order in
 which parallel workers finish (the export is bitwise the same with any number of workers, threads or kills).
-So a raced trial names its reference in its user attribute ``raced_against`` (a trial number) when it is
-created, and whoever simulates it reads that trial's member values (its intermediate values):
+So a raced trial names its reference in its user attribute ``raced_against`` (a list of trial numbers) when it
+is created, and whoever simulates it reads those trials' member values (their intermediate values); the
+reference's member k is the median of theirs (one trial: its own):
 
 - the exploration's first ``[robustness] racing_warmup`` designs (user attribute ``index`` below it) are
   simulated in full, and no later design is created before all of them are done; the reference of every later
-  explored design is the best of them;
+  explored design is the member-wise median of the best ``WARMUP_REFERENCES`` (3) of them — a design that
+  cannot beat it cannot beat the second best, and one unlucky member of the best design (a chaotic run far
+  below its others) does not keep every poor design from being stopped at the first round;
 - a verify or refine step's designs race against the best design simulated before the step (the trials of
   earlier stages and steps: all done when the step is enqueued, whatever a relaunch finds of the step itself).
 
@@ -17,7 +20,7 @@ a best design without member values (a study stored before racing) leaves its ra
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 import optuna
@@ -28,10 +31,13 @@ from pipeline.optimisation.search import ranking
 from pipeline.optimisation.search.space import SearchSpace
 from storage.trial_batches import study_storage
 
+#: How many of the warm-up's best designs make the exploration's reference (their member-wise median).
+WARMUP_REFERENCES = 3
 
-def best_reference(trials: Iterable[optuna.trial.FrozenTrial], space: SearchSpace) -> int | None:
-    """The number of the best completed trial among ``trials`` (ties: the first in parameter order), if it has
-    member values; None otherwise."""
+
+def best_references(trials: Iterable[optuna.trial.FrozenTrial], space: SearchSpace, k: int = 1) -> list[int] | None:
+    """The numbers of the ``k`` best completed trials among ``trials`` (fewer if fewer completed; ties: the
+    first in parameter order), best first, if they all have member values; None otherwise."""
     complete = sorted(
         (t for t in trials if t.state == TrialState.COMPLETE and t.values is not None),
         key=lambda t: space.key(t.params),
@@ -42,8 +48,20 @@ def best_reference(trials: Iterable[optuna.trial.FrozenTrial], space: SearchSpac
     ok = np.all(np.isfinite(Y), axis=1)
     if not ok.any():
         return None
-    best = [t for t, k in zip(complete, ok) if k][ranking.best_index(Y[ok])]
-    return best.number if best.intermediate_values else None
+    finite = [t for t, keep in zip(complete, ok) if keep]
+    best = [finite[i] for i in ranking.order(Y[ok])[:k]]
+    return [t.number for t in best] if all(t.intermediate_values for t in best) else None
+
+
+def trial_numbers(raced_against: object) -> list[int] | None:
+    """A trial's ``raced_against`` as a list of trial numbers (a single number: a raced study stored before
+    references of several trials)."""
+    if raced_against is None:
+        return None
+    if isinstance(raced_against, int):
+        return [raced_against]
+    assert isinstance(raced_against, (list, tuple)), raced_against
+    return [int(n) for n in raced_against]
 
 
 def warmup_done(trials: Iterable[optuna.trial.FrozenTrial], warmup: int) -> list[optuna.trial.FrozenTrial]:
@@ -57,17 +75,31 @@ def warmup_done(trials: Iterable[optuna.trial.FrozenTrial], warmup: int) -> list
     ]
 
 
+def member_median(members: Sequence[Mapping[int, float]]) -> dict[int, float]:
+    """The member-wise median of several designs' member values, on the members they all hold (one design: its
+    own values, exactly)."""
+    common = sorted(set.intersection(*(set(m) for m in members))) if members else []
+    return {k: float(np.median([m[k] for m in members])) for k in common}
+
+
 class ReferenceMembers:
-    """The member values of reference trials, by trial number, read from the study's storage once per process
-    (a reference is a finished trial: its values never change)."""
+    """The reference of a raced trial from the trial numbers it names (``member_median`` of their member values),
+    each trial's values read from the study's storage once per process (a reference trial is finished: its values
+    never change)."""
 
     def __init__(self, study: optuna.Study):
         self._handle = study_storage(study)
         self._members: dict[int, Mapping[int, float] | None] = {}
 
-    def __call__(self, number: int | None) -> Mapping[int, float] | None:
-        if number is None:
+    def __call__(self, numbers: Sequence[int] | None) -> Mapping[int, float] | None:
+        if numbers is None:
             return None
+        members = [self._of(n) for n in numbers]
+        if not members or any(m is None for m in members):
+            return None
+        return member_median([m for m in members if m is not None]) or None
+
+    def _of(self, number: int) -> Mapping[int, float] | None:
         if number not in self._members:
             storage = self._handle.storage
             trial_id = storage.get_trial_id_from_study_id_trial_number(self._handle.study_id, int(number))
@@ -76,4 +108,11 @@ class ReferenceMembers:
         return self._members[number]
 
 
-__all__ = ["ReferenceMembers", "best_reference", "warmup_done"]
+__all__ = [
+    "WARMUP_REFERENCES",
+    "ReferenceMembers",
+    "best_references",
+    "member_median",
+    "trial_numbers",
+    "warmup_done",
+]

@@ -28,7 +28,7 @@ from nes_text import one_line
 from pipeline.objectives import Objective, Reference, trial_record
 from pipeline.optimisation.names import SERVED, StageName, TrialAttr
 from pipeline.optimisation.runtime.liveness import POLL_S, DeadWorkers, Heartbeat, Presence
-from pipeline.optimisation.runtime.references import ReferenceMembers
+from pipeline.optimisation.runtime.references import ReferenceMembers, trial_numbers
 from pipeline.optimisation.search.space import SearchSpace
 from storage.faults import RECONNECT_S, Reconnect
 from storage.trial_batches import Outcome, study_storage
@@ -40,14 +40,14 @@ class VerifyError(RuntimeError):
 
 @dataclass
 class Pending:
-    """A trial being evaluated: its storage id, number, parameters, design name and the number of the trial it
-    races against (``runtime.references``; None: simulated in full)."""
+    """A trial being evaluated: its storage id, number, parameters, design name and the numbers of the trials
+    whose member-wise median it races against (``runtime.references``; None: simulated in full)."""
 
     trial_id: int
     number: int
     params: dict
     name: str = ""
-    reference: int | None = None
+    reference: list[int] | None = None
 
 
 def simulate(
@@ -56,7 +56,7 @@ def simulate(
     trials: Sequence[Pending],
     beat: Callable[[list[int]], None],
     heartbeat_s: float | None,
-    members: Callable[[int | None], Reference] = lambda number: None,
+    members: Callable[[list[int] | None], Reference] = lambda numbers: None,
 ) -> list:
     """The scores of a batch (ONE ``objective.evaluate`` call, raced trials against their references'
     ``members``), its trials' heartbeat recorded meanwhile; raises what the evaluator raises, or RuntimeError on
@@ -109,9 +109,9 @@ class Server:
         self.members = ReferenceMembers(study)
         self.served: dict[str, int] = {}
 
-    def _call_members(self, number: int | None) -> Reference:
+    def _call_members(self, numbers: list[int] | None) -> Reference:
         """``ReferenceMembers``, a lost connection ridden out as every other storage step."""
-        return self._call(self.members, number)
+        return self._call(self.members, numbers)
 
     def enqueue(self, specs, once) -> None:
         """``TrialBatches.enqueue``, a lost connection ridden out as every other storage step."""
@@ -139,7 +139,7 @@ class Server:
                 t.number,
                 t.params,
                 f"{t.user_attrs.get(TrialAttr.STAGE, StageName.EXPLORE)} trial {t.number}",
-                t.user_attrs.get(TrialAttr.RACED_AGAINST),
+                trial_numbers(t.user_attrs.get(TrialAttr.RACED_AGAINST)),
             )
             for t in claimed
         ]
@@ -147,6 +147,9 @@ class Server:
             scores = simulate(
                 self.objective, self.space, trials, self.batches.beat, self.handle.heartbeat_s, self._call_members
             )
+        except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the batch given back to the other processes
+            self._call(self.batches.requeue, [t.trial_id for t in trials])
+            raise
         except Exception as exc:
             self._call(self.batches.requeue, [t.trial_id for t in trials])
             raise VerifyError(

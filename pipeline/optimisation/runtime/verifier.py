@@ -32,7 +32,7 @@ from optuna.trial import TrialState
 from pipeline.objectives import Objective
 from pipeline.optimisation.names import StageName, TrialAttr
 from pipeline.optimisation.runtime.counts import simulated
-from pipeline.optimisation.runtime.references import best_reference
+from pipeline.optimisation.runtime.references import best_references
 from pipeline.optimisation.runtime.server import Server
 from pipeline.optimisation.search.genetic import Candidate
 from pipeline.optimisation.search.space import CONSTRAINT_KEY, SearchSpace, StandInTrial
@@ -90,7 +90,7 @@ class Verifier:
         queued = {self.space.key(t.params) for t in trials if self.mine(t, iteration, step)}
         done = {self.space.key(t.params) for t in trials if simulated(t) and not self.mine(t, iteration, step)}
         reference = (
-            best_reference((t for t in trials if not self.mine(t, iteration, step)), self.space)
+            best_references((t for t in trials if not self.mine(t, iteration, step)), self.space)
             if self.objective.races
             else None
         )
@@ -120,9 +120,9 @@ class Verifier:
         iteration: int,
         step: int | None,
         index: int,
-        reference: int | None,
+        reference: list[int] | None,
     ) -> NewTrial:
-        """The candidate's trial, waiting to be run (raced against the trial ``reference``, if any)."""
+        """The candidate's trial, waiting to be run (raced against the trials ``reference``, if any)."""
         user_attrs: dict[str, object] = {
             TrialAttr.STAGE: self.stage,
             TrialAttr.ITERATION: int(iteration),
@@ -132,7 +132,7 @@ class Verifier:
         if step is not None:
             user_attrs[TrialAttr.STEP] = int(step)
         if reference is not None:
-            user_attrs[TrialAttr.RACED_AGAINST] = int(reference)
+            user_attrs[TrialAttr.RACED_AGAINST] = [int(n) for n in reference]
         return NewTrial(
             fixed.params,
             fixed.distributions,

@@ -6,8 +6,9 @@ sample-average optimum is biased upward, the more so as the refine stage
 samples many designs near the best).  This stage takes the
 ``confirm_candidates`` best distinct designs and re-scores each on
 ``confirm_draws`` members of the same scrambled Sobol sequence (its first
-``draws`` members are the search's own), so the export chooses among them on
-a larger sample and reports its statistic there.  Raced (``objective.races``), the first candidate is
+``draws`` members are the search's own, read from the trial rather than simulated again where the
+study has one manoeuvre), so the export chooses among them on a larger sample and reports its
+statistic there.  Raced (``objective.races``), the first candidate is
 re-scored on every member and the others race against it (a candidate stopped early is recorded with
 ``raced_out`` and is not chosen).  The record
 (the stage's payload) holds each candidate's trial, parameters, value and
@@ -49,7 +50,8 @@ class Confirm(Stage):
         for k, trial in enumerate(chosen):
             reporter.step(self.name, 0, k, len(chosen))
             design = study.space.design(trial.params, name=f"trial {trial.number}")
-            score = wider.evaluate([design], [reference] if k else None)[0]
+            known = trial.intermediate_values if len(study.manoeuvres) == 1 else None  # the search's members
+            score = wider.evaluate([design], [reference] if k else None, [known])[0]
             if k == 0 and score.ok and objective.races:  # Confirm races where the search does
                 reference = score.member_values()
             records.append(
