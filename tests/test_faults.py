@@ -646,7 +646,10 @@ def test_a_worker_ended_by_sigterm_gives_its_batch_back_at_once(tmp_path):
     finally:
         worker.stop()
     errors = _lines(worker.err)
-    assert code == 143 and errors[-1] == "nes worker: terminated (SIGTERM); trials it was running are queued again"
+    assert code == 143 and errors[-1] == (
+        "nes worker: terminated (SIGTERM); stored results are kept (a batch being simulated is queued again for "
+        "another process)"
+    )
     trials = stored_trials(url, "fake_study")
     given_back = [t for t in trials if t.number in held]
     assert all(t.state == TrialState.FAIL and "failure" not in t.user_attrs for t in given_back)

@@ -19,7 +19,7 @@ from pipeline.model.nes import Design
 from pipeline.objectives import RobustAEAR, Robustness, ScoreAttr
 from pipeline.objectives.racing import P_THRESHOLD, raced_out
 from pipeline.optimisation import OptimisationStudy
-from pipeline.optimisation.runtime.references import member_median
+from pipeline.optimisation.runtime.references import member_median, trial_numbers
 from pipeline.scoring import DesignScore, ManoeuvreScore
 from storage import ConfigChangedError
 
@@ -293,3 +293,21 @@ def test_a_warmup_that_failed_whole_leaves_the_exploration_unraced(tmp_path):
     assert result.counts.done == 48 and result.counts.failed >= 16  # and the fake's own failing designs
     assert all("failure" in t.user_attrs for t in trials if t.user_attrs["index"] < 16)
     assert not any(t.state.name == "PRUNED" or "raced_against" in t.user_attrs for t in trials)
+
+
+def test_members_known_from_the_search_are_those_a_wider_sample_simulates():
+    """The robust objective with tolerances (the analytic fake, whose AEAR moves with each member's kn and
+    excitation): a design's 16 search members, passed as known to the 48-member objective of the same seed,
+    give bitwise the score of all 48 simulated; a legacy single-number reference reads as a list."""
+    settings = Robustness(draws=16, racing=False)
+    design = Design.from_arrays([2e4, 8e5], [6.0, 5.0], [1e-3, 2e-3], "design")
+    search = RobustAEAR(FakeEvaluator(MANOEUVRE), settings).evaluate([design])[0]
+    wide = RobustAEAR(FakeEvaluator(MANOEUVRE), dataclasses.replace(settings, draws=48))
+    reused = wide.evaluate([design], known=[search.member_values()])[0]
+    full = wide.evaluate([design])[0]
+    assert (
+        reused.values == full.values and reused.attrs == full.attrs and reused.member_values() == full.member_values()
+    )
+    assert reused.simulations == 48 - 16 + 1 and full.simulations == 49
+    assert len(set(search.member_values().values())) == 16  # the members differ: the tolerances are drawn
+    assert trial_numbers(7) == [7] and trial_numbers([3, 1]) == [3, 1] and trial_numbers(None) is None

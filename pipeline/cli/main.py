@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import multiprocessing
 import os
 import signal
 import sys
@@ -57,6 +58,8 @@ class Terminated(KeyboardInterrupt):
 
 
 def _terminate(signum, frame) -> None:
+    for interrupt in (signal.SIGTERM, signal.SIGINT):  # once: a second signal must not cut the giving back short
+        signal.signal(interrupt, signal.SIG_IGN)
     raise Terminated()
 
 
@@ -69,9 +72,15 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return int(args.func(args) or 0)
     except Terminated:
-        print(f"nes {args.command}: terminated (SIGTERM); trials it was running are queued again", file=sys.stderr)
+        print(
+            f"nes {args.command}: terminated (SIGTERM); stored results are kept (a batch being simulated is "
+            "queued again for another process)",
+            file=sys.stderr,
+        )
         sys.stderr.flush()
         sys.stdout.flush()
+        for child in multiprocessing.active_children():  # kernels compiling in the background
+            child.terminate()
         os._exit(143)  # not waiting for a batch's simulation threads to finish work nobody will record
     except (ConfigError, SimulationError, UsageError, StorageError, ValueError, OSError) as exc:
         print(f"nes {args.command}: error: {one_line(exc)}", file=sys.stderr)

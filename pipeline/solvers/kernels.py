@@ -542,6 +542,13 @@ def integrate_batch(calls: list[tuple[tuple[int, int, int], tuple]], threads: in
         for task in tasks:
             run(task)
         return
-    with ThreadPoolExecutor(min(threads, len(tasks))) as pool:
+    pool = ThreadPoolExecutor(min(threads, len(tasks)))
+    interrupted = False
+    try:
         for _ in pool.map(run, tasks):  # re-raises a group's exception
             pass
+    except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the caller gives the batch back without waiting for it
+        interrupted = True
+        raise
+    finally:
+        pool.shutdown(wait=not interrupted, cancel_futures=interrupted)

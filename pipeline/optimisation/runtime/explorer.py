@@ -365,8 +365,8 @@ class Explorer:
                 self.objective, self.space, trials, self._beat, self._heartbeat_s, self._reference_members
             )
         except KeyboardInterrupt:  # Ctrl-C or SIGTERM: the batch given back (failed, copies queued) at once
-            if self._batches is not None:
-                self._storage_call(self._batches.requeue, [t.trial_id for t in trials])
+            if self._handle.batches is not None:
+                self._storage_call(self._handle.batches.requeue, [t.trial_id for t in trials])
             raise
         except Exception as exc:  # the evaluator blew up: fail the batch with the reason, carry on
             reason = f"evaluator raised {type(exc).__name__}: {one_line(exc)}"

@@ -8,9 +8,11 @@ reference's member k is the median of theirs (one trial: its own):
 
 - the exploration's first ``[robustness] racing_warmup`` designs (user attribute ``index`` below it) are
   simulated in full, and no later design is created before all of them are done; the reference of every later
-  explored design is the member-wise median of the best ``WARMUP_REFERENCES`` (3) of them — a design that
-  cannot beat it cannot beat the second best, and one unlucky member of the best design (a chaotic run far
-  below its others) does not keep every poor design from being stopped at the first round;
+  explored design is the member-wise median of the best ``WARMUP_REFERENCES`` (3) of them: a reference
+  that one chaotic member of one design (a run far below its others) does not pull down — with the best
+  design alone, one such member kept most poor designs from being stopped after 4 members.  (The median is
+  not bounded by the second best: where the three designs' low members fall on different members it can
+  lie above each of them.)
 - a verify or refine step's designs race against the best design simulated before the step (the trials of
   earlier stages and steps: all done when the step is enqueued, whatever a relaunch finds of the step itself).
 
