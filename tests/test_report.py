@@ -90,7 +90,13 @@ def test_report_numbers_equal_the_storage(finished, capsys):
         "importances.png",
         "designs.png",
         "design.png",
+        "slices.png",
     }
+    # slices (simulated: their values against the fake's analytic AEAR in test_edges): the optimum and each
+    # parameter ×/÷ 3 or ± 2 points, a Jn at or below 0 left out
+    centre = summary["slices"][0]["params"]
+    left_out = sum(centre[p] - 2.0 <= 0 for p in centre if p.startswith("Jn"))
+    assert len(summary["slices"]) == 1 + 2 * len(centre) - left_out
     for png in pngs:
         assert pixel_std(png) > 0.05, png.name
     page = (out / "report.html").read_text()

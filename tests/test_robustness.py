@@ -406,6 +406,7 @@ def test_status_counts_every_simulation_the_evaluator_ran(tmp_path, capsys):
     spent = {stage: int(n) for stage, n in (p.split() for p in parts.split(")")[0].split(", "))}
     assert int(total) == sum(spent.values()) == len(log.read_text().splitlines())
     explored = [t for t in study.optuna_study.get_trials() if t.user_attrs.get("stage") == "explore"]
-    # 4 members: too few to race, in the search and so in Confirm
-    assert spent["explore"] == 5 * len(explored) and spent["confirm"] == 2 * 9 and spent["check"] == 7
+    # 4 members: too few to race, in the search and so in Confirm; Confirm reads each candidate's 4 search
+    # members from its trial and simulates its other 4 and its nominal design
+    assert spent["explore"] == 5 * len(explored) and spent["confirm"] == 2 * (8 - 4 + 1) and spent["check"] == 7
     assert {"verify", "refine"} <= set(spent)
