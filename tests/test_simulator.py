@@ -473,3 +473,12 @@ def test_group_plan_takes_the_least_estimated_time(threads):
             if n <= sum(c) < n + max(c)
         )
         assert makespan(widths) == pytest.approx(best), (n, plan)
+
+
+def test_output_motion_is_the_motion_a_run_is_scored_on(drivetrain, design, run_up):
+    """What `check_scoring` builds the scoring operator on, without simulating: a run's own flywheel motion."""
+    simulator = Simulator(drivetrain)
+    motion = simulator.output_motion(run_up)
+    result = simulator.run(design, run_up, models=("locked",))
+    for name in dataclasses.fields(motion):
+        np.testing.assert_array_equal(getattr(motion, name.name), getattr(result.flywheel, name.name))

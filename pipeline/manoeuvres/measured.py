@@ -285,13 +285,13 @@ class MeasuredRecord(Manoeuvre):
                 f"{bad[0] + 1 + frame.attrs['first_line']} ({t[bad[0]]:.10g} then {t[bad[0] + 1]:.10g})"
             )
         values = values * FLYWHEEL_COLUMNS[column]
-        if column == "flywheel_angle_rad":
-            angle = values
-        else:
-            speed = make_interp_spline(t, values, k=SPLINE_DEGREE)
-            with np.errstate(over="ignore", invalid="ignore"):  # a non-finite angle is refused below
-                angle = speed.antiderivative()(t)
         try:
+            if column == "flywheel_angle_rad":
+                angle = values
+            else:  # scipy refuses some absurd time bases (a singular collocation matrix): named with the file
+                speed = make_interp_spline(t, values, k=SPLINE_DEGREE)
+                with np.errstate(over="ignore", invalid="ignore"):  # a non-finite angle is refused below
+                    angle = speed.antiderivative()(t)
             return cls(name if name is not None else path.stem, t, angle, mean_cutoff_hz, fade_in_s)
         except ValueError as exc:
             raise ValueError(f"{path}: {exc}") from None

@@ -185,10 +185,10 @@ class Simulator:
         return flywheel, grids
 
     def output_motion(self, manoeuvre: Manoeuvre) -> FlywheelMotion:
-        """The flywheel motion at the output samples of a run of ``manoeuvre`` (what its result is scored on),
-        without simulating."""
+        """The flywheel motion at the output samples of a run of ``manoeuvre`` (what its result is scored on:
+        the same times as ``_step_inputs`` takes them at), without simulating or computing the model's inputs."""
         base, _factor = _excitation(manoeuvre)
-        return self._step_inputs(base, self._output_samples(base))[0]
+        return base.flywheel(np.arange(self._output_samples(base)) * self.decimation * self.dt_s)
 
     def _output_samples(self, manoeuvre: Manoeuvre) -> int:
         return int(np.floor(manoeuvre.duration_s * self.fs_hz + 1e-9)) + 1
