@@ -158,12 +158,15 @@ class MeasuredRecord(Manoeuvre):
                 f"record {self.name!r}: the engine turns backwards (mean speed {np.min(rpm):.4g} rpm at {at:.3g} s)"
             )
 
+    def _revolutions(self) -> float:
+        """Crankshaft revolutions of the mean rotation φ over the record."""
+        return (float(self._mean(self.duration_s)) - float(self._mean(0.0))) / (2 * np.pi)
+
     def order_level(self, orders: Sequence[float], share: float = SLIP_WINDOW) -> np.ndarray:
         """The record's strongest oscillation amplitude (rad) within ``share`` of each engine order (multiple of
         the mean speed): the spectrum of θ1 − φ over the mean crank angle (Hann window), which turns every
         engine order into a line whatever the speed does."""
-        phi_end = float(self._mean(self.duration_s))
-        revolutions = max((phi_end - float(self._mean(0.0))) / (2 * np.pi), 1.0)
+        revolutions = max(self._revolutions(), 1.0)
         per_rev = int(2 ** np.ceil(np.log2(max(64.0, 4.0 * max(orders) * (1 + share)))))  # samples per rev
         t = np.linspace(0.0, self.duration_s, max(MIN_GRID, int(2 * revolutions * per_rev)))
         phi = self._mean(t)
@@ -189,8 +192,7 @@ class MeasuredRecord(Manoeuvre):
                 f"{samples[worst]:.2g} samples per period of order {order:g} ({frequency[worst]:.4g} Hz), "
                 f"fewer than {MIN_SAMPLES_PER_PERIOD}: a gap, or a record too coarse for the order scored"
             )
-        revolutions = (float(self._mean(self.duration_s)) - float(self._mean(0.0))) / (2 * np.pi)
-        if revolutions * SLIP_WINDOW * order < 2:  # too short to tell the order's line from its neighbours
+        if self._revolutions() * SLIP_WINDOW * order < 2:  # too short to tell the order's line from its neighbours
             return
         level = self.order_level([order, *(order * factor for factor, _hint in UNIT_SLIPS)])
         for (factor, hint), slipped in zip(UNIT_SLIPS, level[1:]):

@@ -22,6 +22,7 @@ from pipeline.optimisation.names import SIMULATING, StageName, TrialAttr
 from pipeline.optimisation.results import optimum_table
 from pipeline.optimisation.results.lookup import manoeuvre_names, open_existing, study_environments
 from pipeline.optimisation.results.query import trials_frame
+from pipeline.optimisation.search.space import parameter_name
 from storage import redact, resolve_url
 
 IMPORTANCE_SEED = 0
@@ -173,8 +174,11 @@ def slices(study, export: dict, evaluator=None) -> list[dict]:
     beyond_bounds, over_limit, ok}, the optimum first (change "optimum").  ``evaluator``: as
     ``OptimisationStudy.objective``."""
     space = study.space
-    centre = {f"{k}{i}" if k != "Jn" else f"Jn{i}_percent": n[key] for i, n in enumerate(export["nes"], start=1)
-              for k, key in (("kn", "kn"), ("Jn", "Jn_percent"), ("cn", "cn"))}  # fmt: skip
+    centre = {
+        parameter_name(symbol, i): n[key]
+        for i, n in enumerate(export["nes"], start=1)
+        for symbol, key in (("kn", "kn"), ("Jn", "Jn_percent"), ("cn", "cn"))
+    }
     changed = [("optimum", "optimum", dict(centre))]
     for name in space.names:
         for label, amount in SLICE_CHANGES[name[:2]]:
