@@ -43,7 +43,7 @@ def test_a_second_process_compiles_nothing():
     )
     counts = json.loads(second.stdout.splitlines()[-1])
     assert counts["misses"] == 0, second.stderr
-    assert counts["hits"] == counts["variants"] == 4  # lanes 1 and 16, locked and active
+    assert counts["hits"] == counts["variants"] == 2  # lanes 1 and 16, each serving the locked and active models
     assert "compiling" not in second.stderr
 
 
@@ -80,9 +80,10 @@ def test_a_quick_start_scores_in_lone_groups_while_the_wide_kernels_compile(tmp_
         [sys.executable, "-c", COLD_PROCESS, str(STUDY_TOML)], capture_output=True, text=True, check=True, env=env
     )
     got = json.loads(run.stdout.splitlines()[-1])
-    assert [w[0] for w in got["waiting"]] == [16, 16], run.stderr  # locked and active, in the background
+    assert [w[0] for w in got["waiting"]] == [16], run.stderr  # in the background
     assert got["cached"] and got["pending"] == []
-    assert got["misses"] == 0 and got["hits"] == 4  # this process compiled nothing itself: it loaded all four
+    # it compiled the lone variant itself (one variant: no pool) and loaded the background's groups of 16
+    assert got["misses"] == 1 and got["hits"] == 1
     assert got["first"] == got["second"]  # bitwise, in lone groups and in groups of 16
     assert "in the background" in run.stderr
 
@@ -149,6 +150,6 @@ def test_a_worker_compiles_while_nothing_waits(tmp_path):
         env=env,
     )
     assert run.returncode == 0, run.stderr
-    assert run.stderr.index("compiling 2 simulation kernels") < run.stderr.index("nothing waiting"), run.stderr
-    assert _cached(env, (1, 7, 11), (1, 7, 7)) == [True, True]
+    assert run.stderr.index("compiling 1 simulation kernel ") < run.stderr.index("nothing waiting"), run.stderr
+    assert _cached(env, (1, 7, 11)) == [True]  # the lone variant, serving the locked and active models
     assert "trials run here: none" in run.stdout

@@ -28,7 +28,7 @@ import pytest
 
 from pipeline.solvers import kernels
 
-pytestmark = pytest.mark.slow  # compiles all four variants when the cache is cold
+pytestmark = pytest.mark.slow  # compiles e7bca75's lane widths of both models when the cache is cold
 
 STORED = Path(__file__).parent / "data" / "kernel_e7bca75.npz"
 COMMIT = "e7bca75"
@@ -64,6 +64,38 @@ def test_outputs_are_bitwise_those_of_e7bca75(threads):
         now = [_digest(arguments[j]) for j in OUTPUTS]
         differ += [f"{name}[{j}]" for j, a, b in zip(OUTPUTS, stored, now) if a != b]
     assert not differ, f"{len(differ)} outputs differ from {COMMIT}'s: {', '.join(differ[:10])}"
+
+
+#: The kernel's arguments (after the widths) whose last axis runs over the modes and lanes, [mode · lanes + lane].
+MODAL = (0, 1, 2, 3, 4, 5, 7, 8, 9, 10, 12, 13, 15, 16, 17, 18)
+
+
+def _padded(arguments: tuple, lanes: int, q: int, real: int) -> tuple:
+    """The arguments of a call with ``real`` zero real modes after its ``q`` modes, as the Simulator pads a
+    model to the kernel shape it shares with another (simulator.pad_modes)."""
+
+    def pad(a):
+        a = a.reshape(*a.shape[:-1], q, lanes)
+        a = np.concatenate([a, np.zeros((*a.shape[:-2], real, lanes))], axis=-2)
+        return np.ascontiguousarray(a.reshape(*a.shape[:-2], (q + real) * lanes))
+
+    return tuple(pad(a) if j in MODAL else a for j, a in enumerate(arguments))
+
+
+def test_a_model_padded_with_real_modes_gives_the_outputs_of_e7bca75_unpadded():
+    """The locked model (7 complex modes) run in the active model's variant (7 complex, 4 real): e7bca75's
+    outputs bitwise, so that one compiled variant per lane width serves both models."""
+    differ, calls = [], 0
+    for name, (lanes, qc, q), arguments, stored in load():
+        if q != qc:
+            continue
+        arguments = _padded(arguments, lanes, q, 4)
+        kernels.integrate_batch([((lanes, qc, q + 4), arguments)], 1)
+        now = [_digest(arguments[j]) for j in OUTPUTS]
+        differ += [f"{name}[{j}]" for j, a, b in zip(OUTPUTS, stored, now) if a != b]
+        calls += 1
+    assert calls >= 6  # the locked runs of both studies: alone, ensemble and batch
+    assert not differ, f"{len(differ)} padded outputs differ from {COMMIT}'s: {', '.join(differ[:10])}"
 
 
 def capture() -> list[tuple[str, tuple[int, int, int], tuple]]:

@@ -133,20 +133,18 @@ class Simulator:
 
     def kernel_widths(self, design: Design, models=MODELS) -> list[tuple[int, int, int]]:
         """The kernel variants (lanes, complex modes, modes) that batches of designs with ``design``'s number of
-        NESs (and its modal structure) can use, for each model."""
+        NESs (and its modal structure) can use: one per lane width, serving every model (kernel_shape)."""
+        shape = kernel_shape(self._model_discs(design, models))
+        return [(lanes, *shape) for lanes in LANE_WIDTHS]
+
+    def _model_discs(self, design: Design, models=MODELS) -> list[ModalDiscretisation]:
+        """The discretisations of ``design``'s models (at their steps): what its batches' kernel shape is made of."""
         locked = locked_system(self.drivetrain, design)
         steps = {
             "locked": (locked, 1.0 / self.fs_hz),
             "active": (active_system(self.drivetrain, design, locked), self.dt_s),
         }
-        widths = []
-        for model in models:
-            try:
-                disc = discretise(*steps[model], self.order)
-            except DiscretisationError as exc:
-                raise SimulationError(str(exc)) from None
-            widths += [(lanes, disc.complex_modes, disc.propagator.size) for lanes in LANE_WIDTHS]
-        return widths
+        return _discretise([steps[model][0] for model in models], [steps[model][1] for model in models], self.order)
 
     def inputs(self, flywheel: FlywheelMotion) -> np.ndarray:
         """u(t) = [f1, φ̈, τ] of the model at the flywheel's sample times."""
@@ -233,22 +231,31 @@ class Simulator:
         scales = [np.array([f, 1.0, 1.0]) for f in factors]
         loads = [(u0 * sc, du0 * sc) for sc in scales]
         result = SimulationResult(designs, manoeuvre, flywheel)
-        locked = None  # the locked systems, reused by the active ones
         for model in models:
             if model not in MODELS:
                 raise SimulationError(f"unknown model {model!r}: expected one of {', '.join(MODELS)}")
-            if locked is None:
-                locked = [locked_system(self.drivetrain, d) for d in designs]
-            systems = (
-                locked if model == "locked" else [active_system(self.drivetrain, d, s) for d, s in zip(designs, locked)]
-            )
+        locked = [locked_system(self.drivetrain, d) for d in designs]  # reused by the active systems
+        runs = {
+            model: locked
+            if model == "locked"
+            else [active_system(self.drivetrain, d, s) for d, s in zip(designs, locked)]
+            for model in models
+        }
+        discs = {model: _discretise(runs[model], [grids[model][2]] * len(designs), self.order) for model in runs}
+        others = [model for model in MODELS if model not in runs]
+        shape = kernel_shape([d for ds in discs.values() for d in ds] + self._model_discs(designs[0], others))
+        for model, systems in runs.items():
             if model == "locked" and share_locked and not keep_states:
-                result.responses[model] = self._shared_locked(systems, grids[model], factors, u0, du0, flywheel)
+                result.responses[model] = self._shared_locked(
+                    systems, discs[model], shape, grids[model], factors, u0, du0, flywheel
+                )
             else:
-                result.responses[model] = self._integrate(systems, *grids[model], loads, scales, flywheel, keep_states)
+                result.responses[model] = self._integrate(
+                    systems, discs[model], shape, *grids[model], loads, scales, flywheel, keep_states
+                )
         return result
 
-    def _shared_locked(self, systems, grid, factors, u0, du0, flywheel) -> ModelResponse:
+    def _shared_locked(self, systems, discs, shape, grid, factors, u0, du0, flywheel) -> ModelResponse:
         """The locked responses of run_ensemble(share_locked=True): each distinct system at factor 1 and, where
         a member scales it, on the oscillation alone (u = [f1, 0, 0], no φ̈ in θ̈3); R1 + (f − 1)·R_osc."""
         keys = [(s.mass.tobytes(), s.damping.tobytes()) for s in systems]
@@ -264,6 +271,8 @@ class Simulator:
             sc = np.asarray(scale, dtype=float)
             return self._integrate(
                 [systems[i] for i in indices],
+                [discs[i] for i in indices],
+                shape,
                 *grid,
                 [(u0 * sc, du0 * sc)] * len(indices),
                 [sc] * len(indices),
@@ -296,22 +305,13 @@ class Simulator:
             stop.append(t)
         return ModelResponse(systems, np.array(accel), np.array(status), np.array(stop))
 
-    def _integrate(self, systems, u, du, step_s, decimation, loads, scales, flywheel, keep_states) -> ModelResponse:
-        n_nes = {s.kn.size for s in systems}
-        if len(n_nes) != 1:
+    def _integrate(
+        self, systems, discs, shape, u, du, step_s, decimation, loads, scales, flywheel, keep_states
+    ) -> ModelResponse:
+        """One model's responses: its systems, their discretisations ``discs`` (at ``step_s``) and the kernel
+        shape (complex modes, modes) of the batch (kernel_shape)."""
+        if len({s.kn.size for s in systems}) != 1:
             raise SimulationError("all designs of a batch must have the same number of NESs")
-        cache: dict[tuple, ModalDiscretisation] = {}
-        discs = []
-        for s in systems:
-            key = (s.kind, s.mass.tobytes(), s.damping.tobytes())
-            if key not in cache:
-                try:
-                    cache[key] = discretise(s, step_s, self.order)
-                except DiscretisationError as exc:
-                    raise SimulationError(str(exc)) from None
-            discs.append(cache[key])
-        if len({d.propagator.size for d in discs}) != 1:
-            raise SimulationError("the designs of a batch have different modal structures; simulate them apart")
         eta0 = [d.project @ np.concatenate(s.quasi_static(*ld)) for s, d, ld in zip(systems, discs, loads)]
         D = len(systems)
         n_out = flywheel.time_s.size
@@ -322,13 +322,13 @@ class Simulator:
         stop = np.empty(D, dtype=np.int64)
         start, calls = 0, []
         threads = numba.get_num_threads()
-        q, qc = discs[0].propagator.size, discs[0].complex_modes
         waiting = kernels.pending()  # compiled in the background: not used until they are cached
-        usable = tuple(w for w in LANE_WIDTHS if (w, qc, q) not in waiting) or LANE_WIDTHS
+        usable = tuple(w for w in LANE_WIDTHS if (w, *shape) not in waiting) or LANE_WIDTHS
         for lanes, groups, count in group_plan(D, threads, usable):
             calls.append(
                 self._groups(
                     lanes,
+                    shape,
                     groups,
                     range(start, start + count),
                     systems,
@@ -360,6 +360,7 @@ class Simulator:
     def _groups(
         self,
         lanes,
+        shape,
         groups,
         members,
         systems,
@@ -378,11 +379,10 @@ class Simulator:
         stop_all,
     ):
         """The kernel arguments of the systems ``members`` (a range of indices) in ``groups`` groups of ``lanes``,
-        the last group filled with copies of the last system: (widths, arguments, finish), finish() putting
-        their outputs into the rows ``members`` of the *_all arrays once the kernel has run."""
+        the last group filled with copies of the last system, each system's modes padded to ``shape``
+        (pad_modes): (widths, arguments, finish), finish() putting their outputs into the rows ``members`` of the
+        *_all arrays once the kernel has run."""
         slot = list(members) + [members[-1]] * (groups * lanes - len(members))
-        q = discs[0].propagator.size
-        qc = discs[0].complex_modes  # the same for every system of the batch: 2·complex + real = 2n, complex + real = q
 
         def grouped(arrays, modal=False):
             """(G, ..., lanes) from one array per system, the lanes innermost; modal: (G, ..., q·lanes)."""
@@ -391,10 +391,15 @@ class Simulator:
             return np.ascontiguousarray(a.reshape(*a.shape[:-2], a.shape[-2] * lanes) if modal else a)
 
         def split(name, transpose=False):
-            a = grouped([getattr(d, name).T if transpose else getattr(d, name) for d in discs], modal=True)
+            tables: dict[int, np.ndarray] = {}  # once per distinct discretisation (systems share them)
+            for i in set(slot):
+                d = discs[i]
+                if id(d) not in tables:
+                    tables[id(d)] = pad_modes(getattr(d, name).T if transpose else getattr(d, name), d, shape)
+            a = grouped({i: tables[id(discs[i])] for i in set(slot)}, modal=True)
             return np.ascontiguousarray(a.real), np.ascontiguousarray(a.imag)
 
-        eta = grouped(eta0, modal=True)
+        eta = grouped({i: pad_modes(eta0[i], discs[i], shape) for i in set(slot)}, modal=True)
         rows = np.asarray(members)
         n = len(members)
         direct = n == groups * lanes  # no copies: the kernel writes the rows ``members`` in place
@@ -446,7 +451,44 @@ class Simulator:
             if keep_states:
                 states_all[rows] = states.reshape(-1, n_out, s2)[:n]
 
-        return (lanes, qc, q), arguments, finish
+        return (lanes, *shape), arguments, finish
+
+
+def _discretise(systems, steps_s, order: int) -> list[ModalDiscretisation]:
+    """The discretisation of each system at its step, computed once per distinct linear part."""
+    cache: dict[tuple, ModalDiscretisation] = {}
+    discs = []
+    for s, step_s in zip(systems, steps_s):
+        key = (s.kind, s.mass.tobytes(), s.damping.tobytes(), step_s)
+        if key not in cache:
+            try:
+                cache[key] = discretise(s, step_s, order)
+            except DiscretisationError as exc:
+                raise SimulationError(str(exc)) from None
+        discs.append(cache[key])
+    return discs
+
+
+def kernel_shape(discs: list[ModalDiscretisation]) -> tuple[int, int]:
+    """(complex modes, modes) of the kernel variant that serves all these discretisations: the most complex modes
+    and the most real ones of any.  So the locked and the active model of a design, and designs of different
+    modal structures, share one compiled variant per lane width (half the variants to compile); the systems
+    with fewer modes are padded (pad_modes)."""
+    qc = max(d.complex_modes for d in discs)
+    return qc, qc + max(d.propagator.size - d.complex_modes for d in discs)
+
+
+def pad_modes(a: np.ndarray, disc: ModalDiscretisation, shape: tuple[int, int]) -> np.ndarray:
+    """``a`` (..., q), over ``disc``'s modes, on the kernel's ``shape``: zero complex modes after its complex ones,
+    zero real modes after its real ones.  A padded mode has a zero propagator, inputs, weights and output rows,
+    so it stays exactly zero and adds exact zeros to every sum: the system's result is bitwise unpadded."""
+    qc, q = shape
+    extra_complex, extra_real = qc - disc.complex_modes, q - qc - (a.shape[-1] - disc.complex_modes)
+    if not extra_complex and not extra_real:
+        return a
+    zeros = np.zeros((*a.shape[:-1], extra_complex), dtype=a.dtype)
+    tail = np.zeros((*a.shape[:-1], extra_real), dtype=a.dtype)
+    return np.concatenate([a[..., : disc.complex_modes], zeros, a[..., disc.complex_modes :], tail], axis=-1)
 
 
 def _excitation(manoeuvre: Manoeuvre) -> tuple[Manoeuvre, float]:
