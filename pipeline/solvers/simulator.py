@@ -18,8 +18,9 @@ from pipeline.solvers.discretise import DiscretisationError, ModalDiscretisation
 from pipeline.solvers.settings import SolverSettings
 
 MODELS = ("locked", "active")
-#: Systems stepped together in one lockstep group (kernels.py): each width is a compiled variant per model, so
-#: few widths keep a cold start short; a lone system and groups of 16 (the fastest per system) serve every batch.
+#: Systems stepped together in one lockstep group (kernels.py): each width is a compiled variant, shared by the
+#: models (kernel_shape), so few widths keep a cold start short; a lone system and groups of 16 (the fastest per
+#: system) serve every batch.
 LANE_WIDTHS = (1, 16)
 #: Estimated kernel cost of one group of each width, in lanes of a group of 8 (measured, one core: a lone
 #: system costs 1.9 such lanes, a group of 16 11.4: docs/benchmarks.md, lockstep kernel).
@@ -502,8 +503,8 @@ def group_plan(n_systems: int, threads: int, lane_widths: tuple[int, ...] = LANE
     """(lanes, groups, systems) of each width: whole groups of one width, then the remainder in groups of the
     others (or in one group filled with copies of its last system), whichever takes the least estimated time on
     ``threads`` threads, the groups of every width running concurrently, longest first (integrate_batch): 17
-    members on one thread: 16 + 1; 136 on two: 8 × 16 + 8 × 1, not 9 × 16.  Each width is a kernel compiled
-    apart, per model; ``lane_widths`` (ascending, a subset of LANE_WIDTHS): the widths whose kernels may be used."""
+    members on one thread: 16 + 1; 136 on two: 8 × 16 + 8 × 1, not 9 × 16.  Each width is a kernel variant
+    compiled apart; ``lane_widths`` (ascending, a subset of LANE_WIDTHS): the widths whose kernels may be used."""
     threads = max(threads, 1)
     best: list[tuple[float, tuple[int, ...]]] = [(0.0, ())]  # best[r]: the cheapest widths for r systems
     for r in range(1, min(n_systems, lane_widths[-1]) + 1):
