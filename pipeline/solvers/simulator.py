@@ -384,6 +384,7 @@ class Simulator:
         (pad_modes): (widths, arguments, finish), finish() putting their outputs into the rows ``members`` of the
         *_all arrays once the kernel has run."""
         slot = list(members) + [members[-1]] * (groups * lanes - len(members))
+        used = set(slot)
 
         def grouped(arrays, modal=False):
             """(G, ..., lanes) from one array per system, the lanes innermost; modal: (G, ..., q·lanes)."""
@@ -393,14 +394,14 @@ class Simulator:
 
         def split(name, transpose=False):
             tables: dict[int, np.ndarray] = {}  # once per distinct discretisation (systems share them)
-            for i in set(slot):
+            for i in used:
                 d = discs[i]
                 if id(d) not in tables:
                     tables[id(d)] = pad_modes(getattr(d, name).T if transpose else getattr(d, name), d, shape)
-            a = grouped({i: tables[id(discs[i])] for i in set(slot)}, modal=True)
+            a = grouped({i: tables[id(discs[i])] for i in used}, modal=True)
             return np.ascontiguousarray(a.real), np.ascontiguousarray(a.imag)
 
-        eta = grouped({i: pad_modes(eta0[i], discs[i], shape) for i in set(slot)}, modal=True)
+        eta = grouped({i: pad_modes(eta0[i], discs[i], shape) for i in used}, modal=True)
         rows = np.asarray(members)
         n = len(members)
         direct = n == groups * lanes  # no copies: the kernel writes the rows ``members`` in place
