@@ -132,10 +132,11 @@ class Simulator:
         """A simulator with some SolverSettings changed from their defaults (dt_s, fs_hz, order, ...)."""
         return cls(drivetrain, SolverSettings(**options))
 
-    def kernel_widths(self, design: Design, models=MODELS) -> list[tuple[int, int, int]]:
+    def kernel_widths(self, design: Design) -> list[tuple[int, int, int]]:
         """The kernel variants (lanes, complex modes, modes) that batches of designs with ``design``'s number of
-        NESs (and its modal structure) can use: one per lane width, serving every model (kernel_shape)."""
-        shape = kernel_shape(self._model_discs(design, models))
+        NESs (and its modal structure) can use: one per lane width, serving every model (kernel_shape, made of
+        every model's modes whichever a batch simulates, as in _run)."""
+        shape = kernel_shape(self._model_discs(design))
         return [(lanes, *shape) for lanes in LANE_WIDTHS]
 
     def _model_discs(self, design: Design, models=MODELS) -> list[ModalDiscretisation]:
