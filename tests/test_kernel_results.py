@@ -32,7 +32,9 @@ pytestmark = pytest.mark.slow  # compiles e7bca75's lane widths of both models w
 
 STORED = Path(__file__).parent / "data" / "kernel_e7bca75.npz"
 COMMIT = "e7bca75"
-OUTPUTS = (24, 25, 27, 28)  # acc_out, states_out, status, stop_index in the kernel's arguments after the widths
+OUTPUTS = (24, 25, 28, 29)  # acc_out, states_out, status, stop_index in the kernel's arguments after the widths
+REAL = 27  # the kernel's flag "real modes stepped", which e7bca75's kernel did not have (it stepped them all)
+STORED_OUTPUTS = tuple(j - (j > REAL) for j in OUTPUTS)  # the outputs among e7bca75's arguments
 
 
 def _digest(a: np.ndarray) -> str:
@@ -49,10 +51,12 @@ def load() -> list[tuple[str, tuple[int, int, int], tuple, list[str]]]:
             for j, kind in enumerate(call["arguments"]):
                 if isinstance(kind, dict):  # an array, stored once however many calls share it
                     a = data[kind["array"]]
-                    arguments.append(np.zeros_like(a) if j in OUTPUTS else a)
+                    arguments.append(np.zeros_like(a) if j in STORED_OUTPUTS else a)
                 else:
                     arguments.append(kind)
-            calls.append((call["name"], tuple(call["widths"]), tuple(arguments), call["digests"]))
+            widths = tuple(call["widths"])
+            arguments.insert(REAL, widths[2] > widths[1])
+            calls.append((call["name"], widths, tuple(arguments), call["digests"]))
     return calls
 
 
@@ -82,14 +86,17 @@ def _padded(arguments: tuple, lanes: int, q: int, real: int) -> tuple:
     return tuple(pad(a) if j in MODAL else a for j, a in enumerate(arguments))
 
 
-def test_a_model_padded_with_real_modes_gives_the_outputs_of_e7bca75_unpadded():
+@pytest.mark.parametrize("stepped", [False, True])
+def test_a_model_padded_with_real_modes_gives_the_outputs_of_e7bca75_unpadded(stepped):
     """The locked model (7 complex modes) run in the active model's variant (7 complex, 4 real): e7bca75's
-    outputs bitwise, so that one compiled variant per lane width serves both models."""
+    outputs bitwise, so that one compiled variant per lane width serves both models; whether the padded real
+    modes are skipped (as the Simulator asks when a group has no real modes of its own) or stepped."""
     differ, calls = [], 0
     for name, (lanes, qc, q), arguments, stored in load():
         if q != qc:
             continue
         arguments = _padded(arguments, lanes, q, 4)
+        arguments = (*arguments[:REAL], stepped, *arguments[REAL + 1 :])
         kernels.integrate_batch([((lanes, qc, q + 4), arguments)], 1)
         now = [_digest(arguments[j]) for j in OUTPUTS]
         differ += [f"{name}[{j}]" for j, a, b in zip(OUTPUTS, stored, now) if a != b]
@@ -159,12 +166,13 @@ def write() -> None:
         for name, widths, arguments in capture():
             for j in OUTPUTS:
                 arguments[j][...] = 0  # a state the kernel does not write stays zero
+            arguments = (*arguments[:REAL], *arguments[REAL + 1 :])  # e7bca75's arguments
             inputs = copy.deepcopy(arguments)
             old.batch_kernel(*widths)(*arguments)
             kinds = []
             for j, a in enumerate(inputs):
                 if isinstance(a, np.ndarray):
-                    a = a if j not in OUTPUTS else np.zeros(a.shape, a.dtype)
+                    a = a if j not in STORED_OUTPUTS else np.zeros(a.shape, a.dtype)
                     key = _digest(a)[:16] + "".join(f"_{n}" for n in a.shape) + a.dtype.str
                     arrays[key] = a
                     kinds.append({"array": key})
@@ -175,7 +183,7 @@ def write() -> None:
                     "name": name,
                     "widths": list(widths),
                     "arguments": kinds,
-                    "digests": [_digest(arguments[j]) for j in OUTPUTS],
+                    "digests": [_digest(arguments[j]) for j in STORED_OUTPUTS],
                 }
             )
     np.savez_compressed(STORED, index=json.dumps(index), **arrays)

@@ -19,7 +19,11 @@ complex first, real after (discretise.py); the first ``qc`` entries of the
 last axis are stepped as complex numbers, the rest as real ones.  A real
 mode's tables have no imaginary part, so its imaginary part never reaches
 its real part, and either way of stepping it gives the same real part (a real
-mode in a complex entry only adds products with an exact zero).
+mode in a complex entry only adds products with an exact zero).  Each sum runs
+over the complex entries first and the real ones after, in a pass of its own,
+so that a group whose real entries are all padding (a model with fewer modes
+than the variant's, simulator.pad_modes) skips them with one branch per sum;
+an entry's sum is the same sequence of operations either way.
 
 No fast-math: the multiply-adds are explicit fused operations (``fma``, IEEE's
 a·b + c rounded once) and nothing is reassociated or contracted by the
@@ -27,12 +31,17 @@ compiler, so a lane's arithmetic is the same sequence of IEEE operations in a
 vector or a scalar loop, and a system's result does not depend on its group,
 lane or batch.
 
-Each width triple is a compiled *variant* of one function, `_integrate_group`: numba compiles it for the widths
-as literal types (``variant``), stores it in its cache (``NUMBA_CACHE_DIR``, else beside this file or in the
-user's cache), and every later process loads it from there.  A batch's groups run on Python threads
-(``integrate_batch``): the kernel releases the GIL, so no parallel (parfor) compilation is needed, and a
-variant costs one serial compile.  ``compile_variants`` compiles the missing variants of a study in parallel
-processes, each into the shared cache.
+Each width triple is a compiled *variant* of one function, `_integrate_group`:
+numba compiles it for the widths as literal types (``variant``), stores it in
+its cache (``NUMBA_CACHE_DIR``, else beside this file or in the user's cache),
+and every later process loads it from there.  A batch's groups run on Python
+threads (``integrate_batch``): the kernel releases the GIL, so no parallel
+(parfor) compilation is needed, and a variant costs one serial compile.  Its
+time stepping (``_step_group``) works on arrays without owners (``_borrow``:
+their views are not reference counted) that it may assume distinct (LLVM's
+noalias): a lone system's step is a chain of short loops, in which the two
+took 40 % of the time.  ``compile_variants`` compiles the missing variants of
+a study in parallel processes, each into the shared cache.
 """
 
 from __future__ import annotations
@@ -50,6 +59,8 @@ from multiprocessing import get_context
 import llvmlite.ir
 import numpy as np
 from numba import literally, njit, types
+from numba.core import cgutils
+from numba.core.compiler import CompilerBase, DefaultPassBuilder
 from numba.extending import intrinsic
 
 log = logging.getLogger(__name__)
@@ -76,10 +87,35 @@ def fma(typingctx, a, b, c):
     return sig, codegen
 
 
+@intrinsic
+def _borrow(typingctx, a):
+    """The array ``a`` without its owner (numba's meminfo): its views are not reference counted (an atomic
+    increment and decrement each, which cost a lone system's step a third of its time).  Only for an array that
+    outlives every use of the result."""
+
+    def codegen(context, builder, signature, args):
+        array = context.make_array(signature.args[0])(context, builder, value=args[0])
+        array.meminfo = cgutils.get_null_value(array.meminfo.type)
+        array.parent = cgutils.get_null_value(array.parent.type)
+        return array._getvalue()
+
+    return a(a), codegen
+
+
+class _NoAliasCompiler(CompilerBase):
+    """numba's nopython pipeline with its ``noalias`` flag: the function's array arguments are marked as not
+    aliasing one another (LLVM's noalias), so that loads need not be repeated after each store.  Only for a
+    function whose arrays are distinct buffers."""
+
+    def define_pipelines(self):
+        self.state.flags.noalias = True
+        return [DefaultPassBuilder.define_nopython_pipeline(self.state)]
+
+
 @njit(cache=True, inline="always")
-def _lane_dot(a_re, a_im, b_re, b_im, qc, n, lanes, t, out, first):
+def _lane_dot(a_re, a_im, b_re, b_im, qc, n, real, lanes, t, out, first):
     """out[first + l] = Re(a · b) over the modes, for each lane l (a_*, b_*: (n,) = (q·lanes,); entries from qc
-    on real).
+    on real, left out unless ``real``).
 
     The products go to the scratch t (q·lanes + lanes,) first, then the running sums t[x + lanes] += t[x]:
     a recurrence of distance ``lanes`` within one array, which vectorises over the lanes."""
@@ -87,9 +123,15 @@ def _lane_dot(a_re, a_im, b_re, b_im, qc, n, lanes, t, out, first):
         t[x] = 0.0
     for x in range(qc):
         t[x + lanes] = fma(-a_im[x], b_im[x], a_re[x] * b_re[x])
+    for x in range(qc):
+        t[x + lanes] += t[x]
+    if not real:
+        for x in range(lanes):
+            out[first + x] = t[qc + x]
+        return
     for x in range(qc, n):
         t[x + lanes] = a_re[x] * b_re[x]
-    for x in range(n):
+    for x in range(qc, n):
         t[x + lanes] += t[x]
     for x in range(lanes):
         out[first + x] = t[n + x]
@@ -105,43 +147,50 @@ def _tile(values, first, lanes, n, out):
 
 
 @njit(cache=True, inline="always")
-def _nes_forces(e_re, e_im, rows_re, rows_im, kn, qc, n, lanes, t, rel, s):
+def _nes_forces(e_re, e_im, rows_re, rows_im, kn, qc, n, real, lanes, t, rel, s):
     """Eq. 9-14's cubic forces s_j = kn_j · Δ_j³ with Δ_j = x_clutch − x_NES_j = Re(row_j · η), per lane
     (rel, s, kn: (m·lanes,), NES-major)."""
     for j in range(rows_re.shape[0]):
-        _lane_dot(rows_re[j], rows_im[j], e_re, e_im, qc, n, lanes, t, rel, j * lanes)
+        _lane_dot(rows_re[j], rows_im[j], e_re, e_im, qc, n, real, lanes, t, rel, j * lanes)
     for x in range(s.size):
         r = rel[x]
         s[x] = kn[x] * r * r * r
 
 
 @njit(cache=True, inline="always")
-def _add_inputs(in_re, in_im, u_row, scale_t, s, qc, n, lanes, spread, out_re, out_im):
+def _add_inputs(in_re, in_im, u_row, scale_t, s, qc, n, real, lanes, spread, out_re, out_im):
     """out += W⁻¹B [u · scale, s]: the inputs u shared by the group (scaled per lane, scale_t tiled over the
-    modes) and each lane's NES forces s (m·lanes,), in this order."""
+    modes) and each lane's NES forces s (m·lanes,; spread (m, q·lanes) their tiles), in this order; the real
+    entries after the complex ones (each entry's sum in the same order), and only if ``real``."""
     nu = u_row.size
+    m = s.size // lanes
     for k in range(nu):
         v = u_row[k]
         for x in range(qc):
             w = v * scale_t[k, x]
             out_re[x] = fma(in_re[k, x], w, out_re[x])
             out_im[x] = fma(in_im[k, x], w, out_im[x])
-        for x in range(qc, n):
-            out_re[x] = fma(in_re[k, x], v * scale_t[k, x], out_re[x])
-    for j in range(s.size // lanes):
-        _tile(s, j * lanes, lanes, n, spread)
+    for j in range(m):
+        _tile(s, j * lanes, lanes, n, spread[j])
         for x in range(qc):
-            w = spread[x]
+            w = spread[j, x]
             out_re[x] = fma(in_re[nu + j, x], w, out_re[x])
             out_im[x] = fma(in_im[nu + j, x], w, out_im[x])
+    if not real:
+        return
+    for k in range(nu):
+        v = u_row[k]
         for x in range(qc, n):
-            out_re[x] = fma(in_re[nu + j, x], spread[x], out_re[x])
+            out_re[x] = fma(in_re[k, x], v * scale_t[k, x], out_re[x])
+    for j in range(m):
+        for x in range(qc, n):
+            out_re[x] = fma(in_re[nu + j, x], spread[j, x], out_re[x])
 
 
 @njit(cache=True, inline="always")
-def _add_history(w_re, w_im, o, h_re, h_im, newest, qc, n, out_re, out_im):
-    """Exponential Adams-Bashforth sum: out += Σ_{j=0}^{o} w[o, j] · h[newest − j] (complex, elementwise; real
-    from entry qc on).
+def _add_history(w_re, w_im, o, h_re, h_im, newest, qc, n, real, out_re, out_im):
+    """Exponential Adams-Bashforth sum: out += Σ_{j=0}^{o} w[o, j] · h[newest − j] (complex, elementwise; the
+    real entries from qc on after the complex ones, and only if ``real``).
 
     Two terms per pass over out, added in the order of j as one at a time would: half the loads and stores of
     out, the same rounding."""
@@ -153,8 +202,6 @@ def _add_history(w_re, w_im, o, h_re, h_im, newest, qc, n, out_re, out_im):
             e, f, g, k = w_re[o, j + 1, x], w_im[o, j + 1, x], h_re[r - 1, x], h_im[r - 1, x]
             out_re[x] = fma(-f, k, fma(e, g, fma(-b, d, fma(a, c, out_re[x]))))
             out_im[x] = fma(f, g, fma(e, k, fma(b, c, fma(a, d, out_im[x]))))
-        for x in range(qc, n):
-            out_re[x] = fma(w_re[o, j + 1, x], h_re[r - 1, x], fma(w_re[o, j, x], h_re[r, x], out_re[x]))
         j += 2
     if j == o:
         r = newest - j
@@ -162,8 +209,182 @@ def _add_history(w_re, w_im, o, h_re, h_im, newest, qc, n, out_re, out_im):
             a, b, c, d = w_re[o, j, x], w_im[o, j, x], h_re[r, x], h_im[r, x]
             out_re[x] = fma(-b, d, fma(a, c, out_re[x]))
             out_im[x] = fma(b, c, fma(a, d, out_im[x]))
+    if not real:
+        return
+    j = 0
+    while j < o:
+        r = newest - j
+        for x in range(qc, n):
+            out_re[x] = fma(w_re[o, j + 1, x], h_re[r - 1, x], fma(w_re[o, j, x], h_re[r, x], out_re[x]))
+        j += 2
+    if j == o:
+        r = newest - j
         for x in range(qc, n):
             out_re[x] = fma(w_re[o, j, x], h_re[r, x], out_re[x])
+
+
+@njit(nogil=True, pipeline_class=_NoAliasCompiler)
+def _step_group(
+    lanes,
+    qc_modes,
+    q,
+    prop_re,
+    prop_im,
+    pred_re,
+    pred_im,
+    gam_re,
+    gam_im,
+    extra,
+    in_re,
+    in_im,
+    rows_re,
+    rows_im,
+    kn,
+    acc_re,
+    acc_im,
+    acc_input,
+    rec_re,
+    rec_im,
+    eta_re0,
+    eta_im0,
+    u,
+    du,
+    scale,
+    decimation,
+    limit,
+    acc_out,
+    states_out,
+    keep_states,
+    real,
+    status,
+    stop_index,
+    e_re,
+    e_im,
+    p_re,
+    p_im,
+    d_re,
+    d_im,
+    t,
+    spread,
+    scale_t,
+    h_re,
+    h_im,
+    sh,
+    s,
+    s_pred,
+    rel,
+    rel_pred,
+    surprise,
+    acc,
+    state,
+    alive,
+):
+    """_integrate_group's time stepping, on its arguments and scratch arrays (``_borrow``ed: distinct buffers
+    that outlive the call, so that none is reference counted and the compiler may assume none aliases another)."""
+    literally(lanes)
+    literally(qc_modes)
+    literally(q)
+    QL = q * lanes
+    QC = qc_modes * lanes  # complex entries, the others real
+    K = pred_re.shape[0]
+    n_out = acc_out.shape[1]
+    nu = u.shape[1]
+    ml = kn.size  # NES · lanes
+    rows = h_re.shape[0]
+    n_alive = lanes
+    for x in range(lanes):
+        status[x] = OK
+        stop_index[x] = n_out
+    top = K - 1
+    _nes_forces(e_re, e_im, rows_re, rows_im, kn, QC, QL, real, lanes, t, rel, s)
+    _add_inputs(in_re, in_im, u[0], scale_t, s, QC, QL, real, lanes, spread, h_re[top], h_im[top])
+    for x in range(ml):
+        sh[top, x] = s[x]
+    n_steps = (n_out - 1) * decimation
+    next_out = 0
+    for n in range(n_steps + 1):
+        if n == next_out:  # output: ẍ4 = Re(row · η) + accel_input · [u, s]; failures
+            k_out = n // decimation
+            next_out += decimation
+            _lane_dot(acc_re, acc_im, e_re, e_im, QC, QL, real, lanes, t, acc, 0)
+            if keep_states:
+                for r in range(rec_re.shape[0]):
+                    _lane_dot(rec_re[r], rec_im[r], e_re, e_im, QC, QL, real, lanes, t, state, 0)
+                    for lane in range(lanes):
+                        if alive[lane]:
+                            states_out[lane, k_out, r] = state[lane]
+            for lane in range(lanes):
+                if not alive[lane]:
+                    continue
+                a = acc[lane]
+                for k in range(nu):
+                    a += acc_input[k, lane] * (u[n, k] * scale[k, lane])
+                worst = 0.0
+                for j in range(ml // lanes):
+                    a += acc_input[nu + j, lane] * s[j * lanes + lane]
+                    worst = max(worst, abs(rel[j * lanes + lane]))
+                acc_out[lane, k_out] = a
+                failed = NON_FINITE if not np.isfinite(a) else DIVERGED if worst > limit else OK
+                if failed != OK:
+                    for k in range(k_out, n_out):
+                        acc_out[lane, k] = np.nan
+                    status[lane] = failed
+                    stop_index[lane] = k_out
+                    alive[lane] = False
+                    n_alive -= 1
+            if n_alive == 0:
+                return
+        if n == n_steps:
+            break
+        o = min(n + 1, K) - 1  # points of the predictor − 1
+        for x in range(QC):  # predictor: η^P = e^{hλ} η + Σj w_j F_{n−j}
+            p_re[x] = fma(-prop_im[x], e_im[x], prop_re[x] * e_re[x])
+            p_im[x] = fma(prop_im[x], e_re[x], prop_re[x] * e_im[x])
+        if real:
+            for x in range(QC, QL):
+                p_re[x] = prop_re[x] * e_re[x]
+        _add_history(pred_re, pred_im, o, h_re, h_im, top, QC, QL, real, p_re, p_im)
+        _nes_forces(p_re, p_im, rows_re, rows_im, kn, QC, QL, real, lanes, t, rel_pred, s_pred)
+        # corrector: η^C = η^P + γ ⊙ W⁻¹B (w_{n+1} − Σj αj w_{n−j}), inputs w = [u, s]; u's part is du[n]
+        for x in range(ml):
+            surprise[x] = s_pred[x]
+        for j in range(o + 1):
+            a = extra[o, j]
+            for x in range(ml):
+                surprise[x] = fma(-a, sh[top - j, x], surprise[x])
+        for x in range(QC):
+            d_re[x] = 0.0
+            d_im[x] = 0.0
+        if real:
+            for x in range(QC, QL):
+                d_re[x] = 0.0
+        _add_inputs(in_re, in_im, du[n], scale_t, surprise, QC, QL, real, lanes, spread, d_re, d_im)
+        for x in range(QC):
+            a, b, c, d = gam_re[o, x], gam_im[o, x], d_re[x], d_im[x]
+            e_re[x] = fma(-b, d, fma(a, c, p_re[x]))
+            e_im[x] = fma(b, c, fma(a, d, p_im[x]))
+        if real:
+            for x in range(QC, QL):
+                e_re[x] = fma(gam_re[o, x], d_re[x], p_re[x])
+        _nes_forces(e_re, e_im, rows_re, rows_im, kn, QC, QL, real, lanes, t, rel, s)
+        if top + 1 == rows:  # keep the newest K − 1 rows, at the start
+            for r in range(K - 1):
+                for x in range(QL):
+                    h_re[r, x] = h_re[top - K + 2 + r, x]
+                    h_im[r, x] = h_im[top - K + 2 + r, x]
+                for x in range(ml):
+                    sh[r, x] = sh[top - K + 2 + r, x]
+            top = K - 2
+        top += 1
+        for x in range(QC):
+            h_re[top, x] = 0.0
+            h_im[top, x] = 0.0
+        if real:
+            for x in range(QC, QL):
+                h_re[top, x] = 0.0
+        _add_inputs(in_re, in_im, u[n + 1], scale_t, s, QC, QL, real, lanes, spread, h_re[top], h_im[top])
+        for x in range(ml):
+            sh[top, x] = s[x]
 
 
 @njit(cache=True, nogil=True)
@@ -198,6 +419,7 @@ def _integrate_group(
     acc_out,
     states_out,
     keep_states,
+    real,
     status,
     stop_index,
 ):
@@ -207,26 +429,25 @@ def _integrate_group(
     Arguments: the group's modal tables with the lanes innermost (see the module's docstring), the shared
     Adams extrapolation weights ``extra`` (K, K) and inputs u (steps, nu) with their surprises du
     (simulator.input_surprise), ``scale`` (nu, lanes) the factor on each lane's inputs, kn (m·lanes,), and the
-    outputs acc_out (lanes, T), states_out (lanes, T, 2n), status and stop_index (lanes,).
+    outputs acc_out (lanes, T), states_out (lanes, T, 2n), status and stop_index (lanes,).  ``real`` False:
+    every real entry is padding (simulator.pad_modes: exact zeros, which stay zero), and is not stepped.
     A lane that fails is flagged in status and stop_index, its remaining output set to NaN; its arithmetic
     goes on (the others do not read it) until every lane has failed."""
     literally(lanes)
     literally(qc_modes)
     literally(q)
     QL = q * lanes
-    QC = qc_modes * lanes  # complex entries, the others real
     K = pred_re.shape[0]
-    n_out = acc_out.shape[1]
     nu = u.shape[1]
     ml = kn.size  # NES · lanes
     e_re = eta_re0.copy()
     e_im = eta_im0.copy()
-    p_re = np.empty(QL)
-    p_im = np.empty(QL)
-    d_re = np.empty(QL)
-    d_im = np.empty(QL)
+    p_re = np.zeros(QL)
+    p_im = np.zeros(QL)
+    d_re = np.zeros(QL)
+    d_im = np.zeros(QL)
     t = np.empty(QL + lanes)
-    spread = np.empty(QL)
+    spread = np.empty((ml // lanes, QL))
     scale_t = np.empty((nu, QL))
     for k in range(nu):
         _tile(scale[k], 0, lanes, QL, scale_t[k])
@@ -242,94 +463,62 @@ def _integrate_group(
     acc = np.empty(lanes)
     state = np.empty(lanes)
     alive = np.ones(lanes, dtype=np.bool_)
-    n_alive = lanes
-    for x in range(lanes):
-        status[x] = OK
-        stop_index[x] = n_out
-    top = K - 1
-    _nes_forces(e_re, e_im, rows_re, rows_im, kn, QC, QL, lanes, t, rel, s)
-    _add_inputs(in_re, in_im, u[0], scale_t, s, QC, QL, lanes, spread, h_re[top], h_im[top])
-    for x in range(ml):
-        sh[top, x] = s[x]
-    n_steps = (n_out - 1) * decimation
-    next_out = 0
-    for n in range(n_steps + 1):
-        if n == next_out:  # output: ẍ4 = Re(row · η) + accel_input · [u, s]; failures
-            k_out = n // decimation
-            next_out += decimation
-            _lane_dot(acc_re, acc_im, e_re, e_im, QC, QL, lanes, t, acc, 0)
-            if keep_states:
-                for r in range(rec_re.shape[0]):
-                    _lane_dot(rec_re[r], rec_im[r], e_re, e_im, QC, QL, lanes, t, state, 0)
-                    for lane in range(lanes):
-                        if alive[lane]:
-                            states_out[lane, k_out, r] = state[lane]
-            for lane in range(lanes):
-                if not alive[lane]:
-                    continue
-                a = acc[lane]
-                for k in range(nu):
-                    a += acc_input[k, lane] * (u[n, k] * scale[k, lane])
-                worst = 0.0
-                for j in range(ml // lanes):
-                    a += acc_input[nu + j, lane] * s[j * lanes + lane]
-                    worst = max(worst, abs(rel[j * lanes + lane]))
-                acc_out[lane, k_out] = a
-                failed = NON_FINITE if not np.isfinite(a) else DIVERGED if worst > limit else OK
-                if failed != OK:
-                    for k in range(k_out, n_out):
-                        acc_out[lane, k] = np.nan
-                    status[lane] = failed
-                    stop_index[lane] = k_out
-                    alive[lane] = False
-                    n_alive -= 1
-            if n_alive == 0:
-                return
-        if n == n_steps:
-            break
-        o = min(n + 1, K) - 1  # points of the predictor − 1
-        for x in range(QC):  # predictor: η^P = e^{hλ} η + Σj w_j F_{n−j}
-            p_re[x] = fma(-prop_im[x], e_im[x], prop_re[x] * e_re[x])
-            p_im[x] = fma(prop_im[x], e_re[x], prop_re[x] * e_im[x])
-        for x in range(QC, QL):
-            p_re[x] = prop_re[x] * e_re[x]
-        _add_history(pred_re, pred_im, o, h_re, h_im, top, QC, QL, p_re, p_im)
-        _nes_forces(p_re, p_im, rows_re, rows_im, kn, QC, QL, lanes, t, rel_pred, s_pred)
-        # corrector: η^C = η^P + γ ⊙ W⁻¹B (w_{n+1} − Σj αj w_{n−j}), inputs w = [u, s]; u's part is du[n]
-        for x in range(ml):
-            surprise[x] = s_pred[x]
-        for j in range(o + 1):
-            a = extra[o, j]
-            for x in range(ml):
-                surprise[x] = fma(-a, sh[top - j, x], surprise[x])
-        for x in range(QL):
-            d_re[x] = 0.0
-        for x in range(QC):
-            d_im[x] = 0.0
-        _add_inputs(in_re, in_im, du[n], scale_t, surprise, QC, QL, lanes, spread, d_re, d_im)
-        for x in range(QC):
-            a, b, c, d = gam_re[o, x], gam_im[o, x], d_re[x], d_im[x]
-            e_re[x] = fma(-b, d, fma(a, c, p_re[x]))
-            e_im[x] = fma(b, c, fma(a, d, p_im[x]))
-        for x in range(QC, QL):
-            e_re[x] = fma(gam_re[o, x], d_re[x], p_re[x])
-        _nes_forces(e_re, e_im, rows_re, rows_im, kn, QC, QL, lanes, t, rel, s)
-        if top + 1 == rows:  # keep the newest K − 1 rows, at the start
-            for r in range(K - 1):
-                for x in range(QL):
-                    h_re[r, x] = h_re[top - K + 2 + r, x]
-                    h_im[r, x] = h_im[top - K + 2 + r, x]
-                for x in range(ml):
-                    sh[r, x] = sh[top - K + 2 + r, x]
-            top = K - 2
-        top += 1
-        for x in range(QL):
-            h_re[top, x] = 0.0
-        for x in range(QC):
-            h_im[top, x] = 0.0
-        _add_inputs(in_re, in_im, u[n + 1], scale_t, s, QC, QL, lanes, spread, h_re[top], h_im[top])
-        for x in range(ml):
-            sh[top, x] = s[x]
+    b = _borrow  # every array lives until _step_group returns
+    _step_group(
+        lanes,
+        qc_modes,
+        q,
+        b(prop_re),
+        b(prop_im),
+        b(pred_re),
+        b(pred_im),
+        b(gam_re),
+        b(gam_im),
+        b(extra),
+        b(in_re),
+        b(in_im),
+        b(rows_re),
+        b(rows_im),
+        b(kn),
+        b(acc_re),
+        b(acc_im),
+        b(acc_input),
+        b(rec_re),
+        b(rec_im),
+        b(eta_re0),
+        b(eta_im0),
+        b(u),
+        b(du),
+        b(scale),
+        decimation,
+        limit,
+        b(acc_out),
+        b(states_out),
+        keep_states,
+        real,
+        b(status),
+        b(stop_index),
+        b(e_re),
+        b(e_im),
+        b(p_re),
+        b(p_im),
+        b(d_re),
+        b(d_im),
+        b(t),
+        b(spread),
+        b(scale_t),
+        b(h_re),
+        b(h_im),
+        b(sh),
+        b(s),
+        b(s_pred),
+        b(rel),
+        b(rel_pred),
+        b(surprise),
+        b(acc),
+        b(state),
+        b(alive),
+    )
 
 
 #: The kernel's arguments after the widths: ndim of each array (float64, C order) or a scalar type.
@@ -361,11 +550,12 @@ _ARGUMENTS = (
     2,
     3,
     types.boolean,
+    types.boolean,
     "status",
     "status",
 )
 #: Arguments of a batch that every group shares (the others have the groups on their leading axis).
-SHARED = frozenset({6, 19, 20, 22, 23, 26})
+SHARED = frozenset({6, 19, 20, 22, 23, 26, 27})
 
 
 def signature(lanes: int, qc: int, q: int) -> tuple:
@@ -551,7 +741,8 @@ def integrate_batch(calls: list[tuple[tuple[int, int, int], tuple]], threads: in
     """Integrate every group of ``calls``, each (widths, arguments): the arguments of _integrate_group after its
     widths, with a leading group axis but for the shared ones (extra, u, du, decimation, limit, keep_states).
     The groups run on up to ``threads`` threads, each group on one, the widest groups first; a group's result does
-    not depend on its thread or order."""
+    not depend on its thread or order.  The outputs (acc_out, states_out, status, stop_index) must share no memory
+    with another argument: the kernel assumes none does (``_step_group``)."""
     for _, arguments in calls:
         _check(arguments)
     tasks = [

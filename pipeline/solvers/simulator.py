@@ -441,6 +441,7 @@ class Simulator:
             acc,
             states,
             keep_states,
+            any(discs[i].propagator.size > discs[i].complex_modes for i in used),  # real modes, not only padding
             status,
             stop,
         )
@@ -484,7 +485,8 @@ def kernel_shape(discs: list[ModalDiscretisation]) -> tuple[int, int]:
 def pad_modes(a: np.ndarray, disc: ModalDiscretisation, shape: tuple[int, int]) -> np.ndarray:
     """``a`` (..., q), over ``disc``'s modes, on the kernel's ``shape``: zero complex modes after its complex ones,
     zero real modes after its real ones.  A padded mode has a zero propagator, inputs, weights and output rows,
-    so it stays exactly zero and adds exact zeros to every sum: the system's result is bitwise unpadded."""
+    so it stays exactly zero and adds exact zeros to every sum: the system's result is bitwise unpadded.  A group
+    of systems without real modes of their own (the locked model) has the kernel skip the padded real ones."""
     qc, q = shape
     extra_complex, extra_real = qc - disc.complex_modes, q - qc - (a.shape[-1] - disc.complex_modes)
     if not extra_complex and not extra_real:
