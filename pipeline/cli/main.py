@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import logging
 import multiprocessing
 import os
@@ -11,49 +12,40 @@ import sys
 import threading
 
 from nes_text import one_line
-from pipeline.cli import (
-    analyze,
-    bench,
-    calibrate,
-    compile_kernels,
-    evaluate,
-    export,
-    health,
-    modes,
-    query,
-    report,
-    simulate,
-    study,
-    sweep,
-)
 from pipeline.cli.common import UsageError
 from pipeline.config import ConfigError
 from pipeline.solvers import SimulationError
 from storage import StorageError, resolve_url  # ConfigChangedError, UnknownStudyError are StorageErrors
 from storage.faults import DATABASE_ERRORS, fault_text
 
-COMMANDS = (
-    modes,
-    simulate,
-    calibrate,
-    evaluate,
-    bench,
-    study,
-    query,
-    analyze,
-    export,
-    sweep,
-    report,
-    compile_kernels,
-    health,
-)
+#: The module of pipeline.cli that defines each command, in the order of ``nes --help``.  A command imports
+#: only its own module: the others' imports (plots, the analysis) would add a second to every start.
+COMMANDS = {
+    "modes": "modes",
+    "simulate": "simulate",
+    "calibrate": "calibrate",
+    "evaluate": "evaluate",
+    "bench": "bench",
+    "study": "study",
+    "studies": "study",
+    "worker": "study",
+    "query": "query",
+    "analyze": "analyze",
+    "export": "export",
+    "sweep": "sweep",
+    "report": "report",
+    "compile": "compile_kernels",
+    "health": "health",
+}
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The parser of every command, or only of ``command``'s module (the command ``nes`` runs)."""
     parser = argparse.ArgumentParser(prog="nes", description="Design Nonlinear Energy Sinks for drivetrains.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for command in COMMANDS:
-        command.register(sub)
+    modules = [COMMANDS[command]] if command in COMMANDS else dict.fromkeys(COMMANDS.values())
+    for module in modules:
+        importlib.import_module(f"pipeline.cli.{module}").register(sub)
     return parser
 
 
@@ -93,7 +85,8 @@ def _terminate(signum, frame) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else argv
+    parser = build_parser(argv[0] if argv else None)
     args = parser.parse_args(argv)
     _log_to_stderr()
     if threading.current_thread() is threading.main_thread():
