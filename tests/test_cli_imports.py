@@ -1,5 +1,5 @@
 """``nes COMMAND`` imports the module of its own command only (``pipeline.cli.main.COMMANDS``): the analysis and
-the plots stay unimported for a worker, a launcher or a query, which start a second sooner."""
+the plots stay unimported for a worker, a launcher or a query."""
 
 from __future__ import annotations
 

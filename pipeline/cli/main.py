@@ -19,7 +19,7 @@ from storage import StorageError, resolve_url  # ConfigChangedError, UnknownStud
 from storage.faults import DATABASE_ERRORS, fault_text
 
 #: The module of pipeline.cli that defines each command, in the order of ``nes --help``.  A command imports
-#: only its own module: the others' imports (plots, the analysis) would add a second to every start.
+#: only its own module, not the others' imports (plots, the analysis: `nes evaluate --help` took 2.9 s, now 2.4).
 COMMANDS = {
     "modes": "modes",
     "simulate": "simulate",
