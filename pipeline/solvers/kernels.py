@@ -227,7 +227,7 @@ def _add_history(w_re, w_im, o, h_re, h_im, newest, qc, n, real, out_re, out_im)
 @njit(nogil=True, pipeline_class=_NoAliasCompiler)
 def _step_group(
     lanes, qc_modes, q, prop_re, prop_im, pred_re, pred_im, gam_re, gam_im, extra, in_re, in_im, rows_re,
-    rows_im, kn, acc_re, acc_im, acc_input, rec_re, rec_im, eta_re0, eta_im0, u, du, scale, decimation, limit,
+    rows_im, kn, acc_re, acc_im, acc_input, rec_re, rec_im, u, du, scale, decimation, limit,
     acc_out, states_out, keep_states, real, status, stop_index, e_re, e_im, p_re, p_im, d_re, d_im, t, spread,
     scale_t, h_re, h_im, sh, s, s_pred, rel, rel_pred, surprise, acc, state, alive,
 ):
@@ -393,7 +393,7 @@ def _integrate_group(
     _step_group(
         lanes, qc_modes, q, b(prop_re), b(prop_im), b(pred_re), b(pred_im), b(gam_re), b(gam_im), b(extra),
         b(in_re), b(in_im), b(rows_re), b(rows_im), b(kn), b(acc_re), b(acc_im), b(acc_input), b(rec_re),
-        b(rec_im), b(eta_re0), b(eta_im0), b(u), b(du), b(scale), decimation, limit, b(acc_out), b(states_out),
+        b(rec_im), b(u), b(du), b(scale), decimation, limit, b(acc_out), b(states_out),
         keep_states, real, b(status), b(stop_index), b(e_re), b(e_im), b(p_re), b(p_im), b(d_re), b(d_im), b(t),
         b(spread), b(scale_t), b(h_re), b(h_im), b(sh), b(s), b(s_pred), b(rel), b(rel_pred), b(surprise),
         b(acc), b(state), b(alive),
