@@ -36,11 +36,11 @@ numba compiles it for the widths as literal types (``variant``), stores it in
 its cache (``NUMBA_CACHE_DIR``, else beside this file or in the user's cache),
 and every later process loads it from there.  A batch's groups run on Python
 threads (``integrate_batch``): the kernel releases the GIL, so no parallel
-(parfor) compilation is needed, and a variant costs one serial compile.  Its
-time stepping (``_step_group``) works on arrays without owners (``_borrow``:
-their views are not reference counted) that it may assume distinct (LLVM's
-noalias): a lone system's step is a chain of short loops, in which the two
-took 40 % of the time.  ``compile_variants`` compiles the missing variants of
+(parfor) compilation is needed, and a variant costs one serial compile.  It
+works on arrays without owners (``_borrow``: their views are not reference
+counted) that it may assume distinct (LLVM's noalias), its scratch arrays
+among its arguments (``scratch``): a lone system's step is a chain of short
+loops, in which the two took 40 % of the time.  ``compile_variants`` compiles the missing variants of
 a study in parallel processes, each into the shared cache.
 """
 
@@ -224,20 +224,50 @@ def _add_history(w_re, w_im, o, h_re, h_im, newest, qc, n, real, out_re, out_im)
 
 
 # fmt: off
-@njit(nogil=True, pipeline_class=_NoAliasCompiler)
-def _step_group(
+@njit(cache=True, nogil=True, pipeline_class=_NoAliasCompiler)
+def _integrate_group(
     lanes, qc_modes, q, prop_re, prop_im, pred_re, pred_im, gam_re, gam_im, extra, in_re, in_im, rows_re,
-    rows_im, kn, acc_re, acc_im, acc_input, rec_re, rec_im, u, du, scale, decimation, limit,
+    rows_im, kn, acc_re, acc_im, acc_input, rec_re, rec_im, eta_re0, eta_im0, u, du, scale, decimation, limit,
     acc_out, states_out, keep_states, real, status, stop_index, e_re, e_im, p_re, p_im, d_re, d_im, t, spread,
     scale_t, h_re, h_im, sh, s, s_pred, rel, rel_pred, surprise, acc, state, alive,
 ):
     # fmt: on
-    """_integrate_group's time stepping, on its arguments and scratch arrays (``_borrow``ed: distinct buffers
-    that outlive the call, so that none is reference counted and the compiler may assume none aliases another)."""
+    """Integrate one group of ``lanes`` systems of ``q`` modes, the first ``qc_modes`` complex, over the inputs u
+    (scaled per lane by ``scale``) in lockstep; the three widths are literal (compile-time) constants.
+
+    Arguments: the group's modal tables with the lanes innermost (see the module's docstring), the shared
+    Adams extrapolation weights ``extra`` (K, K) and inputs u (steps, nu) with their surprises du
+    (simulator.input_surprise), ``scale`` (nu, lanes) the factor on each lane's inputs, kn (m·lanes,), the
+    outputs acc_out (lanes, T), states_out (lanes, T, 2n), status and stop_index (lanes,), then the scratch
+    arrays (``scratch``).  ``real`` False: every real entry is padding (simulator.pad_modes: exact zeros, which
+    stay zero), and is not stepped.  A lane that fails is flagged in status and stop_index, its remaining output
+    set to NaN; its arithmetic goes on (the others do not read it) until every lane has failed.
+
+    Every array is ``_borrow``ed (none is reference counted) and assumed distinct from the others (LLVM's
+    noalias, ``_NoAliasCompiler``): the scratch arrays are arguments, not allocated here, for the compiler to
+    know that of them too."""
     literally(lanes)
     literally(qc_modes)
     literally(q)
+    b = _borrow  # every array outlives the call
+    (
+        prop_re, prop_im, pred_re, pred_im, gam_re, gam_im, extra, in_re, in_im, rows_re, rows_im, kn, acc_re,
+        acc_im, acc_input, rec_re, rec_im, eta_re0, eta_im0, u, du, scale, acc_out, states_out, status, stop_index,
+        e_re, e_im, p_re, p_im, d_re, d_im, t, spread, scale_t, h_re, h_im, sh, s, s_pred, rel, rel_pred,
+        surprise, acc, state, alive,
+    ) = (
+        b(prop_re), b(prop_im), b(pred_re), b(pred_im), b(gam_re), b(gam_im), b(extra), b(in_re), b(in_im),
+        b(rows_re), b(rows_im), b(kn), b(acc_re), b(acc_im), b(acc_input), b(rec_re), b(rec_im), b(eta_re0),
+        b(eta_im0), b(u), b(du), b(scale), b(acc_out), b(states_out), b(status), b(stop_index), b(e_re), b(e_im),
+        b(p_re), b(p_im), b(d_re), b(d_im), b(t), b(spread), b(scale_t), b(h_re), b(h_im), b(sh), b(s),
+        b(s_pred), b(rel), b(rel_pred), b(surprise), b(acc), b(state), b(alive),
+    )
     QL = q * lanes
+    for x in range(QL):
+        e_re[x] = eta_re0[x]
+        e_im[x] = eta_im0[x]
+    for k in range(scale.shape[0]):
+        _tile(scale[k], 0, lanes, QL, scale_t[k])
     QC = qc_modes * lanes  # complex entries, the others real
     K = pred_re.shape[0]
     n_out = acc_out.shape[1]
@@ -248,14 +278,30 @@ def _step_group(
     for x in range(lanes):
         status[x] = OK
         stop_index[x] = n_out
-    top = K - 1
-    _nes_forces(e_re, e_im, rows_re, rows_im, kn, QC, QL, real, lanes, t, rel, s)
-    _add_inputs(in_re, in_im, u[0], scale_t, s, QC, QL, real, lanes, spread, h_re[top], h_im[top])
-    for x in range(ml):
-        sh[top, x] = s[x]
+    top = K - 2  # the newest row of the history but for the first step's, which the loop's first pass adds
     n_steps = (n_out - 1) * decimation
     next_out = 0
     for n in range(n_steps + 1):
+        # the NES forces at η_n and the modal inputs F_n of step n (u[n], s), as the history's newest row
+        _nes_forces(e_re, e_im, rows_re, rows_im, kn, QC, QL, real, lanes, t, rel, s)
+        if top + 1 == rows:  # keep the newest K − 1 rows, at the start
+            for r in range(K - 1):
+                for x in range(QL):
+                    h_re[r, x] = h_re[top - K + 2 + r, x]
+                    h_im[r, x] = h_im[top - K + 2 + r, x]
+                for x in range(ml):
+                    sh[r, x] = sh[top - K + 2 + r, x]
+            top = K - 2
+        top += 1
+        for x in range(QC):
+            h_re[top, x] = 0.0
+            h_im[top, x] = 0.0
+        if real:
+            for x in range(QC, QL):
+                h_re[top, x] = 0.0
+        _add_inputs(in_re, in_im, u[n], scale_t, s, QC, QL, real, lanes, spread, h_re[top], h_im[top])
+        for x in range(ml):
+            sh[top, x] = s[x]
         if n == next_out:  # output: ẍ4 = Re(row · η) + accel_input · [u, s]; failures
             k_out = n // decimation
             next_out += decimation
@@ -319,86 +365,8 @@ def _step_group(
         if real:
             for x in range(QC, QL):
                 e_re[x] = fma(gam_re[o, x], d_re[x], p_re[x])
-        _nes_forces(e_re, e_im, rows_re, rows_im, kn, QC, QL, real, lanes, t, rel, s)
-        if top + 1 == rows:  # keep the newest K − 1 rows, at the start
-            for r in range(K - 1):
-                for x in range(QL):
-                    h_re[r, x] = h_re[top - K + 2 + r, x]
-                    h_im[r, x] = h_im[top - K + 2 + r, x]
-                for x in range(ml):
-                    sh[r, x] = sh[top - K + 2 + r, x]
-            top = K - 2
-        top += 1
-        for x in range(QC):
-            h_re[top, x] = 0.0
-            h_im[top, x] = 0.0
-        if real:
-            for x in range(QC, QL):
-                h_re[top, x] = 0.0
-        _add_inputs(in_re, in_im, u[n + 1], scale_t, s, QC, QL, real, lanes, spread, h_re[top], h_im[top])
-        for x in range(ml):
-            sh[top, x] = s[x]
 
 
-# fmt: off
-@njit(cache=True, nogil=True)
-def _integrate_group(
-    lanes, qc_modes, q, prop_re, prop_im, pred_re, pred_im, gam_re, gam_im, extra, in_re, in_im, rows_re,
-    rows_im, kn, acc_re, acc_im, acc_input, rec_re, rec_im, eta_re0, eta_im0, u, du, scale, decimation, limit,
-    acc_out, states_out, keep_states, real, status, stop_index,
-):
-    # fmt: on
-    """Integrate one group of ``lanes`` systems of ``q`` modes, the first ``qc_modes`` complex, over the inputs u
-    (scaled per lane by ``scale``) in lockstep; the three widths are literal (compile-time) constants.
-
-    Arguments: the group's modal tables with the lanes innermost (see the module's docstring), the shared
-    Adams extrapolation weights ``extra`` (K, K) and inputs u (steps, nu) with their surprises du
-    (simulator.input_surprise), ``scale`` (nu, lanes) the factor on each lane's inputs, kn (m·lanes,), and the
-    outputs acc_out (lanes, T), states_out (lanes, T, 2n), status and stop_index (lanes,).  ``real`` False:
-    every real entry is padding (simulator.pad_modes: exact zeros, which stay zero), and is not stepped.
-    A lane that fails is flagged in status and stop_index, its remaining output set to NaN; its arithmetic
-    goes on (the others do not read it) until every lane has failed."""
-    literally(lanes)
-    literally(qc_modes)
-    literally(q)
-    QL = q * lanes
-    K = pred_re.shape[0]
-    nu = u.shape[1]
-    ml = kn.size  # NES · lanes
-    e_re = eta_re0.copy()
-    e_im = eta_im0.copy()
-    p_re = np.zeros(QL)
-    p_im = np.zeros(QL)
-    d_re = np.zeros(QL)
-    d_im = np.zeros(QL)
-    t = np.empty(QL + lanes)
-    spread = np.empty((ml // lanes, QL))
-    scale_t = np.empty((nu, QL))
-    for k in range(nu):
-        _tile(scale[k], 0, lanes, QL, scale_t[k])
-    rows = K + HISTORY_ROWS
-    h_re = np.zeros((rows, QL))  # modal input F: row `top` at step n, row top − j at step n − j
-    h_im = np.zeros((rows, QL))
-    sh = np.zeros((rows, ml))  # NES forces s, rows as those of h
-    s = np.zeros(ml)
-    s_pred = np.zeros(ml)
-    rel = np.zeros(ml)
-    rel_pred = np.zeros(ml)
-    surprise = np.empty(ml)
-    acc = np.empty(lanes)
-    state = np.empty(lanes)
-    alive = np.ones(lanes, dtype=np.bool_)
-    b = _borrow  # every array lives until _step_group returns
-    # fmt: off
-    _step_group(
-        lanes, qc_modes, q, b(prop_re), b(prop_im), b(pred_re), b(pred_im), b(gam_re), b(gam_im), b(extra),
-        b(in_re), b(in_im), b(rows_re), b(rows_im), b(kn), b(acc_re), b(acc_im), b(acc_input), b(rec_re),
-        b(rec_im), b(u), b(du), b(scale), decimation, limit, b(acc_out), b(states_out),
-        keep_states, real, b(status), b(stop_index), b(e_re), b(e_im), b(p_re), b(p_im), b(d_re), b(d_im), b(t),
-        b(spread), b(scale_t), b(h_re), b(h_im), b(sh), b(s), b(s_pred), b(rel), b(rel_pred), b(surprise),
-        b(acc), b(state), b(alive),
-    )
-    # fmt: on
 
 
 #: The kernel's arguments after the widths: ndim of each array (float64, C order) or a scalar type.
@@ -434,6 +402,8 @@ _ARGUMENTS = (
     "status",
     "status",
 )
+#: The scratch arrays after them (``scratch``): ndim of each (float64, C order), or the lanes' alive flags.
+_SCRATCH = (1, 1, 1, 1, 1, 1, 1, 2, 2, 2, 2, 2, 1, 1, 1, 1, 1, 1, 1, "alive")
 #: Arguments of a batch that every group shares (the others have the groups on their leading axis).
 SHARED = frozenset({6, 19, 20, 22, 23, 26, 27})
 
@@ -442,11 +412,40 @@ def signature(lanes: int, qc: int, q: int) -> tuple:
     """The argument types of the variant for these widths (literal widths, then the arrays and scalars)."""
 
     def one(a):
+        if a == "alive":
+            return types.Array(types.boolean, 1, "C")
         if a == "status":
             return types.Array(types.int64, 1, "C")
         return types.Array(types.float64, a, "C") if isinstance(a, int) else a
 
-    return (types.IntegerLiteral(lanes), types.IntegerLiteral(qc), types.IntegerLiteral(q), *map(one, _ARGUMENTS))
+    literals = (types.IntegerLiteral(lanes), types.IntegerLiteral(qc), types.IntegerLiteral(q))
+    return (*literals, *map(one, _ARGUMENTS), *map(one, _SCRATCH))
+
+
+def scratch(widths: tuple[int, int, int], arguments: tuple) -> tuple:
+    """The scratch arrays of one group's call (``arguments``: its arguments after the widths): the modal state
+    η, its prediction and correction (QL = q·lanes each), the sums' scratch, the NES forces' tiles, the inputs'
+    scale tiled over the modes, the history of the modal inputs and NES forces (K + HISTORY_ROWS rows), the
+    NES forces and relative angles (corrected and predicted), the forces' surprise, one output per lane, and
+    the lanes' alive flags."""
+    lanes, _, q = widths
+    QL = q * lanes
+    rows = arguments[2].shape[0] + HISTORY_ROWS  # pred_re: (K, K, QL)
+    ml, nu = arguments[11].size, arguments[19].shape[1]  # kn, u
+    return (
+        *(np.zeros(QL) for _ in range(6)),
+        np.empty(QL + lanes),
+        np.empty((ml // lanes, QL)),
+        np.empty((nu, QL)),
+        np.zeros((rows, QL)),
+        np.zeros((rows, QL)),
+        np.zeros((rows, ml)),
+        *(np.zeros(ml) for _ in range(4)),
+        np.empty(ml),
+        np.empty(lanes),
+        np.empty(lanes),
+        np.ones(lanes, dtype=np.bool_),
+    )
 
 
 @cache
@@ -622,7 +621,7 @@ def integrate_batch(calls: list[tuple[tuple[int, int, int], tuple]], threads: in
     widths, with a leading group axis but for the shared ones (extra, u, du, decimation, limit, keep_states).
     The groups run on up to ``threads`` threads, each group on one, the widest groups first; a group's result does
     not depend on its thread or order.  The outputs (acc_out, states_out, status, stop_index) must share no memory
-    with another argument: the kernel assumes none does (``_step_group``)."""
+    with another argument: the kernel assumes none does (``_integrate_group``)."""
     for _, arguments in calls:
         _check(arguments)
     tasks = [
@@ -634,7 +633,8 @@ def integrate_batch(calls: list[tuple[tuple[int, int, int], tuple]], threads: in
 
     def run(task):
         widths, arguments, g = task
-        kernels[widths](*widths, *(a if i in SHARED else a[g] for i, a in enumerate(arguments)))
+        group = tuple(a if i in SHARED else a[g] for i, a in enumerate(arguments))
+        kernels[widths](*widths, *group, *scratch(widths, group))
 
     if threads <= 1 or len(tasks) == 1:
         for task in tasks:
