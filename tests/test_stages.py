@@ -448,7 +448,7 @@ from pipeline.optimisation.runtime import verifier
 from pipeline.optimisation.search import genetic, surrogate
 marker = {marker!r}
 if {stage!r} == "surrogate":
-    def held_fit(self, X, y, progress=None):
+    def held_fit(self, X, y, progress=None, sample_weight=None):
         hold(marker)
     surrogate.AEARSurrogate.fit = held_fit
 elif {stage!r} == "genetic":

@@ -29,7 +29,7 @@ from pipeline.optimisation.fingerprint import as_stored, config_fingerprint, unr
 from pipeline.optimisation.names import FINAL, ITERATION, StageName
 from pipeline.optimisation.results import optimum_table
 from pipeline.optimisation.results.lookup import launch_config, study_environments
-from pipeline.optimisation.runtime.counts import is_raced_out
+from pipeline.optimisation.runtime.counts import is_raced_out, member_weights
 from pipeline.optimisation.runtime.explorer import Explorer, ExploreResult, worker_id
 from pipeline.optimisation.runtime.launcher import LauncherLock
 from pipeline.optimisation.runtime.liveness import DeadWorkers, Presence
@@ -327,6 +327,10 @@ class OptimisationStudy:
         Y = np.array([t.values for t in trials], dtype=float).reshape(len(trials), -1)
         ok = np.all(np.isfinite(Y), axis=1)
         return X[ok], Y[ok], [t for t, k in zip(trials, ok) if k]
+
+    def member_weights(self, trials: list) -> np.ndarray:
+        """The weights of these trials' values in the surrogate's fit and cross-validation (runtime.counts)."""
+        return member_weights(trials)
 
     def reference(self) -> np.ndarray:
         """Best simulated value per manoeuvre (the compromise's normalisation)."""

@@ -224,9 +224,9 @@ def cross_validated(study) -> tuple[np.ndarray, np.ndarray, float]:
         if stored is not None
         else study_surrogate(study.space, settings, study.objective().exchangeable_nes)
     )
-    X, Y, _trials = study.training_data(raced=True)
+    X, Y, trials = study.training_data(raced=True)
     y = Y[:, 0] if Y.shape[1] == 1 else Y
-    cv = cross_validate(estimator, X, y, settings.cv_folds, settings.seed)
+    cv = cross_validate(estimator, X, y, settings.cv_folds, settings.seed, sample_weight=study.member_weights(trials))
     return Y, np.asarray(cv.predicted, dtype=float).reshape(Y.shape), cv.r2
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
 import optuna
 from optuna.trial import TrialState
 
@@ -47,6 +48,21 @@ def is_raced_out(trial: optuna.trial.FrozenTrial) -> bool:
     """The trial was stopped by the racing rule (PRUNED with ``raced_out``; its values are over its members so
     far)."""
     return trial.state == TrialState.PRUNED and ScoreAttr.RACED_OUT in trial.user_attrs
+
+
+def member_share(trial: optuna.trial.FrozenTrial) -> float:
+    """The share of its robust members a trial's value is over: members / draws for a raced-out trial, else 1.
+    The variance of a mean over them is about 1 / share times a complete design's: the weight of its value
+    in a fit."""
+    early = trial.user_attrs.get(ScoreAttr.RACED_OUT) if is_raced_out(trial) else None
+    return int(early["members"]) / int(early["draws"]) if early else 1.0
+
+
+def member_weights(trials: Sequence[optuna.trial.FrozenTrial]) -> np.ndarray:
+    """Each trial's ``member_share`` scaled to a mean of 1: the weights of their values in the surrogate's fit
+    and cross-validation (the mean keeps the fit's L2 penalty as strong as with equal weights)."""
+    share = np.array([member_share(t) for t in trials], dtype=float)
+    return share / share.mean() if len(share) else share
 
 
 def simulated(trial: optuna.trial.FrozenTrial) -> bool:
@@ -129,4 +145,12 @@ def simulation_cost(
     }
 
 
-__all__ = ["ExploreCounts", "count_trials", "is_raced_out", "simulated", "simulation_cost"]
+__all__ = [
+    "ExploreCounts",
+    "count_trials",
+    "is_raced_out",
+    "member_share",
+    "member_weights",
+    "simulated",
+    "simulation_cost",
+]

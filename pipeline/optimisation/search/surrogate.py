@@ -118,10 +118,12 @@ class AEARSurrogate(RegressorMixin, BaseEstimator):
             raise ValueError(f"a committee needs 2 to {n} folds (the designs), got {self.folds!r}")
         return list(KFold(self.folds, shuffle=True, random_state=self.random_state).split(np.zeros(n)))
 
-    def fit(self, X, y, progress: Callable[[int, int], None] | None = None):
-        """Fit the network(s); progress(done, networks) as each one is fitted."""
+    def fit(self, X, y, progress: Callable[[int, int], None] | None = None, sample_weight=None):
+        """Fit the network(s); progress(done, networks) as each one is fitted.  ``sample_weight``: each design's
+        weight in the networks' loss (a value over fewer robust members is less sure: ``member_share``)."""
         X = np.asarray(X, dtype=float)
         y = np.asarray(y, dtype=float)
+        w = np.ones(len(X)) if sample_weight is None else np.asarray(sample_weight, dtype=float)
         self.n_outputs_ = 1 if y.ndim == 1 else y.shape[1]
         orders = self._orders()
         splits = self._splits(len(X))
@@ -129,10 +131,13 @@ class AEARSurrogate(RegressorMixin, BaseEstimator):
         for k, (rows, _held_out) in enumerate(splits):
             Xk = np.concatenate([X[rows], *(X[rows][:, order] for order in orders)])
             yk = np.concatenate([y[rows]] * (1 + len(orders)))
+            wk = np.concatenate([w[rows]] * (1 + len(orders)))
             network = self._network(None if self.folds is None else self.random_state + k)
             with warnings.catch_warnings(), one_blas_thread():
                 warnings.simplefilter("ignore", ConvergenceWarning)
-                networks.append(network.fit(Xk, yk.reshape(len(yk), -1) if y.ndim > 1 else yk))
+                yk = yk.reshape(len(yk), -1) if y.ndim > 1 else yk
+                weights = {} if sample_weight is None else {"mlpregressor__sample_weight": wk}
+                networks.append(network.fit(Xk, yk, **weights))
             if progress:
                 progress(k + 1, len(splits))
         self.networks_ = networks
@@ -255,35 +260,48 @@ class CrossValidation:
 
 
 def cross_validate(
-    estimator: AEARSurrogate, X, y, folds: int = 5, seed: int = 0, progress: Callable[[int, int], None] | None = None
+    estimator: AEARSurrogate,
+    X,
+    y,
+    folds: int = 5,
+    seed: int = 0,
+    progress: Callable[[int, int], None] | None = None,
+    sample_weight=None,
 ) -> CrossValidation:
-    """K-fold (shuffled, seeded) out-of-fold predictions of clones of ``estimator``: R² and RMSE."""
+    """K-fold (shuffled, seeded) out-of-fold predictions of clones of ``estimator``: R² and RMSE (weighted by
+    ``sample_weight``, as the fits are)."""
     X = np.asarray(X, dtype=float)
     y = np.asarray(y, dtype=float)
     if getattr(estimator, "folds", None) is not None:  # a committee: its own folds, one fit
-        return validated(clone(estimator).fit(X, y, progress), y)
+        return validated(clone(estimator).fit(X, y, progress, sample_weight), y, sample_weight)
     folds = int(min(folds, len(X)))
     if folds < 2:
         raise ValueError(f"cross-validation needs at least 2 training points, got {len(X)}")
+    w = None if sample_weight is None else np.asarray(sample_weight, dtype=float)
     predicted = np.empty_like(y)
     for k, (train, test) in enumerate(KFold(folds, shuffle=True, random_state=seed).split(X)):
-        predicted[test] = clone(estimator).fit(X[train], y[train]).predict(X[test])
+        fitted = clone(estimator).fit(X[train], y[train], sample_weight=None if w is None else w[train])
+        predicted[test] = fitted.predict(X[test])
         if progress:
             progress(k + 1, folds)
-    return _scores(y, predicted, folds)
+    return _scores(y, predicted, folds, w)
 
 
-def validated(committee: AEARSurrogate, y) -> CrossValidation:
-    """A fitted committee's cross-validation: the R² and RMSE of its out-of-fold predictions ``oof_``."""
+def validated(committee: AEARSurrogate, y, sample_weight=None) -> CrossValidation:
+    """A fitted committee's cross-validation: the R² and RMSE of its out-of-fold predictions ``oof_`` (weighted
+    by ``sample_weight``, as its fit was)."""
     check_is_fitted(committee, "oof_")
     assert committee.folds is not None, "a committee has folds"
-    return _scores(np.asarray(y, dtype=float), committee.oof_, committee.folds)
+    return _scores(np.asarray(y, dtype=float), committee.oof_, committee.folds, sample_weight)
 
 
-def _scores(y: np.ndarray, predicted: np.ndarray, folds: int) -> CrossValidation:
+def _scores(y: np.ndarray, predicted: np.ndarray, folds: int, sample_weight=None) -> CrossValidation:
+    """R² and RMSE, each design weighted by ``sample_weight`` (none: equally): the weighted R² of a fit to values
+    of unequal variance, whose noisier values count less."""
     y2, p2 = y.reshape(len(y), -1), predicted.reshape(len(y), -1)
-    r2 = float(r2_score(y2, p2, multioutput="uniform_average"))
-    rmse = float(np.sqrt(np.mean((y2 - p2) ** 2)))
+    w = np.ones(len(y)) if sample_weight is None else np.asarray(sample_weight, dtype=float)
+    r2 = float(r2_score(y2, p2, sample_weight=w, multioutput="uniform_average"))
+    rmse = float(np.sqrt(np.average(np.mean((y2 - p2) ** 2, axis=1), weights=w)))
     return CrossValidation(r2, rmse, folds, len(y), predicted)
 
 

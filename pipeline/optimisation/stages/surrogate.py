@@ -1,4 +1,5 @@
-"""The Surrogate stage: the MLP of the objective on every simulated design (``search.surrogate``), stored with its
+"""The Surrogate stage: the MLP of the objective on every simulated design (``search.surrogate``; a raced-out
+design weighted by the share of its members it was scored on: ``member_weights``), stored with its
 cross-validation; below the quality bar the exploration is extended (up to ``max_extensions``) and the
 surrogate refitted.  Rerun from scratch when interrupted (cheap; seeded)."""
 
@@ -74,7 +75,8 @@ class Surrogate(Stage):
         """The MLP on every simulated design, cross-validated and stored; returns it, its cross-validation and the
         number of designs it was trained on."""
         repository, s = study.repository, study.stage_settings
-        X, Y, _trials = study.training_data(raced=True)
+        X, Y, trials = study.training_data(raced=True)
+        weight = study.member_weights(trials)
         if len(X) < max(s.cv_folds, 2) * 2:
             raise ValueError(
                 f"study {study.name!r}: only {len(X)} completed trials to train the surrogate on; raise [budget] "
@@ -84,13 +86,13 @@ class Surrogate(Stage):
         y = Y[:, 0] if Y.shape[1] == 1 else Y
         estimator = study_surrogate(study.space, s, objective.exchangeable_nes)
         if estimator.folds is not None:  # a committee: its cross-validation's networks are the model
-            model = estimator.fit(X, y, progress=lambda k, n: reporter.step(self.name, iteration, k, n))
-            cv = validated(model, y)
+            model = estimator.fit(X, y, lambda k, n: reporter.step(self.name, iteration, k, n), weight)
+            cv = validated(model, y, weight)
         else:
             cv = cross_validate(
-                estimator, X, y, s.cv_folds, s.seed, progress=lambda k, n: reporter.step(self.name, iteration, k, n + 1)
+                estimator, X, y, s.cv_folds, s.seed, lambda k, n: reporter.step(self.name, iteration, k, n + 1), weight
             )
-            model = study_surrogate(study.space, s, objective.exchangeable_nes).fit(X, y)
+            model = study_surrogate(study.space, s, objective.exchangeable_nes).fit(X, y, sample_weight=weight)
             reporter.step(self.name, iteration, cv.folds + 1, cv.folds + 1)
         settings = {
             "hidden_layers": list(s.hidden_layers),
