@@ -40,8 +40,9 @@ threads (``integrate_batch``): the kernel releases the GIL, so no parallel
 works on arrays without owners (``_borrow``: their views are not reference
 counted) that it may assume distinct (LLVM's noalias), its scratch arrays
 among its arguments (``scratch``): a lone system's step is a chain of short
-loops, in which the two took 40 % of the time.  ``compile_variants`` compiles the missing variants of
-a study in parallel processes, each into the shared cache.
+loops, in which the two took 40 % of the time.  ``compile_variants``
+compiles the missing variants of a study in parallel processes, each into
+the shared cache.
 """
 
 from __future__ import annotations

@@ -123,7 +123,6 @@ class AEARSurrogate(RegressorMixin, BaseEstimator):
         weight in the networks' loss (a value over fewer robust members is less sure: ``member_share``)."""
         X = np.asarray(X, dtype=float)
         y = np.asarray(y, dtype=float)
-        w = np.ones(len(X)) if sample_weight is None else np.asarray(sample_weight, dtype=float)
         self.n_outputs_ = 1 if y.ndim == 1 else y.shape[1]
         orders = self._orders()
         splits = self._splits(len(X))
@@ -131,13 +130,14 @@ class AEARSurrogate(RegressorMixin, BaseEstimator):
         for k, (rows, _held_out) in enumerate(splits):
             Xk = np.concatenate([X[rows], *(X[rows][:, order] for order in orders)])
             yk = np.concatenate([y[rows]] * (1 + len(orders)))
-            wk = np.concatenate([w[rows]] * (1 + len(orders)))
+            weights = {}
+            if sample_weight is not None:  # each copy of a design weighs as the design
+                w = np.asarray(sample_weight, dtype=float)[rows]
+                weights = {"mlpregressor__sample_weight": np.concatenate([w] * (1 + len(orders)))}
             network = self._network(None if self.folds is None else self.random_state + k)
             with warnings.catch_warnings(), one_blas_thread():
                 warnings.simplefilter("ignore", ConvergenceWarning)
-                yk = yk.reshape(len(yk), -1) if y.ndim > 1 else yk
-                weights = {} if sample_weight is None else {"mlpregressor__sample_weight": wk}
-                networks.append(network.fit(Xk, yk, **weights))
+                networks.append(network.fit(Xk, yk.reshape(len(yk), -1) if y.ndim > 1 else yk, **weights))
             if progress:
                 progress(k + 1, len(splits))
         self.networks_ = networks
@@ -299,9 +299,10 @@ def _scores(y: np.ndarray, predicted: np.ndarray, folds: int, sample_weight=None
     """R² and RMSE, each design weighted by ``sample_weight`` (none: equally): the weighted R² of a fit to values
     of unequal variance, whose noisier values count less."""
     y2, p2 = y.reshape(len(y), -1), predicted.reshape(len(y), -1)
-    w = np.ones(len(y)) if sample_weight is None else np.asarray(sample_weight, dtype=float)
-    r2 = float(r2_score(y2, p2, sample_weight=w, multioutput="uniform_average"))
-    rmse = float(np.sqrt(np.average(np.mean((y2 - p2) ** 2, axis=1), weights=w)))
+    r2 = float(r2_score(y2, p2, sample_weight=sample_weight, multioutput="uniform_average"))
+    squares = (y2 - p2) ** 2
+    mse = np.mean(squares) if sample_weight is None else np.average(np.mean(squares, axis=1), weights=sample_weight)
+    rmse = float(np.sqrt(mse))
     return CrossValidation(r2, rmse, folds, len(y), predicted)
 
 
