@@ -264,17 +264,17 @@ def _integrate_group(
         b(s_pred), b(rel), b(rel_pred), b(surprise), b(acc), b(state), b(alive),
     )
     QL = q * lanes
-    for x in range(QL):
-        e_re[x] = eta_re0[x]
-        e_im[x] = eta_im0[x]
-    for k in range(scale.shape[0]):
-        _tile(scale[k], 0, lanes, QL, scale_t[k])
     QC = qc_modes * lanes  # complex entries, the others real
     K = pred_re.shape[0]
     n_out = acc_out.shape[1]
     nu = u.shape[1]
     ml = kn.size  # NES · lanes
     rows = h_re.shape[0]
+    for x in range(QL):
+        e_re[x] = eta_re0[x]
+        e_im[x] = eta_im0[x]
+    for k in range(nu):
+        _tile(scale[k], 0, lanes, QL, scale_t[k])
     n_alive = lanes
     for x in range(lanes):
         status[x] = OK
