@@ -220,6 +220,19 @@ def test_a_raced_study_races_against_the_best_of_its_warmup_and_counts_every_run
     raced = [t for t in trials if t.state.name == "PRUNED"]
     assert raced and all(t.user_attrs["raced_out"]["members"] == len(t.intermediate_values) == 4 for t in raced)
     assert {t.user_attrs["stage"] for t in raced} >= {"explore"}
+    # a verify or refine step's designs race against the best 3 designs completed before the step
+    steps: dict[tuple, list] = {}
+    for t in trials:
+        if t.user_attrs.get("stage") in ("verify", "refine"):
+            key = (t.user_attrs["stage"], t.user_attrs["iteration"], t.user_attrs.get("step"))
+            steps.setdefault(key, []).append(t)
+    assert {stage for stage, _, _ in steps} == {"verify", "refine"}
+    for group in steps.values():
+        first = min(t.number for t in group)
+        done = sorted(
+            (t for t in trials if t.number < first and t.state.name == "COMPLETE"), key=lambda t: -t.values[0]
+        )
+        assert {tuple(t.user_attrs["raced_against"]) for t in group} == {tuple(t.number for t in done[:3])}
     for t in raced:  # the test's own answer: scipy's one-sided signed-rank test on the paired members, its mean
         refs = [trials[n] for n in t.user_attrs["raced_against"]]
         assert all(ref.state.name == "COMPLETE" and ref.number < t.number for ref in refs)

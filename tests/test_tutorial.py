@@ -34,7 +34,7 @@ def test_the_tutorial_runs_as_written(tmp_path):
     env = {**os.environ, "PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}", "MPLBACKEND": "Agg"}
     env.pop("NES_STORAGE", None)
     cwd = tmp_path
-    done = []
+    done, said = [], {}
     for kind, what, content in steps(PAGE.read_text(encoding="utf-8")):
         if kind == "file":
             (cwd / what).write_text(content, encoding="utf-8")
@@ -46,7 +46,10 @@ def test_the_tutorial_runs_as_written(tmp_path):
         run = subprocess.run(what, shell=True, cwd=cwd, env=env, capture_output=True, text=True)
         assert run.returncode == 0, f"{what}\n{run.stdout[-2000:]}\n{run.stderr[-2000:]}"
         done.append(words[:2])
+        said[what] = run.stdout + run.stderr
     assert ["nes", "study"] in done and ["nes", "export"] in done
+    # the page says that 64 designs leave the surrogate below its bar and the study explores 256 more
+    assert "below 0.5: exploring 256 more trials" in said["nes study launch study.toml"]
     spec = (cwd / "nes-spec.md").read_text()
     assert spec.startswith("# NES specification: study my_car") and "kn ±5 %, Jn ±2 %, cn ±5 %" in spec
     assert (cwd / "report" / "report.html").exists() and (cwd / "campbell.png").stat().st_size > 10_000

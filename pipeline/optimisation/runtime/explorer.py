@@ -41,7 +41,7 @@ from pipeline.optimisation.names import StageName, TrialAttr
 from pipeline.optimisation.runtime.counts import ExploreCounts, count_trials, is_raced_out
 from pipeline.optimisation.runtime.liveness import POLL_S, DeadWorkers, Presence
 from pipeline.optimisation.runtime.references import (
-    WARMUP_REFERENCES,
+    BEST_REFERENCES,
     ReferenceMembers,
     best_references,
     trial_numbers,
@@ -222,7 +222,7 @@ class Explorer:
         return self.budget.n_trials
 
     def _fix_reference(self) -> list[int] | None:
-        return best_references(warmup_done(self.trials(), self._warmup), self.space, WARMUP_REFERENCES)
+        return best_references(warmup_done(self.trials(), self._warmup), self.space, BEST_REFERENCES)
 
     def _poll(self) -> ExploreCounts:
         self._dead_workers.fail()

@@ -8,13 +8,15 @@ reference's member k is the median of theirs (one trial: its own):
 
 - the exploration's first ``[robustness] racing_warmup`` designs (user attribute ``index`` below it) are
   simulated in full, and no later design is created before all of them are done; the reference of every later
-  explored design is the member-wise median of the best ``WARMUP_REFERENCES`` (3) of them: a reference
+  explored design is the member-wise median of the best ``BEST_REFERENCES`` (3) of them: a reference
   that one chaotic member of one design (a run far below its others) does not pull down — with the best
   design alone, one such member kept most poor designs from being stopped after 4 members.  (The median is
   not bounded by the second best: where the three designs' low members fall on different members it can
   lie above each of them.)
-- a verify or refine step's designs race against the best design simulated before the step (the trials of
-  earlier stages and steps: all done when the step is enqueued, whatever a relaunch finds of the step itself).
+- a verify or refine step's designs race against the member-wise median of the best ``BEST_REFERENCES`` (3)
+  designs simulated before the step (the trials of earlier stages and steps: all done when the step is
+  enqueued, whatever a relaunch finds of the step itself): the best design's mean is the highest of many noisy
+  means, and raced against it alone, candidates as good as it were stopped often enough to stall the refinement.
 
 The best is the study's ranking rule over completed trials in the order of their parameters (``training_data``);
 a best design without member values (a study stored before racing) leaves its racers unraced.
@@ -33,8 +35,9 @@ from pipeline.optimisation.search import ranking
 from pipeline.optimisation.search.space import SearchSpace
 from storage.trial_batches import study_storage
 
-#: How many of the warm-up's best designs make the exploration's reference (their member-wise median).
-WARMUP_REFERENCES = 3
+#: How many of the best designs make a raced design's reference (their member-wise median): the warm-up's for
+#: an explored design, those simulated before the step for a verify or refine step's.
+BEST_REFERENCES = 3
 
 
 def best_references(trials: Iterable[optuna.trial.FrozenTrial], space: SearchSpace, k: int = 1) -> list[int] | None:
@@ -111,7 +114,7 @@ class ReferenceMembers:
 
 
 __all__ = [
-    "WARMUP_REFERENCES",
+    "BEST_REFERENCES",
     "ReferenceMembers",
     "best_references",
     "member_median",

@@ -32,7 +32,7 @@ from optuna.trial import TrialState
 from pipeline.objectives import Objective
 from pipeline.optimisation.names import StageName, TrialAttr
 from pipeline.optimisation.runtime.counts import simulated
-from pipeline.optimisation.runtime.references import best_references
+from pipeline.optimisation.runtime.references import BEST_REFERENCES, best_references
 from pipeline.optimisation.runtime.server import Server
 from pipeline.optimisation.search.genetic import Candidate
 from pipeline.optimisation.search.space import CONSTRAINT_KEY, SearchSpace, StandInTrial
@@ -90,7 +90,7 @@ class Verifier:
         queued = {self.space.key(t.params) for t in trials if self.mine(t, iteration, step)}
         done = {self.space.key(t.params) for t in trials if simulated(t) and not self.mine(t, iteration, step)}
         reference = (
-            best_references((t for t in trials if not self.mine(t, iteration, step)), self.space)
+            best_references((t for t in trials if not self.mine(t, iteration, step)), self.space, BEST_REFERENCES)
             if self.objective.races
             else None
         )
