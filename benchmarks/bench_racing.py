@@ -18,7 +18,8 @@ in one run on this machine.
    standard error and their paired difference (target ≥ 0.98× or within one standard error), and the best design
    documented from the robust sweeps (docs/benchmarks.md "No better robust design in the space", its best-P10
    design; target ≥ 0.97× its mean).  From this side's export: out of sample against in sample (within 5 %),
-   the surrogate's CV R² (≥ 0.9) and the verified GA candidates' relative bias (≤ 10 %).
+   the surrogate's CV R² (≥ 0.9) and the verified GA candidates' relative bias (≤ 10 %), and the same two of the
+   baseline's for comparison.
 """
 
 from __future__ import annotations
@@ -157,6 +158,8 @@ def compare(racing: dict, baseline: dict, fresh_draws: int) -> dict:
         "oos_vs_in_sample": r["out_of_sample"]["value"][NAME] / r["value"][NAME] - 1,
         "surrogate_cv_r2": (e["surrogate"] or {}).get("cv_r2"),
         "verified_relative_bias": verified_bias(racing["url"]),
+        "baseline_surrogate_cv_r2": (baseline["export"].get("surrogate") or {}).get("cv_r2"),
+        "baseline_verified_relative_bias": verified_bias(baseline["url"]),
         "at_bounds": [f"{b['parameter']} {b['bound']}" for b in e.get("at_bounds", [])],
         "optimum": {"racing": e["nes"], "baseline": baseline["export"]["nes"]},
     }
@@ -185,6 +188,11 @@ def show(seed: int, f: dict, n: int) -> None:
         f"  racing export: out of sample {100 * f['oos_vs_in_sample']:+.1f} % from in sample (target within 5 %); "
         f"surrogate CV R² {f['surrogate_cv_r2']:.3f} (≥ 0.9); verified candidates' bias "
         f"{100 * f['verified_relative_bias']:.1f} % (≤ 10 %); at a bound: {', '.join(f['at_bounds']) or 'none'}"
+    )
+    r2 = f["baseline_surrogate_cv_r2"]
+    print(
+        f"  baseline export: surrogate CV R² {'n/a' if r2 is None else f'{r2:.3f}'}, verified candidates' bias "
+        f"{100 * f['baseline_verified_relative_bias']:.1f} %"
     )
 
 
